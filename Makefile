@@ -1,0 +1,23 @@
+# Two set-up commands (see README.md): `make demo` runs the main job, `make test` runs the tests.
+# Both create/update .venv first (scripts/setup.sh), so they work on a fresh machine.
+PY := .venv/bin/python
+export HF_HUB_OFFLINE := 1
+export MUJOCO_GL ?= egl
+
+.PHONY: setup demo test lint bench
+
+setup:
+	@bash scripts/setup.sh
+
+demo: setup
+	$(PY) -m geoprop_fk.cli demo
+
+lint: setup
+	$(PY) -m ruff check geoprop_fk tests benchmarks
+	$(PY) -m ruff format --check geoprop_fk tests benchmarks
+
+test: lint
+	$(PY) -m pytest -q -ra $(PYTEST_ARGS)
+
+bench: setup
+	$(PY) benchmarks/fk.py

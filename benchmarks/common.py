@@ -1,0 +1,36 @@
+"""Timing helpers shared by the benchmark scripts (median of repeats; the machines are noisy)."""
+
+from __future__ import annotations
+
+import statistics
+import time
+from collections.abc import Callable
+
+
+def median_seconds(
+    fn: Callable[[], object], repeats: int, warmup: int = 3, inner: int = 1
+) -> float:
+    """Median wall time of ``fn`` over ``repeats`` runs of ``inner`` calls each, per call."""
+    for _ in range(warmup):
+        fn()
+    samples = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        for _ in range(inner):
+            fn()
+        samples.append((time.perf_counter() - t0) / inner)
+    return statistics.median(samples)
+
+
+def repeats_for(batch: int, budget: int = 200_000) -> tuple[int, int]:
+    """(repeats, inner calls) so that each batch size gets a comparable amount of work."""
+    inner = max(1, min(200, budget // (batch * 50)))
+    return 7, inner
+
+
+def print_table(header: list[str], rows: list[list[str]]) -> None:
+    widths = [max(len(h), *(len(r[i]) for r in rows)) for i, h in enumerate(header)]
+    print("| " + " | ".join(h.ljust(w) for h, w in zip(header, widths, strict=True)) + " |")
+    print("|" + "|".join("-" * (w + 2) for w in widths) + "|")
+    for r in rows:
+        print("| " + " | ".join(c.ljust(w) for c, w in zip(r, widths, strict=True)) + " |")

@@ -1,0 +1,31 @@
+"""geoprop-fk: ground robot proprioception in vision (GeoProp).
+
+Joint states -> URDF-driven differentiable FK -> EE poses -> calibrated camera projection ->
+feature-grid sampling in a torch adapter. Conventions (see README): ``T_a_b`` maps points from
+frame b to frame a; quaternions are wxyz; cameras use OpenCV axes (x right, y down, z forward).
+"""
+
+from .exceptions import (
+    CameraError,
+    GeoPropError,
+    JointInputError,
+    RobotDescriptionError,
+    RobotSpecError,
+)
+from .kinematics import EEPoses, RobotModel, RobotSpec, available_specs, load_spec
+
+__version__ = "0.1.0"
+
+__all__ = [
+    "CameraError",
+    "EEPoses",
+    "GeoPropError",
+    "JointInputError",
+    "RobotDescriptionError",
+    "RobotModel",
+    "RobotSpec",
+    "RobotSpecError",
+    "__version__",
+    "available_specs",
+    "load_spec",
+]

@@ -1,0 +1,505 @@
+"""``RobotModel``: differentiable forward kinematics of a robot's end effectors, in torch.
+
+Joint values enter in the user's (policy's) joint order, are mapped by name onto the kinematic
+tree (mimic joints follow their master: ``q = multiplier * q_master + offset``), and come out as
+end-effector poses in the world frame: ``T_world_ee = T_world_base @ T_base_ee(q)``.
+
+The FK kernel is plain torch autograd over float64-exact constants, so first AND second
+derivatives are correct (pytorch-kinematics' default analytic backward gets second derivatives
+silently wrong) and any leading batch shape works. Only the joints on the paths to the EE links
+are evaluated.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterator, Mapping, Sequence
+from functools import cached_property
+from pathlib import Path
+
+import numpy as np
+import torch
+from pytorch_kinematics.transforms.rotation_conversions import (
+    matrix_to_quaternion,
+    standardize_quaternion,
+)
+
+from ..exceptions import JointInputError, RobotDescriptionError, RobotSpecError
+from .spec import GripperSpec, RobotSpec, load_spec
+from .tree import PRISMATIC, REVOLUTE, KinematicTree, mjcf_tree, mjcf_tree_from_model, urdf_tree
+
+
+_CHUNK = 4096  # batch rows per FK pass on large batches
+
+
+class EEPoses:
+    """End-effector poses of every arm; unpacks as ``position, quat_wxyz, matrix``.
+
+    Attributes:
+        matrix: ``T_world_ee`` (..., A, 4, 4).
+        position: (..., A, 3).
+        quat_wxyz: (..., A, 4), unit, w >= 0 (computed on first access).
+    """
+
+    def __init__(self, matrix: torch.Tensor) -> None:
+        self.matrix = matrix
+
+    @property
+    def position(self) -> torch.Tensor:
+        return self.matrix[..., :3, 3]
+
+    @property
+    def rotation(self) -> torch.Tensor:
+        """Rotation matrices (..., A, 3, 3)."""
+        return self.matrix[..., :3, :3]
+
+    @cached_property
+    def quat_wxyz(self) -> torch.Tensor:
+        return standardize_quaternion(matrix_to_quaternion(self.rotation))
+
+    def __iter__(self) -> Iterator[torch.Tensor]:
+        return iter((self.position, self.quat_wxyz, self.matrix))
+
+
+def _skew(v: np.ndarray) -> np.ndarray:
+    x, y, z = v
+    return np.array([[0.0, -z, y], [z, 0.0, -x], [-y, x, 0.0]])
+
+
+class RobotModel(torch.nn.Module):
+    """Differentiable FK from joint values (user order) to EE poses, per arm.
+
+    Build with :meth:`from_spec`, :meth:`from_urdf` or :meth:`from_mjcf`. ``.to(device, dtype)``
+    moves everything; constants are re-derived from float64 masters, so float64 FK is exact
+    (agrees with MuJoCo to ~1e-15 m) even after a float32 round trip.
+
+    Attributes:
+        joint_names: the order of the last axis of ``q``.
+        ee_links: EE frame per arm.
+        arm_names: a name per arm.
+    """
+
+    def __init__(
+        self,
+        tree: KinematicTree,
+        ee_links: Sequence[str],
+        joint_names: Sequence[str] | None = None,
+        grippers: Sequence[GripperSpec | None] | None = None,
+        T_world_base: np.ndarray | torch.Tensor | None = None,
+        arm_names: Sequence[str] | None = None,
+        name: str | None = None,
+        dtype: torch.dtype = torch.float32,
+    ) -> None:
+        super().__init__()
+        self.name = name or Path(tree.source).stem
+        self.tree = tree
+        self.ee_links = list(ee_links)
+        self.arm_names = (
+            list(arm_names) if arm_names else [f"arm{i}" for i in range(len(self.ee_links))]
+        )
+        self.grippers = list(grippers) if grippers is not None else [None] * len(self.ee_links)
+        if len(self.grippers) != len(self.ee_links) or len(self.arm_names) != len(self.ee_links):
+            raise RobotSpecError(
+                f"{tree.source}: got {len(self.ee_links)} EE links, {len(self.grippers)} grippers and "
+                f"{len(self.arm_names)} arm names; expected one of each per arm"
+            )
+        self.joint_names = self._resolve_joint_names(joint_names)
+        self._build_constants(T_world_base, dtype)
+
+    # ------------------------------------------------------------------ construction
+    @classmethod
+    def from_urdf(
+        cls,
+        urdf: str | Path,
+        ee_links: Sequence[str],
+        joint_names: Sequence[str] | None = None,
+        grippers: Sequence[GripperSpec | None] | None = None,
+        T_world_base: np.ndarray | torch.Tensor | None = None,
+        arm_names: Sequence[str] | None = None,
+        name: str | None = None,
+        dtype: torch.dtype = torch.float32,
+    ) -> RobotModel:
+        """Build from a URDF file path or XML string.
+
+        Raises:
+            RobotDescriptionError: unreadable/malformed URDF, no joints, unknown EE link,
+                floating/planar joint on an EE path.
+            RobotSpecError: joint names that the URDF does not have.
+        """
+        if isinstance(ee_links, str):
+            ee_links = [ee_links]
+        tree = urdf_tree(urdf, list(ee_links))
+        return cls(tree, ee_links, joint_names, grippers, T_world_base, arm_names, name, dtype)
+
+    @classmethod
+    def from_mjcf(
+        cls,
+        mjcf: str | Path | object,
+        ee_links: Sequence[str],
+        joint_names: Sequence[str] | None = None,
+        grippers: Sequence[GripperSpec | None] | None = None,
+        T_world_base: np.ndarray | torch.Tensor | None = None,
+        arm_names: Sequence[str] | None = None,
+        name: str | None = None,
+        dtype: torch.dtype = torch.float32,
+    ) -> RobotModel:
+        """Build from an MJCF file path, XML string or compiled ``mujoco.MjModel``.
+
+        ``ee_links`` are body or site names. Needs the ``mujoco`` package.
+        """
+        if isinstance(ee_links, str):
+            ee_links = [ee_links]
+        if isinstance(mjcf, (str, Path)):
+            tree = mjcf_tree(mjcf, list(ee_links))
+        else:
+            tree = mjcf_tree_from_model(mjcf, list(ee_links))
+        return cls(tree, ee_links, joint_names, grippers, T_world_base, arm_names, name, dtype)
+
+    @classmethod
+    def from_spec(
+        cls, spec: str | Path | RobotSpec, dtype: torch.dtype = torch.float32
+    ) -> RobotModel:
+        """Build from a robot spec: a name in ``robots/`` (``"panda"``), a YAML path, or a RobotSpec."""
+        if not isinstance(spec, RobotSpec):
+            spec = load_spec(spec)
+        build = cls.from_urdf if spec.description_format == "urdf" else cls.from_mjcf
+        try:
+            model = build(
+                spec.description_path,
+                [arm.ee_link for arm in spec.arms],
+                joint_names=spec.joint_names,
+                grippers=[arm.gripper for arm in spec.arms],
+                T_world_base=spec.T_world_base,
+                arm_names=[arm.name for arm in spec.arms],
+                name=spec.name,
+                dtype=dtype,
+            )
+        except RobotDescriptionError as err:
+            raise RobotSpecError(f"robot spec {spec.source}: {err}") from err
+        model.spec = spec
+        return model
+
+    def _resolve_joint_names(self, joint_names: Sequence[str] | None) -> list[str]:
+        tree, source = self.tree, self.tree.source
+        gripper_joints = [g.joint for g in self.grippers if g is not None]
+        if joint_names is None:
+            wanted = {j.name for j in tree.joints if j.mimic is None} | set(gripper_joints)
+            return [n for n in tree.all_joint_names if n in wanted]
+        names = [str(n) for n in joint_names]
+        unknown = [n for n in names if n not in tree.all_joint_names]
+        if unknown:
+            raise RobotSpecError(
+                f"{source}: unknown joint name(s) {unknown}; movable joints: {tree.all_joint_names}"
+            )
+        dupes = sorted({n for n in names if names.count(n) > 1})
+        if dupes:
+            raise RobotSpecError(f"{source}: joint name(s) {dupes} listed more than once")
+        missing_grip = [g for g in gripper_joints if g not in names]
+        if missing_grip:
+            raise RobotSpecError(
+                f"{source}: gripper joint(s) {missing_grip} are not in joint_names {names}"
+            )
+        return names
+
+    def _build_constants(
+        self, T_world_base: np.ndarray | torch.Tensor | None, dtype: torch.dtype
+    ) -> None:
+        tree = self.tree
+        self._parents = [j.parent for j in tree.joints]
+        user = {n: i for i, n in enumerate(self.joint_names)}
+        src, mult, offset = [], [], []
+        for joint in tree.joints:
+            if joint.name in user:
+                src.append(user[joint.name])
+                mult.append(1.0)
+                offset.append(0.0)
+            elif joint.mimic is not None and joint.mimic[0] in user:
+                src.append(user[joint.mimic[0]])
+                mult.append(joint.mimic[1])
+                offset.append(joint.mimic[2])
+            else:
+                needed_by = [
+                    f
+                    for f, info in tree.frames.items()
+                    if self._depends_on(info.joint, tree.joints.index(joint))
+                ]
+                raise RobotSpecError(
+                    f"{tree.source}: joint '{joint.name}' on the path to {needed_by} is not in "
+                    f"joint_names {self.joint_names}"
+                )
+        n = len(tree.joints)
+        # Joint j's local transform T_parent_origin @ motion(q) is affine in (sin q, 1 - cos q, q):
+        #   revolute  (Rodrigues, pivot p): R = I + s K + (1 - c) K^2,  t = -(s K p + (1 - c) K^2 p)
+        #   prismatic:                      R = I,                       t = axis * q
+        # so T_local = A0 + s A1 + (1 - c) A2 + q_prismatic A3 with constant 4x4 matrices A0..A3.
+        # This keeps the per-call work to a few elementwise ops and one small matmul per joint.
+        A = np.zeros((n, 4, 4, 4))
+        for i, j in enumerate(tree.joints):
+            T_o = j.T_parent_origin
+            R_o = T_o[:3, :3]
+            K = _skew(j.axis)
+            A[i, 0] = T_o
+            if j.kind == REVOLUTE:
+                A[i, 1, :3, :3] = R_o @ K
+                A[i, 1, :3, 3] = -R_o @ K @ j.pivot
+                A[i, 2, :3, :3] = R_o @ K @ K
+                A[i, 2, :3, 3] = -R_o @ K @ K @ j.pivot
+            else:
+                A[i, 3, :3, 3] = R_o @ j.axis
+        self._has_prismatic = any(j.kind == PRISMATIC for j in tree.joints)
+        self._has_mimic = bool(np.any(np.array(mult) != 1.0) or np.any(np.array(offset) != 0.0))
+        if T_world_base is None:
+            T_world_base = np.eye(4)
+        T_world_base = np.asarray(
+            T_world_base.detach().cpu().double()
+            if isinstance(T_world_base, torch.Tensor)
+            else T_world_base,
+            dtype=np.float64,
+        )
+        if T_world_base.shape != (4, 4) or not np.isfinite(T_world_base).all():
+            raise RobotSpecError(
+                f"T_world_base must be a finite 4x4 matrix, got shape {T_world_base.shape}"
+            )
+        self._masters: dict[str, np.ndarray] = {
+            "mimic_mult": np.array(mult, dtype=np.float64),
+            "mimic_offset": np.array(offset, dtype=np.float64),
+            "is_revolute": np.array([j.kind == REVOLUTE for j in tree.joints], dtype=np.float64),
+            "is_prismatic": np.array([j.kind == PRISMATIC for j in tree.joints], dtype=np.float64),
+            "A0": A[:, 0].reshape(n, 1, 16),
+            "A_coef": A[:, 1:].reshape(n, 3, 16)
+            if self._has_prismatic
+            else A[:, 1:3].reshape(n, 2, 16),
+            "T_joint_ee": np.array([tree.frames[f].T_joint_frame for f in self.ee_links]),
+            "T_world_base": T_world_base,
+            "eye3": np.eye(3),
+        }
+        grip_idx, grip_open, grip_closed, grip_mask = [], [], [], []
+        for g in self.grippers:
+            grip_idx.append(user[g.joint] if g is not None else 0)
+            grip_open.append(g.open if g is not None else 1.0)
+            grip_closed.append(g.closed if g is not None else 0.0)
+            grip_mask.append(1.0 if g is not None else 0.0)
+        self._masters.update(
+            gripper_open=np.array(grip_open),
+            gripper_closed=np.array(grip_closed),
+            gripper_mask=np.array(grip_mask),
+        )
+        self.register_buffer("src_index", torch.tensor(src, dtype=torch.long), persistent=False)
+        self.register_buffer(
+            "gripper_index", torch.tensor(grip_idx, dtype=torch.long), persistent=False
+        )
+        self._ee_joint = [tree.frames[f].joint for f in self.ee_links]
+        lim = np.array([tree.joint_limits[nm] for nm in self.joint_names], dtype=np.float64)
+        self._masters["joint_limits"] = lim.reshape(len(self.joint_names), 2)
+        for key, value in self._masters.items():
+            self.register_buffer(key, torch.as_tensor(value, dtype=dtype), persistent=False)
+
+    def _depends_on(self, joint_idx: int, target: int) -> bool:
+        while joint_idx >= 0:
+            if joint_idx == target:
+                return True
+            joint_idx = self._parents[joint_idx]
+        return False
+
+    def _apply(self, fn, recurse: bool = True):  # noqa: ANN001 - torch's signature
+        super()._apply(fn, recurse)
+        # Re-derive float constants from the float64 masters so a float32 -> float64 move is exact.
+        probe = self.eye3
+        for key, value in self._masters.items():
+            setattr(self, key, torch.as_tensor(value, dtype=probe.dtype, device=probe.device))
+        return self
+
+    # ------------------------------------------------------------------ properties
+    @property
+    def dtype(self) -> torch.dtype:
+        return self.eye3.dtype
+
+    @property
+    def device(self) -> torch.device:
+        return self.eye3.device
+
+    @property
+    def num_joints(self) -> int:
+        return len(self.joint_names)
+
+    @property
+    def num_arms(self) -> int:
+        return len(self.ee_links)
+
+    def set_base_pose(self, T_world_base: np.ndarray | torch.Tensor) -> None:
+        """Replace the robot's base pose in the world (4x4)."""
+        T = np.asarray(
+            T_world_base.detach().cpu().double()
+            if isinstance(T_world_base, torch.Tensor)
+            else T_world_base,
+            dtype=np.float64,
+        )
+        if T.shape != (4, 4) or not np.isfinite(T).all():
+            raise RobotSpecError(f"T_world_base must be a finite 4x4 matrix, got shape {T.shape}")
+        self._masters["T_world_base"] = T
+        self.T_world_base = torch.as_tensor(T, dtype=self.dtype, device=self.device)
+
+    # ------------------------------------------------------------------ inputs
+    def q_from_dict(self, values: Mapping[str, float]) -> torch.Tensor:
+        """Joint values by name -> tensor (J,) in :attr:`joint_names` order."""
+        unknown = sorted(set(values) - set(self.joint_names))
+        missing = [n for n in self.joint_names if n not in values]
+        if unknown or missing:
+            raise JointInputError(
+                f"joint values by name: unknown {unknown}, missing {missing}; expected {self.joint_names}"
+            )
+        return torch.tensor(
+            [float(values[n]) for n in self.joint_names], dtype=self.dtype, device=self.device
+        )
+
+    def sample_configurations(
+        self, n: int, generator: torch.Generator | None = None
+    ) -> torch.Tensor:
+        """``n`` random joint configurations within the joint limits, (n, J)."""
+        u = torch.rand(n, self.num_joints, generator=generator, dtype=torch.float64)
+        lim = torch.as_tensor(self._masters["joint_limits"])
+        q = lim[:, 0] + u * (lim[:, 1] - lim[:, 0])
+        return q.to(dtype=self.dtype, device=self.device)
+
+    def check_q(self, q: torch.Tensor | np.ndarray | Sequence[float]) -> torch.Tensor:
+        """Validate joint values (..., J); returns a tensor on the model's device and dtype.
+
+        Raises:
+            JointInputError: wrong last-axis size, non-float or mismatched dtype, non-finite values.
+        """
+        if not isinstance(q, torch.Tensor):
+            try:
+                q = torch.as_tensor(
+                    np.asarray(q, dtype=np.float64), dtype=self.dtype, device=self.device
+                )
+            except (TypeError, ValueError) as err:
+                raise JointInputError(
+                    f"joint values must be numeric, got {type(q).__name__}"
+                ) from err
+        if q.dim() == 0 or q.shape[-1] != self.num_joints:
+            raise JointInputError(
+                f"{self.name}: expected joint values of shape (..., {self.num_joints}) in the order "
+                f"{self.joint_names}, got shape {tuple(q.shape)}"
+            )
+        if not q.is_floating_point():
+            raise JointInputError(f"joint values must be a float tensor, got {q.dtype}")
+        if q.dtype != self.dtype:
+            raise JointInputError(
+                f"joint values are {q.dtype} but {self.name}'s model is {self.dtype}; "
+                f"convert one of them (model.to({q.dtype}) or q.to({self.dtype}))"
+            )
+        if q.device != self.device:
+            raise JointInputError(
+                f"joint values are on {q.device} but the model is on {self.device}"
+            )
+        if not math.isfinite(float(q.detach().sum())):  # one reduction; details only on failure
+            finite = torch.isfinite(q)
+            bad = (~finite).reshape(-1, self.num_joints).any(0).nonzero().flatten().tolist()
+            raise JointInputError(
+                f"non-finite joint values (nan/inf) for joint(s) {[self.joint_names[i] for i in bad]}"
+            )
+        return q
+
+    # ------------------------------------------------------------------ FK
+    def base_to_ee(self, q: torch.Tensor) -> torch.Tensor:
+        """``T_base_ee`` (..., A, 4, 4) for validated joint values ``q`` (..., J). No checks."""
+        batch_shape = q.shape[:-1]
+        q_flat = q.reshape(-1, q.shape[-1])
+        if q_flat.shape[0] > 2 * _CHUNK:  # keep intermediates cache-sized on large batches
+            chunks = [self.base_to_ee(c) for c in q_flat.split(_CHUNK)]
+            return torch.cat(chunks).view(*batch_shape, self.num_arms, 4, 4)
+        qc = q_flat[:, self.src_index].T  # (Jc, N) tree order
+        if self._has_mimic:
+            qc = qc * self.mimic_mult[:, None] + self.mimic_offset[:, None]
+        q_rev = qc * self.is_revolute[:, None] if self._has_prismatic else qc
+        coef = [torch.sin(q_rev), 1.0 - torch.cos(q_rev)]
+        if self._has_prismatic:
+            coef.append(qc * self.is_prismatic[:, None])
+        # One batched matmul over joints: (Jc, N, C) @ (Jc, C, 16) + A0 -> (Jc, N, 16).
+        local = (
+            torch.baddbmm(self.A0, torch.stack(coef, -1), self.A_coef)
+            .view(-1, qc.shape[1], 4, 4)
+            .unbind(0)
+        )
+        world: list[torch.Tensor] = []
+        for j, parent in enumerate(self._parents):
+            world.append(local[j] if parent < 0 else world[parent] @ local[j])
+        ee = [
+            (world[j] @ self.T_joint_ee[a])
+            if j >= 0
+            else self.T_joint_ee[a].expand(qc.shape[1], 4, 4)
+            for a, j in enumerate(self._ee_joint)
+        ]
+        return torch.stack(ee, -3).view(*batch_shape, len(ee), 4, 4)
+
+    def forward(self, q: torch.Tensor, T_world_base: torch.Tensor | None = None) -> EEPoses:
+        """EE poses in the world frame.
+
+        Args:
+            q: joint values (..., J) in :attr:`joint_names` order (radians / metres).
+            T_world_base: optional base pose (4, 4) or (..., 4, 4) overriding the model's;
+                pass a tensor that requires grad to differentiate w.r.t. the base pose.
+
+        Returns:
+            :class:`EEPoses` with ``position`` (..., A, 3), ``quat_wxyz`` (..., A, 4) and
+            ``matrix`` (..., A, 4, 4); unpacks as ``pos, quat, T = model(q)``.
+        """
+        q = self.check_q(q)
+        T_base = self.T_world_base if T_world_base is None else T_world_base
+        if T_base.shape[-2:] != (4, 4):
+            raise JointInputError(
+                f"T_world_base must have shape (..., 4, 4), got {tuple(T_base.shape)}"
+            )
+        return EEPoses(
+            T_base[..., None, :, :] @ self.base_to_ee(q)
+            if T_base.dim() > 2
+            else T_base @ self.base_to_ee(q)
+        )
+
+    def gripper_opening(self, q: torch.Tensor) -> torch.Tensor:
+        """Normalised gripper opening per arm in [0, 1] (1 = open), (..., A); 0 for arms without one."""
+        q = self.check_q(q)
+        g = (q[..., self.gripper_index] - self.gripper_closed) / (
+            self.gripper_open - self.gripper_closed
+        )
+        return g.clamp(0.0, 1.0) * self.gripper_mask
+
+    def proprio(self, q: torch.Tensor, gripper: torch.Tensor | None = None) -> torch.Tensor:
+        """Proprio vector ``p = [x, y, z, qw, qx, qy, qz, g]`` per arm, (..., A, 8).
+
+        Args:
+            q: joint values (..., J).
+            gripper: optional normalised opening (..., A) overriding the one read from ``q``.
+        """
+        poses = self.forward(q)
+        g = (
+            self.gripper_opening(q)
+            if gripper is None
+            else torch.as_tensor(gripper, dtype=self.dtype, device=self.device)
+        )
+        if g.shape != poses.position.shape[:-1]:
+            raise JointInputError(
+                f"gripper must have shape {tuple(poses.position.shape[:-1])}, got {tuple(g.shape)}"
+            )
+        return torch.cat((poses.position, poses.quat_wxyz, g[..., None]), -1)
+
+    def extra_repr(self) -> str:
+        return f"name={self.name!r}, joints={self.num_joints}, arms={self.ee_links}, dtype={self.dtype}"
+
+
+def as_robot_model(robot: RobotModel | str | Path, **kwargs: object) -> RobotModel:
+    """Accept a RobotModel, a spec name/path, or a URDF path/XML (then ``ee_links=`` is required)."""
+    if isinstance(robot, RobotModel):
+        return robot
+    text = str(robot)
+    if text.lstrip().startswith("<") or text.endswith(".urdf"):
+        if "ee_links" not in kwargs:
+            raise RobotSpecError("building from a URDF needs ee_links=[...] (the EE link per arm)")
+        return RobotModel.from_urdf(text, **kwargs)  # type: ignore[arg-type]
+    if text.endswith(".xml"):
+        if "ee_links" not in kwargs:
+            raise RobotSpecError(
+                "building from an MJCF needs ee_links=[...] (the EE body/site per arm)"
+            )
+        return RobotModel.from_mjcf(text, **kwargs)  # type: ignore[arg-type]
+    return RobotModel.from_spec(text, **kwargs)  # type: ignore[arg-type]

@@ -1,0 +1,156 @@
+"""Robot specs: the YAML files in ``robots/`` that say which URDF, which EE links, which gripper
+joints and which joint order a policy sends.
+
+Example (``robots/panda.yaml``)::
+
+    name: panda
+    urdf: example-robot-data://panda_description/urdf/panda.urdf
+    joint_names: [panda_joint1, ..., panda_joint7, panda_finger_joint1]
+    base_pose: {position: [0, 0, 0], quat_wxyz: [1, 0, 0, 0]}   # optional: T_world_base
+    arms:
+      - name: arm
+        ee_link: panda_hand_tcp
+        gripper: {joint: panda_finger_joint1, open: 0.04, closed: 0.0}   # optional
+
+Exactly one of ``urdf`` / ``mjcf`` is given; paths are ``example-robot-data://...``, absolute, or
+relative to the spec file.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import yaml
+
+from ..assets import ROBOTS_DIR, resolve_asset_path
+from ..exceptions import RobotSpecError
+
+
+@dataclass(frozen=True)
+class GripperSpec:
+    """A gripper joint and its joint values when fully open and fully closed."""
+
+    joint: str
+    open: float
+    closed: float
+
+
+@dataclass(frozen=True)
+class ArmSpec:
+    """One arm: its EE link and optional gripper."""
+
+    name: str
+    ee_link: str
+    gripper: GripperSpec | None = None
+
+
+@dataclass(frozen=True)
+class RobotSpec:
+    """A parsed robot spec (see module docstring)."""
+
+    name: str
+    description_path: Path
+    description_format: str  # "urdf" or "mjcf"
+    arms: tuple[ArmSpec, ...]
+    joint_names: tuple[str, ...] | None
+    T_world_base: np.ndarray = field(default_factory=lambda: np.eye(4))
+    source: Path | None = None
+
+
+def available_specs() -> list[str]:
+    """Names of the specs shipped in ``robots/``."""
+    return sorted(p.stem for p in ROBOTS_DIR.glob("*.yaml"))
+
+
+def pose_to_matrix(pose: dict[str, Any], where: str) -> np.ndarray:
+    """``{position: [x, y, z], quat_wxyz: [w, x, y, z]}`` -> 4x4 float64 ``T``."""
+    from .tree import _quat_wxyz_to_matrix
+
+    try:
+        pos = np.asarray(pose.get("position", [0.0, 0.0, 0.0]), dtype=np.float64)
+        quat = np.asarray(pose.get("quat_wxyz", [1.0, 0.0, 0.0, 0.0]), dtype=np.float64)
+    except (TypeError, ValueError, AttributeError) as err:
+        raise RobotSpecError(
+            f"{where}: base_pose must be {{position: [x,y,z], quat_wxyz: [w,x,y,z]}}"
+        ) from err
+    if (
+        pos.shape != (3,)
+        or quat.shape != (4,)
+        or not (np.isfinite(pos).all() and np.isfinite(quat).all())
+    ):
+        raise RobotSpecError(
+            f"{where}: base_pose needs a finite 3-vector position and 4-vector quat_wxyz, got {pose}"
+        )
+    if np.linalg.norm(quat) < 1e-9:
+        raise RobotSpecError(f"{where}: base_pose quat_wxyz {quat.tolist()} has zero norm")
+    T = np.eye(4)
+    T[:3, :3] = _quat_wxyz_to_matrix(quat)
+    T[:3, 3] = pos
+    return T
+
+
+def _require(mapping: dict[str, Any], key: str, where: str) -> Any:
+    if not isinstance(mapping, dict) or key not in mapping:
+        raise RobotSpecError(f"{where}: missing required key '{key}'")
+    return mapping[key]
+
+
+def load_spec(name_or_path: str | Path) -> RobotSpec:
+    """Read a spec by name (``"panda"`` -> ``robots/panda.yaml``) or by path."""
+    text = str(name_or_path)
+    path = Path(text).expanduser()
+    if not path.suffix and not path.exists():
+        path = ROBOTS_DIR / f"{text}.yaml"
+        if not path.is_file():
+            raise RobotSpecError(f"unknown robot spec '{text}'; shipped specs: {available_specs()}")
+    if not path.is_file():
+        raise RobotSpecError(f"robot spec file not found: {path}")
+    try:
+        data = yaml.safe_load(path.read_text())
+    except yaml.YAMLError as err:
+        raise RobotSpecError(f"{path}: invalid YAML: {err}") from err
+    where = str(path)
+    if not isinstance(data, dict):
+        raise RobotSpecError(
+            f"{where}: expected a mapping at the top level, got {type(data).__name__}"
+        )
+    name = _require(data, "name", where)
+    if ("urdf" in data) == ("mjcf" in data):
+        raise RobotSpecError(f"{where}: give exactly one of the keys 'urdf' or 'mjcf'")
+    fmt = "urdf" if "urdf" in data else "mjcf"
+    description = resolve_asset_path(str(data[fmt]), path.parent)
+    if not description.is_file():
+        raise RobotSpecError(f"{where}: {fmt} file {description} does not exist")
+    arms_raw = _require(data, "arms", where)
+    if not isinstance(arms_raw, list) or not arms_raw:
+        raise RobotSpecError(f"{where}: 'arms' must be a non-empty list")
+    arms = []
+    for i, arm in enumerate(arms_raw):
+        arm_where = f"{where}: arms[{i}]"
+        ee_link = _require(arm, "ee_link", arm_where)
+        gripper = None
+        if arm.get("gripper") is not None:
+            g = arm["gripper"]
+            joint = _require(g, "joint", arm_where + ".gripper")
+            open_v = float(_require(g, "open", arm_where + ".gripper"))
+            closed_v = float(_require(g, "closed", arm_where + ".gripper"))
+            if open_v == closed_v:
+                raise RobotSpecError(f"{arm_where}.gripper: open and closed are both {open_v}")
+            gripper = GripperSpec(str(joint), open_v, closed_v)
+        arms.append(ArmSpec(str(arm.get("name", f"arm{i}")), str(ee_link), gripper))
+    joint_names = data.get("joint_names")
+    if joint_names is not None and (not isinstance(joint_names, list) or not joint_names):
+        raise RobotSpecError(f"{where}: 'joint_names' must be a non-empty list of joint names")
+    T = pose_to_matrix(data["base_pose"], where) if data.get("base_pose") is not None else np.eye(4)
+    return RobotSpec(
+        name=str(name),
+        description_path=description,
+        description_format=fmt,
+        arms=tuple(arms),
+        joint_names=tuple(str(j) for j in joint_names) if joint_names else None,
+        T_world_base=T,
+        source=path,
+    )

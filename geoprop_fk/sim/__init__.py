@@ -1,0 +1,1 @@
+"""MuJoCo-side tooling (needs the ``sim`` extra: ``pip install geoprop-fk[sim]``)."""
