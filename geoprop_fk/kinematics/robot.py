@@ -28,7 +28,6 @@ from ..exceptions import JointInputError, RobotDescriptionError, RobotSpecError
 from .spec import GripperSpec, RobotSpec, load_spec
 from .tree import PRISMATIC, REVOLUTE, KinematicTree, mjcf_tree, mjcf_tree_from_model, urdf_tree
 
-
 _CHUNK = 4096  # batch rows per FK pass on large batches
 
 
