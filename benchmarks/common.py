@@ -7,9 +7,7 @@ import time
 from collections.abc import Callable
 
 
-def median_seconds(
-    fn: Callable[[], object], repeats: int, warmup: int = 3, inner: int = 1
-) -> float:
+def median_seconds(fn: Callable[[], object], repeats: int, warmup: int = 3, inner: int = 1) -> float:
     """Median wall time of ``fn`` over ``repeats`` runs of ``inner`` calls each, per call."""
     for _ in range(warmup):
         fn()

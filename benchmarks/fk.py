@@ -31,9 +31,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument("--no-compile", action="store_true")
     parser.add_argument("--threads", type=int, default=2)
-    parser.add_argument(
-        "--loop-cap", type=int, default=4096, help="max batch timed in Python loops"
-    )
+    parser.add_argument("--loop-cap", type=int, default=4096, help="max batch timed in Python loops")
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
     logging.getLogger("torch").setLevel(logging.ERROR)
@@ -56,9 +54,7 @@ def main() -> None:
     pin_data = pin_model.createData()
     pin_frame = pin_model.getFrameId(ee)
     pin_cols = [
-        model.joint_names.index(pin_model.names[j])
-        if pin_model.names[j] in model.joint_names
-        else None
+        model.joint_names.index(pin_model.names[j]) if pin_model.names[j] in model.joint_names else None
         for j in range(1, pin_model.njoints)
     ]
 
@@ -88,21 +84,15 @@ def main() -> None:
         res: dict[str, float] = {}
         res["geoprop"] = median_seconds(lambda: model(q).matrix, reps, inner=inner)
         if compiled is not None:
-            res["geoprop_compiled"] = median_seconds(
-                lambda: compiled(model.check_q(q)), reps, inner=inner
-            )
+            res["geoprop_compiled"] = median_seconds(lambda: compiled(model.check_q(q)), reps, inner=inner)
         q_pk = q[:, pk_cols].contiguous()
-        res["pk"] = median_seconds(
-            lambda: chain.forward_kinematics(q_pk).get_matrix(), reps, inner=inner
-        )
+        res["pk"] = median_seconds(lambda: chain.forward_kinematics(q_pk).get_matrix(), reps, inner=inner)
 
         def fwd_bwd(fn, qq=q):  # noqa: ANN001, ANN202
             x = qq.clone().requires_grad_(True)
             fn(x).sum().backward()
 
-        res["geoprop_bwd"] = median_seconds(
-            lambda: fwd_bwd(lambda x: model(x).position), reps, inner=inner
-        )
+        res["geoprop_bwd"] = median_seconds(lambda: fwd_bwd(lambda x: model(x).position), reps, inner=inner)
         if compiled is not None:
             res["geoprop_compiled_bwd"] = median_seconds(
                 lambda: fwd_bwd(lambda x: compiled(x)[..., :3, 3]), reps, inner=inner
@@ -153,9 +143,7 @@ def main() -> None:
                 us("pk_bwd"),
             ]
         )
-    print(
-        f"Panda EE FK, float32, torch threads={args.threads}, us/sample (median); compile time {compile_s:.1f} s"
-    )
+    print(f"Panda EE FK, float32, torch threads={args.threads}, us/sample (median); compile time {compile_s:.1f} s")
     print("pinocchio/MuJoCo loop over at most", args.loop_cap, "samples, scaled per sample")
     print_table(
         [

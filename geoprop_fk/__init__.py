@@ -5,19 +5,27 @@ feature-grid sampling in a torch adapter. Conventions (see README): ``T_a_b`` ma
 frame b to frame a; quaternions are wxyz; cameras use OpenCV axes (x right, y down, z forward).
 """
 
-from .exceptions import (
+from ._gl import set_default_gl_backend
+
+set_default_gl_backend()  # before anything imports mujoco (pytorch-kinematics does)
+
+from .exceptions import (  # noqa: E402
     CameraError,
     GeoPropError,
     JointInputError,
     RobotDescriptionError,
     RobotSpecError,
 )
-from .kinematics import EEPoses, RobotModel, RobotSpec, available_specs, load_spec
+from .kinematics import EEPoses  # noqa: E402, RobotModel, RobotSpec, available_specs, load_spec
 
 __version__ = "0.1.0"
 
 __all__ = [
+    "Camera",
     "CameraError",
+    "CameraRig",
+    "ExtrinsicDrift",
+    "FeatureGrid",
     "EEPoses",
     "GeoPropError",
     "JointInputError",
@@ -28,4 +36,5 @@ __all__ = [
     "__version__",
     "available_specs",
     "load_spec",
+    "sample_drifts",
 ]

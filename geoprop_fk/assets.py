@@ -21,6 +21,9 @@ ERD_SCHEME = "example-robot-data://"
 #: The project's folder of robot specs (``<repo>/robots``).
 ROBOTS_DIR = Path(__file__).resolve().parent.parent / "robots"
 
+#: The project's folder of camera files and board definitions (``<repo>/calib``).
+CALIB_DIR = Path(__file__).resolve().parent.parent / "calib"
+
 
 @lru_cache(maxsize=1)
 def example_robot_data_dir() -> Path:
@@ -32,9 +35,7 @@ def example_robot_data_dir() -> Path:
     try:
         dist = importlib.metadata.distribution("example-robot-data")
     except importlib.metadata.PackageNotFoundError as err:
-        raise RobotSpecError(
-            "example-robot-data is not installed; `pip install example-robot-data`"
-        ) from err
+        raise RobotSpecError("example-robot-data is not installed; `pip install example-robot-data`") from err
     root = Path(str(dist.locate_file("cmeel.prefix/share/example-robot-data/robots")))
     if not root.is_dir():
         raise RobotSpecError(f"example-robot-data is installed but {root} does not exist")

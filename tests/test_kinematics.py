@@ -65,9 +65,7 @@ def test_fk_matches_mujoco_float64(spec: str, rng: torch.Generator) -> None:
 @pytest.mark.parametrize("spec", SPECS)
 def test_fk_matches_yourdfpy(spec: str, rng: torch.Generator) -> None:
     model = RobotModel.from_spec(spec, dtype=torch.float64)
-    urdf = yourdfpy.URDF.load(
-        str(model.spec.description_path), load_meshes=False, build_collision_scene_graph=False
-    )
+    urdf = yourdfpy.URDF.load(str(model.spec.description_path), load_meshes=False, build_collision_scene_graph=False)
     q = model.sample_configurations(N_CONFIGS, rng)
     T = model(q).matrix.numpy()
     for i in range(N_CONFIGS):
@@ -84,9 +82,7 @@ def test_fk_agrees_with_pytorch_kinematics_to_float32(rng: torch.Generator) -> N
 
     pk_xml.on_error = lambda *_: None  # silence its 'Unknown attribute' spam
     model = RobotModel.from_spec("panda", dtype=torch.float64)
-    chain = pk.build_serial_chain_from_urdf(
-        model.spec.description_path.read_bytes(), "panda_hand_tcp"
-    )
+    chain = pk.build_serial_chain_from_urdf(model.spec.description_path.read_bytes(), "panda_hand_tcp")
     chain = chain.to(dtype=torch.float64)
     q = model.sample_configurations(20, rng)
     names = chain.get_joint_parameter_names()
@@ -109,9 +105,7 @@ def test_float32_to_float64_move_is_exact(rng: torch.Generator) -> None:
 @pytest.mark.parametrize("shape", [(), (5,), (3, 4)])
 def test_batch_shapes(shape: tuple[int, ...], rng: torch.Generator) -> None:
     model = RobotModel.from_spec("baxter", dtype=torch.float64)
-    q = model.sample_configurations(int(np.prod(shape)) if shape else 1, rng).reshape(
-        *shape, model.num_joints
-    )
+    q = model.sample_configurations(int(np.prod(shape)) if shape else 1, rng).reshape(*shape, model.num_joints)
     pos, quat, T = model(q)
     assert pos.shape == (*shape, 2, 3)
     assert quat.shape == (*shape, 2, 4)
@@ -133,9 +127,7 @@ def test_quaternion_is_wxyz_and_matches_matrix(rng: torch.Generator) -> None:
     # URDF's -pi/4 hand yaw): w = z = 0 in wxyz order.
     c, s = math.cos(math.pi / 8), math.sin(math.pi / 8)
     expected = torch.tensor([[0.0, c, s, 0.0]], dtype=torch.float64)  # (0,1,0,0) * (c,0,0,-s)
-    assert torch.allclose(zero.quat_wxyz, expected, atol=1e-9) or torch.allclose(
-        zero.quat_wxyz, -expected, atol=1e-9
-    )
+    assert torch.allclose(zero.quat_wxyz, expected, atol=1e-9) or torch.allclose(zero.quat_wxyz, -expected, atol=1e-9)
 
 
 def test_gradcheck_joint_values(rng: torch.Generator) -> None:
@@ -159,31 +151,23 @@ def test_gradient_wrt_base_pose(rng: torch.Generator) -> None:
     T_base.requires_grad_(True)
     assert torch.autograd.gradcheck(lambda T: model(q, T_world_base=T).position, (T_base,))
     shifted = model(q, T_world_base=T_base.detach()).position
-    assert torch.allclose(
-        shifted - model(q).position, torch.tensor([0.1, -0.2, 0.3], dtype=torch.float64)
-    )
+    assert torch.allclose(shifted - model(q).position, torch.tensor([0.1, -0.2, 0.3], dtype=torch.float64))
 
 
 def test_base_pose_from_spec_is_applied(tmp_path: Path, rng: torch.Generator) -> None:
     text = (Path(__file__).parent.parent / "robots" / "ur5.yaml").read_text()
-    text = text.replace(
-        "arms:", "base_pose: {position: [1.0, 2.0, 3.0], quat_wxyz: [0.0, 0.0, 0.0, 1.0]}\narms:"
-    )
+    text = text.replace("arms:", "base_pose: {position: [1.0, 2.0, 3.0], quat_wxyz: [0.0, 0.0, 0.0, 1.0]}\narms:")
     (tmp_path / "ur5_moved.yaml").write_text(text)
     moved = RobotModel.from_spec(tmp_path / "ur5_moved.yaml", dtype=torch.float64)
     ref = RobotModel.from_spec("ur5", dtype=torch.float64)
     q = ref.sample_configurations(5, rng)
     p_ref = ref(q).position
-    expected = torch.stack(
-        (1.0 - p_ref[..., 0], 2.0 - p_ref[..., 1], 3.0 + p_ref[..., 2]), -1
-    )  # yaw pi
+    expected = torch.stack((1.0 - p_ref[..., 0], 2.0 - p_ref[..., 1], 3.0 + p_ref[..., 2]), -1)  # yaw pi
     assert torch.allclose(moved(q).position, expected, atol=1e-12)
 
 
 def test_mimic_joint_follows_master() -> None:
-    model = RobotModel.from_urdf(
-        two_link(MIMIC_EXTRA), ["finger"], joint_names=["j2", "j1"], dtype=torch.float64
-    )
+    model = RobotModel.from_urdf(two_link(MIMIC_EXTRA), ["finger"], joint_names=["j2", "j1"], dtype=torch.float64)
     assert model.joint_names == ["j2", "j1"]
     th1, th2 = 0.3, -0.7
     pos = model(torch.tensor([th2, th1], dtype=torch.float64)).position[0]
@@ -203,9 +187,7 @@ def test_joint_order_is_mapped_by_name(rng: torch.Generator) -> None:
     spec_model = RobotModel.from_spec("so101", dtype=torch.float64)
     path = spec_model.spec.description_path
     reversed_names = list(reversed(spec_model.joint_names))
-    rev = RobotModel.from_urdf(
-        path, ["gripper_frame_link"], joint_names=reversed_names, dtype=torch.float64
-    )
+    rev = RobotModel.from_urdf(path, ["gripper_frame_link"], joint_names=reversed_names, dtype=torch.float64)
     q = spec_model.sample_configurations(8, rng)
     assert torch.allclose(rev(q.flip(-1)).matrix, spec_model(q).matrix, atol=1e-14)
     # so101's URDF lists joints tip-first; the spec's policy order is base-first.
@@ -256,17 +238,13 @@ def test_mjcf_model_matches_mujoco(rng: torch.Generator) -> None:
 
 # ---------------------------------------------------------------- bad input
 def test_unknown_ee_link_lists_available_links() -> None:
-    with pytest.raises(
-        RobotDescriptionError, match=r"unknown end-effector link.*'nope'.*available links.*'l2'"
-    ):
+    with pytest.raises(RobotDescriptionError, match=r"unknown end-effector link.*'nope'.*available links.*'l2'"):
         RobotModel.from_urdf(two_link(), ["nope"])
 
 
 def test_wrong_joint_count() -> None:
     model = RobotModel.from_spec("panda")
-    with pytest.raises(
-        JointInputError, match=r"expected joint values of shape \(\.\.\., 8\).*got shape \(2, 7\)"
-    ):
+    with pytest.raises(JointInputError, match=r"expected joint values of shape \(\.\.\., 8\).*got shape \(2, 7\)"):
         model(torch.zeros(2, 7))
 
 
@@ -279,9 +257,7 @@ def test_unknown_joint_names() -> None:
 
 
 def test_missing_path_joint_is_named() -> None:
-    with pytest.raises(
-        RobotSpecError, match=r"joint 'j2' on the path to \['tip'\] is not in joint_names"
-    ):
+    with pytest.raises(RobotSpecError, match=r"joint 'j2' on the path to \['tip'\] is not in joint_names"):
         RobotModel.from_urdf(two_link(), ["tip"], joint_names=["j1"])
 
 
@@ -339,9 +315,7 @@ def test_spec_missing_keys(tmp_path: Path, drop: str, message: str) -> None:
 
 def test_spec_arm_without_ee_link(tmp_path: Path) -> None:
     path = tmp_path / "arm.yaml"
-    path.write_text(
-        "name: x\nurdf: example-robot-data://ur_description/urdf/ur5_robot.urdf\narms: [{name: a}]\n"
-    )
+    path.write_text("name: x\nurdf: example-robot-data://ur_description/urdf/ur5_robot.urdf\narms: [{name: a}]\n")
     with pytest.raises(RobotSpecError, match=r"arms\[0\]: missing required key 'ee_link'"):
         RobotModel.from_spec(path)
 

@@ -19,10 +19,6 @@ from pathlib import Path
 
 import numpy as np
 import torch
-from pytorch_kinematics.transforms.rotation_conversions import (
-    matrix_to_quaternion,
-    standardize_quaternion,
-)
 
 from ..exceptions import JointInputError, RobotDescriptionError, RobotSpecError
 from .spec import GripperSpec, RobotSpec, load_spec
@@ -54,6 +50,13 @@ class EEPoses:
 
     @cached_property
     def quat_wxyz(self) -> torch.Tensor:
+        # pytorch-kinematics' (pytorch3d's) conversion; imported here because importing
+        # pytorch_kinematics also imports mujoco, which the kinematics alone does not need.
+        from pytorch_kinematics.transforms.rotation_conversions import (
+            matrix_to_quaternion,
+            standardize_quaternion,
+        )
+
         return standardize_quaternion(matrix_to_quaternion(self.rotation))
 
     def __iter__(self) -> Iterator[torch.Tensor]:
@@ -93,9 +96,7 @@ class RobotModel(torch.nn.Module):
         self.name = name or Path(tree.source).stem
         self.tree = tree
         self.ee_links = list(ee_links)
-        self.arm_names = (
-            list(arm_names) if arm_names else [f"arm{i}" for i in range(len(self.ee_links))]
-        )
+        self.arm_names = list(arm_names) if arm_names else [f"arm{i}" for i in range(len(self.ee_links))]
         self.grippers = list(grippers) if grippers is not None else [None] * len(self.ee_links)
         if len(self.grippers) != len(self.ee_links) or len(self.arm_names) != len(self.ee_links):
             raise RobotSpecError(
@@ -155,9 +156,7 @@ class RobotModel(torch.nn.Module):
         return cls(tree, ee_links, joint_names, grippers, T_world_base, arm_names, name, dtype)
 
     @classmethod
-    def from_spec(
-        cls, spec: str | Path | RobotSpec, dtype: torch.dtype = torch.float32
-    ) -> RobotModel:
+    def from_spec(cls, spec: str | Path | RobotSpec, dtype: torch.dtype = torch.float32) -> RobotModel:
         """Build from a robot spec: a name in ``robots/`` (``"panda"``), a YAML path, or a RobotSpec."""
         if not isinstance(spec, RobotSpec):
             spec = load_spec(spec)
@@ -187,22 +186,16 @@ class RobotModel(torch.nn.Module):
         names = [str(n) for n in joint_names]
         unknown = [n for n in names if n not in tree.all_joint_names]
         if unknown:
-            raise RobotSpecError(
-                f"{source}: unknown joint name(s) {unknown}; movable joints: {tree.all_joint_names}"
-            )
+            raise RobotSpecError(f"{source}: unknown joint name(s) {unknown}; movable joints: {tree.all_joint_names}")
         dupes = sorted({n for n in names if names.count(n) > 1})
         if dupes:
             raise RobotSpecError(f"{source}: joint name(s) {dupes} listed more than once")
         missing_grip = [g for g in gripper_joints if g not in names]
         if missing_grip:
-            raise RobotSpecError(
-                f"{source}: gripper joint(s) {missing_grip} are not in joint_names {names}"
-            )
+            raise RobotSpecError(f"{source}: gripper joint(s) {missing_grip} are not in joint_names {names}")
         return names
 
-    def _build_constants(
-        self, T_world_base: np.ndarray | torch.Tensor | None, dtype: torch.dtype
-    ) -> None:
+    def _build_constants(self, T_world_base: np.ndarray | torch.Tensor | None, dtype: torch.dtype) -> None:
         tree = self.tree
         self._parents = [j.parent for j in tree.joints]
         user = {n: i for i, n in enumerate(self.joint_names)}
@@ -218,9 +211,7 @@ class RobotModel(torch.nn.Module):
                 offset.append(joint.mimic[2])
             else:
                 needed_by = [
-                    f
-                    for f, info in tree.frames.items()
-                    if self._depends_on(info.joint, tree.joints.index(joint))
+                    f for f, info in tree.frames.items() if self._depends_on(info.joint, tree.joints.index(joint))
                 ]
                 raise RobotSpecError(
                     f"{tree.source}: joint '{joint.name}' on the path to {needed_by} is not in "
@@ -250,24 +241,18 @@ class RobotModel(torch.nn.Module):
         if T_world_base is None:
             T_world_base = np.eye(4)
         T_world_base = np.asarray(
-            T_world_base.detach().cpu().double()
-            if isinstance(T_world_base, torch.Tensor)
-            else T_world_base,
+            T_world_base.detach().cpu().double() if isinstance(T_world_base, torch.Tensor) else T_world_base,
             dtype=np.float64,
         )
         if T_world_base.shape != (4, 4) or not np.isfinite(T_world_base).all():
-            raise RobotSpecError(
-                f"T_world_base must be a finite 4x4 matrix, got shape {T_world_base.shape}"
-            )
+            raise RobotSpecError(f"T_world_base must be a finite 4x4 matrix, got shape {T_world_base.shape}")
         self._masters: dict[str, np.ndarray] = {
             "mimic_mult": np.array(mult, dtype=np.float64),
             "mimic_offset": np.array(offset, dtype=np.float64),
             "is_revolute": np.array([j.kind == REVOLUTE for j in tree.joints], dtype=np.float64),
             "is_prismatic": np.array([j.kind == PRISMATIC for j in tree.joints], dtype=np.float64),
             "A0": A[:, 0].reshape(n, 1, 16),
-            "A_coef": A[:, 1:].reshape(n, 3, 16)
-            if self._has_prismatic
-            else A[:, 1:3].reshape(n, 2, 16),
+            "A_coef": A[:, 1:].reshape(n, 3, 16) if self._has_prismatic else A[:, 1:3].reshape(n, 2, 16),
             "T_joint_ee": np.array([tree.frames[f].T_joint_frame for f in self.ee_links]),
             "T_world_base": T_world_base,
             "eye3": np.eye(3),
@@ -284,9 +269,7 @@ class RobotModel(torch.nn.Module):
             gripper_mask=np.array(grip_mask),
         )
         self.register_buffer("src_index", torch.tensor(src, dtype=torch.long), persistent=False)
-        self.register_buffer(
-            "gripper_index", torch.tensor(grip_idx, dtype=torch.long), persistent=False
-        )
+        self.register_buffer("gripper_index", torch.tensor(grip_idx, dtype=torch.long), persistent=False)
         self._ee_joint = [tree.frames[f].joint for f in self.ee_links]
         lim = np.array([tree.joint_limits[nm] for nm in self.joint_names], dtype=np.float64)
         self._masters["joint_limits"] = lim.reshape(len(self.joint_names), 2)
@@ -328,9 +311,7 @@ class RobotModel(torch.nn.Module):
     def set_base_pose(self, T_world_base: np.ndarray | torch.Tensor) -> None:
         """Replace the robot's base pose in the world (4x4)."""
         T = np.asarray(
-            T_world_base.detach().cpu().double()
-            if isinstance(T_world_base, torch.Tensor)
-            else T_world_base,
+            T_world_base.detach().cpu().double() if isinstance(T_world_base, torch.Tensor) else T_world_base,
             dtype=np.float64,
         )
         if T.shape != (4, 4) or not np.isfinite(T).all():
@@ -347,13 +328,15 @@ class RobotModel(torch.nn.Module):
             raise JointInputError(
                 f"joint values by name: unknown {unknown}, missing {missing}; expected {self.joint_names}"
             )
-        return torch.tensor(
-            [float(values[n]) for n in self.joint_names], dtype=self.dtype, device=self.device
-        )
+        return torch.tensor([float(values[n]) for n in self.joint_names], dtype=self.dtype, device=self.device)
 
-    def sample_configurations(
-        self, n: int, generator: torch.Generator | None = None
-    ) -> torch.Tensor:
+    def home(self) -> torch.Tensor:
+        """The spec's ready pose (J,), or zeros when it names none."""
+        spec = getattr(self, "spec", None)
+        values = spec.home if spec is not None and spec.home is not None else [0.0] * self.num_joints
+        return torch.tensor(values, dtype=self.dtype, device=self.device)
+
+    def sample_configurations(self, n: int, generator: torch.Generator | None = None) -> torch.Tensor:
         """``n`` random joint configurations within the joint limits, (n, J)."""
         u = torch.rand(n, self.num_joints, generator=generator, dtype=torch.float64)
         lim = torch.as_tensor(self._masters["joint_limits"])
@@ -368,13 +351,9 @@ class RobotModel(torch.nn.Module):
         """
         if not isinstance(q, torch.Tensor):
             try:
-                q = torch.as_tensor(
-                    np.asarray(q, dtype=np.float64), dtype=self.dtype, device=self.device
-                )
+                q = torch.as_tensor(np.asarray(q, dtype=np.float64), dtype=self.dtype, device=self.device)
             except (TypeError, ValueError) as err:
-                raise JointInputError(
-                    f"joint values must be numeric, got {type(q).__name__}"
-                ) from err
+                raise JointInputError(f"joint values must be numeric, got {type(q).__name__}") from err
         if q.dim() == 0 or q.shape[-1] != self.num_joints:
             raise JointInputError(
                 f"{self.name}: expected joint values of shape (..., {self.num_joints}) in the order "
@@ -388,9 +367,7 @@ class RobotModel(torch.nn.Module):
                 f"convert one of them (model.to({q.dtype}) or q.to({self.dtype}))"
             )
         if q.device != self.device:
-            raise JointInputError(
-                f"joint values are on {q.device} but the model is on {self.device}"
-            )
+            raise JointInputError(f"joint values are on {q.device} but the model is on {self.device}")
         if not math.isfinite(float(q.detach().sum())):  # one reduction; details only on failure
             finite = torch.isfinite(q)
             bad = (~finite).reshape(-1, self.num_joints).any(0).nonzero().flatten().tolist()
@@ -415,18 +392,12 @@ class RobotModel(torch.nn.Module):
         if self._has_prismatic:
             coef.append(qc * self.is_prismatic[:, None])
         # One batched matmul over joints: (Jc, N, C) @ (Jc, C, 16) + A0 -> (Jc, N, 16).
-        local = (
-            torch.baddbmm(self.A0, torch.stack(coef, -1), self.A_coef)
-            .view(-1, qc.shape[1], 4, 4)
-            .unbind(0)
-        )
+        local = torch.baddbmm(self.A0, torch.stack(coef, -1), self.A_coef).view(-1, qc.shape[1], 4, 4).unbind(0)
         world: list[torch.Tensor] = []
         for j, parent in enumerate(self._parents):
             world.append(local[j] if parent < 0 else world[parent] @ local[j])
         ee = [
-            (world[j] @ self.T_joint_ee[a])
-            if j >= 0
-            else self.T_joint_ee[a].expand(qc.shape[1], 4, 4)
+            (world[j] @ self.T_joint_ee[a]) if j >= 0 else self.T_joint_ee[a].expand(qc.shape[1], 4, 4)
             for a, j in enumerate(self._ee_joint)
         ]
         return torch.stack(ee, -3).view(*batch_shape, len(ee), 4, 4)
@@ -446,21 +417,15 @@ class RobotModel(torch.nn.Module):
         q = self.check_q(q)
         T_base = self.T_world_base if T_world_base is None else T_world_base
         if T_base.shape[-2:] != (4, 4):
-            raise JointInputError(
-                f"T_world_base must have shape (..., 4, 4), got {tuple(T_base.shape)}"
-            )
+            raise JointInputError(f"T_world_base must have shape (..., 4, 4), got {tuple(T_base.shape)}")
         return EEPoses(
-            T_base[..., None, :, :] @ self.base_to_ee(q)
-            if T_base.dim() > 2
-            else T_base @ self.base_to_ee(q)
+            T_base[..., None, :, :] @ self.base_to_ee(q) if T_base.dim() > 2 else T_base @ self.base_to_ee(q)
         )
 
     def gripper_opening(self, q: torch.Tensor) -> torch.Tensor:
         """Normalised gripper opening per arm in [0, 1] (1 = open), (..., A); 0 for arms without one."""
         q = self.check_q(q)
-        g = (q[..., self.gripper_index] - self.gripper_closed) / (
-            self.gripper_open - self.gripper_closed
-        )
+        g = (q[..., self.gripper_index] - self.gripper_closed) / (self.gripper_open - self.gripper_closed)
         return g.clamp(0.0, 1.0) * self.gripper_mask
 
     def proprio(self, q: torch.Tensor, gripper: torch.Tensor | None = None) -> torch.Tensor:
@@ -477,9 +442,7 @@ class RobotModel(torch.nn.Module):
             else torch.as_tensor(gripper, dtype=self.dtype, device=self.device)
         )
         if g.shape != poses.position.shape[:-1]:
-            raise JointInputError(
-                f"gripper must have shape {tuple(poses.position.shape[:-1])}, got {tuple(g.shape)}"
-            )
+            raise JointInputError(f"gripper must have shape {tuple(poses.position.shape[:-1])}, got {tuple(g.shape)}")
         return torch.cat((poses.position, poses.quat_wxyz, g[..., None]), -1)
 
     def extra_repr(self) -> str:
@@ -497,8 +460,6 @@ def as_robot_model(robot: RobotModel | str | Path, **kwargs: object) -> RobotMod
         return RobotModel.from_urdf(text, **kwargs)  # type: ignore[arg-type]
     if text.endswith(".xml"):
         if "ee_links" not in kwargs:
-            raise RobotSpecError(
-                "building from an MJCF needs ee_links=[...] (the EE body/site per arm)"
-            )
+            raise RobotSpecError("building from an MJCF needs ee_links=[...] (the EE body/site per arm)")
         return RobotModel.from_mjcf(text, **kwargs)  # type: ignore[arg-type]
     return RobotModel.from_spec(text, **kwargs)  # type: ignore[arg-type]

@@ -6,6 +6,7 @@ Example (``robots/panda.yaml``)::
     name: panda
     urdf: example-robot-data://panda_description/urdf/panda.urdf
     joint_names: [panda_joint1, ..., panda_joint7, panda_finger_joint1]
+    home: [0, -0.785, 0, -2.356, 0, 1.571, 0.785, 0.04]          # optional: a ready pose
     base_pose: {position: [0, 0, 0], quat_wxyz: [1, 0, 0, 0]}   # optional: T_world_base
     arms:
       - name: arm
@@ -58,6 +59,7 @@ class RobotSpec:
     joint_names: tuple[str, ...] | None
     T_world_base: np.ndarray = field(default_factory=lambda: np.eye(4))
     source: Path | None = None
+    home: tuple[float, ...] | None = None
 
 
 def available_specs() -> list[str]:
@@ -73,17 +75,9 @@ def pose_to_matrix(pose: dict[str, Any], where: str) -> np.ndarray:
         pos = np.asarray(pose.get("position", [0.0, 0.0, 0.0]), dtype=np.float64)
         quat = np.asarray(pose.get("quat_wxyz", [1.0, 0.0, 0.0, 0.0]), dtype=np.float64)
     except (TypeError, ValueError, AttributeError) as err:
-        raise RobotSpecError(
-            f"{where}: base_pose must be {{position: [x,y,z], quat_wxyz: [w,x,y,z]}}"
-        ) from err
-    if (
-        pos.shape != (3,)
-        or quat.shape != (4,)
-        or not (np.isfinite(pos).all() and np.isfinite(quat).all())
-    ):
-        raise RobotSpecError(
-            f"{where}: base_pose needs a finite 3-vector position and 4-vector quat_wxyz, got {pose}"
-        )
+        raise RobotSpecError(f"{where}: base_pose must be {{position: [x,y,z], quat_wxyz: [w,x,y,z]}}") from err
+    if pos.shape != (3,) or quat.shape != (4,) or not (np.isfinite(pos).all() and np.isfinite(quat).all()):
+        raise RobotSpecError(f"{where}: base_pose needs a finite 3-vector position and 4-vector quat_wxyz, got {pose}")
     if np.linalg.norm(quat) < 1e-9:
         raise RobotSpecError(f"{where}: base_pose quat_wxyz {quat.tolist()} has zero norm")
     T = np.eye(4)
@@ -114,9 +108,7 @@ def load_spec(name_or_path: str | Path) -> RobotSpec:
         raise RobotSpecError(f"{path}: invalid YAML: {err}") from err
     where = str(path)
     if not isinstance(data, dict):
-        raise RobotSpecError(
-            f"{where}: expected a mapping at the top level, got {type(data).__name__}"
-        )
+        raise RobotSpecError(f"{where}: expected a mapping at the top level, got {type(data).__name__}")
     name = _require(data, "name", where)
     if ("urdf" in data) == ("mjcf" in data):
         raise RobotSpecError(f"{where}: give exactly one of the keys 'urdf' or 'mjcf'")
@@ -145,6 +137,11 @@ def load_spec(name_or_path: str | Path) -> RobotSpec:
     if joint_names is not None and (not isinstance(joint_names, list) or not joint_names):
         raise RobotSpecError(f"{where}: 'joint_names' must be a non-empty list of joint names")
     T = pose_to_matrix(data["base_pose"], where) if data.get("base_pose") is not None else np.eye(4)
+    home = data.get("home")
+    if home is not None:
+        if not isinstance(home, list) or not joint_names or len(home) != len(joint_names):
+            raise RobotSpecError(f"{where}: 'home' must list one value per entry of 'joint_names'")
+        home = tuple(float(v) for v in home)
     return RobotSpec(
         name=str(name),
         description_path=description,
@@ -153,4 +150,5 @@ def load_spec(name_or_path: str | Path) -> RobotSpec:
         joint_names=tuple(str(j) for j in joint_names) if joint_names else None,
         T_world_base=T,
         source=path,
+        home=home,
     )

@@ -168,16 +168,12 @@ def urdf_tree(urdf: str | Path, frames: list[str]) -> KinematicTree:
                     f"{source}: joint '{joint.name}' on the path to '{target}' has type "
                     f"'{joint.type}'; supported: fixed, revolute, continuous, prismatic"
                 )
-            origin = np.asarray(
-                joint.origin if joint.origin is not None else np.eye(4), dtype=np.float64
-            )
+            origin = np.asarray(joint.origin if joint.origin is not None else np.eye(4), dtype=np.float64)
             if joint.type == "fixed":
                 T_acc = T_acc @ origin
                 continue
             if joint.type not in _MOVABLE_URDF:
-                raise RobotDescriptionError(
-                    f"{source}: joint '{joint.name}' has unknown type '{joint.type}'"
-                )
+                raise RobotDescriptionError(f"{source}: joint '{joint.name}' has unknown type '{joint.type}'")
             if joint.name not in joint_index:
                 axis = joint.axis if joint.axis is not None else np.array([1.0, 0.0, 0.0])
                 lo, hi = limits[joint.name]
@@ -228,24 +224,18 @@ def mjcf_tree(mjcf: str | Path, frames: list[str]) -> KinematicTree:
     try:
         import mujoco
     except ImportError as err:
-        raise RobotDescriptionError(
-            "reading MJCF needs the 'mujoco' package (pip install mujoco)"
-        ) from err
+        raise RobotDescriptionError("reading MJCF needs the 'mujoco' package (pip install mujoco)") from err
     text = str(mjcf)
     is_xml = text.lstrip().startswith("<")
     source = "<MJCF string>" if is_xml else text
     try:
-        model = (
-            mujoco.MjModel.from_xml_string(text) if is_xml else mujoco.MjModel.from_xml_path(text)
-        )
+        model = mujoco.MjModel.from_xml_string(text) if is_xml else mujoco.MjModel.from_xml_path(text)
     except ValueError as err:
         raise RobotDescriptionError(f"cannot load MJCF {source}: {err}") from err
     return mjcf_tree_from_model(model, frames, source)
 
 
-def mjcf_tree_from_model(
-    model: object, frames: list[str], source: str = "<MjModel>"
-) -> KinematicTree:
+def mjcf_tree_from_model(model: object, frames: list[str], source: str = "<MjModel>") -> KinematicTree:
     """Like :func:`mjcf_tree` for an already compiled ``mujoco.MjModel``."""
     import mujoco
 
@@ -256,11 +246,7 @@ def mjcf_tree_from_model(
         int(mujoco.mjtJoint.mjJNT_HINGE): REVOLUTE,
         int(mujoco.mjtJoint.mjJNT_SLIDE): PRISMATIC,
     }
-    all_movable = [
-        name(mujoco.mjtObj.mjOBJ_JOINT, j)
-        for j in range(model.njnt)
-        if int(model.jnt_type[j]) in kinds
-    ]
+    all_movable = [name(mujoco.mjtObj.mjOBJ_JOINT, j) for j in range(model.njnt) if int(model.jnt_type[j]) in kinds]
     if not all_movable:
         raise RobotDescriptionError(f"{source}: the model has no hinge or slide joints")
     limits = {}
@@ -268,11 +254,7 @@ def mjcf_tree_from_model(
         if int(model.jnt_type[j]) in kinds:
             lo, hi = (float(v) for v in model.jnt_range[j])
             if not model.jnt_limited[j] or lo >= hi:
-                lo, hi = (
-                    (-np.pi, np.pi)
-                    if int(model.jnt_type[j]) == int(mujoco.mjtJoint.mjJNT_HINGE)
-                    else (-0.1, 0.1)
-                )
+                lo, hi = (-np.pi, np.pi) if int(model.jnt_type[j]) == int(mujoco.mjtJoint.mjJNT_HINGE) else (-0.1, 0.1)
             limits[name(mujoco.mjtObj.mjOBJ_JOINT, j)] = (lo, hi)
 
     bodies = {name(mujoco.mjtObj.mjOBJ_BODY, b): b for b in range(model.nbody)}
@@ -301,9 +283,7 @@ def mjcf_tree_from_model(
         parent_idx, T_acc = -1, np.eye(4)
         for b in reversed(chain):
             T_acc = T_acc @ _pose(model.body_pos[b], model.body_quat[b])
-            for j in range(
-                int(model.body_jntadr[b]), int(model.body_jntadr[b]) + int(model.body_jntnum[b])
-            ):
+            for j in range(int(model.body_jntadr[b]), int(model.body_jntadr[b]) + int(model.body_jntnum[b])):
                 jname = name(mujoco.mjtObj.mjOBJ_JOINT, j)
                 if int(model.jnt_type[j]) not in kinds:
                     raise RobotDescriptionError(
@@ -319,9 +299,7 @@ def mjcf_tree_from_model(
                             kind=kinds[int(model.jnt_type[j])],
                             parent=parent_idx,
                             T_parent_origin=T_acc,
-                            axis=_unit(
-                                np.array(model.jnt_axis[j], dtype=np.float64), jname, source
-                            ),
+                            axis=_unit(np.array(model.jnt_axis[j], dtype=np.float64), jname, source),
                             pivot=np.array(model.jnt_pos[j], dtype=np.float64),
                             lower=lo,
                             upper=hi,

@@ -1,0 +1,315 @@
+"""``Camera``: intrinsics, optional distortion, extrinsics ``T_cam_world`` and image size.
+
+OpenCV conventions throughout (x right, y down, z forward; ``p_cam = R p_world + t``; pixel
+(0, 0) is the centre of the top-left pixel). Cameras are immutable values: image transforms and
+drift return new cameras. Parameters are kept as float64 torch tensors; a camera built from
+tensors that require grad stays differentiable w.r.t. them (calibration refines K and the
+extrinsics through :meth:`Camera.project`).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any, overload
+
+import numpy as np
+import torch
+
+from ..exceptions import CameraError
+from .projection import DIST_SIZES, ProjectionConstants, constants_from, project_with
+
+ArrayLike = np.ndarray | torch.Tensor | Sequence[Any]
+
+
+def _as_tensor(value: ArrayLike, shape: tuple[int, ...], what: str, name: str) -> torch.Tensor:
+    if isinstance(value, torch.Tensor):
+        tensor = value if value.dtype == torch.float64 else value.to(torch.float64)
+    else:
+        try:
+            tensor = torch.as_tensor(np.asarray(value, dtype=np.float64))
+        except (TypeError, ValueError) as err:
+            raise CameraError(f"camera {name!r}: {what} must be numeric, got {value!r}") from err
+    if tuple(tensor.shape) != shape:
+        raise CameraError(f"camera {name!r}: {what} must have shape {shape}, got {tuple(tensor.shape)}")
+    if not bool(torch.isfinite(tensor.detach()).all()):
+        raise CameraError(f"camera {name!r}: {what} has non-finite values: {tensor.detach().tolist()}")
+    return tensor
+
+
+def validate_rotation(R: np.ndarray, name: str, tol: float = 1e-6) -> None:
+    """Raise CameraError unless R (3, 3) is a proper rotation (orthonormal, det +1)."""
+    err = np.abs(R.T @ R - np.eye(3)).max()
+    if err > tol or np.linalg.det(R) < 0:
+        raise CameraError(
+            f"camera {name!r}: the rotation of T_cam_world is not orthonormal with det +1 "
+            f"(|R^T R - I| = {err:.2e}, det = {np.linalg.det(R):+.4f})"
+        )
+
+
+class Camera:
+    """A calibrated pinhole camera (OpenCV model).
+
+    Args:
+        K: intrinsics (3, 3): [[fx, s, cx], [0, fy, cy], [0, 0, 1]].
+        T_cam_world: extrinsics (4, 4), maps world points into the camera frame.
+        width, height: image size in pixels.
+        dist: OpenCV distortion coefficients (4, 5, 8 or 12 values) or None.
+        name: a label, e.g. the camera's name in the scene.
+    """
+
+    def __init__(
+        self,
+        K: ArrayLike,
+        T_cam_world: ArrayLike,
+        width: int,
+        height: int,
+        dist: ArrayLike | None = None,
+        name: str | None = None,
+    ) -> None:
+        self.name = name or "camera"
+        if not (isinstance(width, (int, np.integer)) and isinstance(height, (int, np.integer))):
+            raise CameraError(f"camera {self.name!r}: width and height must be integers, got {width!r}, {height!r}")
+        if width <= 0 or height <= 0:
+            raise CameraError(f"camera {self.name!r}: image size must be positive, got {width}x{height}")
+        self.width, self.height = int(width), int(height)
+        self.K = _as_tensor(K, (3, 3), "K", self.name)
+        K_np = self.K.detach().numpy()
+        if K_np[0, 0] <= 0 or K_np[1, 1] <= 0:
+            raise CameraError(
+                f"camera {self.name!r}: focal lengths must be positive, got fx={K_np[0, 0]}, fy={K_np[1, 1]}"
+            )
+        if np.abs(K_np[1, 0]) + np.abs(K_np[2, :2]).sum() > 0 or K_np[2, 2] != 1.0:
+            raise CameraError(f"camera {self.name!r}: K must be upper triangular with K[2, 2] = 1, got {K_np.tolist()}")
+        self.T_cam_world = _as_tensor(T_cam_world, (4, 4), "T_cam_world", self.name)
+        T_np = self.T_cam_world.detach().numpy()
+        if np.abs(T_np[3] - np.array([0.0, 0.0, 0.0, 1.0])).max() > 1e-12:
+            raise CameraError(
+                f"camera {self.name!r}: T_cam_world's last row must be [0, 0, 0, 1], got {T_np[3].tolist()}"
+            )
+        validate_rotation(T_np[:3, :3], self.name)
+        self.dist: torch.Tensor | None = None
+        if dist is not None:
+            d = (
+                torch.as_tensor(np.asarray(dist, dtype=np.float64))
+                if not isinstance(dist, torch.Tensor)
+                else dist.double()
+            )
+            d = d.reshape(-1)
+            if d.numel() not in DIST_SIZES:
+                raise CameraError(f"camera {self.name!r}: distortion needs 4, 5, 8 or 12 coefficients, got {d.numel()}")
+            if not bool(torch.isfinite(d.detach()).all()):
+                raise CameraError(f"camera {self.name!r}: distortion has non-finite values {d.tolist()}")
+            self.dist = d if bool(d.detach().abs().sum() > 0) or d.requires_grad else None
+        self._cache: dict[tuple[torch.dtype, torch.device], ProjectionConstants] = {}
+
+    # ------------------------------------------------------------------ accessors
+    @property
+    def fx(self) -> float:
+        return float(self.K[0, 0])
+
+    @property
+    def fy(self) -> float:
+        return float(self.K[1, 1])
+
+    @property
+    def cx(self) -> float:
+        return float(self.K[0, 2])
+
+    @property
+    def cy(self) -> float:
+        return float(self.K[1, 2])
+
+    @property
+    def size(self) -> tuple[int, int]:
+        """(width, height)."""
+        return self.width, self.height
+
+    @property
+    def T_world_cam(self) -> torch.Tensor:
+        """Camera pose in the world (4, 4)."""
+        return torch.linalg.inv(self.T_cam_world)
+
+    @property
+    def position_world(self) -> torch.Tensor:
+        """Camera centre in the world frame (3,)."""
+        R, t = self.T_cam_world[:3, :3], self.T_cam_world[:3, 3]
+        return -R.T @ t
+
+    def _constants(self, dtype: torch.dtype, device: torch.device) -> ProjectionConstants:
+        """Projection constants in (dtype, device); cached unless the camera is being differentiated."""
+        differentiable = (
+            self.K.requires_grad
+            or self.T_cam_world.requires_grad
+            or (self.dist is not None and self.dist.requires_grad)
+        )
+        key = (dtype, device)
+        if differentiable or key not in self._cache:
+            consts = constants_from(
+                self.K.to(dtype=dtype, device=device),
+                self.T_cam_world.to(dtype=dtype, device=device),
+                self.width,
+                self.height,
+                self.dist.to(dtype=dtype, device=device) if self.dist is not None else None,
+                as_floats=not differentiable,
+            )
+            if differentiable:
+                return consts
+            self._cache[key] = consts
+        return self._cache[key]
+
+    # ------------------------------------------------------------------ projection
+    @overload
+    def project(self, points_world: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]: ...
+    @overload
+    def project(self, points_world: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]: ...
+
+    def project(self, points_world):  # noqa: ANN001, ANN201 - overloads above
+        """World points (..., 3) -> (uv_px (..., 2), depth (...), visible (...)).
+
+        torch in, torch out (differentiable w.r.t. the points and, when they require grad, K,
+        T_cam_world and dist); numpy in, numpy out (float64).
+        """
+        as_numpy = not isinstance(points_world, torch.Tensor)
+        if as_numpy:
+            points = torch.as_tensor(np.asarray(points_world, dtype=np.float64))
+        else:
+            points = points_world
+        if points.dim() == 0 or points.shape[-1] != 3:
+            raise CameraError(f"camera {self.name!r}: points must have shape (..., 3), got {tuple(points.shape)}")
+        if not points.is_floating_point():
+            points = points.to(torch.float64)
+        uv, depth, visible = project_with(points, self._constants(points.dtype, points.device))
+        if as_numpy:
+            return uv.numpy(), depth.numpy(), visible.numpy()
+        return uv, depth, visible
+
+    # ------------------------------------------------------------------ image transforms
+    def _with(self, K: np.ndarray | torch.Tensor, width: int, height: int, T: ArrayLike | None = None) -> Camera:
+        return Camera(K, self.T_cam_world if T is None else T, width, height, self.dist, self.name)
+
+    def resized(self, width: int, height: int) -> Camera:
+        """The camera of the image resized (stretched) to ``width x height``.
+
+        With pixel centres at integers: u' = (u + 0.5) * sx - 0.5, sx = width / self.width.
+        """
+        sx, sy = width / self.width, height / self.height
+        K = self.K.clone()
+        K[0, :] = K[0, :] * sx
+        K[1, :] = K[1, :] * sy
+        K[0, 2] = (self.K[0, 2] + 0.5) * sx - 0.5
+        K[1, 2] = (self.K[1, 2] + 0.5) * sy - 0.5
+        return self._with(K, width, height)
+
+    def cropped(self, x0: int, y0: int, width: int, height: int) -> Camera:
+        """The camera of the crop ``[y0:y0+height, x0:x0+width]`` of its image."""
+        if width <= 0 or height <= 0:
+            raise CameraError(f"camera {self.name!r}: crop size must be positive, got {width}x{height}")
+        K = self.K.clone()
+        K[0, 2] = self.K[0, 2] - x0
+        K[1, 2] = self.K[1, 2] - y0
+        return self._with(K, width, height)
+
+    def center_cropped(self, width: int, height: int) -> Camera:
+        """The camera after ``torchvision.transforms.CenterCrop((height, width))``."""
+        x0 = int(round((self.width - width) / 2.0))
+        y0 = int(round((self.height - height) / 2.0))
+        return self.cropped(x0, y0, width, height)
+
+    def resized_shorter_side(self, size: int) -> Camera:
+        """The camera after ``torchvision.transforms.Resize(size)`` (shorter side -> size)."""
+        if self.width <= self.height:
+            width, height = size, int(size * self.height / self.width)
+        else:
+            width, height = int(size * self.width / self.height), size
+        return self.resized(width, height)
+
+    def for_policy_input(self, size: int) -> Camera:
+        """Resize the shorter side to ``size`` then centre-crop ``size x size`` (the usual policy
+        preprocessing, e.g. 640x480 -> 224x224)."""
+        return self.resized_shorter_side(size).center_cropped(size, size)
+
+    # ------------------------------------------------------------------ extrinsics
+    def with_extrinsics(self, T_cam_world: ArrayLike) -> Camera:
+        """Same intrinsics, new ``T_cam_world``."""
+        return self._with(self.K, self.width, self.height, T_cam_world)
+
+    def perturbed(
+        self,
+        translation_m: Sequence[float] = (0.0, 0.0, 0.0),
+        rotation_deg: Sequence[float] = (0.0, 0.0, 0.0),
+        frame: str = "camera",
+    ) -> Camera:
+        """A drifted copy of this camera; see :class:`geoprop_fk.camera.drift.ExtrinsicDrift`."""
+        from .drift import ExtrinsicDrift
+
+        return ExtrinsicDrift.from_components(translation_m, rotation_deg, frame).apply(self)
+
+    # ------------------------------------------------------------------ construction and files
+    @classmethod
+    def from_mujoco(cls, model: Any, data: Any, camera_name: str, width: int, height: int) -> Camera:
+        """The OpenCV model of a MuJoCo camera (after ``mj_forward``/``mj_kinematics``).
+
+        ``fy = 0.5 H / tan(fovy / 2)``, ``fx = fy``, principal point at the image centre
+        ((W - 1) / 2, (H - 1) / 2 in pixel-centre coordinates). MuJoCo cameras look along -z with
+        y up, so ``R_cam_world = (cam_xmat @ diag(1, -1, -1))^T`` and ``t = -R cam_xpos``.
+        """
+        try:
+            cam = model.camera(camera_name)
+        except KeyError as err:
+            names = [model.camera(i).name for i in range(model.ncam)]
+            raise CameraError(f"MuJoCo model has no camera {camera_name!r}; cameras: {names}") from err
+        fovy = math.radians(float(model.cam_fovy[cam.id]))
+        fy = 0.5 * height / math.tan(0.5 * fovy)
+        K = np.array([[fy, 0.0, (width - 1) / 2.0], [0.0, fy, (height - 1) / 2.0], [0.0, 0.0, 1.0]])
+        xmat = np.asarray(data.cam_xmat[cam.id], dtype=np.float64).reshape(3, 3)
+        R = (xmat @ np.diag([1.0, -1.0, -1.0])).T
+        t = -R @ np.asarray(data.cam_xpos[cam.id], dtype=np.float64)
+        T = np.eye(4)
+        T[:3, :3], T[:3, 3] = R, t
+        return cls(K, T, width, height, name=camera_name)
+
+    @classmethod
+    def from_file(cls, path: str | Path) -> Camera:
+        """Read a camera file (OpenCV FileStorage YAML, ROS camera_info YAML or JSON)."""
+        from .files import read_camera
+
+        return read_camera(path)
+
+    def save(self, path: str | Path, fmt: str | None = None) -> Path:
+        """Write the camera (format from ``fmt`` or the suffix: .json, .yaml/.yml = OpenCV; use
+        ``fmt="ros"`` for ROS camera_info). Atomic: an existing file is never half-overwritten."""
+        from .files import write_camera
+
+        return write_camera(self, path, fmt)
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "name": self.name,
+            "width": self.width,
+            "height": self.height,
+            "K": self.K.detach().tolist(),
+            "dist": self.dist.detach().tolist() if self.dist is not None else [],
+            "T_cam_world": self.T_cam_world.detach().tolist(),
+        }
+
+    def allclose(self, other: Camera, atol: float = 1e-12) -> bool:
+        """Same size and parameters within ``atol``."""
+        d0 = self.dist if self.dist is not None else torch.zeros(5, dtype=torch.float64)
+        d1 = other.dist if other.dist is not None else torch.zeros(5, dtype=torch.float64)
+        n = max(d0.numel(), d1.numel())
+        d0 = torch.cat((d0.detach(), torch.zeros(n - d0.numel(), dtype=torch.float64)))
+        d1 = torch.cat((d1.detach(), torch.zeros(n - d1.numel(), dtype=torch.float64)))
+        return (
+            self.size == other.size
+            and torch.allclose(self.K.detach(), other.K.detach(), atol=atol, rtol=0)
+            and torch.allclose(self.T_cam_world.detach(), other.T_cam_world.detach(), atol=atol, rtol=0)
+            and torch.allclose(d0, d1, atol=atol, rtol=0)
+        )
+
+    def __repr__(self) -> str:
+        return (
+            f"Camera(name={self.name!r}, {self.width}x{self.height}, fx={self.fx:.2f}, fy={self.fy:.2f}, "
+            f"cx={self.cx:.2f}, cy={self.cy:.2f}, dist={'none' if self.dist is None else self.dist.numel()})"
+        )

@@ -1,0 +1,101 @@
+"""Check a camera model against MuJoCo's renderer: project small spheres, compare with the
+centroids of their segmentation masks.
+
+Used by the tests and by ``benchmarks/projection.py`` (renderer-agreement figure).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+from ..camera import Camera, look_at
+from ..kinematics import RobotModel
+from .render import fast_renderer
+from .urdf_import import urdf_to_mujoco_xml
+
+
+@dataclass
+class MarkerCheck:
+    """Pixel errors (px) between projected marker centres and rendered mask centroids."""
+
+    errors_px: np.ndarray  # (M,) markers seen (visible and not occluded)
+    ee_error_px: float  # the EE marker's error (nan if it was not seen)
+    width: int
+    height: int
+
+    @property
+    def median_px(self) -> float:
+        return float(np.median(self.errors_px))
+
+    @property
+    def max_px(self) -> float:
+        return float(self.errors_px.max())
+
+
+def mujoco_camera_quat(T_cam_world: np.ndarray) -> np.ndarray:
+    """MuJoCo camera orientation (wxyz) for an OpenCV ``T_cam_world`` (MuJoCo looks along -z, y up)."""
+    import mujoco
+
+    xmat = T_cam_world[:3, :3].T @ np.diag([1.0, -1.0, -1.0])
+    quat = np.zeros(4)
+    mujoco.mju_mat2Quat(quat, xmat.reshape(-1))
+    return quat
+
+
+def panda_marker_check(
+    width: int = 224,
+    height: int = 224,
+    n_markers: int = 20,
+    radius_m: float = 0.008,
+    seed: int = 3,
+    fovy_deg: float = 55.0,
+) -> MarkerCheck:
+    """Render the Panda (URDF in MuJoCo) with ``n_markers`` small spheres and one on its TCP from
+    a fixed camera; project them with ``Camera.from_mujoco`` and measure pixel errors."""
+    import mujoco
+
+    robot = RobotModel.from_spec("panda", dtype=torch.float64)
+    spec = mujoco.MjSpec.from_string(urdf_to_mujoco_xml(robot.spec.description_path))
+    sphere = mujoco.mjtGeom.mjGEOM_SPHERE
+    spec.body(robot.ee_links[0]).add_geom(name="ee_marker", type=sphere, size=[radius_m, 0, 0])
+    rng = np.random.default_rng(seed)
+    markers = rng.uniform([0.2, -0.5, 0.0], [0.9, 0.5, 0.7], (n_markers, 3))
+    for i, p in enumerate(markers):
+        spec.worldbody.add_geom(name=f"marker{i}", type=sphere, size=[radius_m, 0, 0], pos=p.tolist())
+    T_cam_world = look_at([1.5, 0.4, 1.0], [0.4, 0.0, 0.3])
+    cam_pos = -T_cam_world[:3, :3].T @ T_cam_world[:3, 3]
+    spec.worldbody.add_camera(
+        name="front", pos=cam_pos.tolist(), quat=mujoco_camera_quat(T_cam_world).tolist(), fovy=fovy_deg
+    )
+    spec.worldbody.add_light(pos=[0, 0, 3])
+    model = spec.compile()
+    data = mujoco.MjData(model)
+    # Panda home pose (the TCP is in view); markers are random.
+    q = torch.tensor([0.0, -0.785, 0.0, -2.356, 0.0, 1.571, 0.785, 0.04], dtype=torch.float64)
+    for name, value in zip(robot.joint_names, q.tolist(), strict=True):
+        data.qpos[model.joint(name).qposadr[0]] = value
+    mujoco.mj_forward(model, data)
+
+    camera = Camera.from_mujoco(model, data, "front", width, height)
+    renderer = fast_renderer(model, height, width)
+    try:
+        renderer.enable_segmentation_rendering()
+        renderer.update_scene(data, camera="front")
+        seg = renderer.render()[..., 0]
+    finally:
+        renderer.close()
+    ee_world = robot(q).position[0].numpy()
+    errors, ee_error = [], float("nan")
+    for name, p in [("ee_marker", ee_world)] + [(f"marker{i}", m) for i, m in enumerate(markers)]:
+        uv, _, vis = camera.project(p)
+        ys, xs = np.nonzero(seg == model.geom(name).id)
+        if not vis or len(xs) < 4:
+            continue  # outside the view, or hidden behind the robot
+        err = float(np.hypot(xs.mean() - uv[0], ys.mean() - uv[1]))
+        errors.append(err)
+        if name == "ee_marker":
+            ee_error = err
+    return MarkerCheck(np.array(errors), ee_error, width, height)
