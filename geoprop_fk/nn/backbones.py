@@ -1,0 +1,176 @@
+"""Vision backbones that return every level the adapter modulates, with their feature grids.
+
+- ``resnet18`` (torchvision): the 4 stage outputs c2..c5 (strides 4, 8, 16, 32; 64..512
+  channels); the sampling level is stride 16 (14x14 for a 224 input, as in the paper).
+- ViTs (timm; ``vit_base_patch16_224`` as in the paper, ``vit_tiny_patch16_224`` /
+  ``vit_small_patch16_224`` for CPU work): the outputs of blocks [2, 5, 8, 11] reshaped to the
+  patch grid (timm's ``forward_intermediates``); every level and the sampling map share that grid.
+
+Random initialisation by default (nothing can be downloaded here); ``weights_path`` loads a local
+state dict. Any input size works (the ViT is built for the given size).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import torch
+from torch import nn
+
+from ..camera.grid import FeatureGrid
+from ..exceptions import GeoPropError
+
+RESNETS = ("resnet18", "resnet34")
+VIT_DEFAULT_LAYERS = (2, 5, 8, 11)
+
+
+def _load_weights(module: nn.Module, weights_path: str | Path | None, name: str) -> None:
+    if weights_path is None:
+        return
+    path = Path(weights_path).expanduser()
+    if not path.is_file():
+        raise GeoPropError(
+            f"backbone {name}: weights file not found: {path} (no downloads are possible; give a local file)"
+        )
+    state = torch.load(path, map_location="cpu", weights_only=True)
+    if isinstance(state, dict) and "state_dict" in state:
+        state = state["state_dict"]
+    missing, unexpected = module.load_state_dict(state, strict=False)
+    relevant_missing = [k for k in missing if not k.startswith(("fc.", "head."))]
+    if relevant_missing:
+        raise GeoPropError(
+            f"backbone {name}: {path} lacks {len(relevant_missing)} weights, e.g. {relevant_missing[:3]}"
+        )
+    del unexpected  # classification heads of checkpoints are ignored
+
+
+class Backbone(nn.Module):
+    """Base class: ``forward(images (B, C, H, W)) -> (levels, pooled)``.
+
+    Attributes:
+        channels: channels per level.
+        sampling_level: index of the level whose grid the sampling map uses.
+        pooled_dim: size of the pooled global feature.
+    """
+
+    channels: tuple[int, ...]
+    sampling_level: int
+    pooled_dim: int
+
+    def grids(self, width: int, height: int) -> list[FeatureGrid]:
+        """Feature grid of every level for an input image size."""
+        raise NotImplementedError
+
+    def expand_input_channels(self, extra: int) -> None:
+        """Accept ``3 + extra`` input channels; the new channels' weights start at zero."""
+        raise NotImplementedError
+
+
+def _expanded_conv(conv: nn.Conv2d, extra: int) -> nn.Conv2d:
+    new = nn.Conv2d(
+        conv.in_channels + extra,
+        conv.out_channels,
+        conv.kernel_size,
+        conv.stride,
+        conv.padding,
+        bias=conv.bias is not None,
+    )
+    with torch.no_grad():
+        new.weight.zero_()
+        new.weight[:, : conv.in_channels] = conv.weight
+        if conv.bias is not None:
+            new.bias.copy_(conv.bias)
+    return new
+
+
+class ResNetBackbone(Backbone):
+    """torchvision ResNet stages c2..c5."""
+
+    def __init__(self, name: str = "resnet18", weights_path: str | Path | None = None) -> None:
+        super().__init__()
+        import torchvision
+
+        if name not in RESNETS:
+            raise GeoPropError(f"unknown ResNet {name!r}; choose one of {RESNETS}")
+        net = getattr(torchvision.models, name)(weights=None)
+        _load_weights(net, weights_path, name)
+        self.name = name
+        self.stem = nn.Sequential(net.conv1, net.bn1, net.relu, net.maxpool)
+        self.stages = nn.ModuleList([net.layer1, net.layer2, net.layer3, net.layer4])
+        self.channels = (64, 128, 256, 512)
+        self.strides = (4, 8, 16, 32)
+        self.sampling_level = 2
+        self.pooled_dim = 512
+
+    def grids(self, width: int, height: int) -> list[FeatureGrid]:
+        return [FeatureGrid.resnet(s, width, height) for s in self.strides]
+
+    def expand_input_channels(self, extra: int) -> None:
+        self.stem[0] = _expanded_conv(self.stem[0], extra)
+
+    def forward(self, images: torch.Tensor) -> tuple[list[torch.Tensor], torch.Tensor]:
+        x = self.stem(images)
+        levels = []
+        for stage in self.stages:
+            x = stage(x)
+            levels.append(x)
+        return levels, x.mean(dim=(-2, -1))
+
+
+class ViTBackbone(Backbone):
+    """timm ViT; intermediate block outputs as NCHW grids."""
+
+    def __init__(
+        self,
+        name: str = "vit_tiny_patch16_224",
+        image_size: tuple[int, int] = (224, 224),
+        layers: tuple[int, ...] | None = None,
+        weights_path: str | Path | None = None,
+    ) -> None:
+        super().__init__()
+        import timm
+
+        width, height = image_size
+        try:
+            self.vit = timm.create_model(name, pretrained=False, num_classes=0, img_size=(height, width))
+        except RuntimeError as err:
+            raise GeoPropError(f"unknown ViT {name!r}: {err}") from err
+        _load_weights(self.vit, weights_path, name)
+        depth = len(self.vit.blocks)
+        self.layers = (
+            tuple(layers) if layers is not None else (VIT_DEFAULT_LAYERS if depth == 12 else tuple(range(depth))[-4:])
+        )
+        if any(i < 0 or i >= depth for i in self.layers):
+            raise GeoPropError(f"ViT {name} has {depth} blocks; layers {self.layers} are out of range")
+        self.name = name
+        self.patch = int(self.vit.patch_embed.patch_size[0])
+        self.image_size = (width, height)
+        dim = int(self.vit.embed_dim)
+        self.channels = (dim,) * len(self.layers)
+        self.sampling_level = len(self.layers) - 1
+        self.pooled_dim = dim
+
+    def grids(self, width: int, height: int) -> list[FeatureGrid]:
+        if (width, height) != self.image_size:
+            raise GeoPropError(
+                f"ViT {self.name} was built for {self.image_size[0]}x{self.image_size[1]} images, got {width}x{height}"
+            )
+        return [FeatureGrid.vit(self.patch, width, height)] * len(self.layers)
+
+    def expand_input_channels(self, extra: int) -> None:
+        self.vit.patch_embed.proj = _expanded_conv(self.vit.patch_embed.proj, extra)
+
+    def forward(self, images: torch.Tensor) -> tuple[list[torch.Tensor], torch.Tensor]:
+        levels = self.vit.forward_intermediates(
+            images, indices=list(self.layers), output_fmt="NCHW", intermediates_only=True
+        )
+        return list(levels), levels[-1].mean(dim=(-2, -1))
+
+
+def build_backbone(name: str, image_size: tuple[int, int], weights_path: str | Path | None = None) -> Backbone:
+    """``resnet18``/``resnet34`` or any timm ViT name (e.g. ``vit_base_patch16_224``)."""
+    if name in RESNETS:
+        return ResNetBackbone(name, weights_path)
+    if name.startswith(("vit_", "deit_")):
+        return ViTBackbone(name, image_size, weights_path=weights_path)
+    raise GeoPropError(f"unknown backbone {name!r}; use one of {RESNETS} or a timm ViT such as 'vit_base_patch16_224'")

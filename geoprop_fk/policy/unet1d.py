@@ -1,0 +1,125 @@
+"""Diffusion Policy's ConditionalUnet1D (Chi et al., 2023), the policy head of the paper.
+
+A 1D temporal UNet over the action chunk (B, T, action_dim), conditioned by FiLM on the
+diffusion-step embedding concatenated with the encoder's flat observation vector. Layout and
+defaults follow the original (down dims 256, 512, 1024; kernel 5; GroupNorm 8; Mish). Written
+here because neither diffusers nor timm ships this conditional variant (diffusers' UNet1DModel
+has no global conditioning); the noise schedulers come from diffusers.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+
+import torch
+from torch import nn
+
+
+class SinusoidalPosEmb(nn.Module):
+    def __init__(self, dim: int) -> None:
+        super().__init__()
+        self.dim = dim
+
+    def forward(self, t: torch.Tensor) -> torch.Tensor:
+        half = self.dim // 2
+        freqs = torch.exp(torch.arange(half, device=t.device) * -(math.log(10000) / (half - 1)))
+        angles = t.float()[:, None] * freqs[None]
+        return torch.cat((angles.sin(), angles.cos()), -1)
+
+
+class Conv1dBlock(nn.Sequential):
+    """Conv1d -> GroupNorm -> Mish."""
+
+    def __init__(self, c_in: int, c_out: int, kernel_size: int, n_groups: int = 8) -> None:
+        super().__init__(
+            nn.Conv1d(c_in, c_out, kernel_size, padding=kernel_size // 2), nn.GroupNorm(n_groups, c_out), nn.Mish()
+        )
+
+
+class ConditionalResidualBlock1D(nn.Module):
+    def __init__(self, c_in: int, c_out: int, cond_dim: int, kernel_size: int = 5, n_groups: int = 8) -> None:
+        super().__init__()
+        self.blocks = nn.ModuleList(
+            [Conv1dBlock(c_in, c_out, kernel_size, n_groups), Conv1dBlock(c_out, c_out, kernel_size, n_groups)]
+        )
+        self.cond_encoder = nn.Sequential(nn.Mish(), nn.Linear(cond_dim, c_out))
+        self.residual_conv = nn.Conv1d(c_in, c_out, 1) if c_in != c_out else nn.Identity()
+
+    def forward(self, x: torch.Tensor, cond: torch.Tensor) -> torch.Tensor:
+        out = self.blocks[0](x) + self.cond_encoder(cond)[..., None]
+        return self.blocks[1](out) + self.residual_conv(x)
+
+
+class ConditionalUnet1D(nn.Module):
+    """noise prediction: ``forward(sample (B, T, A), timestep (B,), global_cond (B, G)) -> (B, T, A)``.
+
+    T must be divisible by 2 ** (len(down_dims) - 1).
+    """
+
+    def __init__(
+        self,
+        input_dim: int,
+        global_cond_dim: int,
+        diffusion_step_embed_dim: int = 256,
+        down_dims: Sequence[int] = (256, 512, 1024),
+        kernel_size: int = 5,
+        n_groups: int = 8,
+    ) -> None:
+        super().__init__()
+        all_dims = [input_dim, *down_dims]
+        dsed = diffusion_step_embed_dim
+        self.diffusion_step_encoder = nn.Sequential(
+            SinusoidalPosEmb(dsed), nn.Linear(dsed, dsed * 4), nn.Mish(), nn.Linear(dsed * 4, dsed)
+        )
+        cond_dim = dsed + global_cond_dim
+        in_out = list(zip(all_dims[:-1], all_dims[1:], strict=True))
+        mid = all_dims[-1]
+        self.mid_modules = nn.ModuleList(
+            [ConditionalResidualBlock1D(mid, mid, cond_dim, kernel_size, n_groups) for _ in range(2)]
+        )
+        self.down_modules = nn.ModuleList()
+        for i, (c_in, c_out) in enumerate(in_out):
+            last = i == len(in_out) - 1
+            self.down_modules.append(
+                nn.ModuleList(
+                    [
+                        ConditionalResidualBlock1D(c_in, c_out, cond_dim, kernel_size, n_groups),
+                        ConditionalResidualBlock1D(c_out, c_out, cond_dim, kernel_size, n_groups),
+                        nn.Conv1d(c_out, c_out, 3, 2, 1) if not last else nn.Identity(),
+                    ]
+                )
+            )
+        self.up_modules = nn.ModuleList()
+        for i, (c_in, c_out) in enumerate(reversed(in_out[1:])):
+            last = i == len(in_out) - 1
+            self.up_modules.append(
+                nn.ModuleList(
+                    [
+                        ConditionalResidualBlock1D(c_out * 2, c_in, cond_dim, kernel_size, n_groups),
+                        ConditionalResidualBlock1D(c_in, c_in, cond_dim, kernel_size, n_groups),
+                        nn.ConvTranspose1d(c_in, c_in, 4, 2, 1) if not last else nn.Identity(),
+                    ]
+                )
+            )
+        self.final_conv = nn.Sequential(
+            Conv1dBlock(down_dims[0], down_dims[0], kernel_size, n_groups), nn.Conv1d(down_dims[0], input_dim, 1)
+        )
+
+    def forward(self, sample: torch.Tensor, timestep: torch.Tensor | int, global_cond: torch.Tensor) -> torch.Tensor:
+        x = sample.transpose(1, 2)
+        if not torch.is_tensor(timestep):
+            timestep = torch.tensor([timestep], device=sample.device)
+        timestep = timestep.expand(sample.shape[0])
+        cond = torch.cat((self.diffusion_step_encoder(timestep), global_cond), -1)
+        skips = []
+        for res1, res2, down in self.down_modules:
+            x = res2(res1(x, cond), cond)
+            skips.append(x)
+            x = down(x)
+        for block in self.mid_modules:
+            x = block(x, cond)
+        for res1, res2, up in self.up_modules:
+            x = torch.cat((x, skips.pop()), 1)
+            x = up(res2(res1(x, cond), cond))
+        return self.final_conv(x).transpose(1, 2)
