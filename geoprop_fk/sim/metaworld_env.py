@@ -1,0 +1,166 @@
+"""MetaWorld v3 tasks (the paper's benchmark) with a calibrated, upright 'corner' camera.
+
+- Images come from our own fast offscreen renderer on the task's MuJoCo model, at any size.
+  MetaWorld's raw 'corner' image is upside down (rotated 180 degrees); we return it upright
+  (``img[::-1, ::-1]``) and rotate the camera model to match: ``T_cam_world' = diag(-1, -1, 1, 1)
+  @ T_cam_world`` (a roll of pi about the optical axis; K is unchanged because the principal
+  point is the image centre).
+- Proprio both as the Sawyer's 7 joint positions (FK through an MJCF :class:`RobotModel` built
+  from the task's compiled model, agreeing with MuJoCo) and as the hand position ``obs[0:3]``.
+- Actions are MetaWorld's: xyz mocap delta (x 0.01 m) and gripper effort, (4,).
+- Scripted experts: ``metaworld.policies`` (they read the goal from the observation).
+
+Needs the ``metaworld`` extra (metaworld 3.1.1 pins mujoco 3.3.0).
+"""
+
+from __future__ import annotations
+
+import re
+from functools import lru_cache
+from typing import Any
+
+import numpy as np
+import torch
+
+from ..camera import Camera
+from ..exceptions import GeoPropError
+from ..kinematics import RobotModel
+from .render import fast_renderer
+
+SAWYER_JOINTS = [f"right_j{i}" for i in range(7)]
+#: The tasks the project tests; every MetaWorld v3 task name works.
+PAPER_TASKS = ("sweep-into", "basketball", "pick-place", "hand-insert", "button-press", "drawer-close")
+FLIP_180 = np.diag([-1.0, -1.0, 1.0, 1.0])
+
+
+@lru_cache(maxsize=1)
+def metaworld_task_names() -> list[str]:
+    """All MetaWorld v3 task names (without the '-v3' suffix)."""
+    try:
+        import metaworld
+    except ImportError as err:
+        raise GeoPropError("MetaWorld is not installed: pip install 'geoprop-fk[metaworld]'") from err
+    names = (
+        metaworld.ALL_V3_ENVIRONMENTS
+        if hasattr(metaworld, "ALL_V3_ENVIRONMENTS")
+        else metaworld.envs.ALL_V3_ENVIRONMENTS
+    )
+    return sorted(n[: -len("-v3")] for n in names)
+
+
+def expert_policy(task: str) -> Any:
+    """The scripted MetaWorld policy for ``task`` (e.g. SawyerPickPlaceV3Policy)."""
+    import metaworld.policies as policies
+
+    camel = "".join(part.capitalize() for part in re.split(r"[-_]", task))
+    name = f"Sawyer{camel}V3Policy"
+    if not hasattr(policies, name):
+        raise GeoPropError(f"MetaWorld has no scripted policy {name} for task {task!r}")
+    return getattr(policies, name)()
+
+
+class MetaWorldEnv:
+    """One MetaWorld task with upright, calibrated camera images.
+
+    Args:
+        task: MetaWorld task name (``pick-place``; a ``-v3`` suffix is accepted).
+        image_size: (W, H) of the returned images.
+        camera_name: MetaWorld camera (default ``corner``, as in the paper).
+        seed: seed of the task's random start positions.
+        render_images: False skips rendering.
+    """
+
+    def __init__(
+        self,
+        task: str,
+        image_size: tuple[int, int] = (96, 96),
+        camera_name: str = "corner",
+        seed: int = 0,
+        render_images: bool = True,
+        max_steps: int = 500,
+    ) -> None:
+        import gymnasium as gym
+        import metaworld  # noqa: F401 - registers the Meta-World environments
+
+        task = task[: -len("-v3")] if task.endswith("-v3") else task
+        known = metaworld_task_names()
+        if task not in known:
+            raise GeoPropError(f"unknown MetaWorld task {task!r}; known tasks: {known}")
+        self.task = task
+        self.env = gym.make("Meta-World/MT1", env_name=f"{task}-v3", seed=seed, disable_env_checker=True)
+        self.unwrapped = self.env.unwrapped
+        self.model, self.data = self.unwrapped.model, self.unwrapped.data
+        cams = [self.model.camera(i).name for i in range(self.model.ncam)]
+        if camera_name not in cams:
+            raise GeoPropError(f"MetaWorld has no camera {camera_name!r}; cameras: {cams}")
+        self.camera_name = camera_name
+        self.image_size = (int(image_size[0]), int(image_size[1]))
+        self.render_images = render_images
+        self.max_steps = max_steps
+        self.robot = RobotModel.from_mjcf(
+            self.model, ["hand"], joint_names=SAWYER_JOINTS, name="sawyer", dtype=torch.float64
+        )
+        self._qpos_adr = [int(self.model.joint(n).qposadr[0]) for n in SAWYER_JOINTS]
+        self._renderer = None
+        self._steps = 0
+        self._last_obs: np.ndarray | None = None
+        self.action_space = self.env.action_space
+
+    # ------------------------------------------------------------------ camera and images
+    def camera(self) -> Camera:
+        """Calibration of the upright image."""
+        raw = Camera.from_mujoco(self.model, self.data, self.camera_name, *self.image_size)
+        return raw.with_extrinsics(FLIP_180 @ raw.T_cam_world.numpy())
+
+    @property
+    def cameras(self) -> dict[str, Camera]:
+        return {self.camera_name: self.camera()}
+
+    def render_camera(self, size: tuple[int, int] | None = None) -> np.ndarray:
+        W, H = size or self.image_size
+        if self._renderer is None or (self._renderer.width, self._renderer.height) != (W, H):
+            if self._renderer is not None:
+                self._renderer.close()
+            self._renderer = fast_renderer(self.model, H, W)
+        self._renderer.update_scene(self.data, camera=self.camera_name)
+        return np.ascontiguousarray(self._renderer.render()[::-1, ::-1])
+
+    def render(self) -> np.ndarray:
+        return self.render_camera()
+
+    # ------------------------------------------------------------------ API
+    def _obs(self, state: np.ndarray) -> dict[str, Any]:
+        return {
+            "images": {self.camera_name: self.render_camera()} if self.render_images else {},
+            "qpos": self.data.qpos[self._qpos_adr].copy(),
+            "gripper": np.array([float(state[3])]),
+            "ee_pos": np.asarray(state[None, 0:3], dtype=np.float64),
+            "state": np.asarray(state, dtype=np.float64),
+        }
+
+    def _info(self, info: dict[str, Any]) -> dict[str, Any]:
+        return {**info, "success": bool(info.get("success", 0.0) > 0.5), "cameras": self.cameras, "step": self._steps}
+
+    def reset(self, seed: int | None = None) -> tuple[dict[str, Any], dict[str, Any]]:
+        state, info = self.env.reset(seed=seed)
+        self._steps = 0
+        self._last_obs = state
+        return self._obs(state), self._info({**info, "success": 0.0})
+
+    def step(self, action: np.ndarray) -> tuple[dict[str, Any], float, bool, bool, dict[str, Any]]:
+        state, reward, _, truncated, info = self.env.step(np.asarray(action, dtype=np.float32))
+        self._steps += 1
+        self._last_obs = state
+        out = self._info(info)
+        return self._obs(state), float(reward), out["success"], bool(truncated or self._steps >= self.max_steps), out
+
+    @property
+    def last_state(self) -> np.ndarray:
+        assert self._last_obs is not None
+        return self._last_obs
+
+    def close(self) -> None:
+        if self._renderer is not None:
+            self._renderer.close()
+            self._renderer = None
+        self.env.close()

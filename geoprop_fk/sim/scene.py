@@ -1,0 +1,180 @@
+"""Programmatic MuJoCo tabletop scenes (MjSpec) built from a robot spec.
+
+The robot comes from its URDF (collision meshes kept, visual .dae meshes dropped), mounted at
+the world origin on a table whose top is the plane z = 0. Every robot joint of the spec gets a
+position actuator (joint-position control: the policy sends joint targets, the gripper too),
+robot bodies are gravity-compensated, mimic joints are tied by equality constraints, and a
+``home`` keyframe holds the spec's ready pose. Fixed cameras look at the workspace; their
+calibration comes from :meth:`Camera.from_mujoco`.
+
+Collision groups: the robot does not collide with itself (contype 2 / conaffinity 1), while
+robot-world and world-world pairs do (world geoms: contype 1 / conaffinity 3).
+Works on mujoco 3.3.0 and newer (only MjSpec features 3.3.0 has are used).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import mujoco
+import numpy as np
+
+from ..camera import look_at
+from ..kinematics import RobotModel
+from .marker_check import mujoco_camera_quat
+from .urdf_import import urdf_to_mujoco_xml
+
+ROBOT_CONTYPE, ROBOT_CONAFFINITY = 2, 1
+WORLD_CONTYPE, WORLD_CONAFFINITY = 1, 3
+
+
+@dataclass(frozen=True)
+class CameraSpec:
+    """A fixed camera: position, look-at target (world) and vertical field of view."""
+
+    eye: tuple[float, float, float]
+    target: tuple[float, float, float]
+    fovy_deg: float = 50.0
+
+
+DEFAULT_CAMERAS = {
+    "front": CameraSpec((1.2, 0.0, 0.95), (0.42, 0.0, 0.12), 55.0),
+    "side": CameraSpec((0.55, -0.85, 0.75), (0.45, 0.0, 0.1), 60.0),
+}
+
+
+@dataclass
+class ActuatorGains:
+    """Position-servo gains: stiffness kp and damping kv per joint kind."""
+
+    kp_arm: float = 800.0
+    kv_arm: float = 80.0
+    kp_gripper: float = 300.0
+    kv_gripper: float = 20.0
+    armature: float = 0.1
+
+
+@dataclass
+class SceneInfo:
+    """What the environment needs to know about a compiled scene."""
+
+    robot: RobotModel
+    camera_names: list[str]
+    joint_qpos_adr: list[int] = field(default_factory=list)
+    joint_dof_adr: list[int] = field(default_factory=list)
+    actuator_ids: list[int] = field(default_factory=list)
+
+
+def add_robot(spec: mujoco.MjSpec, robot: RobotModel, gains: ActuatorGains) -> None:
+    """Attach actuators, gravity compensation, collision groups and mimic equalities."""
+    gripper_joints = {g.joint for g in robot.grippers if g is not None}
+    limits = robot.joint_limits.double().numpy()
+    for i, name in enumerate(robot.joint_names):
+        joint = spec.joint(name)
+        joint.armature = gains.armature
+        grip = name in gripper_joints
+        kp, kv = (gains.kp_gripper, gains.kv_gripper) if grip else (gains.kp_arm, gains.kv_arm)
+        act = spec.add_actuator()
+        act.name = f"act_{name}"
+        act.target = name
+        act.trntype = mujoco.mjtTrn.mjTRN_JOINT
+        act.gaintype = mujoco.mjtGain.mjGAIN_FIXED
+        act.biastype = mujoco.mjtBias.mjBIAS_AFFINE
+        gain = np.zeros(10)
+        gain[0] = kp
+        bias = np.zeros(10)
+        bias[1], bias[2] = -kp, -kv
+        act.gainprm = gain
+        act.biasprm = bias
+        act.ctrllimited = True
+        act.ctrlrange = limits[i]
+    for name, (master, mult, offset) in robot.tree.mimics.items():
+        if master in robot.joint_names:
+            eq = spec.add_equality()
+            eq.type = mujoco.mjtEq.mjEQ_JOINT
+            eq.name1, eq.name2 = name, master
+            data = np.zeros(11)
+            data[0], data[1] = offset, mult
+            eq.data = data
+    for body in spec.bodies:
+        if body.name and body.name != "world":
+            body.gravcomp = 1.0
+    for geom in spec.geoms:
+        geom.contype, geom.conaffinity = ROBOT_CONTYPE, ROBOT_CONAFFINITY
+
+
+def add_world(spec: mujoco.MjSpec, cameras: dict[str, CameraSpec]) -> None:
+    """Table, floor, lights and cameras."""
+    world = spec.worldbody
+    table = world.add_geom()
+    table.name = "table"
+    table.type = mujoco.mjtGeom.mjGEOM_BOX
+    table.size = [0.45, 0.6, 0.02]
+    table.pos = [0.45, 0.0, -0.02]
+    table.rgba = [0.62, 0.55, 0.45, 1.0]
+    table.friction = [1.0, 0.005, 0.0001]
+    table.contype, table.conaffinity = WORLD_CONTYPE, WORLD_CONAFFINITY
+    floor = world.add_geom()
+    floor.name = "floor"
+    floor.type = mujoco.mjtGeom.mjGEOM_PLANE
+    floor.size = [3.0, 3.0, 0.1]
+    floor.pos = [0.0, 0.0, -0.75]
+    floor.rgba = [0.3, 0.32, 0.35, 1.0]
+    for pos, diffuse in (([0.4, 0.0, 2.0], 0.7), ([1.5, -1.0, 1.5], 0.4)):
+        light = world.add_light()
+        light.pos = pos
+        light.dir = -np.asarray(pos) / np.linalg.norm(pos)
+        light.diffuse = [diffuse] * 3
+        light.castshadow = False
+    for name, cam in cameras.items():
+        T = look_at(cam.eye, cam.target)
+        c = world.add_camera()
+        c.name = name
+        c.pos = list(cam.eye)
+        c.quat = mujoco_camera_quat(T).tolist()
+        c.fovy = cam.fovy_deg
+
+
+def build_scene(
+    robot: str | RobotModel = "panda",
+    cameras: dict[str, CameraSpec] | None = None,
+    gains: ActuatorGains | None = None,
+    timestep: float = 0.002,
+) -> tuple[mujoco.MjSpec, RobotModel]:
+    """An MjSpec with the robot on the table and the cameras (objects are added by tasks)."""
+    model = robot if isinstance(robot, RobotModel) else RobotModel.from_spec(robot, dtype=__import__("torch").float64)
+    spec = mujoco.MjSpec.from_string(urdf_to_mujoco_xml(model.spec.description_path, kinematics_only=False))
+    spec.option.timestep = timestep
+    spec.option.integrator = mujoco.mjtIntegrator.mjINT_IMPLICITFAST
+    spec.option.cone = mujoco.mjtCone.mjCONE_ELLIPTIC
+    spec.option.noslip_iterations = 3
+    spec.visual.global_.offwidth = 640
+    spec.visual.global_.offheight = 480
+    add_robot(spec, model, gains or ActuatorGains())
+    add_world(spec, cameras or DEFAULT_CAMERAS)
+    return spec, model
+
+
+def add_home_keyframe(spec: mujoco.MjSpec, compiled: mujoco.MjModel, robot: RobotModel) -> None:
+    """A ``home`` keyframe with the spec's ready pose (and matching actuator targets)."""
+    qpos = compiled.qpos0.copy()
+    home = robot.home().double().numpy()
+    for name, value in zip(robot.joint_names, home, strict=True):
+        qpos[compiled.joint(name).qposadr[0]] = value
+    for name, (master, mult, offset) in robot.tree.mimics.items():
+        if master in robot.joint_names:
+            qpos[compiled.joint(name).qposadr[0]] = mult * home[robot.joint_names.index(master)] + offset
+    key = spec.add_key()
+    key.name = "home"
+    key.qpos = qpos.tolist()
+    key.ctrl = home.tolist()
+
+
+def scene_info(model: mujoco.MjModel, robot: RobotModel, camera_names: list[str]) -> SceneInfo:
+    return SceneInfo(
+        robot=robot,
+        camera_names=camera_names,
+        joint_qpos_adr=[int(model.joint(n).qposadr[0]) for n in robot.joint_names],
+        joint_dof_adr=[int(model.joint(n).dofadr[0]) for n in robot.joint_names],
+        actuator_ids=[int(model.actuator(f"act_{n}").id) for n in robot.joint_names],
+    )

@@ -1,0 +1,170 @@
+"""``TabletopEnv``: a Gymnasium environment of a robot (joint-position control) and a small-object
+task on a table, rendered headlessly by MuJoCo.
+
+Observation (dict): ``images`` {camera: uint8 (H, W, 3)}, ``qpos`` (J,) in the robot spec's
+joint order, ``gripper`` (A,) normalised opening (1 = open), ``ee_pos`` (A, 3), ``ee_quat_wxyz``
+(A, 4). Action: joint targets (J,) in the same order (gripper joints in their own units).
+``info``: ``success``, ``cameras`` {name: Camera calibrated for the returned images}, and the
+objects' positions. Control at 20 Hz (25 physics steps of 2 ms).
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import gymnasium as gym
+import mujoco
+import numpy as np
+import torch
+
+from ..camera import Camera
+from ..exceptions import GeoPropError
+from ..kinematics import RobotModel
+from .render import fast_renderer
+from .scene import DEFAULT_CAMERAS, CameraSpec, add_home_keyframe, build_scene, scene_info
+from .tasks import Task, make_task
+
+
+class TabletopEnv(gym.Env):
+    """Tabletop manipulation with ``robot`` (spec name) and ``task`` (see :mod:`.tasks`).
+
+    Args:
+        robot: robot spec name (panda by default; so101 and ur5 load and render too).
+        task: ``press_button``, ``push_puck`` or ``pick_place``.
+        image_size: (W, H) of the observation images.
+        cameras: camera specs by name (default: ``front`` and ``side``).
+        render_images: False skips rendering (fast expert rollouts; ``images`` is empty).
+    """
+
+    metadata = {"render_modes": ["rgb_array"], "render_fps": 20}
+
+    def __init__(
+        self,
+        robot: str = "panda",
+        task: str = "press_button",
+        image_size: tuple[int, int] = (96, 96),
+        cameras: dict[str, CameraSpec] | None = None,
+        render_images: bool = True,
+        control_substeps: int = 25,
+        max_steps: int | None = None,
+    ) -> None:
+        super().__init__()
+        self.task: Task = make_task(task)
+        cameras = cameras or DEFAULT_CAMERAS
+        spec, self.robot = build_scene(robot, cameras)
+        self.task.build(spec)
+        compiled = spec.compile()
+        add_home_keyframe(spec, compiled, self.robot)
+        self.model = spec.compile()
+        self.data = mujoco.MjData(self.model)
+        self.info = scene_info(self.model, self.robot, list(cameras))
+        self.image_size = (int(image_size[0]), int(image_size[1]))
+        self.render_images = render_images
+        self.control_substeps = control_substeps
+        self.max_steps = max_steps or self.task.max_steps
+        self._renderer = None
+        self._rng = np.random.default_rng()
+        self._steps = 0
+        self._ee_body = [self.model.body(link).id for link in self.robot.ee_links]
+        limits = self.robot.joint_limits.double().numpy()
+        self.action_space = gym.spaces.Box(limits[:, 0].astype(np.float32), limits[:, 1].astype(np.float32))
+        W, H = self.image_size
+        A, J = self.robot.num_arms, self.robot.num_joints
+        self.observation_space = gym.spaces.Dict(
+            {
+                "images": gym.spaces.Dict({n: gym.spaces.Box(0, 255, (H, W, 3), np.uint8) for n in cameras}),
+                "qpos": gym.spaces.Box(-np.inf, np.inf, (J,), np.float64),
+                "gripper": gym.spaces.Box(0.0, 1.0, (A,), np.float64),
+                "ee_pos": gym.spaces.Box(-np.inf, np.inf, (A, 3), np.float64),
+                "ee_quat_wxyz": gym.spaces.Box(-1.0, 1.0, (A, 4), np.float64),
+            }
+        )
+
+    # ------------------------------------------------------------------ cameras
+    def camera(self, name: str | None = None) -> Camera:
+        """Calibration of camera ``name`` for images of ``image_size``."""
+        name = name or self.info.camera_names[0]
+        return Camera.from_mujoco(self.model, self.data, name, *self.image_size)
+
+    @property
+    def cameras(self) -> dict[str, Camera]:
+        return {n: self.camera(n) for n in self.info.camera_names}
+
+    def render_camera(self, name: str | None = None, size: tuple[int, int] | None = None) -> np.ndarray:
+        """uint8 (H, W, 3) image from camera ``name``."""
+        W, H = size or self.image_size
+        if self._renderer is None or (self._renderer.width, self._renderer.height) != (W, H):
+            if self._renderer is not None:
+                self._renderer.close()
+            self._renderer = fast_renderer(self.model, H, W)
+        self._renderer.update_scene(self.data, camera=name or self.info.camera_names[0])
+        return self._renderer.render().copy()
+
+    def render(self) -> np.ndarray:
+        return self.render_camera()
+
+    # ------------------------------------------------------------------ state
+    @property
+    def qpos(self) -> np.ndarray:
+        return self.data.qpos[self.info.joint_qpos_adr].copy()
+
+    def _obs(self) -> dict[str, Any]:
+        q = self.qpos
+        qt = torch.as_tensor(q)
+        images = {n: self.render_camera(n) for n in self.info.camera_names} if self.render_images else {}
+        return {
+            "images": images,
+            "qpos": q,
+            "gripper": self.robot.gripper_opening(qt).numpy(),
+            "ee_pos": self.data.xpos[self._ee_body].copy(),
+            "ee_quat_wxyz": self.data.xquat[self._ee_body].copy(),
+        }
+
+    def _info(self) -> dict[str, Any]:
+        return {
+            "success": self.task.success(self.model, self.data),
+            "cameras": self.cameras,
+            "objects": self.task.object_positions(self.model, self.data),
+            "step": self._steps,
+        }
+
+    # ------------------------------------------------------------------ gym API
+    def reset(
+        self, *, seed: int | None = None, options: dict[str, Any] | None = None
+    ) -> tuple[dict[str, Any], dict[str, Any]]:
+        super().reset(seed=seed)
+        if seed is not None:
+            self._rng = np.random.default_rng(seed)
+        mujoco.mj_resetDataKeyframe(self.model, self.data, self.model.key("home").id)
+        self.task.reset(self.model, self.data, self._rng)
+        mujoco.mj_forward(self.model, self.data)
+        for _ in range(10):  # let objects settle on the table
+            mujoco.mj_step(self.model, self.data)
+        self._steps = 0
+        return self._obs(), self._info()
+
+    def step(self, action: np.ndarray) -> tuple[dict[str, Any], float, bool, bool, dict[str, Any]]:
+        action = np.asarray(action, dtype=np.float64)
+        if action.shape != (self.robot.num_joints,):
+            raise GeoPropError(
+                f"action must be joint targets of shape ({self.robot.num_joints},) in the order {self.robot.joint_names}, got {action.shape}"
+            )
+        if not np.isfinite(action).all():
+            raise GeoPropError(f"action has non-finite values: {action}")
+        self.data.ctrl[self.info.actuator_ids] = action
+        mujoco.mj_step(self.model, self.data, nstep=self.control_substeps)
+        self._steps += 1
+        info = self._info()
+        terminated = info["success"]
+        truncated = self._steps >= self.max_steps
+        return self._obs(), float(info["success"]), terminated, truncated, info
+
+    def close(self) -> None:
+        if self._renderer is not None:
+            self._renderer.close()
+            self._renderer = None
+
+
+def robot_model_for(env: TabletopEnv) -> RobotModel:
+    """The float64 RobotModel the environment uses (for IK and labels)."""
+    return env.robot

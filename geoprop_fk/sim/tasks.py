@@ -1,0 +1,214 @@
+"""Tabletop tasks with small objects: objects, randomised placement and success tests.
+
+- ``press_button``: press a 3 cm button (a spring-loaded cap on a slide joint) at a random
+  place; success when the cap is pushed down 8 mm.
+- ``push_puck``: push a 4 cm puck onto a 6 cm target disc; success when the puck's centre is
+  within 2.5 cm of the target's.
+- ``pick_place``: pick a 3 cm cube and put it into a bowl; success when the cube rests inside
+  the bowl's rim.
+
+Fixed objects (button, target, bowl) are placed by moving their bodies in the compiled model;
+free objects by setting their free joint. All positions are in the world (= robot base) frame,
+table top at z = 0.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import mujoco
+import numpy as np
+
+from .scene import WORLD_CONAFFINITY, WORLD_CONTYPE
+
+WORKSPACE_X = (0.42, 0.62)
+WORKSPACE_Y = (-0.18, 0.18)
+
+
+def _geom(
+    body: mujoco.MjsBody,
+    name: str,
+    kind: int,
+    size: list[float],
+    rgba: list[float],
+    pos: list[float] | None = None,
+    collide: bool = True,
+) -> mujoco.MjsGeom:
+    g = body.add_geom()
+    g.name, g.type, g.size, g.rgba = name, kind, size, rgba
+    if pos is not None:
+        g.pos = pos
+    g.contype, g.conaffinity = (WORLD_CONTYPE, WORLD_CONAFFINITY) if collide else (0, 0)
+    return g
+
+
+def _sample_xy(rng: np.random.Generator, margin: float = 0.0) -> np.ndarray:
+    return np.array(
+        [
+            rng.uniform(WORKSPACE_X[0] + margin, WORKSPACE_X[1] - margin),
+            rng.uniform(WORKSPACE_Y[0] + margin, WORKSPACE_Y[1] - margin),
+        ]
+    )
+
+
+@dataclass
+class Task:
+    """Base class: ``build`` adds objects to the spec, ``reset`` places them, ``success``."""
+
+    name: str = "task"
+    max_steps: int = 150
+
+    def build(self, spec: mujoco.MjSpec) -> None:
+        raise NotImplementedError
+
+    def reset(self, model: mujoco.MjModel, data: mujoco.MjData, rng: np.random.Generator) -> None:
+        raise NotImplementedError
+
+    def success(self, model: mujoco.MjModel, data: mujoco.MjData) -> bool:
+        raise NotImplementedError
+
+    def object_positions(self, model: mujoco.MjModel, data: mujoco.MjData) -> dict[str, np.ndarray]:
+        """Privileged object state for the scripted expert and for logging."""
+        raise NotImplementedError
+
+
+class PressButton(Task):
+    def __init__(self) -> None:
+        super().__init__("press_button", 120)
+
+    def build(self, spec: mujoco.MjSpec) -> None:
+        base = spec.worldbody.add_body()
+        base.name = "button_base"
+        _geom(
+            base, "button_housing", mujoco.mjtGeom.mjGEOM_BOX, [0.035, 0.035, 0.01], [0.2, 0.2, 0.22, 1], [0, 0, 0.01]
+        )
+        cap = base.add_body()
+        cap.name = "button_cap"
+        cap.pos = [0, 0, 0.02]
+        joint = cap.add_joint()
+        joint.name = "button_press"
+        joint.type = mujoco.mjtJoint.mjJNT_SLIDE
+        joint.axis = [0, 0, 1]
+        joint.range = [-0.012, 0.0]
+        joint.limited = True
+        joint.stiffness = 40.0
+        joint.damping = 1.0
+        g = _geom(cap, "button", mujoco.mjtGeom.mjGEOM_CYLINDER, [0.015, 0.008, 0], [0.85, 0.1, 0.1, 1], [0, 0, 0.008])
+        g.mass = 0.02
+
+    def reset(self, model: mujoco.MjModel, data: mujoco.MjData, rng: np.random.Generator) -> None:
+        model.body("button_base").pos[:2] = _sample_xy(rng, 0.02)
+
+    def success(self, model: mujoco.MjModel, data: mujoco.MjData) -> bool:
+        return bool(data.qpos[model.joint("button_press").qposadr[0]] < -0.008)
+
+    def object_positions(self, model: mujoco.MjModel, data: mujoco.MjData) -> dict[str, np.ndarray]:
+        return {"button": data.geom("button").xpos.copy()}
+
+
+class PushPuck(Task):
+    def __init__(self) -> None:
+        super().__init__("push_puck", 200)
+
+    def build(self, spec: mujoco.MjSpec) -> None:
+        puck = spec.worldbody.add_body()
+        puck.name = "puck"
+        puck.pos = [0.5, 0.0, 0.011]
+        puck.add_freejoint().name = "puck_free"
+        g = _geom(puck, "puck", mujoco.mjtGeom.mjGEOM_CYLINDER, [0.02, 0.01, 0], [0.1, 0.35, 0.85, 1])
+        g.mass = 0.05
+        g.friction = [0.4, 0.005, 0.0001]
+        target = spec.worldbody.add_body()
+        target.name = "target"
+        _geom(
+            target,
+            "target",
+            mujoco.mjtGeom.mjGEOM_CYLINDER,
+            [0.03, 0.001, 0],
+            [0.1, 0.8, 0.2, 1],
+            [0, 0, 0.001],
+            collide=False,
+        )
+
+    def reset(self, model: mujoco.MjModel, data: mujoco.MjData, rng: np.random.Generator) -> None:
+        for _ in range(100):
+            puck, target = _sample_xy(rng, 0.03), _sample_xy(rng, 0.03)
+            if 0.08 <= np.linalg.norm(puck - target) <= 0.16:
+                break
+        adr = model.joint("puck_free").qposadr[0]
+        data.qpos[adr : adr + 7] = [puck[0], puck[1], 0.0105, 1, 0, 0, 0]
+        model.body("target").pos[:2] = target
+
+    def success(self, model: mujoco.MjModel, data: mujoco.MjData) -> bool:
+        return bool(np.linalg.norm(data.body("puck").xpos[:2] - data.body("target").xpos[:2]) < 0.025)
+
+    def object_positions(self, model: mujoco.MjModel, data: mujoco.MjData) -> dict[str, np.ndarray]:
+        return {"puck": data.body("puck").xpos.copy(), "target": data.body("target").xpos.copy()}
+
+
+class PickPlace(Task):
+    BOWL_RADIUS = 0.055
+    BOWL_WALL = 0.035
+
+    def __init__(self) -> None:
+        super().__init__("pick_place", 220)
+
+    def build(self, spec: mujoco.MjSpec) -> None:
+        cube = spec.worldbody.add_body()
+        cube.name = "cube"
+        cube.pos = [0.5, 0.0, 0.015]
+        cube.add_freejoint().name = "cube_free"
+        g = _geom(cube, "cube", mujoco.mjtGeom.mjGEOM_BOX, [0.015, 0.015, 0.015], [0.9, 0.55, 0.1, 1])
+        g.mass = 0.03
+        g.friction = [1.5, 0.01, 0.001]
+        g.condim = 4
+        bowl = spec.worldbody.add_body()
+        bowl.name = "bowl"
+        _geom(
+            bowl,
+            "bowl_bottom",
+            mujoco.mjtGeom.mjGEOM_CYLINDER,
+            [self.BOWL_RADIUS, 0.003, 0],
+            [0.9, 0.9, 0.92, 1],
+            [0, 0, 0.003],
+        )
+        n = 12
+        for i in range(n):
+            a = 2 * np.pi * i / n
+            w = _geom(
+                bowl,
+                f"bowl_wall{i}",
+                mujoco.mjtGeom.mjGEOM_BOX,
+                [0.004, self.BOWL_RADIUS * np.tan(np.pi / n) + 0.002, self.BOWL_WALL / 2],
+                [0.9, 0.9, 0.92, 1],
+                [self.BOWL_RADIUS * np.cos(a), self.BOWL_RADIUS * np.sin(a), self.BOWL_WALL / 2],
+            )
+            w.quat = [np.cos(a / 2), 0, 0, np.sin(a / 2)]
+
+    def reset(self, model: mujoco.MjModel, data: mujoco.MjData, rng: np.random.Generator) -> None:
+        for _ in range(100):
+            cube, bowl = _sample_xy(rng, 0.02), _sample_xy(rng, 0.06)
+            if 0.12 <= np.linalg.norm(cube - bowl) <= 0.25:
+                break
+        adr = model.joint("cube_free").qposadr[0]
+        yaw = rng.uniform(-0.4, 0.4)
+        data.qpos[adr : adr + 7] = [cube[0], cube[1], 0.015, np.cos(yaw / 2), 0, 0, np.sin(yaw / 2)]
+        model.body("bowl").pos[:2] = bowl
+
+    def success(self, model: mujoco.MjModel, data: mujoco.MjData) -> bool:
+        cube, bowl = data.body("cube").xpos, data.body("bowl").xpos
+        return bool(np.linalg.norm(cube[:2] - bowl[:2]) < self.BOWL_RADIUS - 0.012 and cube[2] < 0.03)
+
+    def object_positions(self, model: mujoco.MjModel, data: mujoco.MjData) -> dict[str, np.ndarray]:
+        return {"cube": data.body("cube").xpos.copy(), "bowl": data.body("bowl").xpos.copy()}
+
+
+TASKS: dict[str, type[Task]] = {"press_button": PressButton, "push_puck": PushPuck, "pick_place": PickPlace}
+
+
+def make_task(name: str) -> Task:
+    from ..exceptions import GeoPropError
+
+    if name not in TASKS:
+        raise GeoPropError(f"unknown tabletop task {name!r}; known tasks: {sorted(TASKS)}")
+    return TASKS[name]()
