@@ -99,3 +99,65 @@ def panda_marker_check(
         if name == "ee_marker":
             ee_error = err
     return MarkerCheck(np.array(errors), ee_error, width, height)
+
+
+def site_centroid(model: object, data: object, camera: str, size: tuple[int, int], site: int) -> tuple[np.ndarray, int]:
+    """Centroid (u, v) of one site's pixels in a segmentation render with every geom hidden
+    (nothing occludes it), and the pixel count; raw renderer orientation."""
+    import mujoco
+
+    opt = mujoco.MjvOption()
+    opt.geomgroup[:] = 0
+    opt.sitegroup[:] = 0
+    opt.sitegroup[model.site_group[site]] = 1
+    renderer = fast_renderer(model, size[1], size[0])
+    try:
+        renderer.enable_segmentation_rendering()
+        renderer.update_scene(data, camera=camera, scene_option=opt)
+        seg = renderer.render()
+    finally:
+        renderer.close()
+    ys, xs = np.nonzero((seg[..., 0] == site) & (seg[..., 1] == int(mujoco.mjtObj.mjOBJ_SITE)))
+    return np.array([xs.mean(), ys.mean()]) if len(xs) else np.full(2, np.nan), len(xs)
+
+
+def tabletop_ee_pixel_error(size: int = 224, seed: int = 0, radius_m: float = 0.012) -> float:
+    """|projected EE - rendered EE-site centroid| in px for the Panda tabletop's front camera."""
+    from .tabletop import TabletopEnv
+
+    env = TabletopEnv("panda", "pick_place", image_size=(size, size), render_images=False)
+    try:
+        env.reset(seed=seed)
+        site = env.model.site("ee_marker").id
+        env.model.site_size[site] = [radius_m, 0, 0]
+        centroid, _ = site_centroid(env.model, env.data, "front", (size, size), site)
+        uv, _, _ = env.camera("front").project(env.robot(torch.as_tensor(env.qpos)).position.numpy())
+        return float(np.linalg.norm(uv[0] - centroid))
+    finally:
+        env.close()
+
+
+def metaworld_ee_pixel_error(
+    task: str = "pick-place", size: int = 224, seed: int = 0, radius_m: float = 0.015
+) -> float:
+    """The same for MetaWorld's upright 'corner' camera (site ``endEffector`` drawn as a sphere)."""
+    import mujoco
+
+    from .metaworld_env import MetaWorldEnv
+
+    env = MetaWorldEnv(task, image_size=(size, size), render_images=False)
+    try:
+        env.reset(seed=seed)
+        model, data = env.model, env.data
+        site = model.site("endEffector").id
+        model.site_type[site] = mujoco.mjtGeom.mjGEOM_SPHERE
+        model.site_size[site] = [radius_m, 0, 0]
+        model.site_rgba[site] = [1, 0, 0, 1]
+        model.site_group[site] = 0
+        mujoco.mj_forward(model, data)
+        centroid, _ = site_centroid(model, data, env.camera_name, (size, size), site)
+        centroid = np.array([size - 1.0, size - 1.0]) - centroid  # the raw render is upside down
+        uv, _, _ = env.camera().project(data.site_xpos[site])
+        return float(np.linalg.norm(uv - centroid))
+    finally:
+        env.close()

@@ -101,6 +101,13 @@ def add_robot(spec: mujoco.MjSpec, robot: RobotModel, gains: ActuatorGains) -> N
             body.gravcomp = 1.0
     for geom in spec.geoms:
         geom.contype, geom.conaffinity = ROBOT_CONTYPE, ROBOT_CONAFFINITY
+    for link in robot.ee_links:  # the EE site: a small marker sphere, hidden by default (group 4)
+        site = spec.body(link).add_site()
+        site.name = "ee_marker" if robot.num_arms == 1 else f"ee_marker_{link}"
+        site.type = mujoco.mjtGeom.mjGEOM_SPHERE
+        site.size = [0.006, 0, 0]
+        site.rgba = [1, 0, 0, 1]
+        site.group = 4
 
 
 def add_world(spec: mujoco.MjSpec, cameras: dict[str, CameraSpec]) -> None:

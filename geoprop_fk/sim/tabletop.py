@@ -57,6 +57,8 @@ class TabletopEnv(gym.Env):
         add_home_keyframe(spec, compiled, self.robot)
         self.model = spec.compile()
         self.data = mujoco.MjData(self.model)
+        mujoco.mj_resetDataKeyframe(self.model, self.data, self.model.key("home").id)
+        mujoco.mj_forward(self.model, self.data)  # camera poses are valid from here on
         self.info = scene_info(self.model, self.robot, list(cameras))
         self.image_size = (int(image_size[0]), int(image_size[1]))
         self.render_images = render_images

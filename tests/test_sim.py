@@ -1,0 +1,115 @@
+"""Simulation test bed: tabletop scenes, camera agreement with the renderer, experts, MetaWorld."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from geoprop_fk.exceptions import GeoPropError
+from geoprop_fk.sim.experts import run_expert_episode
+from geoprop_fk.sim.tabletop import TabletopEnv
+
+
+@pytest.mark.parametrize("robot", ["panda", "so101", "ur5"])
+def test_tabletop_loads_and_renders(robot: str) -> None:
+    env = TabletopEnv(robot, "press_button", image_size=(64, 48))
+    try:
+        obs, info = env.reset(seed=0)
+        assert obs["images"]["front"].shape == (48, 64, 3) and obs["images"]["front"].dtype == np.uint8
+        assert obs["images"]["front"].std() > 5  # not a blank frame
+        assert obs["qpos"].shape == (env.robot.num_joints,)
+        assert set(info["cameras"]) == {"front", "side"}
+        assert np.allclose(obs["qpos"], env.robot.home().numpy(), atol=0.05)  # home keyframe
+    finally:
+        env.close()
+
+
+def test_observation_and_action_contract() -> None:
+    env = TabletopEnv("panda", "push_puck", image_size=(32, 32))
+    try:
+        obs, info = env.reset(seed=3)
+        ee = env.robot(torch.as_tensor(obs["qpos"])).position.numpy()
+        assert np.abs(ee - obs["ee_pos"]).max() < 1e-9  # our FK agrees with the simulator
+        assert obs["gripper"].shape == (1,) and 0.0 <= obs["gripper"][0] <= 1.0
+        target = obs["qpos"].copy()
+        target[0] += 0.2
+        for _ in range(15):
+            obs, _, _, _, _ = env.step(target)
+        assert abs(obs["qpos"][0] - target[0]) < 0.02  # joint-position control tracks
+        with pytest.raises(GeoPropError, match=r"action must be joint targets of shape \(8,\)"):
+            env.step(np.zeros(3))
+        with pytest.raises(GeoPropError, match="unknown tabletop task 'stack'"):
+            TabletopEnv("panda", "stack")
+    finally:
+        env.close()
+
+
+def test_random_placement_depends_on_the_seed() -> None:
+    env = TabletopEnv("panda", "pick_place", render_images=False)
+    a = env.reset(seed=1)[1]["objects"]["cube"]
+    b = env.reset(seed=2)[1]["objects"]["cube"]
+    c = env.reset(seed=1)[1]["objects"]["cube"]
+    assert not np.allclose(a, b) and np.allclose(a, c)
+
+
+def test_projected_ee_matches_the_rendered_ee_marker() -> None:
+    """A sphere on the EE site (the TCP), rendered alone (robot and objects hidden)."""
+    from geoprop_fk.sim.marker_check import tabletop_ee_pixel_error
+
+    assert tabletop_ee_pixel_error(224, seed=0) <= 1.0
+    assert tabletop_ee_pixel_error(96, seed=4) <= 1.0
+
+
+@pytest.mark.parametrize("task", ["press_button", "push_puck", "pick_place"])
+def test_expert_succeeds(task: str) -> None:
+    env = TabletopEnv("panda", task, render_images=False)
+    results = [run_expert_episode(env, seed)[0] for seed in (11, 12, 13)]
+    assert all(results), results
+
+
+# ---------------------------------------------------------------- MetaWorld
+metaworld = pytest.importorskip("metaworld")
+
+
+def test_metaworld_camera_matches_the_renderer_and_fk_matches_mujoco() -> None:
+    from geoprop_fk.sim.marker_check import metaworld_ee_pixel_error
+    from geoprop_fk.sim.metaworld_env import MetaWorldEnv
+
+    env = MetaWorldEnv("pick-place", image_size=(64, 48))
+    try:
+        obs, _ = env.reset(seed=0)
+        hand = env.robot(torch.as_tensor(obs["qpos"])).position.numpy()[0]
+        assert np.abs(hand - obs["ee_pos"][0]).max() < 1e-9 and np.abs(hand - env.data.body("hand").xpos).max() < 1e-9
+        assert obs["images"]["corner"].shape == (48, 64, 3)
+    finally:
+        env.close()
+    assert metaworld_ee_pixel_error("pick-place", 224) <= 1.0
+    assert metaworld_ee_pixel_error("basketball", 96, seed=3) <= 1.0
+
+
+@pytest.mark.parametrize("task", ["button-press", "pick-place"])
+def test_metaworld_expert_succeeds(task: str) -> None:
+    from geoprop_fk.sim.metaworld_env import MetaWorldEnv, expert_policy
+
+    env = MetaWorldEnv(task, render_images=False)
+    policy = expert_policy(task)
+    try:
+        wins = 0
+        for seed in (0, 1):
+            env.reset(seed=seed)
+            for _ in range(env.max_steps):
+                _, _, terminated, truncated, _ = env.step(policy.get_action(env.last_state))
+                if terminated or truncated:
+                    break
+            wins += terminated
+        assert wins == 2
+    finally:
+        env.close()
+
+
+def test_metaworld_unknown_task_lists_known() -> None:
+    from geoprop_fk.sim.metaworld_env import MetaWorldEnv
+
+    with pytest.raises(GeoPropError, match=r"unknown MetaWorld task 'pick-plaice'; known tasks: \[.*'pick-place'"):
+        MetaWorldEnv("pick-plaice")
