@@ -384,3 +384,23 @@ def test_impulse_response_on_the_fly_matches_the_table(monkeypatch: pytest.Monke
     ]
     for a, b in zip(tables, direct, strict=True):
         assert torch.allclose(a, b, atol=1e-6) and a.sum() > 0
+
+
+def test_core_runs_without_mujoco() -> None:
+    """Kinematics, cameras and the adapter need no mujoco (it is blocked in a subprocess)."""
+    import subprocess
+    import sys
+
+    code = (
+        "import sys; sys.modules['mujoco'] = None\n"
+        "import torch, geoprop_fk\n"
+        "from geoprop_fk.nn import GeoPropAdapter\n"
+        "from geoprop_fk.camera import Camera\n"
+        f"cam = Camera.from_file({str(CALIB)!r}).for_policy_input(64)\n"
+        "a = GeoPropAdapter('panda', cam, variant='full')\n"
+        "q = a.robot.home().expand(1, 4, -1)\n"
+        "print(tuple(a(torch.randn(1, 3, 64, 64), q).tokens.shape))\n"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, out.stderr[-2000:]
+    assert out.stdout.strip().endswith("(1, 3, 128)")

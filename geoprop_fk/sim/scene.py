@@ -151,6 +151,9 @@ def build_scene(
     """An MjSpec with the robot on the table and the cameras (objects are added by tasks)."""
     model = robot if isinstance(robot, RobotModel) else RobotModel.from_spec(robot, dtype=__import__("torch").float64)
     spec = mujoco.MjSpec.from_string(urdf_to_mujoco_xml(model.spec.description_path, kinematics_only=False))
+    # URDF <visual> elements were removed already; keep our own visual-only geoms (targets,
+    # boards, markers), which discardvisual would drop.
+    spec.compiler.discardvisual = False
     spec.option.timestep = timestep
     spec.option.integrator = mujoco.mjtIntegrator.mjINT_IMPLICITFAST
     spec.option.cone = mujoco.mjtCone.mjCONE_ELLIPTIC

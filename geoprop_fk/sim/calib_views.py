@@ -1,0 +1,234 @@
+"""Rendered calibration captures with known ground truth (the validation of the calibration tools).
+
+Two kinds of capture session, saved like a user's (images + joint states), plus the truth:
+
+- ``intrinsics``: a checkerboard held at varied poses in front of a fixed camera (a mocap body).
+- ``handeye``: the checkerboard mounted on the Panda's hand (eye-to-hand: camera fixed, board
+  on the gripper); the arm is moved by IK through our FK to poses where the board faces the camera.
+
+The board is built from geometry (a white plate and black square tiles), so its corners are
+exactly where the board model says; images are rendered with 8x multisampling.
+Files: ``view_000.png`` ..., ``joints.json`` {"joint_names", "q"} (handeye), ``truth.json``
+{"camera", "board", "T_ee_board" | "T_world_board"}.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from pathlib import Path
+
+import mujoco
+import numpy as np
+import torch
+
+from ..calibration.boards import CheckerBoard
+from ..camera import Camera
+from ..camera.transforms import make_T, rotation_about_axis
+from ..kinematics import RobotModel
+from .ik import solve_ik
+from .scene import CameraSpec, build_scene
+
+CALIB_CAMERA = CameraSpec((1.25, 0.15, 0.75), (0.45, 0.0, 0.3), 50.0)
+
+
+def add_board(body: mujoco.MjsBody, board: CheckerBoard, margin: float = 0.02, thickness: float = 0.004) -> None:
+    """Attach a checkerboard to ``body``: board frame = body frame (see ``calibration.boards``);
+    the printed side faces -z."""
+    s = board.square_m
+    width, height = (board.cols + 1) * s + 2 * margin, (board.rows + 1) * s + 2 * margin
+    plate = body.add_geom()
+    plate.type = mujoco.mjtGeom.mjGEOM_BOX
+    plate.size = [width / 2, height / 2, thickness / 2]
+    plate.pos = [(board.cols - 1) * s / 2, (board.rows - 1) * s / 2, thickness / 2]
+    plate.rgba = [0.95, 0.95, 0.95, 1]
+    plate.contype = plate.conaffinity = 0
+    for i in range(board.cols + 1):
+        for j in range(board.rows + 1):
+            if (i + j) % 2:
+                continue
+            tile = body.add_geom()
+            tile.type = mujoco.mjtGeom.mjGEOM_BOX
+            tile.size = [s / 2, s / 2, 0.0002]
+            tile.pos = [(i - 0.5) * s, (j - 0.5) * s, -0.0002]
+            tile.rgba = [0.05, 0.05, 0.05, 1]
+            tile.contype = tile.conaffinity = 0
+
+
+@dataclass
+class Capture:
+    folder: Path
+    camera: Camera
+    board: CheckerBoard
+    images: list[Path]
+    q: np.ndarray | None  # (V, J) joint states (handeye)
+    T_ee_board: np.ndarray | None
+    T_world_board: np.ndarray | None  # (V, 4, 4) (intrinsics sessions)
+
+
+def _render_quality(model: mujoco.MjModel, width: int, height: int) -> mujoco.Renderer:
+    model.vis.quality.offsamples = 8
+    model.vis.global_.offwidth = max(int(model.vis.global_.offwidth), width)
+    model.vis.global_.offheight = max(int(model.vis.global_.offheight), height)
+    model.vis.headlight.ambient = [0.6, 0.6, 0.6]
+    model.vis.headlight.diffuse = [0.4, 0.4, 0.4]
+    model.vis.headlight.specular = [0.0, 0.0, 0.0]
+    r = mujoco.Renderer(model, height, width)
+    r.scene.flags[mujoco.mjtRndFlag.mjRND_SHADOW] = False
+    r.scene.flags[mujoco.mjtRndFlag.mjRND_REFLECTION] = False
+    return r
+
+
+def _facing_rotation(normal_to_camera: np.ndarray, rng: np.random.Generator, tilt_deg: float) -> np.ndarray:
+    """A board rotation whose printed side (-z) faces ``normal_to_camera``, tilted randomly."""
+    z = -normal_to_camera / np.linalg.norm(normal_to_camera)
+    x = np.cross([0.0, 0.0, 1.0], z)
+    x /= np.linalg.norm(x)
+    y = np.cross(z, x)
+    R = np.stack([x, y, z], 1)
+    axis = rng.normal(size=3)
+    axis[2] = 0.0
+    tilt = rotation_about_axis(R @ (axis / np.linalg.norm(axis)), np.radians(rng.uniform(0, tilt_deg)))
+    spin = rotation_about_axis(z, np.radians(rng.uniform(-25, 25)))
+    return tilt @ spin @ R
+
+
+def _all_visible(camera: Camera, corners_world: np.ndarray, margin_px: float = 15.0) -> bool:
+    uv, _, vis = camera.project(corners_world)
+    inside = (
+        (uv[:, 0] > margin_px)
+        & (uv[:, 0] < camera.width - margin_px)
+        & (uv[:, 1] > margin_px)
+        & (uv[:, 1] < camera.height - margin_px)
+    )
+    return bool(vis.all() and inside.all())
+
+
+def render_capture(
+    folder: str | Path,
+    kind: str = "intrinsics",
+    n_views: int = 20,
+    size: tuple[int, int] = (640, 480),
+    board: CheckerBoard | None = None,
+    seed: int = 0,
+    camera_spec: CameraSpec = CALIB_CAMERA,
+) -> Capture:
+    """Render a capture session into ``folder`` (see module docstring)."""
+    import cv2
+
+    if kind not in ("intrinsics", "handeye"):
+        raise ValueError(f"kind must be 'intrinsics' or 'handeye', got {kind!r}")
+    board = board or CheckerBoard(9, 6, 0.025)
+    folder = Path(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    rng = np.random.default_rng(seed)
+    spec, robot = build_scene("panda", {"calib": camera_spec})
+    T_ee_board = None
+    if kind == "intrinsics":
+        holder = spec.worldbody.add_body()
+        holder.name = "board"
+        holder.mocap = True
+        add_board(holder, board)
+    else:
+        # Mounted 6 cm in front of the fingers, printed side facing along the TCP's x axis (so it
+        # faces the camera while the gripper points down): board x = TCP y, y = -TCP z, z = -TCP x.
+        R_ee_board = np.array([[0.0, 0.0, -1.0], [1.0, 0.0, 0.0], [0.0, -1.0, 0.0]])
+        centre_b = board.object_points().mean(0)
+        T_ee_board = make_T(R_ee_board, np.array([0.06, 0.0, -0.02]) - R_ee_board @ centre_b)
+        mount = spec.body(robot.ee_links[0]).add_body()
+        mount.name = "board"
+        mount.pos = T_ee_board[:3, 3].tolist()
+        quat = np.zeros(4)
+        mujoco.mju_mat2Quat(quat, T_ee_board[:3, :3].reshape(-1))
+        mount.quat = quat.tolist()
+        add_board(mount, board)
+    model = spec.compile()
+    data = mujoco.MjData(model)
+    mujoco.mj_forward(model, data)
+    camera = Camera.from_mujoco(model, data, "calib", *size)
+    cam_pos = camera.position_world.numpy()
+    renderer = _render_quality(model, *size)
+    images, qs, poses = [], [], []
+    obj = board.object_points()
+    # IK starts from the home pose (gripper down), then from the last solution.
+    q = robot.home().numpy()
+    attempts = 0
+    try:
+        while len(images) < n_views and attempts < 50 * n_views:
+            attempts += 1
+            if kind == "intrinsics":
+                # Board centre somewhere in the camera's view, 0.45-0.9 m away.
+                direction = camera.T_world_cam.numpy()[:3, :3] @ np.array(
+                    [rng.uniform(-0.35, 0.35), rng.uniform(-0.25, 0.25), 1.0]
+                )
+                centre = cam_pos + rng.uniform(0.45, 0.9) * direction / np.linalg.norm(direction)
+                R = _facing_rotation(cam_pos - centre, rng, 40.0)
+                T_world_board = make_T(R, centre - R @ obj.mean(0))
+                if not _all_visible(camera, (T_world_board @ np.c_[obj, np.ones(len(obj))].T).T[:, :3]):
+                    continue
+                data.mocap_pos[0] = T_world_board[:3, 3]
+                quat = np.zeros(4)
+                mujoco.mju_mat2Quat(quat, T_world_board[:3, :3].reshape(-1))
+                data.mocap_quat[0] = quat
+            else:
+                # Gripper pointing down, its x axis (the board's normal) towards the camera, then
+                # random yaw, pitch and roll so that the motions rotate about several axes.
+                tcp = np.array([rng.uniform(0.3, 0.55), rng.uniform(-0.2, 0.2), rng.uniform(0.25, 0.5)])
+                to_cam = cam_pos[:2] - tcp[:2]
+                yaw = np.arctan2(to_cam[1], to_cam[0]) + np.radians(rng.uniform(-30, 30))
+                R_ee = (
+                    rotation_about_axis([0, 0, 1], yaw)
+                    @ rotation_about_axis([0, 1, 0], np.radians(rng.uniform(-20, 20)))
+                    @ rotation_about_axis([1, 0, 0], np.radians(rng.uniform(-20, 20)))
+                    @ np.diag([1.0, -1.0, -1.0])
+                )
+                T_world_ee = make_T(R_ee, tcp)
+                q_try = solve_ik(
+                    robot, q, T_world_ee[:3, 3], T_world_ee[:3, :3], iters=60, rot_weight=1.0, damping=0.02
+                )
+                T_reached = robot(torch.as_tensor(q_try)).matrix[0].numpy()
+                cos = (np.trace(T_reached[:3, :3].T @ T_world_ee[:3, :3]) - 1) / 2
+                if np.linalg.norm(T_reached[:3, 3] - T_world_ee[:3, 3]) > 2e-3 or cos < np.cos(np.radians(1.0)):
+                    continue
+                T_world_board = T_reached @ T_ee_board
+                if not _all_visible(camera, (T_world_board @ np.c_[obj, np.ones(len(obj))].T).T[:, :3]):
+                    continue
+                for name, value in zip(robot.joint_names, q_try, strict=True):
+                    data.qpos[model.joint(name).qposadr[0]] = value
+                q = q_try
+                qs.append(q_try.copy())
+            mujoco.mj_forward(model, data)
+            renderer.update_scene(data, camera="calib")
+            img = renderer.render()
+            path = folder / f"view_{len(images):03d}.png"
+            cv2.imwrite(str(path), cv2.cvtColor(img, cv2.COLOR_RGB2BGR))
+            images.append(path)
+            poses.append(T_world_board)
+    finally:
+        renderer.close()
+    truth = {
+        "camera": camera.to_dict(),
+        "board": {"cols": board.cols, "rows": board.rows, "square_m": board.square_m},
+        "kind": kind,
+    }
+    if kind == "handeye":
+        truth["T_ee_board"] = T_ee_board.tolist()
+        (folder / "joints.json").write_text(
+            json.dumps({"joint_names": robot.joint_names, "robot": "panda", "q": np.array(qs).tolist()}, indent=1)
+        )
+    else:
+        truth["T_world_board"] = np.array(poses).tolist()
+    (folder / "truth.json").write_text(json.dumps(truth, indent=1))
+    return Capture(
+        folder,
+        camera,
+        board,
+        images,
+        np.array(qs) if qs else None,
+        T_ee_board,
+        np.array(poses) if kind == "intrinsics" else None,
+    )
+
+
+def robot_for_capture() -> RobotModel:
+    return RobotModel.from_spec("panda", dtype=torch.float64)
