@@ -5,6 +5,7 @@
   and print FK poses and EE pixels for a few configurations with the example camera file.
 - ``collect``: scripted demonstrations into a zarr dataset (tabletop or MetaWorld).
 - ``overlay``: a PNG of a camera frame with the projected EE and the grounded feature cell.
+- ``calibrate``: intrinsics / hand-eye / board-pose calibration, and rendered test captures.
 """
 
 from __future__ import annotations
@@ -146,6 +147,10 @@ def build_parser() -> argparse.ArgumentParser:
     ov.add_argument("--steps", type=int, default=0, help="expert steps before the frame")
     ov.add_argument("--seed", type=int, default=0)
     ov.set_defaults(func=_overlay)
+
+    from .calibration.cli import add_parser as add_calibration_parser
+
+    add_calibration_parser(sub)
     return parser
 
 

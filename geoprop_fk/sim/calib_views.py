@@ -93,7 +93,7 @@ def _facing_rotation(normal_to_camera: np.ndarray, rng: np.random.Generator, til
     return tilt @ spin @ R
 
 
-def _all_visible(camera: Camera, corners_world: np.ndarray, margin_px: float = 15.0) -> bool:
+def _all_visible(camera: Camera, corners_world: np.ndarray, margin_px: float = 10.0) -> bool:
     uv, _, vis = camera.project(corners_world)
     inside = (
         (uv[:, 0] > margin_px)
@@ -159,10 +159,10 @@ def render_capture(
             if kind == "intrinsics":
                 # Board centre somewhere in the camera's view, 0.45-0.9 m away.
                 direction = camera.T_world_cam.numpy()[:3, :3] @ np.array(
-                    [rng.uniform(-0.35, 0.35), rng.uniform(-0.25, 0.25), 1.0]
+                    [rng.uniform(-0.45, 0.45), rng.uniform(-0.35, 0.35), 1.0]
                 )
-                centre = cam_pos + rng.uniform(0.45, 0.9) * direction / np.linalg.norm(direction)
-                R = _facing_rotation(cam_pos - centre, rng, 40.0)
+                centre = cam_pos + rng.uniform(0.4, 0.9) * direction / np.linalg.norm(direction)
+                R = _facing_rotation(cam_pos - centre, rng, 50.0)
                 T_world_board = make_T(R, centre - R @ obj.mean(0))
                 if not _all_visible(camera, (T_world_board @ np.c_[obj, np.ones(len(obj))].T).T[:, :3]):
                     continue

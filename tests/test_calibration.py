@@ -1,0 +1,250 @@
+"""Calibration tooling on rendered captures with known ground truth, and bad input."""
+
+from __future__ import annotations
+
+import json
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from geoprop_fk.calibration import (
+    CalibrationError,
+    CharucoSpec,
+    CheckerBoard,
+    calibrate_hand_eye,
+    calibrate_intrinsics,
+    check_motion_diversity,
+    detect_corners,
+    extrinsics_from_board_pose,
+    hand_eye_from_detections,
+    parse_board,
+)
+from geoprop_fk.calibration.extrinsics import rotation_angle_deg
+from geoprop_fk.camera import Camera
+from geoprop_fk.camera.transforms import make_T, rotation_about_axis
+from geoprop_fk.cli import main
+from geoprop_fk.kinematics import RobotModel
+from geoprop_fk.sim.calib_views import Capture, render_capture
+
+BOARD = CheckerBoard(9, 6, 0.025)
+
+
+@pytest.fixture(scope="module")
+def intr_capture(tmp_path_factory: pytest.TempPathFactory) -> Capture:
+    return render_capture(tmp_path_factory.mktemp("intr"), "intrinsics", 20, seed=1)
+
+
+@pytest.fixture(scope="module")
+def he_capture(tmp_path_factory: pytest.TempPathFactory) -> Capture:
+    return render_capture(tmp_path_factory.mktemp("he"), "handeye", 12, seed=2)
+
+
+@pytest.fixture(scope="module")
+def robot() -> RobotModel:
+    return RobotModel.from_spec("panda", dtype=torch.float64)
+
+
+def pose_errors(camera: Camera, truth: Camera) -> tuple[float, float]:
+    """(camera position error in mm, rotation error in degrees)."""
+    mm = 1000 * float(np.linalg.norm(camera.position_world.numpy() - truth.position_world.numpy()))
+    R, Rt = camera.T_cam_world.numpy()[:3, :3], truth.T_cam_world.numpy()[:3, :3]
+    return mm, rotation_angle_deg(R.T @ Rt)
+
+
+def test_intrinsics_on_noise_free_renders(intr_capture: Capture) -> None:
+    result = calibrate_intrinsics(intr_capture.folder, BOARD)
+    truth = intr_capture.camera
+    assert abs(result.camera.fx / truth.fx - 1) < 0.005 and abs(result.camera.fy / truth.fy - 1) < 0.005
+    assert abs(result.camera.cx - truth.cx) < 1.0 and abs(result.camera.cy - truth.cy) < 1.0
+    assert result.rms_px <= 0.3
+    assert len(result.used) == 20 and set(result.std) == {"fx", "fy", "cx", "cy"} and 0 < result.coverage <= 1
+    assert "RMS reprojection error" in result.report()
+
+
+def test_extrinsics_from_a_board_at_a_known_pose(intr_capture: Capture) -> None:
+    intrinsics = calibrate_intrinsics(intr_capture.folder, BOARD).camera
+    camera, rms = extrinsics_from_board_pose(intrinsics, intr_capture.images[3], BOARD, intr_capture.T_world_board[3])
+    mm, deg = pose_errors(camera, intr_capture.camera)
+    assert rms < 0.3 and mm < 2.0 and deg < 0.1, (mm, deg)
+
+
+def test_hand_eye_on_noise_free_renders(intr_capture: Capture, he_capture: Capture, robot: RobotModel) -> None:
+    intrinsics = calibrate_intrinsics(intr_capture.folder, BOARD).camera
+    result = calibrate_hand_eye(intrinsics, robot, he_capture.images, he_capture.q, BOARD)
+    mm, deg = pose_errors(result.camera, he_capture.camera)
+    assert mm < 2.0 and deg < 0.1, (mm, deg)
+    assert result.rms_px_refined <= result.rms_px_opencv
+    assert np.abs(result.T_ee_board[:3, 3] - he_capture.T_ee_board[:3, 3]).max() < 2e-3
+    assert "mm" in result.report()
+
+
+def test_hand_eye_with_corner_and_joint_noise(intr_capture: Capture, he_capture: Capture, robot: RobotModel) -> None:
+    from geoprop_fk.calibration import read_image
+
+    intrinsics = calibrate_intrinsics(intr_capture.folder, BOARD).camera
+    rng = np.random.default_rng(0)
+    corners, ids = [], []
+    for path in he_capture.images:
+        c, i = detect_corners(read_image(path), BOARD)
+        corners.append(c + rng.normal(0, 0.5, c.shape))
+        ids.append(i)
+    q = he_capture.q + rng.normal(0, 0.001, he_capture.q.shape)
+    result = hand_eye_from_detections(intrinsics, robot, q, corners, ids, BOARD)
+    mm, deg = pose_errors(result.camera, he_capture.camera)
+    assert mm < 5.0 and deg < 0.3, (mm, deg)
+    assert result.rms_px_refined <= result.rms_px_opencv
+
+
+def test_charuco_board_is_detected() -> None:
+    import cv2
+
+    spec = CharucoSpec(7, 5, 0.03, 0.022)
+    image = spec.opencv_board().generateImage((700, 500), marginSize=20)
+    corners, ids = detect_corners(image, spec)
+    assert len(ids) == spec.n_corners and corners.shape == (spec.n_corners, 2)
+    assert parse_board(str(Path(__file__).parent.parent / "calib" / "boards" / "charuco_7x5_30mm.yaml")) == spec
+    del cv2
+
+
+# ---------------------------------------------------------------- bad input
+def test_images_without_board_are_skipped_with_a_warning(tmp_path: Path, intr_capture: Capture) -> None:
+    import cv2
+
+    for p in intr_capture.images[:6]:
+        shutil.copy(p, tmp_path / p.name)
+    cv2.imwrite(str(tmp_path / "blank.png"), np.full((480, 640), 128, np.uint8))
+    with pytest.warns(UserWarning, match=r"no CheckerBoard found in .*blank\.png"):
+        result = calibrate_intrinsics(tmp_path, BOARD)
+    assert result.skipped == ["blank.png"] and len(result.used) == 6
+
+
+def test_too_few_views_and_wrong_board(tmp_path: Path, intr_capture: Capture) -> None:
+    for p in intr_capture.images[:3]:
+        shutil.copy(p, tmp_path / p.name)
+    with pytest.raises(CalibrationError, match="found the board in 3 of 3 images; calibration needs at least 5"):
+        calibrate_intrinsics(tmp_path, BOARD)
+    with (
+        pytest.raises(CalibrationError, match=r"the images show a 9x6 inner-corner board, not 10x7"),
+        pytest.warns(UserWarning),
+    ):
+        calibrate_intrinsics(intr_capture.folder, CheckerBoard(10, 7, 0.025))
+    with pytest.raises(CalibrationError, match="COLSxROWS"):
+        parse_board("nine-by-six", 0.025)
+    with pytest.raises(CalibrationError, match="needs the square size"):
+        parse_board("9x6")
+
+
+def test_unreadable_image_is_named(tmp_path: Path) -> None:
+    (tmp_path / "broken.png").write_bytes(b"not a png")
+    with pytest.raises(CalibrationError, match=r"cannot read image file .*broken\.png"):
+        calibrate_intrinsics(tmp_path, BOARD)
+
+
+def test_degenerate_hand_eye_motions_are_refused() -> None:
+    base = make_T(np.diag([1.0, -1.0, -1.0]), [0.5, 0.0, 0.3])
+    translations = np.array([base @ make_T(np.eye(3), [0.05 * i, 0.02 * i, 0.0]) for i in range(6)])
+    with pytest.raises(CalibrationError, match="only translates"):
+        check_motion_diversity(translations)
+    one_axis = np.array([base @ make_T(rotation_about_axis([0, 0, 1], 0.2 * i), [0.03 * i, 0, 0]) for i in range(6)])
+    with pytest.raises(CalibrationError, match="about one axis"):
+        check_motion_diversity(one_axis)
+    two_axes = np.array(
+        [base @ make_T(rotation_about_axis([1, 0, 0] if i % 2 else [0, 0, 1], 0.2 * i), [0, 0, 0]) for i in range(6)]
+    )
+    check_motion_diversity(two_axes)
+
+
+def test_mismatched_joint_states_and_images(he_capture: Capture, intr_capture: Capture, robot: RobotModel) -> None:
+    camera = intr_capture.camera
+    with pytest.raises(CalibrationError, match="got 12 images but 11 joint states"):
+        calibrate_hand_eye(camera, robot, he_capture.images, he_capture.q[:11], BOARD)
+    with pytest.raises(CalibrationError, match=r"joint states must be \(views, 8\)"):
+        hand_eye_from_detections(
+            camera, robot, he_capture.q[:, :7], [np.zeros((54, 2))] * 12, [np.arange(54)] * 12, BOARD
+        )
+
+
+def test_cli_writes_nothing_unless_calibration_succeeds(
+    tmp_path: Path, intr_capture: Capture, he_capture: Capture
+) -> None:
+    out = tmp_path / "cam.json"
+    assert (
+        main(
+            [
+                "calibrate",
+                "intrinsics",
+                "--images",
+                str(intr_capture.folder),
+                "--board",
+                "9x6",
+                "--square",
+                "0.025",
+                "--out",
+                str(out),
+                "--png",
+                str(tmp_path / "corners.png"),
+            ]
+        )
+        == 0
+    )
+    assert Camera.from_file(out).width == 640 and (tmp_path / "corners.png").stat().st_size > 0
+    before = out.read_text()
+    few = tmp_path / "few"
+    few.mkdir()
+    for p in intr_capture.images[:2]:
+        shutil.copy(p, few / p.name)
+    assert (
+        main(
+            ["calibrate", "intrinsics", "--images", str(few), "--board", "9x6", "--square", "0.025", "--out", str(out)]
+        )
+        == 2
+    )
+    assert out.read_text() == before  # an existing file is left as it was
+    assert (
+        main(
+            [
+                "calibrate",
+                "intrinsics",
+                "--images",
+                str(few),
+                "--board",
+                "9x6",
+                "--square",
+                "0.025",
+                "--out",
+                str(tmp_path / "new.json"),
+            ]
+        )
+        == 2
+    )
+    assert not (tmp_path / "new.json").exists()
+    he_out = tmp_path / "cam_he.json"
+    joints = he_capture.folder / "joints.json"
+    assert (
+        main(
+            [
+                "calibrate",
+                "handeye",
+                "--images",
+                str(he_capture.folder),
+                "--joints",
+                str(joints),
+                "--intrinsics",
+                str(out),
+                "--board",
+                "9x6",
+                "--square",
+                "0.025",
+                "--out",
+                str(he_out),
+            ]
+        )
+        == 0
+    )
+    mm, deg = pose_errors(Camera.from_file(he_out), he_capture.camera)
+    assert mm < 2.0 and deg < 0.1
+    truth = json.loads((he_capture.folder / "truth.json").read_text())
+    assert truth["kind"] == "handeye" and len(json.loads(joints.read_text())["q"]) == 12
