@@ -113,3 +113,18 @@ def test_metaworld_unknown_task_lists_known() -> None:
 
     with pytest.raises(GeoPropError, match=r"unknown MetaWorld task 'pick-plaice'; known tasks: \[.*'pick-place'"):
         MetaWorldEnv("pick-plaice")
+
+
+def test_torchvision_after_a_render_does_not_crash() -> None:
+    """triton (via torchvision -> torch._dynamo) segfaulted when imported after Mesa's GL loaded."""
+    import subprocess
+    import sys
+
+    code = (
+        "import geoprop_fk\n"
+        "from geoprop_fk.sim.tabletop import TabletopEnv\n"
+        "env = TabletopEnv('panda', 'press_button', image_size=(32, 32)); env.reset(seed=0); env.close()\n"
+        "import torchvision; torchvision.models.resnet18(weights=None); print('ok')\n"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
+    assert out.returncode == 0 and out.stdout.strip().endswith("ok"), out.stderr[-1500:]

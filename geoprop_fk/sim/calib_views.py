@@ -27,6 +27,7 @@ from ..camera import Camera
 from ..camera.transforms import make_T, rotation_about_axis
 from ..kinematics import RobotModel
 from .ik import solve_ik
+from .render import make_renderer
 from .scene import CameraSpec, build_scene
 
 CALIB_CAMERA = CameraSpec((1.25, 0.15, 0.75), (0.45, 0.0, 0.3), 50.0)
@@ -64,19 +65,6 @@ class Capture:
     q: np.ndarray | None  # (V, J) joint states (handeye)
     T_ee_board: np.ndarray | None
     T_world_board: np.ndarray | None  # (V, 4, 4) (intrinsics sessions)
-
-
-def _render_quality(model: mujoco.MjModel, width: int, height: int) -> mujoco.Renderer:
-    model.vis.quality.offsamples = 8
-    model.vis.global_.offwidth = max(int(model.vis.global_.offwidth), width)
-    model.vis.global_.offheight = max(int(model.vis.global_.offheight), height)
-    model.vis.headlight.ambient = [0.6, 0.6, 0.6]
-    model.vis.headlight.diffuse = [0.4, 0.4, 0.4]
-    model.vis.headlight.specular = [0.0, 0.0, 0.0]
-    r = mujoco.Renderer(model, height, width)
-    r.scene.flags[mujoco.mjtRndFlag.mjRND_SHADOW] = False
-    r.scene.flags[mujoco.mjtRndFlag.mjRND_REFLECTION] = False
-    return r
 
 
 def _facing_rotation(normal_to_camera: np.ndarray, rng: np.random.Generator, tilt_deg: float) -> np.ndarray:
@@ -147,7 +135,7 @@ def render_capture(
     mujoco.mj_forward(model, data)
     camera = Camera.from_mujoco(model, data, "calib", *size)
     cam_pos = camera.position_world.numpy()
-    renderer = _render_quality(model, *size)
+    renderer = make_renderer(model, size[1], size[0], quality=True)
     images, qs, poses = [], [], []
     obj = board.object_points()
     # IK starts from the home pose (gripper down), then from the last solution.

@@ -19,22 +19,47 @@ _GL_HELP = (
 )
 
 
-def fast_renderer(model: Any, height: int, width: int) -> Any:
-    """A ``mujoco.Renderer`` with anti-aliasing off; use :func:`fast_scene_flags` on its scene.
+def _load_triton_before_gl() -> None:
+    """Import torch._dynamo (and with it triton) before the first GL context exists.
 
-    The offscreen buffer is grown when the image is larger than the model's default.
+    triton segfaults at import when Mesa's llvmpipe is already loaded in the process (their LLVM
+    copies clash); torchvision imports torch._dynamo lazily, so building a ResNet after a render
+    crashed the process. Loading it first avoids that.
+    """
+    try:
+        import torch._dynamo  # noqa: F401
+    except ImportError:
+        pass
+
+
+def make_renderer(model: Any, height: int, width: int, quality: bool = False) -> Any:
+    """A ``mujoco.Renderer`` with shadows and reflections off.
+
+    Args:
+        quality: 8x multisampling and a soft, even headlight (calibration images); otherwise no
+            anti-aliasing (fast policy images).
     """
     import mujoco
 
-    model.vis.quality.offsamples = 0
+    _load_triton_before_gl()
+    model.vis.quality.offsamples = 8 if quality else 0
     model.vis.global_.offwidth = max(int(model.vis.global_.offwidth), width)
     model.vis.global_.offheight = max(int(model.vis.global_.offheight), height)
+    if quality:
+        model.vis.headlight.ambient = [0.6, 0.6, 0.6]
+        model.vis.headlight.diffuse = [0.4, 0.4, 0.4]
+        model.vis.headlight.specular = [0.0, 0.0, 0.0]
     try:
         renderer = mujoco.Renderer(model, height, width)
     except Exception as err:  # mujoco.FatalError / OpenGL errors when no GL backend works
         raise GeoPropError(_GL_HELP.format(gl=os.environ.get("MUJOCO_GL"), err=err)) from err
     fast_scene_flags(renderer.scene)
     return renderer
+
+
+def fast_renderer(model: Any, height: int, width: int) -> Any:
+    """A fast ``mujoco.Renderer``: no anti-aliasing, shadows or reflections."""
+    return make_renderer(model, height, width, quality=False)
 
 
 def fast_scene_flags(scene: Any) -> None:
