@@ -44,6 +44,23 @@ def steps_per_second(env: object, action_fn: object, n: int = 300) -> float:
     return n / (time.perf_counter() - t0)
 
 
+def expert_row(kind: str, env: object, task: str, seeds: int) -> list[str]:
+    """Roll the scripted expert out on ``seeds`` seeds: success, mean steps, demos/minute."""
+    t0, wins, steps = time.perf_counter(), 0, 0
+    for seed in range(seeds):
+        ok, ep = record_episode(kind, env, 1000 + seed)
+        wins += ok
+        steps += len(ep["action"])
+    dt = time.perf_counter() - t0
+    env.close()
+    return [
+        f"{kind} {task}",
+        f"{wins}/{seeds} ({100 * wins / seeds:.0f}%)",
+        f"{steps / seeds:.0f}",
+        f"{60 * seeds / dt:.1f}",
+    ]
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument("--seeds", type=int, default=20)
@@ -64,42 +81,12 @@ def main() -> None:
     print("Env steps/s (one camera rendered per step)")
     print_table(["images", "tabletop (Panda, 20 Hz)", "MetaWorld pick-place"], rows)
 
-    rows = []
-    for task in ("press_button", "push_puck", "pick_place"):
-        env = TabletopEnv("panda", task, render_images=False)
-        t0, wins, steps = time.perf_counter(), 0, 0
-        for seed in range(args.seeds):
-            ok, ep = record_episode("tabletop", env, 1000 + seed)
-            wins += ok
-            steps += len(ep["action"])
-        dt = time.perf_counter() - t0
-        env.close()
-        rows.append(
-            [
-                f"tabletop {task}",
-                f"{wins}/{args.seeds} ({100 * wins / args.seeds:.0f}%)",
-                f"{steps / args.seeds:.0f}",
-                f"{60 * args.seeds / dt:.1f}",
-            ]
-        )
+    rows = [
+        expert_row("tabletop", TabletopEnv("panda", t, render_images=False), t, args.seeds)
+        for t in ("press_button", "push_puck", "pick_place")
+    ]
     mw_seeds = max(5, args.seeds // 2)
-    for task in PAPER_TASKS:
-        env = MetaWorldEnv(task, render_images=False)
-        t0, wins, steps = time.perf_counter(), 0, 0
-        for seed in range(mw_seeds):
-            ok, ep = record_episode("metaworld", env, 1000 + seed)
-            wins += ok
-            steps += len(ep["action"])
-        dt = time.perf_counter() - t0
-        env.close()
-        rows.append(
-            [
-                f"metaworld {task}",
-                f"{wins}/{mw_seeds} ({100 * wins / mw_seeds:.0f}%)",
-                f"{steps / mw_seeds:.0f}",
-                f"{60 * mw_seeds / dt:.1f}",
-            ]
-        )
+    rows += [expert_row("metaworld", MetaWorldEnv(t, render_images=False), t, mw_seeds) for t in PAPER_TASKS]
     print("\nScripted experts (no rendering): success, mean steps, demos/minute")
     print_table(["task", "success", "steps", "demos/min"], rows)
 

@@ -248,3 +248,30 @@ def test_cli_writes_nothing_unless_calibration_succeeds(
     assert mm < 2.0 and deg < 0.1
     truth = json.loads((he_capture.folder / "truth.json").read_text())
     assert truth["kind"] == "handeye" and len(json.loads(joints.read_text())["q"]) == 12
+
+
+def test_charuco_intrinsics_on_exact_synthetic_views() -> None:
+    """ChArUco views made by warping the board image with known homographies H = K [r1 r2 t]."""
+    import cv2
+
+    from geoprop_fk.calibration import calibrate_intrinsics_from_detections
+
+    spec = CharucoSpec(7, 5, 0.03, 0.022)
+    px_per_m = 4000.0
+    board_img = spec.opencv_board().generateImage((int(7 * 0.03 * px_per_m), int(5 * 0.03 * px_per_m)))
+    K = np.array([[600.0, 0, 319.5], [0, 600.0, 239.5], [0, 0, 1]])
+    rng = np.random.default_rng(0)
+    detections = {}
+    for v in range(12):
+        R = rotation_about_axis(rng.normal(size=3), np.radians(rng.uniform(10, 40)))
+        t = np.array([rng.uniform(-0.12, 0.02), rng.uniform(-0.1, 0.0), rng.uniform(0.5, 0.8)])
+        S = np.diag([1 / px_per_m, 1 / px_per_m, 1.0])  # board pixels -> metres
+        H = K @ np.c_[R[:, :2], t] @ S
+        img = cv2.warpPerspective(board_img, H, (640, 480), flags=cv2.INTER_AREA, borderValue=255)
+        found = detect_corners(img, spec)
+        if found is not None and len(found[1]) >= 12:
+            detections[f"v{v}"] = found
+    assert len(detections) >= 8
+    result = calibrate_intrinsics_from_detections(detections, spec, (640, 480))
+    # A plumbing check of the ChArUco path (the accuracy targets are measured on the checkerboard renders).
+    assert abs(result.camera.fx / 600.0 - 1) < 0.015 and abs(result.camera.cx - 319.5) < 2.0 and result.rms_px < 0.5

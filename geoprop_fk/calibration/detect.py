@@ -52,10 +52,14 @@ def detect_corners(gray: np.ndarray, board: Board) -> tuple[np.ndarray, np.ndarr
     raise CalibrationError(f"unsupported board {board!r}")
 
 
-def detect_in_files(paths: list[Path], board: Board) -> dict[Path, tuple[np.ndarray, np.ndarray]]:
+def detect_in_files(
+    paths: list[Path], board: Board, progress: bool = True
+) -> dict[Path, tuple[np.ndarray, np.ndarray]]:
     """Detect in every file; files without a board are skipped with a warning naming them."""
+    from tqdm import tqdm
+
     found = {}
-    for path in paths:
+    for path in tqdm(paths, desc="detect corners", unit="img", disable=not progress or len(paths) < 10, leave=False):
         result = detect_corners(read_image(path), board)
         if result is None:
             warnings.warn(f"no {type(board).__name__} found in {path}; skipping it", stacklevel=2)

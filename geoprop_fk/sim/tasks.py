@@ -42,6 +42,33 @@ def _geom(
     return g
 
 
+def _free_body(spec: mujoco.MjSpec, name: str, height: float) -> mujoco.MjsBody:
+    """A body with a free joint ``<name>_free`` resting at ``height`` on the table."""
+    body = spec.worldbody.add_body()
+    body.name = name
+    body.pos = [0.5, 0.0, height]
+    body.add_freejoint().name = f"{name}_free"
+    return body
+
+
+def _set_free_pose(
+    model: mujoco.MjModel, data: mujoco.MjData, name: str, xy: np.ndarray, z: float, yaw: float = 0.0
+) -> None:
+    adr = model.joint(f"{name}_free").qposadr[0]
+    data.qpos[adr : adr + 7] = [xy[0], xy[1], z, np.cos(yaw / 2), 0, 0, np.sin(yaw / 2)]
+
+
+def _sample_pair(
+    rng: np.random.Generator, margins: tuple[float, float], distance: tuple[float, float]
+) -> tuple[np.ndarray, np.ndarray]:
+    """Two positions in the workspace ``distance[0]..distance[1]`` apart (best effort)."""
+    for _ in range(100):
+        a, b = _sample_xy(rng, margins[0]), _sample_xy(rng, margins[1])
+        if distance[0] <= np.linalg.norm(a - b) <= distance[1]:
+            break
+    return a, b
+
+
 def _sample_xy(rng: np.random.Generator, margin: float = 0.0) -> np.ndarray:
     return np.array(
         [
@@ -111,10 +138,7 @@ class PushPuck(Task):
         super().__init__("push_puck", 200)
 
     def build(self, spec: mujoco.MjSpec) -> None:
-        puck = spec.worldbody.add_body()
-        puck.name = "puck"
-        puck.pos = [0.5, 0.0, 0.011]
-        puck.add_freejoint().name = "puck_free"
+        puck = _free_body(spec, "puck", 0.011)
         g = _geom(puck, "puck", mujoco.mjtGeom.mjGEOM_CYLINDER, [0.02, 0.01, 0], [0.1, 0.35, 0.85, 1])
         g.mass = 0.05
         g.friction = [0.4, 0.005, 0.0001]
@@ -131,12 +155,8 @@ class PushPuck(Task):
         )
 
     def reset(self, model: mujoco.MjModel, data: mujoco.MjData, rng: np.random.Generator) -> None:
-        for _ in range(100):
-            puck, target = _sample_xy(rng, 0.03), _sample_xy(rng, 0.03)
-            if 0.08 <= np.linalg.norm(puck - target) <= 0.16:
-                break
-        adr = model.joint("puck_free").qposadr[0]
-        data.qpos[adr : adr + 7] = [puck[0], puck[1], 0.0105, 1, 0, 0, 0]
+        puck, target = _sample_pair(rng, (0.03, 0.03), (0.08, 0.16))
+        _set_free_pose(model, data, "puck", puck, 0.0105)
         model.body("target").pos[:2] = target
 
     def success(self, model: mujoco.MjModel, data: mujoco.MjData) -> bool:
@@ -154,10 +174,7 @@ class PickPlace(Task):
         super().__init__("pick_place", 220)
 
     def build(self, spec: mujoco.MjSpec) -> None:
-        cube = spec.worldbody.add_body()
-        cube.name = "cube"
-        cube.pos = [0.5, 0.0, 0.015]
-        cube.add_freejoint().name = "cube_free"
+        cube = _free_body(spec, "cube", 0.015)
         g = _geom(cube, "cube", mujoco.mjtGeom.mjGEOM_BOX, [0.015, 0.015, 0.015], [0.9, 0.55, 0.1, 1])
         g.mass = 0.03
         g.friction = [1.5, 0.01, 0.001]
@@ -186,13 +203,8 @@ class PickPlace(Task):
             w.quat = [np.cos(a / 2), 0, 0, np.sin(a / 2)]
 
     def reset(self, model: mujoco.MjModel, data: mujoco.MjData, rng: np.random.Generator) -> None:
-        for _ in range(100):
-            cube, bowl = _sample_xy(rng, 0.02), _sample_xy(rng, 0.06)
-            if 0.12 <= np.linalg.norm(cube - bowl) <= 0.25:
-                break
-        adr = model.joint("cube_free").qposadr[0]
-        yaw = rng.uniform(-0.4, 0.4)
-        data.qpos[adr : adr + 7] = [cube[0], cube[1], 0.015, np.cos(yaw / 2), 0, 0, np.sin(yaw / 2)]
+        cube, bowl = _sample_pair(rng, (0.02, 0.06), (0.12, 0.25))
+        _set_free_pose(model, data, "cube", cube, 0.015, rng.uniform(-0.4, 0.4))
         model.body("bowl").pos[:2] = bowl
 
     def success(self, model: mujoco.MjModel, data: mujoco.MjData) -> bool:
