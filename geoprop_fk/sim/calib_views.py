@@ -25,7 +25,6 @@ import torch
 from ..calibration.boards import CheckerBoard
 from ..camera import Camera
 from ..camera.transforms import make_T, rotation_about_axis
-from ..kinematics import RobotModel
 from .ik import solve_ik
 from .render import make_renderer
 from .scene import CameraSpec, build_scene
@@ -216,7 +215,3 @@ def render_capture(
         T_ee_board,
         np.array(poses) if kind == "intrinsics" else None,
     )
-
-
-def robot_for_capture() -> RobotModel:
-    return RobotModel.from_spec("panda", dtype=torch.float64)

@@ -19,7 +19,6 @@ import torch
 
 from ..camera import Camera
 from ..exceptions import GeoPropError
-from ..kinematics import RobotModel
 from .render import fast_renderer
 from .scene import DEFAULT_CAMERAS, CameraSpec, add_home_keyframe, build_scene, scene_info
 from .tasks import Task, make_task
@@ -165,8 +164,3 @@ class TabletopEnv(gym.Env):
         if self._renderer is not None:
             self._renderer.close()
             self._renderer = None
-
-
-def robot_model_for(env: TabletopEnv) -> RobotModel:
-    """The float64 RobotModel the environment uses (for IK and labels)."""
-    return env.robot
