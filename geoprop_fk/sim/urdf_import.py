@@ -36,6 +36,10 @@ def urdf_to_mujoco_xml(urdf: str | Path, kinematics_only: bool = True) -> str:
     for tag in drop:
         for elem in root.iter(tag):
             elem.getparent().remove(elem)
+    for link in root.iter("link"):  # unnamed collisions make MuJoCo warn once per geom
+        for i, elem in enumerate(link.findall("collision")):
+            if not elem.get("name"):
+                elem.set("name", f"{link.get('name')}_collision{i}")
     for elem in root.findall("mujoco"):
         root.remove(elem)
     mj = etree.SubElement(root, "mujoco")
