@@ -20,4 +20,4 @@ test: lint
 	$(PY) -m pytest -q -ra $(PYTEST_ARGS)
 
 bench: setup
-	$(PY) benchmarks/fk.py
+	for b in fk projection adapter sim calibration; do $(PY) benchmarks/$$b.py || exit 1; done

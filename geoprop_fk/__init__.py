@@ -20,12 +20,29 @@ from .kinematics import EEPoses  # noqa: E402, RobotModel, RobotSpec, available_
 
 __version__ = "0.1.0"
 
+_LAZY = {
+    "GeoPropAdapter": ("geoprop_fk.nn", "GeoPropAdapter"),
+    "build_encoder": ("geoprop_fk.nn", "build_encoder"),
+}
+
+
+def __getattr__(name: str) -> object:
+    """``from geoprop_fk import GeoPropAdapter`` without importing torchvision/timm up front."""
+    if name in _LAZY:
+        import importlib
+
+        module, attr = _LAZY[name]
+        return getattr(importlib.import_module(module), attr)
+    raise AttributeError(f"module 'geoprop_fk' has no attribute {name!r}")
+
+
 __all__ = [
     "Camera",
     "CameraError",
     "CameraRig",
     "ExtrinsicDrift",
     "FeatureGrid",
+    "GeoPropAdapter",
     "EEPoses",
     "GeoPropError",
     "JointInputError",
@@ -35,6 +52,7 @@ __all__ = [
     "RobotSpecError",
     "__version__",
     "available_specs",
+    "build_encoder",
     "load_spec",
     "sample_drifts",
 ]

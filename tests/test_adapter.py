@@ -404,3 +404,14 @@ def test_core_runs_without_mujoco() -> None:
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
     assert out.returncode == 0, out.stderr[-2000:]
     assert out.stdout.strip().endswith("(1, 3, 128)")
+
+
+def test_public_names_at_the_top_level() -> None:
+    import geoprop_fk
+    from geoprop_fk import GeoPropAdapter as TopLevel
+    from geoprop_fk import build_encoder as top_build
+
+    assert TopLevel is GeoPropAdapter and top_build is build_encoder
+    assert {"RobotModel", "Camera", "GeoPropAdapter"} <= set(geoprop_fk.__all__)
+    with pytest.raises(AttributeError, match="no attribute 'Nope'"):
+        geoprop_fk.Nope  # noqa: B018
