@@ -128,3 +128,27 @@ def test_torchvision_after_a_render_does_not_crash() -> None:
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
     assert out.returncode == 0 and out.stdout.strip().endswith("ok"), out.stderr[-1500:]
+
+
+def test_missing_gl_backend_is_a_clear_error() -> None:
+    """With a backend that cannot work here (GLFW without a display) the error says what to do."""
+    import os
+    import subprocess
+    import sys
+
+    code = (
+        "import geoprop_fk\n"
+        "from geoprop_fk.exceptions import GeoPropError\n"
+        "from geoprop_fk.sim.tabletop import TabletopEnv\n"
+        "env = TabletopEnv('panda', 'press_button', image_size=(16, 16), render_images=False)\n"
+        "try:\n"
+        "    env.render()\n"
+        "except GeoPropError as err:\n"
+        "    print('CLEAR:', err)\n"
+    )
+    env = {k: v for k, v in os.environ.items() if k not in ("DISPLAY", "PYOPENGL_PLATFORM")}
+    env["MUJOCO_GL"] = "glfw"
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300, env=env)
+    assert "CLEAR:" in out.stdout and "libegl1" in out.stdout and "MUJOCO_GL" in out.stdout, (
+        out.stdout + out.stderr[-1000:]
+    )
