@@ -415,3 +415,22 @@ def test_public_names_at_the_top_level() -> None:
     assert {"RobotModel", "Camera", "GeoPropAdapter"} <= set(geoprop_fk.__all__)
     with pytest.raises(AttributeError, match="no attribute 'Nope'"):
         geoprop_fk.Nope  # noqa: B018
+
+
+def test_camera_must_match_the_image_size_at_construction(robot: RobotModel) -> None:
+    full = Camera.from_file(CALIB)  # 640x480
+    with pytest.raises(GeoPropError, match="is 640x480 but the encoder takes 224x224"):
+        GeoPropAdapter(robot, full, image_size=(224, 224))
+
+
+def test_sampling_near_the_image_edge_keeps_the_edge_cells(camera: Camera, robot: RobotModel) -> None:
+    grid = GeoPropAdapter(robot, camera).target_grid  # stride 16: last cell centre at pixel 80 of 96
+    ones = torch.ones(1, 4, grid.height, grid.width)
+    uv = torch.tensor([[[95.4, 95.4], [0.0, 95.0]]])
+    assert torch.allclose(sample_at_pixels(ones, grid, uv), torch.ones(1, 2, 4))
+
+
+def test_short_history_warns_about_the_lookahead_order(camera: Camera, robot: RobotModel) -> None:
+    adapter = GeoPropAdapter(robot, camera).eval()
+    with pytest.warns(UserWarning, match="look-ahead fit wants 4 frames"):
+        adapter(images(T=2), home_history(robot, T=2))

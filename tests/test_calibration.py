@@ -131,6 +131,8 @@ def test_too_few_views_and_wrong_board(tmp_path: Path, intr_capture: Capture) ->
         pytest.warns(UserWarning),
     ):
         calibrate_intrinsics(intr_capture.folder, CheckerBoard(10, 7, 0.025))
+    with pytest.raises(CalibrationError, match="looks the same rotated by 180 degrees"):
+        CheckerBoard(9, 7, 0.025)
     with pytest.raises(CalibrationError, match="COLSxROWS"):
         parse_board("nine-by-six", 0.025)
     with pytest.raises(CalibrationError, match="needs the square size"):
@@ -159,6 +161,11 @@ def test_degenerate_hand_eye_motions_are_refused() -> None:
 
 def test_mismatched_joint_states_and_images(he_capture: Capture, intr_capture: Capture, robot: RobotModel) -> None:
     camera = intr_capture.camera
+    robot32 = RobotModel.from_spec("panda")  # a float32 model is fine: calibration runs in float64
+    with pytest.raises(CalibrationError, match=r"got 11 joint states but 12 images"):
+        hand_eye_from_detections(
+            camera, robot32, he_capture.q[:11], [np.zeros((54, 2))] * 12, [np.arange(54)] * 12, BOARD
+        )
     with pytest.raises(CalibrationError, match="got 12 images but 11 joint states"):
         calibrate_hand_eye(camera, robot, he_capture.images, he_capture.q[:11], BOARD)
     with pytest.raises(CalibrationError, match=r"joint states must be \(views, 8\)"):

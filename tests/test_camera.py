@@ -165,6 +165,23 @@ def test_from_mujoco_matches_rendered_centroids() -> None:
     assert check.median_px <= 0.5 and check.max_px <= 1.0, check.errors_px
 
 
+def test_ros_files_refuse_unsupported_distortion_models(tmp_path: Path) -> None:
+    path = make_camera(DISTORTIONS["plumb_bob"]).save(tmp_path / "ros.yaml", fmt="ros")
+    path.write_text(path.read_text().replace("distortion_model: plumb_bob", "distortion_model: equidistant"))
+    with pytest.raises(CameraError, match="distortion_model 'equidistant' is not supported"):
+        Camera.from_file(path)
+    with pytest.raises(CameraError, match="no model for 12 distortion coefficients"):
+        make_camera(DISTORTIONS["thin_prism"]).save(tmp_path / "prism.yaml", fmt="ros")
+
+
+def test_sensorsize_cameras_are_refused() -> None:
+    mujoco = pytest.importorskip("mujoco")
+    xml = '<mujoco><worldbody><camera name="c" sensorsize="0.006 0.004" focal="0.004 0.004" resolution="640 480"/></worldbody></mujoco>'
+    model = mujoco.MjModel.from_xml_string(xml)
+    with pytest.raises(CameraError, match="sensorsize/focal"):
+        Camera.from_mujoco(model, mujoco.MjData(model), "c", 640, 480)
+
+
 def test_unknown_mujoco_camera_lists_cameras() -> None:
     mujoco = pytest.importorskip("mujoco")
     model = mujoco.MjModel.from_xml_string('<mujoco><worldbody><camera name="a"/></worldbody></mujoco>')
@@ -277,3 +294,12 @@ def test_camera_rig(tmp_path: Path) -> None:
 def test_bad_points_shape() -> None:
     with pytest.raises(CameraError, match=r"points must have shape \(\.\.\., 3\), got \(4, 2\)"):
         make_camera().project(np.zeros((4, 2)))
+
+
+def test_points_past_the_distortion_fold_over_are_not_visible() -> None:
+    K = np.array([[300.0, 0, 319.5], [0, 300.0, 239.5], [0, 0, 1]])
+    cam = Camera(K, np.eye(4), 640, 480, dist=[-0.3, 0.08, 0.0, 0.0, -0.01])
+    folded = np.array([[2.0, 0.0, 1.0]])  # 63 deg off axis: the polynomial maps it back inside
+    uv, _, vis = cam.project(folded)
+    assert 0 <= uv[0, 0] <= 640 and not vis[0]
+    assert cam.project(np.array([[0.5, 0.2, 1.0]]))[2][0]  # within the valid radius

@@ -214,9 +214,9 @@ def test_mjcf_model_matches_mujoco(rng: torch.Generator) -> None:
     xml = """
     <mujoco><compiler boundmass="0.01" boundinertia="0.0001"/><worldbody>
       <body name="b1" pos="0 0 0.2" quat="0.9238795 0 0.3826834 0">
-        <joint name="h1" type="hinge" axis="0 0 1" pos="0.05 0 0"/>
+        <joint name="h1" type="hinge" axis="0 0 1" pos="0.05 0 0" ref="0.5"/>
         <body name="b2" pos="0.3 0 0" euler="0.1 0.2 0.3">
-          <joint name="s1" type="slide" axis="1 1 0" range="-0.1 0.1"/>
+          <joint name="s1" type="slide" axis="1 1 0" range="-0.1 0.1" ref="0.03"/>
           <joint name="h2" type="hinge" axis="0 1 0" pos="0 0 0.1"/>
           <site name="tip" pos="0.1 0.02 -0.03" quat="0.7071068 0.7071068 0 0"/>
         </body>

@@ -31,9 +31,10 @@ class CheckerBoard:
     def __post_init__(self) -> None:
         if self.cols < 2 or self.rows < 2 or self.square_m <= 0:
             raise CalibrationError(f"a checkerboard needs >= 2x2 inner corners and a positive square size, got {self}")
-        if self.cols == self.rows:
+        if (self.cols + self.rows) % 2 == 0:
             raise CalibrationError(
-                f"use a board with different inner-corner counts (got {self.cols}x{self.rows}): a square board's orientation is ambiguous"
+                f"a {self.cols}x{self.rows} inner-corner board looks the same rotated by 180 degrees, so its corner order "
+                "is ambiguous; use one even and one odd count (e.g. 9x6)"
             )
 
     @property

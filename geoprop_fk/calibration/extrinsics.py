@@ -142,6 +142,10 @@ def hand_eye_from_detections(
     import cv2
 
     q = np.asarray(q, dtype=np.float64)
+    if robot.dtype != torch.float64:  # calibration runs in float64 whatever the caller's model is
+        import copy
+
+        robot = copy.deepcopy(robot).to(torch.float64)
     if q.ndim != 2 or q.shape[1] != robot.num_joints:
         raise CalibrationError(
             f"joint states must be (views, {robot.num_joints}) in the order {robot.joint_names}, got {q.shape}"
@@ -165,14 +169,14 @@ def hand_eye_from_detections(
     }
     if method not in methods:
         raise CalibrationError(f"unknown hand-eye method {method!r}; choose one of {sorted(methods)}")
-    R_b2c, t_b2c = cv2.calibrateHandEye(
+    R_cam2base, t_cam2base = cv2.calibrateHandEye(
         [T[:3, :3] for T in T_ee_base],
         [T[:3, 3] for T in T_ee_base],
         [T[:3, :3] for T in T_cam_board],
         [T[:3, 3] for T in T_cam_board],
         method=methods[method],
     )
-    T_base_cam = make_T(R_b2c, t_b2c.reshape(-1))
+    T_base_cam = make_T(R_cam2base, t_cam2base.reshape(-1))
     T_cam_base = invert_T(T_base_cam)
     T_ee_board = _mean_pose([T_ee_base[i] @ T_base_cam @ T_cam_board[i] for i in range(len(q))])
     opencv_camera = camera.with_extrinsics(T_cam_base)

@@ -1,8 +1,9 @@
 """Levenberg-Marquardt in torch: minimise the reprojection error of FK-predicted board corners.
 
 Residuals r(theta) = project(T_cam_base(theta) @ FK(q_i) @ T_ee_board(theta) @ p_k) - uv_ik over
-all views i and detected corners k; theta = left-multiplicative se(3) updates of T_cam_base and
-T_ee_board (rotation vector, translation), optionally (fx, fy, cx, cy). The Jacobian comes from
+all views i and detected corners k; theta = updates of T_cam_base and T_ee_board (a rotation
+vector applied on the left of the rotation, and an additive translation), optionally
+(fx, fy, cx, cy). The Jacobian comes from
 autograd through our FK and projection, the step from (J^T J + lambda diag) delta = -J^T r.
 """
 

@@ -260,6 +260,10 @@ class Camera:
         except KeyError as err:
             names = [model.camera(i).name for i in range(model.ncam)]
             raise CameraError(f"MuJoCo model has no camera {camera_name!r}; cameras: {names}") from err
+        if hasattr(model, "cam_sensorsize") and np.any(np.asarray(model.cam_sensorsize[cam.id]) > 0):
+            raise CameraError(
+                f"MuJoCo camera {camera_name!r} is defined by sensorsize/focal; only fovy cameras are supported (set fovy)"
+            )
         fovy = math.radians(float(model.cam_fovy[cam.id]))
         fy = 0.5 * height / math.tan(0.5 * fovy)
         K = np.array([[fy, 0.0, (width - 1) / 2.0], [0.0, fy, (height - 1) / 2.0], [0.0, 0.0, 1.0]])

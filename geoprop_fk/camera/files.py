@@ -186,6 +186,9 @@ def _ros_matrix(data: dict[str, Any], key: str, shape: tuple[int, int] | None, p
 def _read_ros(path: Path, data: dict[str, Any]) -> Camera:
     K = _ros_matrix(data, "camera_matrix", (3, 3), path)
     dist = _ros_matrix(data, "distortion_coefficients", None, path) if "distortion_coefficients" in data else None
+    model = data.get("distortion_model", "plumb_bob")
+    if model not in ("plumb_bob", "rational_polynomial"):
+        raise CameraError(f"{path}: distortion_model {model!r} is not supported; use plumb_bob or rational_polynomial")
     ext_path = extrinsics_path(path)
     if not ext_path.is_file():
         raise CameraError(f"{path}: ROS camera_info holds intrinsics only; its extrinsics file {ext_path} is missing")
@@ -209,6 +212,10 @@ def _read_ros(path: Path, data: dict[str, Any]) -> Camera:
 
 def _write_ros(camera: Camera, path: Path) -> None:
     dist = camera.dist.detach().tolist() if camera.dist is not None else [0.0] * 5
+    if len(dist) > 8:
+        raise CameraError(
+            f"ROS camera_info has no model for {len(dist)} distortion coefficients (plumb_bob: 5, rational_polynomial: 8); save as JSON or OpenCV YAML"
+        )
     K = camera.K.detach().numpy()
     P = np.hstack((K, np.zeros((3, 1))))
     info = {

@@ -71,6 +71,22 @@ class ProjectionConstants:
     coeffs: tuple[Coefficient, ...]
     width: int
     height: int
+    max_r2: float = float("inf")  # squared normalised radius where the radial distortion folds over
+
+
+def fold_radius2(dist: Sequence[float]) -> float:
+    """Squared normalised radius beyond which the radial distortion r -> r * radial(r) stops
+    increasing (the model folds back into the image there); inf when it never does."""
+    import numpy as np
+
+    c = list(dist) + [0.0] * (12 - len(dist))
+    k1, k2, _, _, k3, k4, k5, k6 = c[:8]
+    r = np.geomspace(1e-3, MAX_TAN, 20000)
+    r2 = r * r
+    radial = (1 + k1 * r2 + k2 * r2**2 + k3 * r2**3) / (1 + k4 * r2 + k5 * r2**2 + k6 * r2**3)
+    rd = r * radial
+    bad = np.nonzero((np.diff(rd) <= 0) | ~np.isfinite(rd[1:]))[0]
+    return float(r2[bad[0]]) if len(bad) else float("inf")
 
 
 def constants_from(
@@ -92,6 +108,7 @@ def constants_from(
         coeffs,
         width,
         height,
+        fold_radius2(dist.detach().tolist()) if dist is not None else float("inf"),
     )
 
 
@@ -103,6 +120,8 @@ def project_with(points_world: torch.Tensor, c: ProjectionConstants) -> tuple[to
     # Behind the camera: divide by 1 and zero the ray, so values and gradients stay finite.
     z_safe = torch.where(in_front, z, torch.ones_like(z))
     xy = (p_cam[..., :2] / z_safe[..., None]) * in_front[..., None]
+    if c.max_r2 != float("inf"):  # beyond the fold-over radius the distortion model is invalid
+        in_front = in_front & ((xy * xy).sum(-1) <= c.max_r2)
     xy = distort(xy.clamp(-MAX_TAN, MAX_TAN), c.coeffs)
     uv = xy * c.focal + c.centre
     if not _zero(c.skew):  # cv2.projectPoints ignores skew; calibrateCamera fixes it at 0
@@ -130,6 +149,7 @@ def project_points(
 
     Returns:
         uv_px (..., 2), depth (...) = z in the camera frame, visible (...) bool: in front of the
-        camera and inside the image. Points behind the camera get finite (meaningless) pixels.
+        camera, inside the image, and within the radius where the distortion model is monotonic.
+        Points behind the camera get finite (meaningless) pixels.
     """
     return project_with(points_world, constants_from(K, T_cam_world, width, height, dist, as_floats=False))

@@ -204,11 +204,11 @@ class RobotModel(torch.nn.Module):
             if joint.name in user:
                 src.append(user[joint.name])
                 mult.append(1.0)
-                offset.append(0.0)
+                offset.append(joint.q_offset)
             elif joint.mimic is not None and joint.mimic[0] in user:
                 src.append(user[joint.mimic[0]])
                 mult.append(joint.mimic[1])
-                offset.append(joint.mimic[2])
+                offset.append(joint.mimic[2] + joint.q_offset)
             else:
                 needed_by = [
                     f for f, info in tree.frames.items() if self._depends_on(info.joint, tree.joints.index(joint))

@@ -46,6 +46,7 @@ class JointInfo:
     lower: float
     upper: float
     mimic: tuple[str, float, float] | None = None  # (master joint, multiplier, offset)
+    q_offset: float = 0.0  # added to the joint value before the motion (MJCF: -qpos0, the joint's ref)
 
 
 @dataclass
@@ -130,16 +131,17 @@ def urdf_tree(urdf: str | Path, frames: list[str]) -> KinematicTree:
     limits, mimics = {}, {}
     for j in robot.joints:
         if j.type in _MOVABLE_URDF:
-            lo = j.limit.lower if j.limit is not None and j.limit.lower is not None else -np.pi
-            hi = j.limit.upper if j.limit is not None and j.limit.upper is not None else np.pi
+            span = np.pi if j.type != "prismatic" else 0.1  # default sampling range: rad or m
+            lo = j.limit.lower if j.limit is not None and j.limit.lower is not None else -span
+            hi = j.limit.upper if j.limit is not None and j.limit.upper is not None else span
             if j.type == "continuous" or lo >= hi:
-                lo, hi = -np.pi, np.pi
+                lo, hi = -span, span
             limits[j.name] = (float(lo), float(hi))
             if j.mimic is not None:
                 mimics[j.name] = (
                     j.mimic.joint,
-                    float(j.mimic.multiplier or 1.0),
-                    float(j.mimic.offset or 0.0),
+                    float(j.mimic.multiplier if j.mimic.multiplier is not None else 1.0),
+                    float(j.mimic.offset if j.mimic.offset is not None else 0.0),
                 )
 
     unknown = [f for f in frames if f not in links]
@@ -301,6 +303,7 @@ def mjcf_tree_from_model(model: object, frames: list[str], source: str = "<MjMod
                             T_parent_origin=T_acc,
                             axis=_unit(np.array(model.jnt_axis[j], dtype=np.float64), jname, source),
                             pivot=np.array(model.jnt_pos[j], dtype=np.float64),
+                            q_offset=-float(model.qpos0[model.jnt_qposadr[j]]),
                             lower=lo,
                             upper=hi,
                         )

@@ -20,6 +20,7 @@ Ablations (paper): ``variant="base"`` (grounding only), ``"mot"`` (+Mot), ``"fil
 
 from __future__ import annotations
 
+import warnings
 from pathlib import Path
 
 import torch
@@ -76,6 +77,7 @@ class GeoPropAdapter(StateVisionEncoder):
         n_types = 3 if self.use_motion else 2  # grounded, (look-ahead), global
         self.type_embedding = nn.Parameter(torch.zeros(n_types, d_model))
         self.out_of_view = nn.Parameter(torch.zeros(n_types - 1, d_model))
+        self._warned_short_history = False
         nn.init.normal_(self.type_embedding, std=0.02)
         nn.init.normal_(self.out_of_view, std=0.02)
 
@@ -116,6 +118,15 @@ class GeoPropAdapter(StateVisionEncoder):
         pos_t = state.positions[:, -To:]  # (B, To, A, 3)
         if self.use_motion:  # project now and look-ahead positions in one call
             assert self.extrapolator is not None
+            needed = To + self.extrapolator.history - 1
+            if state.positions.shape[1] < needed and not self._warned_short_history:
+                warnings.warn(
+                    f"the look-ahead fit wants {self.extrapolator.history} frames of EE history per observation frame "
+                    f"({needed} state frames for {To} observation frames) but got {state.positions.shape[1]}; it falls "
+                    "back to a lower order (hold / linear). Pass a longer q history (DemoWindowDataset(state_history=...)).",
+                    stacklevel=3,
+                )
+                self._warned_short_history = True
             pos_pred = self.extrapolator(state.positions, state.valid, frames=To)
             uv_all, vis_all = self.project(torch.stack((pos_t, pos_pred)))
             (uv, uv_pred), (visible, vis_pred) = uv_all.unbind(0), vis_all.unbind(0)

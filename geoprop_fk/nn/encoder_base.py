@@ -94,13 +94,16 @@ class StateVisionEncoder(nn.Module):
         if num_arms is not None and self.robot is not None and num_arms != self.robot.num_arms:
             raise GeoPropError(f"num_arms={num_arms} but robot {self.robot.name} has {self.robot.num_arms} arms")
         self.camera: Camera | None = None
+        cam = None
         if camera is not None:
-            self.set_camera(camera)
+            cam = camera if isinstance(camera, Camera) else Camera.from_file(camera)
         elif self.uses_camera:
             raise GeoPropError(f"{type(self).__name__} projects the end effector and needs a camera (Camera or file)")
         if image_size is None:
-            image_size = self.camera.size if self.camera is not None else (224, 224)
+            image_size = cam.size if cam is not None else (224, 224)
         self.image_size = (int(image_size[0]), int(image_size[1]))
+        if cam is not None:
+            self.set_camera(cam)  # checks that the camera's image size is the encoder's
         self.d_model = d_model
         self.backbone: Backbone = build_backbone(backbone, self.image_size, backbone_weights)
         if self.extra_input_channels():
@@ -227,7 +230,11 @@ class StateVisionEncoder(nn.Module):
         valid: torch.Tensor | None = None,
         camera: Camera | None = None,
     ) -> EncoderOutput:
-        """Encode a batch (see the module docstring for the inputs)."""
+        """Encode a batch (see the module docstring for the inputs).
+
+        ``camera``, when given, replaces the encoder's camera (``set_camera``) for this call and
+        the following ones, e.g. to evaluate a trained model with a drifted calibration.
+        """
         if camera is not None:
             self.set_camera(camera)
         frames, B, To = self._images(images)
