@@ -100,9 +100,11 @@ class GeoPropAdapter(StateVisionEncoder):
         """Change of the fusion's pre-activation caused by local FiLM on every level, (B, D, h, w)."""
         assert self.films is not None
         batch = torch.arange(uv_px.shape[0], device=uv_px.device)[:, None]
-        deltas, cells = [], []
+        deltas, cells, cell_of = [], [], {}
         for film, x, grid in zip(self.films, levels, self.grids, strict=True):
-            cell = grid.aligned_cell(uv_px)  # (B, A, 2)
+            if grid not in cell_of:
+                cell_of[grid] = grid.aligned_cell(uv_px)  # (B, A, 2), shared by levels on one grid
+            cell = cell_of[grid]
             deltas.append(film.delta(x[batch, :, cell[..., 1], cell[..., 0]], proprio, visible))
             cells.append(cell)
         return self.fusion.impulse_pre_activation(deltas, cells, self.grids, self.target_grid)

@@ -90,7 +90,10 @@ class LevelFusion(nn.Module):
             if len(fine_idx) < len(levels)
             else self.mix.weight[:, :, 0, 0]
         )
-        y = F.conv2d(torch.cat(fine, 1) if len(fine) > 1 else fine[0], weight[..., None, None], self.mix.bias)
+        x = torch.cat(fine, 1) if len(fine) > 1 else fine[0]
+        # A 1x1 conv as one matmul: faster than oneDNN's conv for these small maps on the CPU.
+        y = torch.baddbmm(self.mix.bias[None, :, None], weight.expand(x.shape[0], -1, -1), x.flatten(2))
+        y = y.view(x.shape[0], -1, *x.shape[-2:])
         return y if out is None else out + y
 
     def head(self, pre: torch.Tensor) -> torch.Tensor:
@@ -132,10 +135,15 @@ class LevelFusion(nn.Module):
         ``mix`` and resampling are linear, so a change d at one cell adds
         ``(W_l d) x response(cell)``.
         """
+        # Levels on the same grid (all of a ViT's) share the cell and its response: sum their
+        # projected changes first, then spread them once.
+        groups: dict[FeatureGrid, list[int]] = {}
+        for i, grid in enumerate(grids):
+            groups.setdefault(grid, []).append(i)
         total = None
-        for i, (delta, cell, grid) in enumerate(zip(deltas, cells, grids, strict=True)):
-            projected = delta @ self.level_weight(i).T  # (B, A, D)
-            response = self.response(grid, target, cell, delta.dtype)  # (B, A, h, w)
+        for grid, members in groups.items():
+            projected = sum(deltas[i] @ self.level_weight(i).T for i in members)  # (B, A, D)
+            response = self.response(grid, target, cells[members[0]], deltas[members[0]].dtype)  # (B, A, h, w)
             change = torch.einsum("bad,bahw->bdhw", projected, response)
             total = change if total is None else total + change
         return total
