@@ -61,9 +61,9 @@ def write_overlay(
     try:
         obs, info = env.reset(seed=seed)
         if steps:
-            from .sim.collect import _expert
+            from .sim.collect import expert_actor
 
-            act, reset = _expert(kind, env)
+            act, reset = expert_actor(kind, env)
             reset()
             for _ in range(steps):
                 obs, _, _, _, info = env.step(act())

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass
+from functools import lru_cache
 
 import torch
 
@@ -74,7 +75,8 @@ class ProjectionConstants:
     max_r2: float = float("inf")  # squared normalised radius where the radial distortion folds over
 
 
-def fold_radius2(dist: Sequence[float]) -> float:
+@lru_cache(maxsize=256)
+def fold_radius2(dist: tuple[float, ...]) -> float:
     """Squared normalised radius beyond which the radial distortion r -> r * radial(r) stops
     increasing (the model folds back into the image there); inf when it never does."""
     import numpy as np
@@ -108,7 +110,7 @@ def constants_from(
         coeffs,
         width,
         height,
-        fold_radius2(dist.detach().tolist()) if dist is not None else float("inf"),
+        fold_radius2(tuple(dist.detach().tolist())) if dist is not None else float("inf"),
     )
 
 

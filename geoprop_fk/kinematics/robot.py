@@ -63,6 +63,17 @@ class EEPoses:
         return iter((self.position, self.quat_wxyz, self.matrix))
 
 
+def _base_pose(T_world_base: np.ndarray | torch.Tensor) -> np.ndarray:
+    """A validated float64 ``T_world_base`` (4, 4)."""
+    T = np.asarray(
+        T_world_base.detach().cpu().double() if isinstance(T_world_base, torch.Tensor) else T_world_base,
+        dtype=np.float64,
+    )
+    if T.shape != (4, 4) or not np.isfinite(T).all():
+        raise RobotSpecError(f"T_world_base must be a finite 4x4 matrix, got shape {T.shape}")
+    return T
+
+
 def _skew(v: np.ndarray) -> np.ndarray:
     x, y, z = v
     return np.array([[0.0, -z, y], [z, 0.0, -x], [-y, x, 0.0]])
@@ -237,15 +248,9 @@ class RobotModel(torch.nn.Module):
             else:
                 A[i, 3, :3, 3] = R_o @ j.axis
         self._has_prismatic = any(j.kind == PRISMATIC for j in tree.joints)
-        self._has_mimic = bool(np.any(np.array(mult) != 1.0) or np.any(np.array(offset) != 0.0))
-        if T_world_base is None:
-            T_world_base = np.eye(4)
-        T_world_base = np.asarray(
-            T_world_base.detach().cpu().double() if isinstance(T_world_base, torch.Tensor) else T_world_base,
-            dtype=np.float64,
-        )
-        if T_world_base.shape != (4, 4) or not np.isfinite(T_world_base).all():
-            raise RobotSpecError(f"T_world_base must be a finite 4x4 matrix, got shape {T_world_base.shape}")
+        # mimic multipliers/offsets or MJCF joint refs: q_tree = mult * q_user + offset
+        self._affine_joint_map = bool(np.any(np.array(mult) != 1.0) or np.any(np.array(offset) != 0.0))
+        T_world_base = _base_pose(np.eye(4) if T_world_base is None else T_world_base)
         self._masters: dict[str, np.ndarray] = {
             "mimic_mult": np.array(mult, dtype=np.float64),
             "mimic_offset": np.array(offset, dtype=np.float64),
@@ -310,12 +315,7 @@ class RobotModel(torch.nn.Module):
 
     def set_base_pose(self, T_world_base: np.ndarray | torch.Tensor) -> None:
         """Replace the robot's base pose in the world (4x4)."""
-        T = np.asarray(
-            T_world_base.detach().cpu().double() if isinstance(T_world_base, torch.Tensor) else T_world_base,
-            dtype=np.float64,
-        )
-        if T.shape != (4, 4) or not np.isfinite(T).all():
-            raise RobotSpecError(f"T_world_base must be a finite 4x4 matrix, got shape {T.shape}")
+        T = _base_pose(T_world_base)
         self._masters["T_world_base"] = T
         self.T_world_base = torch.as_tensor(T, dtype=self.dtype, device=self.device)
 
@@ -385,7 +385,7 @@ class RobotModel(torch.nn.Module):
             chunks = [self.base_to_ee(c) for c in q_flat.split(_CHUNK)]
             return torch.cat(chunks).view(*batch_shape, self.num_arms, 4, 4)
         qc = q_flat[:, self.src_index].T  # (Jc, N) tree order
-        if self._has_mimic:
+        if self._affine_joint_map:
             qc = qc * self.mimic_mult[:, None] + self.mimic_offset[:, None]
         q_rev = qc * self.is_revolute[:, None] if self._has_prismatic else qc
         coef = [torch.sin(q_rev), 1.0 - torch.cos(q_rev)]

@@ -120,7 +120,7 @@ class StateVisionEncoder(nn.Module):
     def set_camera(self, camera: Camera | str | Path) -> None:
         """Swap the camera at run time (e.g. a drifted copy for the robustness study)."""
         cam = camera if isinstance(camera, Camera) else Camera.from_file(camera)
-        if hasattr(self, "image_size") and cam.size != self.image_size:
+        if cam.size != self.image_size:
             raise GeoPropError(
                 f"camera {cam.name!r} is {cam.width}x{cam.height} but the encoder takes {self.image_size[0]}x"
                 f"{self.image_size[1]} images; use camera.resized(...) or camera.for_policy_input(...)"

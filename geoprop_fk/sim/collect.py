@@ -40,7 +40,8 @@ def make_env(
     raise GeoPropError(f"unknown environment kind {kind!r}; choose one of {ENV_KINDS}")
 
 
-def _expert(kind: str, env: Any) -> Any:
+def expert_actor(kind: str, env: Any) -> tuple[Any, Any]:
+    """The scripted expert of an environment: (act() -> action, reset())."""
     if kind == "tabletop":
         from .experts import make_expert
 
@@ -54,7 +55,7 @@ def _expert(kind: str, env: Any) -> Any:
 
 def record_episode(kind: str, env: Any, seed: int) -> tuple[bool, dict[str, np.ndarray]]:
     """Run the scripted expert once; returns (success, per-step arrays)."""
-    act, reset = _expert(kind, env)
+    act, reset = expert_actor(kind, env)
     reset()
     obs, _ = env.reset(seed=seed)
     steps: dict[str, list[np.ndarray]] = {}

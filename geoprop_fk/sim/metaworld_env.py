@@ -103,14 +103,17 @@ class MetaWorldEnv:
         self._qpos_adr = [int(self.model.joint(n).qposadr[0]) for n in SAWYER_JOINTS]
         self._renderer = None
         self._steps = 0
+        self._camera: Camera | None = None
         self._last_obs: np.ndarray | None = None
         self.action_space = self.env.action_space
 
     # ------------------------------------------------------------------ camera and images
     def camera(self) -> Camera:
-        """Calibration of the upright image."""
-        raw = Camera.from_mujoco(self.model, self.data, self.camera_name, *self.image_size)
-        return raw.with_extrinsics(FLIP_180 @ raw.T_cam_world.numpy())
+        """Calibration of the upright image (the camera is fixed: computed once)."""
+        if self._camera is None:
+            raw = Camera.from_mujoco(self.model, self.data, self.camera_name, *self.image_size)
+            self._camera = raw.with_extrinsics(FLIP_180 @ raw.T_cam_world.numpy())
+        return self._camera
 
     @property
     def cameras(self) -> dict[str, Camera]:

@@ -60,6 +60,8 @@ class TabletopEnv(gym.Env):
         mujoco.mj_forward(self.model, self.data)  # camera poses are valid from here on
         self.info = scene_info(self.model, self.robot, list(cameras))
         self.image_size = (int(image_size[0]), int(image_size[1]))
+        # The cameras are fixed in the world: calibrate them once, not at every step.
+        self._cameras = {n: Camera.from_mujoco(self.model, self.data, n, *self.image_size) for n in cameras}
         self.render_images = render_images
         self.control_substeps = control_substeps
         self.max_steps = max_steps or self.task.max_steps
@@ -84,12 +86,11 @@ class TabletopEnv(gym.Env):
     # ------------------------------------------------------------------ cameras
     def camera(self, name: str | None = None) -> Camera:
         """Calibration of camera ``name`` for images of ``image_size``."""
-        name = name or self.info.camera_names[0]
-        return Camera.from_mujoco(self.model, self.data, name, *self.image_size)
+        return self._cameras[name or self.info.camera_names[0]]
 
     @property
     def cameras(self) -> dict[str, Camera]:
-        return {n: self.camera(n) for n in self.info.camera_names}
+        return dict(self._cameras)
 
     def render_camera(self, name: str | None = None, size: tuple[int, int] | None = None) -> np.ndarray:
         """uint8 (H, W, 3) image from camera ``name``."""
