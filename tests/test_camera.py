@@ -102,7 +102,7 @@ def test_gradients_wrt_points_intrinsics_and_extrinsics() -> None:
         # Build the camera from the tensors so the check covers Camera.project itself.
         cam = Camera.__new__(Camera)
         cam.__dict__.update(base.__dict__)
-        cam.K, cam.T_cam_world, cam.dist, cam._cache = K_, T_, d_, {}
+        cam.K, cam._T_cam_world, cam.dist, cam._cache = K_, T_, d_, {}
         return cam.project(p)[0]
 
     assert torch.autograd.gradcheck(f, (pts, K, T, dist))
@@ -229,7 +229,6 @@ def _json_camera(tmp_path: Path, **changes: object) -> Path:
         ({"K": [[-500.0, 0, 1], [0, 500, 1], [0, 0, 1]]}, "focal lengths must be positive"),
         ({"width": 0}, "'width' must be a positive integer"),
         ({"height": None}, "missing key 'height'"),
-        ({"T_cam_world": None}, "missing key 'T_cam_world'"),
         ({"T_cam_world": [[1, 0.1, 0, 0], [0, 1, 0, 0], [0, 0, 1, 0], [0, 0, 0, 1]]}, "not orthonormal"),
         ({"T_cam_world": [[1, 0, 0], [0, 1, 0], [0, 0, 1]]}, r"'T_cam_world' must have shape \(4, 4\)"),
         ({"dist": [0.1, 0.2, 0.3]}, "distortion needs 4, 5, 8 or 12"),
@@ -251,8 +250,8 @@ def test_bad_opencv_and_ros_files(tmp_path: Path) -> None:
     with pytest.raises(CameraError, match=r"nokey\.yaml: missing key 'camera_matrix'"):
         Camera.from_file(tmp_path / "nokey.yaml")
     ros_path = cam.save(tmp_path / "ros.yaml", fmt="ros")
-    (tmp_path / "ros.extrinsics.yaml").unlink()
-    with pytest.raises(CameraError, match=r"ros\.yaml: ROS camera_info holds intrinsics only.*missing"):
+    (tmp_path / "ros.extrinsics.yaml").write_text("T_cam_world: [[1, 0, 0], [0, 1, 0]]\n")
+    with pytest.raises(CameraError, match=r"ros\.extrinsics\.yaml: 'T_cam_world' must have shape \(4, 4\)"):
         Camera.from_file(ros_path)
     (tmp_path / "junk.yaml").write_text("just: text\n")
     with pytest.raises(CameraError, match=r"junk\.yaml: unrecognised camera file"):

@@ -48,21 +48,45 @@ def validate_rotation(R: np.ndarray, name: str, tol: float = 1e-6) -> None:
         )
 
 
+NO_EXTRINSICS_HINT = (
+    "give them with Camera.from_file(path, T_cam_world=T) or camera.with_extrinsics(T), or estimate them with "
+    "`geoprop-fk calibrate handeye` / `geoprop-fk calibrate board-pose --intrinsics <this file>`"
+)
+
+
+def _check_principal_point(cx: float, cy: float, width: int, height: int, name: str) -> None:
+    """Refuse a principal point outside the image (pixel centres at integers: [-0.5, W - 0.5])."""
+    if -0.5 <= cx <= width - 0.5 and -0.5 <= cy <= height - 0.5:
+        return
+    raise CameraError(
+        f"camera {name!r}: K's principal point (cx, cy) = ({cx:.2f}, {cy:.2f}) lies outside its {width}x{height} "
+        f"image (expected cx in [-0.5, {width - 0.5}], cy in [-0.5, {height - 0.5}]); K was probably calibrated at "
+        "another resolution: build the camera at that size and use resized(w, h) or for_policy_input(size)"
+    )
+
+
 class Camera:
     """A calibrated pinhole camera (OpenCV model).
 
     Args:
-        K: intrinsics (3, 3): [[fx, s, cx], [0, fy, cy], [0, 0, 1]].
-        T_cam_world: extrinsics (4, 4), maps world points into the camera frame.
+        K: intrinsics (3, 3): [[fx, s, cx], [0, fy, cy], [0, 0, 1]]; the principal point (cx, cy)
+            must lie inside the image ([-0.5, width - 0.5] x [-0.5, height - 0.5]).
+        T_cam_world: extrinsics (4, 4), maps world points into the camera frame; None for an
+            intrinsics-only camera (e.g. read from a ROS camera_info file), which cannot project
+            until extrinsics are given (:meth:`with_extrinsics`).
         width, height: image size in pixels.
         dist: OpenCV distortion coefficients (4, 5, 8 or 12 values) or None.
         name: a label, e.g. the camera's name in the scene.
+
+    Raises:
+        CameraError: malformed K, T_cam_world, distortion or size, or a principal point outside
+            the image (a K calibrated at another resolution).
     """
 
     def __init__(
         self,
         K: ArrayLike,
-        T_cam_world: ArrayLike,
+        T_cam_world: ArrayLike | None,
         width: int,
         height: int,
         dist: ArrayLike | None = None,
@@ -82,13 +106,16 @@ class Camera:
             )
         if np.abs(K_np[1, 0]) + np.abs(K_np[2, :2]).sum() > 0 or K_np[2, 2] != 1.0:
             raise CameraError(f"camera {self.name!r}: K must be upper triangular with K[2, 2] = 1, got {K_np.tolist()}")
-        self.T_cam_world = _as_tensor(T_cam_world, (4, 4), "T_cam_world", self.name)
-        T_np = self.T_cam_world.detach().numpy()
-        if np.abs(T_np[3] - np.array([0.0, 0.0, 0.0, 1.0])).max() > 1e-12:
-            raise CameraError(
-                f"camera {self.name!r}: T_cam_world's last row must be [0, 0, 0, 1], got {T_np[3].tolist()}"
-            )
-        validate_rotation(T_np[:3, :3], self.name)
+        _check_principal_point(float(K_np[0, 2]), float(K_np[1, 2]), self.width, self.height, self.name)
+        self._T_cam_world: torch.Tensor | None = None
+        if T_cam_world is not None:
+            self._T_cam_world = _as_tensor(T_cam_world, (4, 4), "T_cam_world", self.name)
+            T_np = self._T_cam_world.detach().numpy()
+            if np.abs(T_np[3] - np.array([0.0, 0.0, 0.0, 1.0])).max() > 1e-12:
+                raise CameraError(
+                    f"camera {self.name!r}: T_cam_world's last row must be [0, 0, 0, 1], got {T_np[3].tolist()}"
+                )
+            validate_rotation(T_np[:3, :3], self.name)
         self.dist: torch.Tensor | None = None
         if dist is not None:
             d = (
@@ -105,6 +132,18 @@ class Camera:
         self._cache: dict[tuple[torch.dtype, torch.device], ProjectionConstants] = {}
 
     # ------------------------------------------------------------------ accessors
+    @property
+    def has_extrinsics(self) -> bool:
+        """False for an intrinsics-only camera (no ``T_cam_world`` yet)."""
+        return self._T_cam_world is not None
+
+    @property
+    def T_cam_world(self) -> torch.Tensor:
+        """Extrinsics (4, 4) float64; raises CameraError for an intrinsics-only camera."""
+        if self._T_cam_world is None:
+            raise CameraError(f"camera {self.name!r} has intrinsics only (no T_cam_world); {NO_EXTRINSICS_HINT}")
+        return self._T_cam_world
+
     @property
     def fx(self) -> float:
         return float(self.K[0, 0])
@@ -139,16 +178,15 @@ class Camera:
 
     def _constants(self, dtype: torch.dtype, device: torch.device) -> ProjectionConstants:
         """Projection constants in (dtype, device); cached unless the camera is being differentiated."""
+        T_cam_world = self.T_cam_world  # raises for an intrinsics-only camera
         differentiable = (
-            self.K.requires_grad
-            or self.T_cam_world.requires_grad
-            or (self.dist is not None and self.dist.requires_grad)
+            self.K.requires_grad or T_cam_world.requires_grad or (self.dist is not None and self.dist.requires_grad)
         )
         key = (dtype, device)
         if differentiable or key not in self._cache:
             consts = constants_from(
                 self.K.to(dtype=dtype, device=device),
-                self.T_cam_world.to(dtype=dtype, device=device),
+                T_cam_world.to(dtype=dtype, device=device),
                 self.width,
                 self.height,
                 self.dist.to(dtype=dtype, device=device) if self.dist is not None else None,
@@ -187,7 +225,7 @@ class Camera:
 
     # ------------------------------------------------------------------ image transforms
     def _with(self, K: np.ndarray | torch.Tensor, width: int, height: int, T: ArrayLike | None = None) -> Camera:
-        return Camera(K, self.T_cam_world if T is None else T, width, height, self.dist, self.name)
+        return Camera(K, self._T_cam_world if T is None else T, width, height, self.dist, self.name)
 
     def resized(self, width: int, height: int) -> Camera:
         """The camera of the image resized (stretched) to ``width x height``.
@@ -203,7 +241,11 @@ class Camera:
         return self._with(K, width, height)
 
     def cropped(self, x0: int, y0: int, width: int, height: int) -> Camera:
-        """The camera of the crop ``[y0:y0+height, x0:x0+width]`` of its image."""
+        """The camera of the crop ``[y0:y0+height, x0:x0+width]`` of its image.
+
+        Raises:
+            CameraError: the crop does not contain the principal point.
+        """
         if width <= 0 or height <= 0:
             raise CameraError(f"camera {self.name!r}: crop size must be positive, got {width}x{height}")
         K = self.K.clone()
@@ -232,8 +274,14 @@ class Camera:
 
     # ------------------------------------------------------------------ extrinsics
     def with_extrinsics(self, T_cam_world: ArrayLike) -> Camera:
-        """Same intrinsics, new ``T_cam_world``."""
+        """Same intrinsics, new ``T_cam_world`` (4, 4)."""
+        if T_cam_world is None:
+            raise CameraError(f"camera {self.name!r}: with_extrinsics needs a 4x4 T_cam_world, got None")
         return self._with(self.K, self.width, self.height, T_cam_world)
+
+    def intrinsics_only(self) -> Camera:
+        """Same intrinsics and distortion, no extrinsics."""
+        return Camera(self.K, None, self.width, self.height, self.dist, self.name)
 
     def perturbed(
         self,
@@ -275,11 +323,28 @@ class Camera:
         return cls(K, T, width, height, name=camera_name)
 
     @classmethod
-    def from_file(cls, path: str | Path) -> Camera:
-        """Read a camera file (OpenCV FileStorage YAML, ROS camera_info YAML or JSON)."""
+    def from_file(cls, path: str | Path, T_cam_world: ArrayLike | None = None) -> Camera:
+        """Read a camera file (OpenCV FileStorage YAML, ROS camera_info YAML or JSON).
+
+        Files with intrinsics only (ROS camera_info without its ``.extrinsics.yaml``, OpenCV
+        ``camera_matrix`` + ``distortion_coefficients``) give an intrinsics-only camera unless
+        ``T_cam_world`` (4, 4) is given; a given ``T_cam_world`` replaces the file's.
+        """
         from .files import read_camera
 
-        return read_camera(path)
+        camera = read_camera(path)
+        return camera if T_cam_world is None else camera.with_extrinsics(T_cam_world)
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> Camera:
+        """The camera that :meth:`to_dict` wrote (``T_cam_world`` may be None: intrinsics only).
+
+        Raises:
+            CameraError: a missing key or a malformed value, named.
+        """
+        from .files import camera_from_dict
+
+        return camera_from_dict(data)
 
     def save(self, path: str | Path, fmt: str | None = None) -> Path:
         """Write the camera (format from ``fmt`` or the suffix: .json, .yaml/.yml = OpenCV; use
@@ -295,7 +360,7 @@ class Camera:
             "height": self.height,
             "K": self.K.detach().tolist(),
             "dist": self.dist.detach().tolist() if self.dist is not None else [],
-            "T_cam_world": self.T_cam_world.detach().tolist(),
+            "T_cam_world": self._T_cam_world.detach().tolist() if self._T_cam_world is not None else None,
         }
 
     def allclose(self, other: Camera, atol: float = 1e-12) -> bool:
@@ -305,15 +370,21 @@ class Camera:
         n = max(d0.numel(), d1.numel())
         d0 = torch.cat((d0.detach(), torch.zeros(n - d0.numel(), dtype=torch.float64)))
         d1 = torch.cat((d1.detach(), torch.zeros(n - d1.numel(), dtype=torch.float64)))
+        if self.has_extrinsics != other.has_extrinsics:
+            return False
+        same_extrinsics = not self.has_extrinsics or torch.allclose(
+            self.T_cam_world.detach(), other.T_cam_world.detach(), atol=atol, rtol=0
+        )
         return (
             self.size == other.size
             and torch.allclose(self.K.detach(), other.K.detach(), atol=atol, rtol=0)
-            and torch.allclose(self.T_cam_world.detach(), other.T_cam_world.detach(), atol=atol, rtol=0)
+            and same_extrinsics
             and torch.allclose(d0, d1, atol=atol, rtol=0)
         )
 
     def __repr__(self) -> str:
         return (
             f"Camera(name={self.name!r}, {self.width}x{self.height}, fx={self.fx:.2f}, fy={self.fy:.2f}, "
-            f"cx={self.cx:.2f}, cy={self.cy:.2f}, dist={'none' if self.dist is None else self.dist.numel()})"
+            f"cx={self.cx:.2f}, cy={self.cy:.2f}, dist={'none' if self.dist is None else self.dist.numel()}"
+            f"{'' if self.has_extrinsics else ', intrinsics only'})"
         )

@@ -1,14 +1,17 @@
 """Camera files: OpenCV FileStorage YAML, ROS camera_info YAML (+ extrinsics beside it), JSON.
 
-- OpenCV (``%YAML:1.0``, written by ``cv2.FileStorage``): ``image_width``, ``image_height``,
-  ``camera_matrix`` (3x3), ``distortion_coefficients`` (1xN), ``T_cam_world`` (4x4),
-  ``camera_name``.
-- ROS camera_info (``camera_name``, ``camera_matrix: {rows, cols, data}``, ``distortion_model``,
-  ...): intrinsics only, as ROS defines it; the extrinsics live beside it in
-  ``<stem>.extrinsics.yaml`` (``T_cam_world``: 4x4 list of rows, ``parent_frame``,
-  ``child_frame``).
+- OpenCV (``%YAML:1.0``, written by ``cv2.FileStorage``, e.g. by OpenCV's calibration sample):
+  ``image_width``, ``image_height``, ``camera_matrix`` (3x3), ``distortion_coefficients`` (1xN),
+  optional ``T_cam_world`` (4x4) and ``camera_name``. The same keys in plain YAML (nested lists)
+  are read too.
+- ROS camera_info (as ``camera_calibration`` writes it: ``camera_name``, ``camera_matrix: {rows,
+  cols, data}``, ``distortion_model``, ...): intrinsics only, as ROS defines it; the extrinsics,
+  when known, live beside it in ``<stem>.extrinsics.yaml`` (``T_cam_world``: 4x4 list of rows,
+  ``parent_frame``, ``child_frame``).
 - JSON (``"format": "geoprop-camera/1"``): ``name``, ``width``, ``height``, ``K``, ``dist``,
-  ``T_cam_world``.
+  ``T_cam_world`` (``null`` for intrinsics only) - the dict of :meth:`Camera.to_dict`.
+
+A file without extrinsics gives an intrinsics-only camera (``camera.has_extrinsics`` is False).
 
 ``read_camera`` picks the format from the content. Writes go to a temporary file in the same
 folder and are renamed into place, so an existing file is never half-overwritten.
@@ -49,7 +52,7 @@ def extrinsics_path(ros_path: Path) -> Path:
     return ros_path.with_name(ros_path.stem + ".extrinsics.yaml")
 
 
-def _matrix(value: Any, shape: tuple[int, int], key: str, path: Path) -> np.ndarray:
+def _matrix(value: Any, shape: tuple[int, int], key: str, path: str | Path) -> np.ndarray:
     try:
         arr = np.asarray(value, dtype=np.float64)
     except (TypeError, ValueError) as err:
@@ -64,7 +67,7 @@ def _matrix(value: Any, shape: tuple[int, int], key: str, path: Path) -> np.ndar
     return arr
 
 
-def _size(data: dict[str, Any], key: str, path: Path) -> int:
+def _size(data: dict[str, Any], key: str, path: str | Path) -> int:
     if key not in data:
         raise CameraError(f"{path}: missing key '{key}'")
     value = data[key]
@@ -73,20 +76,48 @@ def _size(data: dict[str, Any], key: str, path: Path) -> int:
     return int(value)
 
 
-def _need(data: dict[str, Any], key: str, path: Path) -> Any:
+def _need(data: dict[str, Any], key: str, path: str | Path) -> Any:
     if key not in data:
         raise CameraError(f"{path}: missing key '{key}'")
     return data[key]
 
 
-def _build(path: Path, **kwargs: Any) -> Camera:
+def _build(path: str | Path, **kwargs: Any) -> Camera:
     try:
         return Camera(**kwargs)
     except CameraError as err:
         raise CameraError(f"{path}: {err}") from err
 
 
-# ---------------------------------------------------------------- JSON
+# ---------------------------------------------------------------- JSON and dicts
+def camera_from_dict(data: dict[str, Any], source: str | Path = "camera dict") -> Camera:
+    """The camera of a :meth:`Camera.to_dict` dict; ``T_cam_world`` None or absent = intrinsics only.
+
+    ``source`` names the dict in error messages (a file path, a dataset attribute).
+    """
+    if not isinstance(data, dict):
+        raise CameraError(f"{source}: expected a mapping with K, width, height, got {type(data).__name__}")
+    T = data.get("T_cam_world")
+    return _build(
+        source,
+        K=_matrix(_need(data, "K", source), (3, 3), "K", source),
+        T_cam_world=None if T is None else _matrix(T, (4, 4), "T_cam_world", source),
+        width=_size(data, "width", source),
+        height=_size(data, "height", source),
+        dist=_dist(data.get("dist"), "dist", source),
+        name=data.get("name"),
+    )
+
+
+def _dist(value: Any, key: str, path: str | Path) -> np.ndarray | None:
+    if value is None or (isinstance(value, (list, tuple)) and len(value) == 0):
+        return None
+    try:
+        return np.asarray(value, dtype=np.float64).reshape(-1)
+    except (TypeError, ValueError) as err:
+        raise CameraError(f"{path}: '{key}' must be a list of numbers, got {value!r}") from err
+
+
 def _read_json(path: Path, text: str) -> Camera:
     try:
         data = json.loads(text)
@@ -94,15 +125,7 @@ def _read_json(path: Path, text: str) -> Camera:
         raise CameraError(f"{path}: invalid JSON: {err}") from err
     if not isinstance(data, dict):
         raise CameraError(f"{path}: expected a JSON object")
-    return _build(
-        path,
-        K=_matrix(_need(data, "K", path), (3, 3), "K", path),
-        T_cam_world=_matrix(_need(data, "T_cam_world", path), (4, 4), "T_cam_world", path),
-        width=_size(data, "width", path),
-        height=_size(data, "height", path),
-        dist=data.get("dist") or None,
-        name=data.get("name"),
-    )
+    return camera_from_dict(data, path)
 
 
 def _write_json(camera: Camera, path: Path) -> None:
@@ -140,9 +163,7 @@ def _read_opencv(path: Path) -> Camera:
         K = mat("camera_matrix", (3, 3))
         if K is None:
             raise CameraError(f"{path}: missing key 'camera_matrix'")
-        T = mat("T_cam_world", (4, 4))
-        if T is None:
-            raise CameraError(f"{path}: missing key 'T_cam_world' (the extrinsics)")
+        T = mat("T_cam_world", (4, 4))  # None: intrinsics only (OpenCV calibration output)
         dist = mat("distortion_coefficients", None)
         name_node = fs.getNode("camera_name")
         name = name_node.string() if not name_node.empty() else None
@@ -164,7 +185,8 @@ def _write_opencv(camera: Camera, path: Path) -> None:
         fs.write("camera_matrix", camera.K.detach().numpy())
         dist = camera.dist.detach().numpy() if camera.dist is not None else np.zeros(5)
         fs.write("distortion_coefficients", dist.reshape(1, -1))
-        fs.write("T_cam_world", camera.T_cam_world.detach().numpy())
+        if camera.has_extrinsics:
+            fs.write("T_cam_world", camera.T_cam_world.detach().numpy())
         fs.release()
 
     _atomic_write(path, write)
@@ -190,15 +212,15 @@ def _read_ros(path: Path, data: dict[str, Any]) -> Camera:
     if model not in ("plumb_bob", "rational_polynomial"):
         raise CameraError(f"{path}: distortion_model {model!r} is not supported; use plumb_bob or rational_polynomial")
     ext_path = extrinsics_path(path)
-    if not ext_path.is_file():
-        raise CameraError(f"{path}: ROS camera_info holds intrinsics only; its extrinsics file {ext_path} is missing")
-    try:
-        ext = yaml.safe_load(ext_path.read_text())
-    except yaml.YAMLError as err:
-        raise CameraError(f"{ext_path}: invalid YAML: {err}") from err
-    if not isinstance(ext, dict):
-        raise CameraError(f"{ext_path}: expected a mapping with 'T_cam_world'")
-    T = _matrix(_need(ext, "T_cam_world", ext_path), (4, 4), "T_cam_world", ext_path)
+    T = None  # camera_info holds intrinsics only; the extrinsics file beside it is optional
+    if ext_path.is_file():
+        try:
+            ext = yaml.safe_load(ext_path.read_text())
+        except yaml.YAMLError as err:
+            raise CameraError(f"{ext_path}: invalid YAML: {err}") from err
+        if not isinstance(ext, dict):
+            raise CameraError(f"{ext_path}: expected a mapping with 'T_cam_world'")
+        T = _matrix(_need(ext, "T_cam_world", ext_path), (4, 4), "T_cam_world", ext_path)
     return _build(
         path,
         K=K,
@@ -228,14 +250,31 @@ def _write_ros(camera: Camera, path: Path) -> None:
         "rectification_matrix": {"rows": 3, "cols": 3, "data": np.eye(3).reshape(-1).tolist()},
         "projection_matrix": {"rows": 3, "cols": 4, "data": P.reshape(-1).tolist()},
     }
-    ext = {
-        "parent_frame": "world",
-        "child_frame": camera.name,
-        "convention": "T_cam_world maps world points into the OpenCV camera frame (x right, y down, z forward)",
-        "T_cam_world": camera.T_cam_world.detach().tolist(),
-    }
-    _atomic_write(extrinsics_path(path), lambda tmp: tmp.write_text(yaml.safe_dump(ext, sort_keys=False)))
+    if camera.has_extrinsics:
+        ext = {
+            "parent_frame": "world",
+            "child_frame": camera.name,
+            "convention": "T_cam_world maps world points into the OpenCV camera frame (x right, y down, z forward)",
+            "T_cam_world": camera.T_cam_world.detach().tolist(),
+        }
+        _atomic_write(extrinsics_path(path), lambda tmp: tmp.write_text(yaml.safe_dump(ext, sort_keys=False)))
+    elif extrinsics_path(path).exists():  # a stale sidecar would give the file extrinsics it no longer has
+        extrinsics_path(path).unlink()
     _atomic_write(path, lambda tmp: tmp.write_text(yaml.safe_dump(info, sort_keys=False)))
+
+
+def _read_plain_yaml(path: Path, data: dict[str, Any]) -> Camera:
+    """OpenCV's keys written as plain YAML (nested lists), as many calibration scripts do."""
+    T = data.get("T_cam_world")
+    return _build(
+        path,
+        K=_matrix(data["camera_matrix"], (3, 3), "camera_matrix", path),
+        T_cam_world=None if T is None else _matrix(T, (4, 4), "T_cam_world", path),
+        width=_size(data, "image_width", path),
+        height=_size(data, "image_height", path),
+        dist=_dist(data.get("distortion_coefficients"), "distortion_coefficients", path),
+        name=data.get("camera_name"),
+    )
 
 
 # ---------------------------------------------------------------- dispatch
@@ -259,6 +298,8 @@ def read_camera(path: str | Path) -> Camera:
         raise CameraError(f"{path}: neither JSON nor valid YAML: {err}") from err
     if isinstance(data, dict) and isinstance(data.get("camera_matrix"), dict):
         return _read_ros(path, data)
+    if isinstance(data, dict) and isinstance(data.get("camera_matrix"), list):
+        return _read_plain_yaml(path, data)
     raise CameraError(
         f"{path}: unrecognised camera file; expected OpenCV FileStorage YAML (%YAML:1.0 with "
         "camera_matrix), ROS camera_info YAML (camera_matrix: {rows, cols, data}) or geoprop JSON"

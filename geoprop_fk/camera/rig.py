@@ -68,19 +68,10 @@ class CameraRig(Mapping[str, Camera]):
             entries = data["cameras"]
         except (OSError, json.JSONDecodeError, KeyError, TypeError) as err:
             raise CameraError(f"{path}: not a camera rig file (JSON with a 'cameras' list): {err}") from err
+        from .files import camera_from_dict
+
         cams = []
         for i, entry in enumerate(entries):
-            try:
-                cams.append(
-                    Camera(
-                        entry["K"],
-                        entry["T_cam_world"],
-                        entry["width"],
-                        entry["height"],
-                        entry.get("dist") or None,
-                        entry.get("name", f"cam{i}"),
-                    )
-                )
-            except (KeyError, CameraError) as err:
-                raise CameraError(f"{path}: cameras[{i}]: {err}") from err
+            entry = {"name": f"cam{i}", **entry} if isinstance(entry, dict) else entry
+            cams.append(camera_from_dict(entry, f"{path}: cameras[{i}]"))
         return cls(cams)
