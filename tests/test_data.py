@@ -51,7 +51,9 @@ def test_windows_pad_at_episode_edges(demo_path: Path) -> None:
     end = int(store.episode_ends[0])
     last = ds[end - 1]
     assert last["action"].shape == (8, 8)
-    assert torch.equal(last["action"][1], last["action"][-1])  # padded with the last action
+    # Actions start at the oldest observation frame (t - To + 1) and repeat the last action.
+    assert torch.equal(last["action"][0], torch.as_tensor(store.array("action")[end - 3]))
+    assert torch.equal(last["action"][2], last["action"][-1])
     second_episode = ds[end]
     assert second_episode["valid"].tolist() == [False, False, True]  # no leakage across episodes
     assert len(ds) == store.episode_ends[-1]
@@ -106,7 +108,7 @@ def test_interrupted_collection_leaves_no_dataset(
     before = EpisodeStore(demo_path).episode_ends.tolist()
     calls["n"] = 0
     with pytest.raises(KeyboardInterrupt):
-        collect_demos("tabletop", "press_button", 3, demo_path, image_size=(16, 16), progress=False)
+        collect_demos("tabletop", "press_button", 3, demo_path, image_size=(16, 16), progress=False, overwrite=True)
     assert EpisodeStore(demo_path).episode_ends.tolist() == before
 
 
@@ -131,3 +133,63 @@ def test_metaworld_collection(tmp_path: Path) -> None:
     store = EpisodeStore(report.path)
     assert store.attrs["robot"] == "sawyer" and "state" in store.keys and store.array("action").shape[1] == 4
     assert store.array("img_corner").shape[1:] == (32, 32, 3)
+
+
+def test_an_existing_dataset_is_refused_unless_overwrite(tmp_path: Path, demo_path: Path) -> None:
+    import shutil
+
+    out = tmp_path / "d.zarr"
+    shutil.copytree(demo_path, out)
+    with pytest.raises(DatasetError, match=r"d.zarr already exists; pass overwrite=True \(--overwrite\) or append"):
+        collect_demos("tabletop", "press_button", 1, out, image_size=(16, 16), progress=False)
+    assert EpisodeStore(out).n_episodes == 2  # untouched
+    collect_demos("tabletop", "press_button", 1, out, image_size=(16, 16), progress=False, overwrite=True)
+    replaced = EpisodeStore(out)
+    assert replaced.n_episodes == 1 and replaced.attrs["image_size"] == [16, 16]
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["d.zarr"]  # no temporary or old copies left
+
+
+def test_append_adds_episodes_with_new_seeds(tmp_path: Path, demo_path: Path) -> None:
+    import shutil
+
+    out = tmp_path / "d.zarr"
+    shutil.copytree(demo_path, out)
+    before = EpisodeStore(out)
+    old_qpos, old_seeds = before.array("qpos"), before.episode_seeds.tolist()
+    report = collect_demos("tabletop", "press_button", 1, out, image_size=(32, 32), progress=False, append=True)
+    after = EpisodeStore(out)
+    assert report.succeeded == 1 and report.total_episodes == 3 and after.n_episodes == 3
+    seeds = after.episode_seeds.tolist()
+    assert seeds[:2] == old_seeds and len(set(seeds)) == 3  # seed 0 was asked for; used seeds are skipped
+    assert np.array_equal(after.array("qpos")[: len(old_qpos)], old_qpos)  # old episodes unchanged
+    assert after.attrs["n_attempts"] == before.attrs["n_attempts"] + 1
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "message"),
+    [
+        ({"task": "push_puck"}, "its task is 'press_button', the new episodes' 'push_puck'"),
+        ({"image_size": (16, 16)}, r"its image_size is \[32, 32\], the new episodes' \[16, 16\]"),
+        ({"robot": "so101"}, "its robot is 'panda', the new episodes' 'so101'"),
+    ],
+)
+def test_append_refuses_an_incompatible_dataset(
+    tmp_path: Path, demo_path: Path, kwargs: dict[str, object], message: str
+) -> None:
+    import shutil
+
+    out = tmp_path / "d.zarr"
+    shutil.copytree(demo_path, out)
+    args = {"task": "press_button", "image_size": (32, 32), "robot": "panda", **kwargs}
+    with pytest.raises(DatasetError, match=f"cannot append to .*d.zarr: {message}"):
+        collect_demos(
+            "tabletop",
+            args["task"],
+            1,
+            out,
+            image_size=args["image_size"],
+            robot=args["robot"],
+            progress=False,
+            append=True,
+        )
+    assert EpisodeStore(out).n_episodes == 2

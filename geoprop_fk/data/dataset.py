@@ -1,10 +1,18 @@
 """Training windows from a demonstration store, as Diffusion Policy samples them.
 
-Sample ``i`` is a time step t of some episode: images of frames t-To+1 .. t, low-dimensional
-keys (joint states, EE positions) of frames t-To-H+2 .. t with H = ``state_history`` (the extra
-frames feed GeoProp's look-ahead fit, which uses H = 4 per observation frame), all padded by
-repeating the episode's first frame, and actions t .. t+Ta-1 (padded by repeating the last
-action). ``valid`` (To + H - 1,) marks the real (non-padded) low-dimensional frames. Normalisation statistics (min, max, mean, std) of actions and low-dimensional keys.
+Sample ``i`` is a time step t (the newest observation frame) of some episode, with To =
+``obs_horizon``, Ta = ``action_horizon`` and H = ``state_history``:
+
+- images: frames t-To+1 .. t, (To, H_img, W_img, 3) uint8;
+- low-dimensional keys (joint states, EE positions): frames t-To-H+2 .. t, (To + H - 1, ...)
+  oldest -> newest (the extra frames feed GeoProp's look-ahead fit, H = 4 per observation frame);
+- actions: frames t-To+1 .. t-To+Ta (Diffusion Policy's alignment: the action window starts with
+  the oldest observation frame), (Ta, action_dim);
+- ``valid`` (To + H - 1,) bool marks the real (non-padded) low-dimensional frames.
+
+Frames before the episode's start repeat its first frame (first action); frames after its end
+repeat its last frame (last action). Normalisation statistics (min, max, mean, std) of actions and
+low-dimensional keys are computed over the selected episodes.
 """
 
 from __future__ import annotations
@@ -28,9 +36,16 @@ class DemoWindowDataset(Dataset):
     """Windows of ``obs_horizon`` observations and ``action_horizon`` actions.
 
     Args:
-        path: a dataset written by ``geoprop-fk collect``.
+        path: a dataset written by ``geoprop-fk collect`` (verified and limit-checked on open).
+        obs_horizon: To, observation frames per sample.
+        action_horizon: Ta, actions per sample.
         obs_keys: data keys returned per observation frame (images are uint8 (To, H, W, 3)).
         action_key: the action key.
+        state_history: H, low-dimensional frames per observation frame (look-ahead history).
+        episode_indices: episode numbers to use (e.g. a train/validation split); all by default.
+
+    Attributes:
+        episodes: the episode numbers used, in sample order.
     """
 
     def __init__(
@@ -41,6 +56,7 @@ class DemoWindowDataset(Dataset):
         obs_keys: Sequence[str] | None = None,
         action_key: str = "action",
         state_history: int = 4,
+        episode_indices: Sequence[int] | None = None,
     ) -> None:
         if obs_horizon < 1 or action_horizon < 1 or state_history < 1:
             raise DatasetError(
@@ -51,28 +67,52 @@ class DemoWindowDataset(Dataset):
         self.obs_horizon, self.action_horizon = obs_horizon, action_horizon
         self.obs_keys = list(obs_keys) if obs_keys is not None else [k for k in self.store.keys if k != action_key]
         self.action_key = action_key
-        self.data = {k: self.store.array(k) for k in [*self.obs_keys, action_key]}
-        self.index = []  # (global step, episode start, episode end)
-        for sl in self.store.episode_slices():
-            self.index.extend((t, sl.start, sl.stop) for t in range(sl.start, sl.stop))
+        self.data = {k: self.store.array(k) for k in [*self.obs_keys, action_key]}  # read once, in memory
+        n_episodes = self.store.n_episodes
+        self.episodes = list(range(n_episodes)) if episode_indices is None else [int(e) for e in episode_indices]
+        bad = [e for e in self.episodes if not 0 <= e < n_episodes]
+        if bad or not self.episodes or len(set(self.episodes)) != len(self.episodes):
+            raise DatasetError(
+                f"episode_indices must be distinct episode numbers in 0..{n_episodes - 1}, got {list(episode_indices or [])}"
+            )
+        slices = self.store.episode_slices()
+        self.index: list[tuple[int, int, int, int]] = []  # (global step, episode start, end, episode)
+        for e in self.episodes:
+            sl = slices[e]
+            self.index.extend((t, sl.start, sl.stop, e) for t in range(sl.start, sl.stop))
+        rows = np.concatenate([np.arange(slices[e].start, slices[e].stop) for e in self.episodes])
         self.stats = {
-            k: normaliser_stats(v) for k, v in self.data.items() if not k.startswith("img") and v.dtype != np.uint8
+            k: normaliser_stats(v[rows]) for k, v in self.data.items() if not k.startswith("img") and v.dtype != np.uint8
         }
 
     def __len__(self) -> int:
         return len(self.index)
 
-    def __getitem__(self, i: int) -> dict[str, torch.Tensor]:
-        t, start, end = self.index[i]
+    def episode_of(self, i: int) -> int:
+        """Episode number of sample ``i``."""
+        return self.index[i][3]
+
+    def indices(self, i: int) -> dict[str, np.ndarray]:
+        """Global frame indices of sample ``i``: ``state`` (To + H - 1,), ``image`` (To,),
+        ``action`` (Ta,), after padding at the episode's edges."""
+        t, start, end, _ = self.index[i]
         state_t = np.arange(t - self.obs_horizon - self.state_history + 2, t + 1)
-        state_idx = np.clip(state_t, start, end - 1)
-        act_idx = np.clip(np.arange(t, t + self.action_horizon), start, end - 1)
+        first_obs = t - self.obs_horizon + 1
+        action_t = np.arange(first_obs, first_obs + self.action_horizon)
+        return {
+            "state": np.clip(state_t, start, end - 1),
+            "image": np.clip(state_t[-self.obs_horizon :], start, end - 1),
+            "action": np.clip(action_t, start, end - 1),
+            "valid": state_t >= start,
+        }
+
+    def __getitem__(self, i: int) -> dict[str, torch.Tensor]:
+        idx = self.indices(i)
         sample = {}
         for k in self.obs_keys:
-            idx = state_idx[-self.obs_horizon :] if self.is_image_key(k) else state_idx
-            sample[k] = torch.as_tensor(self.data[k][idx])
-        sample[self.action_key] = torch.as_tensor(self.data[self.action_key][act_idx])
-        sample["valid"] = torch.as_tensor(state_t >= start)
+            sample[k] = torch.as_tensor(self.data[k][idx["image"] if self.is_image_key(k) else idx["state"]])
+        sample[self.action_key] = torch.as_tensor(self.data[self.action_key][idx["action"]])
+        sample["valid"] = torch.as_tensor(idx["valid"])
         return sample
 
     def is_image_key(self, key: str) -> bool:

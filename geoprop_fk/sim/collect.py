@@ -10,7 +10,8 @@ from typing import Any
 import numpy as np
 from tqdm import tqdm
 
-from ..data import EpisodeWriter
+from ..data import DatasetError, EpisodeWriter
+from ..data.store import APPEND_COMPATIBLE_ATTRS
 from ..exceptions import GeoPropError
 
 ENV_KINDS = ("tabletop", "metaworld")
@@ -23,6 +24,7 @@ class CollectionReport:
     failed: int
     steps: int
     seconds: float
+    total_episodes: int
 
 
 def make_env(
@@ -76,6 +78,33 @@ def record_episode(kind: str, env: Any, seed: int) -> tuple[bool, dict[str, np.n
     return success, {k: np.stack(v) for k, v in steps.items()}
 
 
+def _check_compatible(existing: dict[str, Any], new: dict[str, Any], path: Path) -> None:
+    """Refuse to append episodes of another env/task/robot/image size/camera set to ``path``."""
+    for key in APPEND_COMPATIBLE_ATTRS:
+        if key == "cameras":
+            old_cams, new_cams = existing.get(key, {}), new.get(key, {})
+            if sorted(old_cams) != sorted(new_cams):
+                raise DatasetError(
+                    f"cannot append to {path}: its cameras are {sorted(old_cams)}, the new episodes' {sorted(new_cams)}"
+                )
+            for name in old_cams:
+                if not _same_camera(old_cams[name], new_cams[name]):
+                    raise DatasetError(f"cannot append to {path}: camera {name!r} has a different calibration")
+        elif existing.get(key) != new.get(key):
+            raise DatasetError(
+                f"cannot append to {path}: its {key} is {existing.get(key)!r}, the new episodes' {new.get(key)!r}"
+            )
+
+
+def _same_camera(a: dict[str, Any], b: dict[str, Any]) -> bool:
+    return a.keys() == b.keys() and all(
+        np.allclose(np.asarray(a[k], dtype=np.float64), np.asarray(b[k], dtype=np.float64), atol=1e-9)
+        if isinstance(a[k], list)
+        else a[k] == b[k]
+        for k in a
+    )
+
+
 def collect_demos(
     kind: str,
     task: str,
@@ -86,13 +115,33 @@ def collect_demos(
     robot: str = "panda",
     max_attempts: int | None = None,
     progress: bool = True,
+    overwrite: bool = False,
+    append: bool = False,
 ) -> CollectionReport:
     """Collect ``n`` successful expert demonstrations (failed ones are dropped and counted,
-    and a new seed is tried, up to ``max_attempts`` = 2n by default)."""
+    and a new seed is tried, up to ``max_attempts`` = 2n by default).
+
+    An existing dataset at ``out`` is refused unless ``overwrite`` (replaced atomically) or
+    ``append`` (episodes added atomically to a compatible dataset; seeds already used by it,
+    successful or failed, are skipped).
+    """
     import time
 
     if n < 1:
         raise GeoPropError(f"n must be >= 1, got {n}")
+    if overwrite and append:
+        raise GeoPropError("overwrite and append exclude each other: replace the dataset or add to it")
+    out = Path(out)
+    if out.exists() and not (overwrite or append):
+        raise DatasetError(f"{out} already exists; pass overwrite=True (--overwrite) or append=True (--append)")
+    if append and not out.exists():
+        raise DatasetError(f"cannot append to {out}: it does not exist")
+    existing = EpisodeWriter.appending(out) if append else None
+    if existing is not None:  # cheap attributes first: refuse before building the environment
+        wanted = {"env": kind, "task": task, "image_size": list(image_size)}
+        if kind == "tabletop":
+            wanted["robot"] = robot
+        _check_compatible({k: existing.attrs.get(k) for k in wanted}, wanted, out)
     env = make_env(kind, task, image_size, robot)
     max_attempts = max_attempts or 2 * n
     cameras = {name: cam.to_dict() for name, cam in env.cameras.items()}
@@ -110,28 +159,51 @@ def collect_demos(
         if kind == "tabletop"
         else "xyz mocap delta (x0.01 m) + gripper effort",
     }
-    writer = EpisodeWriter(out, attrs)
+    if existing is not None:
+        try:
+            _check_compatible(existing.attrs, attrs, out)
+        except DatasetError:
+            env.close()
+            raise
+        writer = existing
+        used = set(existing.used_seeds)
+        failed_seeds = [int(s) for s in existing.attrs.get("failed_seeds", [])]
+    else:
+        writer = EpisodeWriter(out, attrs, overwrite=overwrite)
+        used, failed_seeds = set(), []
+    n_before = len(writer.episodes)
     t0 = time.perf_counter()
     failed = steps = attempt = 0
+    next_seed = seed
     bar = tqdm(total=n, desc=f"collect {task}", unit="demo", disable=not progress)
     try:
-        while len(writer.episodes) < n and attempt < max_attempts:
-            ok, episode = record_episode(kind, env, seed + attempt)
+        while len(writer.episodes) - n_before < n and attempt < max_attempts:
+            while next_seed in used:
+                next_seed += 1
+            episode_seed = next_seed
+            used.add(episode_seed)
+            ok, episode = record_episode(kind, env, episode_seed)
             attempt += 1
             if ok:
-                writer.add_episode(episode)
+                writer.add_episode(episode, seed=episode_seed)
                 steps += len(episode["action"])
                 bar.update(1)
             else:
                 failed += 1
+                failed_seeds.append(episode_seed)
             bar.set_postfix(failed=failed)
     finally:
         bar.close()
         env.close()
-    if not writer.episodes:
+    added = len(writer.episodes) - n_before
+    if not added:
         raise GeoPropError(f"the {task} expert failed all {attempt} attempts; nothing was written to {out}")
-    if len(writer.episodes) < n:
-        warnings.warn(f"only {len(writer.episodes)} of {n} demos succeeded in {attempt} attempts", stacklevel=2)
-    writer.attrs.update(n_failed=failed, n_attempts=attempt)
+    if added < n:
+        warnings.warn(f"only {added} of {n} demos succeeded in {attempt} attempts", stacklevel=2)
+    writer.attrs.update(
+        n_failed=int(writer.attrs.get("n_failed", 0)) + failed if existing is not None else failed,
+        n_attempts=int(writer.attrs.get("n_attempts", 0)) + attempt if existing is not None else attempt,
+        failed_seeds=failed_seeds,
+    )
     path = writer.save()
-    return CollectionReport(path, len(writer.episodes), failed, steps, time.perf_counter() - t0)
+    return CollectionReport(path, added, failed, steps, time.perf_counter() - t0, len(writer.episodes))
