@@ -5,24 +5,109 @@
   and print FK poses and EE pixels for a few configurations with the example camera file.
 - ``collect``: scripted demonstrations into a zarr dataset (tabletop or MetaWorld).
 - ``overlay``: a PNG of a camera frame with the projected EE and the grounded feature cell.
+- ``inspect``: keys, episodes, steps, cameras of a dataset and joint values outside the limits.
 - ``calibrate``: intrinsics / hand-eye / board-pose calibration, and rendered test captures.
+
+Heavy modules (torch, mujoco, OpenCV) are imported inside the commands, so ``--help`` is fast.
+Every option is validated before any work starts; errors are one line on stderr (exit code 2).
 """
 
 from __future__ import annotations
 
 import argparse
+import importlib
 import sys
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 
-import torch
-
 from .assets import CALIB_DIR
+from .exceptions import GeoPropError
 
 DEFAULT_CAMERA = CALIB_DIR / "panda_front.json"
+ENV_KINDS = ("tabletop", "metaworld")  # mirrors geoprop_fk.sim.collect.ENV_KINDS (not imported: fast --help)
+
+#: Modules whose ``add_parser(subparsers)`` adds a subcommand (more plug in the same way).
+SUBCOMMAND_MODULES: list[str] = ["geoprop_fk.calibration.cli"]
 
 
+# ---------------------------------------------------------------- validation (before any work)
+def _positive(args: argparse.Namespace, *names: str) -> None:
+    for name in names:
+        value = getattr(args, name)
+        if value < 1:
+            raise GeoPropError(f"--{name} must be >= 1, got {value}")
+
+
+def _non_negative(args: argparse.Namespace, *names: str) -> None:
+    for name in names:
+        value = getattr(args, name)
+        if value < 0:
+            raise GeoPropError(f"--{name} must be >= 0, got {value}")
+
+
+def _check_task(env: str, task: str) -> None:
+    if env == "tabletop":
+        from .sim.tasks import TASKS
+
+        if task not in TASKS:
+            raise GeoPropError(f"unknown tabletop task {task!r}; known tasks: {sorted(TASKS)}")
+    else:
+        from .sim.metaworld_env import metaworld_task_names
+
+        known = metaworld_task_names()
+        if task.removesuffix("-v3") not in known:
+            raise GeoPropError(f"unknown MetaWorld task {task!r}; known tasks: {known}")
+
+
+def _check_robot(robot: str) -> None:
+    from .kinematics.spec import load_spec
+
+    load_spec(robot)  # RobotSpecError names the unknown spec and the shipped ones
+
+
+def _validate_demo(args: argparse.Namespace) -> None:
+    _positive(args, "n", "size")
+    _non_negative(args, "steps")
+    _check_robot(args.robot)
+    _check_task("tabletop", args.task)
+    from .camera import Camera
+
+    Camera.from_file(args.camera)  # CameraError: "camera file not found: ..." / malformed
+
+
+def _validate_collect(args: argparse.Namespace) -> None:
+    _positive(args, "n", "size")
+    if args.overwrite and args.append:
+        raise GeoPropError("--overwrite and --append exclude each other: replace the dataset or add to it")
+    if args.env == "tabletop":
+        _check_robot(args.robot)
+    _check_task(args.env, args.task)
+    out = Path(args.out)
+    if out.exists() and not (args.overwrite or args.append):
+        raise GeoPropError(f"{out} already exists; pass --overwrite to replace it or --append to add episodes to it")
+    if args.append and not out.exists():
+        raise GeoPropError(f"--append: {out} does not exist (leave out --append to create it)")
+
+
+def _validate_overlay(args: argparse.Namespace) -> None:
+    _positive(args, "size")
+    _non_negative(args, "steps")
+    if args.env == "tabletop":
+        _check_robot(args.robot)
+    _check_task(args.env, args.task)
+
+
+def _validate_inspect(args: argparse.Namespace) -> None:
+    if not Path(args.dataset).exists():
+        raise GeoPropError(f"dataset not found: {args.dataset}")
+    if args.margin < 0:
+        raise GeoPropError(f"--margin must be >= 0, got {args.margin}")
+
+
+# ---------------------------------------------------------------- commands
 def _print_fk(robot_name: str, camera_path: str, n: int, seed: int) -> None:
+    import torch
+
     from .camera import Camera
     from .kinematics import RobotModel
 
@@ -53,6 +138,8 @@ def write_overlay(
     kind: str, task: str, out: Path, size: int, seed: int, robot: str = "panda", steps: int = 0, scale: int = 2
 ) -> Path:
     """Render a frame, project the EE and draw the grounded cell (stride-16 grid)."""
+    import torch
+
     from .camera import FeatureGrid
     from .sim.collect import make_env
     from .viz import overlay_for_camera, save_png
@@ -90,11 +177,21 @@ def _collect(args: argparse.Namespace) -> int:
     from .sim.collect import collect_demos
 
     report = collect_demos(
-        args.env, args.task, args.n, args.out, (args.size, args.size), args.seed, args.robot, progress=not args.quiet
+        args.env,
+        args.task,
+        args.n,
+        args.out,
+        (args.size, args.size),
+        args.seed,
+        args.robot,
+        progress=not args.quiet,
+        overwrite=args.overwrite,
+        append=args.append,
     )
+    added = f"added {report.succeeded} demos to" if args.append else f"wrote {report.succeeded} demos to"
     print(
-        f"wrote {report.path}: {report.succeeded} demos ({report.steps} steps), {report.failed} failed and dropped, "
-        f"{report.seconds:.1f} s"
+        f"{added} {report.path} ({report.steps} steps; {report.total_episodes} episodes in the dataset), "
+        f"{report.failed} failed and dropped, {report.seconds:.1f} s"
     )
     return 0
 
@@ -105,58 +202,137 @@ def _overlay(args: argparse.Namespace) -> int:
     return 0
 
 
+def _inspect(args: argparse.Namespace) -> int:
+    from .data import EpisodeStore
+
+    store = EpisodeStore(args.dataset, check_limits=False)  # integrity is verified; limits are counted below
+    attrs = store.attrs
+    print(
+        f"{store.path}: env {attrs.get('env')}, task {attrs.get('task')}, robot {attrs.get('robot')}, "
+        f"{store.n_episodes} episodes, {store.n_steps} steps, image size {attrs.get('image_size')}"
+    )
+    for key in store.keys:
+        arr = store.root["data"][key]
+        print(f"  data/{key}: shape {tuple(arr.shape)} {arr.dtype}")
+    print(f"  cameras: {sorted(attrs.get('cameras', {}))}")
+    robot = None
+    if attrs.get("env") == "metaworld":  # the Sawyer MJCF model comes from the simulator
+        from .sim.metaworld_env import MetaWorldEnv
+
+        env = MetaWorldEnv(str(attrs.get("task")), render_images=False)
+        robot = env.robot
+        env.close()
+    outside, total, what = store.count_outside_limits(robot=robot, margin=args.margin)
+    print(f"  joint values outside the limits (margin {args.margin}): {outside} of {total} ({what})")
+    return 0
+
+
+# ---------------------------------------------------------------- parser
+def _add_demo(sub: argparse._SubParsersAction) -> None:
+    demo = sub.add_parser("demo", help="run the main job on the built-in default (MuJoCo tabletop, Panda)")
+    demo.add_argument("--robot", default="panda", help="robot spec name or path (default: %(default)s)")
+    demo.add_argument(
+        "--task", default="pick_place", help="tabletop task: press_button, push_puck, pick_place (default: %(default)s)"
+    )
+    demo.add_argument(
+        "--camera",
+        default=str(DEFAULT_CAMERA),
+        help="camera file for the FK printout (default: %(default)s)",
+    )
+    demo.add_argument("--n", type=int, default=4, help="number of configurations to print (default: %(default)s)")
+    demo.add_argument(
+        "--size", type=int, default=224, help="rendered image size in pixels, square (default: %(default)s)"
+    )
+    demo.add_argument(
+        "--steps", type=int, default=40, help="expert steps before the overlay frame (default: %(default)s)"
+    )
+    demo.add_argument("--out", default="outputs/overlay.png", help="overlay PNG path (default: %(default)s)")
+    demo.add_argument(
+        "--seed", type=int, default=0, help="seed of the configurations and the scene (default: %(default)s)"
+    )
+    demo.set_defaults(func=_demo, validate=_validate_demo)
+
+
+def _add_collect(sub: argparse._SubParsersAction) -> None:
+    col = sub.add_parser("collect", help="collect scripted demonstrations into a zarr dataset")
+    col.add_argument("--env", default="tabletop", choices=ENV_KINDS, help="environment kind (default: %(default)s)")
+    col.add_argument(
+        "--task",
+        required=True,
+        help="tabletop: press_button, push_puck, pick_place; metaworld: e.g. pick-place (required, no default)",
+    )
+    col.add_argument("--n", type=int, default=25, help="successful demos to collect (default: %(default)s)")
+    col.add_argument("--out", required=True, help="dataset path <name>.zarr (required, no default)")
+    col.add_argument("--size", type=int, default=96, help="image size in pixels, square (default: %(default)s)")
+    col.add_argument("--robot", default="panda", help="tabletop robot spec (default: %(default)s)")
+    col.add_argument(
+        "--seed",
+        type=int,
+        default=0,
+        help="first episode seed; with --append, seeds already in the dataset are skipped (default: %(default)s)",
+    )
+    col.add_argument("--quiet", action="store_true", help="no progress bar (default: off)")
+    col.add_argument(
+        "--overwrite", action="store_true", help="replace an existing dataset at --out, atomically (default: off)"
+    )
+    col.add_argument(
+        "--append",
+        action="store_true",
+        help="add episodes to the existing compatible dataset at --out, atomically (default: off)",
+    )
+    col.set_defaults(func=_collect, validate=_validate_collect)
+
+
+def _add_overlay(sub: argparse._SubParsersAction) -> None:
+    ov = sub.add_parser("overlay", help="PNG of a frame with the projected EE (red) and grounded cell (orange)")
+    ov.add_argument("--env", default="tabletop", choices=ENV_KINDS, help="environment kind (default: %(default)s)")
+    ov.add_argument("--task", default="pick_place", help="task of the environment (default: %(default)s)")
+    ov.add_argument("--out", default="outputs/overlay.png", help="overlay PNG path (default: %(default)s)")
+    ov.add_argument(
+        "--size", type=int, default=224, help="rendered image size in pixels, square (default: %(default)s)"
+    )
+    ov.add_argument("--robot", default="panda", help="tabletop robot spec (default: %(default)s)")
+    ov.add_argument("--steps", type=int, default=0, help="expert steps before the frame (default: %(default)s)")
+    ov.add_argument("--seed", type=int, default=0, help="scene seed (default: %(default)s)")
+    ov.set_defaults(func=_overlay, validate=_validate_overlay)
+
+
+def _add_inspect(sub: argparse._SubParsersAction) -> None:
+    ins = sub.add_parser("inspect", help="verify a dataset; print keys, episodes, steps, cameras, joint-limit count")
+    ins.add_argument("dataset", help="dataset path (<name>.zarr)")
+    ins.add_argument(
+        "--margin", type=float, default=0.0, help="tolerance beyond the joint limits, rad or m (default: %(default)s)"
+    )
+    ins.set_defaults(func=_inspect, validate=_validate_inspect)
+
+
+BUILTIN_SUBCOMMANDS: list[Callable[[argparse._SubParsersAction], None]] = [
+    _add_demo,
+    _add_collect,
+    _add_overlay,
+    _add_inspect,
+]
+
+
 def build_parser() -> argparse.ArgumentParser:
+    """The ``geoprop-fk`` parser: built-in subcommands, then one per :data:`SUBCOMMAND_MODULES`."""
     parser = argparse.ArgumentParser(
         prog="geoprop-fk", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )
     sub = parser.add_subparsers(dest="command", required=True)
-    demo = sub.add_parser("demo", help="run the main job on the built-in default (MuJoCo tabletop, Panda)")
-    demo.add_argument("--robot", default="panda", help="robot spec name or path (default: panda)")
-    demo.add_argument("--task", default="pick_place", help="tabletop task (default: pick_place)")
-    demo.add_argument(
-        "--camera",
-        default=str(DEFAULT_CAMERA),
-        help="camera file for the FK printout (default: calib/panda_front.json)",
-    )
-    demo.add_argument("--n", type=int, default=4, help="number of configurations to print")
-    demo.add_argument("--size", type=int, default=224, help="rendered image size (square)")
-    demo.add_argument("--steps", type=int, default=40, help="expert steps before the overlay frame")
-    demo.add_argument("--out", default="outputs/overlay.png", help="overlay PNG path")
-    demo.add_argument("--seed", type=int, default=0)
-    demo.set_defaults(func=_demo)
-
-    col = sub.add_parser("collect", help="collect scripted demonstrations into a zarr dataset")
-    col.add_argument("--env", default="tabletop", choices=["tabletop", "metaworld"])
-    col.add_argument(
-        "--task", required=True, help="tabletop: press_button, push_puck, pick_place; metaworld: e.g. pick-place"
-    )
-    col.add_argument("--n", type=int, default=25, help="successful demos to collect")
-    col.add_argument("--out", required=True, help="dataset path (<name>.zarr)")
-    col.add_argument("--size", type=int, default=96, help="image size (square)")
-    col.add_argument("--robot", default="panda", help="tabletop robot spec")
-    col.add_argument("--seed", type=int, default=0, help="first episode seed")
-    col.add_argument("--quiet", action="store_true", help="no progress bar")
-    col.set_defaults(func=_collect)
-
-    ov = sub.add_parser("overlay", help="PNG of a frame with the projected EE (red) and grounded cell (orange)")
-    ov.add_argument("--env", default="tabletop", choices=["tabletop", "metaworld"])
-    ov.add_argument("--task", default="pick_place")
-    ov.add_argument("--out", default="outputs/overlay.png")
-    ov.add_argument("--size", type=int, default=224)
-    ov.add_argument("--robot", default="panda")
-    ov.add_argument("--steps", type=int, default=0, help="expert steps before the frame")
-    ov.add_argument("--seed", type=int, default=0)
-    ov.set_defaults(func=_overlay)
-
-    from .calibration.cli import add_parser as add_calibration_parser
-
-    add_calibration_parser(sub)
+    for add in BUILTIN_SUBCOMMANDS:
+        add(sub)
+    for module in SUBCOMMAND_MODULES:
+        importlib.import_module(module).add_parser(sub)
     return parser
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
+        validate = getattr(args, "validate", None)
+        if validate is not None:
+            validate(args)
         return int(args.func(args))
     except ValueError as err:  # GeoPropError and friends: one clear line, no traceback
         print(f"geoprop-fk {args.command}: error: {err}", file=sys.stderr)

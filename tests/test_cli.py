@@ -58,3 +58,95 @@ def test_bad_input_is_one_clear_line(argv: list[str], message: str, capsys: pyte
     assert main(argv) == 2
     err = capsys.readouterr().err
     assert message in err and "Traceback" not in err
+
+
+# ---------------------------------------------------------------- help, laziness, validation
+def _subparsers() -> dict[str, object]:
+    import argparse
+
+    from geoprop_fk.cli import build_parser
+
+    parser = build_parser()
+    action = next(a for a in parser._actions if isinstance(a, argparse._SubParsersAction))
+    return dict(action.choices)
+
+
+@pytest.mark.parametrize("command", ["demo", "collect", "overlay", "inspect"])
+def test_help_names_every_option_and_its_default(command: str, monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setenv("COLUMNS", "400")  # no wrapping inside a default
+    sub = _subparsers()[command]
+    text = " ".join(sub.format_help().split())
+    for action in sub._actions:
+        if action.dest == "help":
+            continue
+        name = action.option_strings[0] if action.option_strings else action.dest
+        assert name in text, f"{command} --help lacks {name}"
+        assert action.help, f"{command} {name} has no help text"
+        help_text = " ".join((action.help % {"default": action.default}).split())
+        assert help_text in text
+        if not action.option_strings or action.required:
+            continue
+        shown = "off" if isinstance(action.default, bool) and not action.default else str(action.default)
+        assert f"(default: {shown})" in help_text, f"{command} {name}: {help_text!r} does not state its default"
+
+
+def test_help_does_not_import_torch_mujoco_or_opencv() -> None:
+    import subprocess
+    import sys
+
+    code = (
+        "import sys\n"
+        "from geoprop_fk.cli import main\n"
+        "for argv in (['--help'], ['demo', '--help'], ['collect', '--help'], ['inspect', '--help']):\n"
+        "    try:\n"
+        "        main(argv)\n"
+        "    except SystemExit:\n"
+        "        pass\n"
+        "print('HEAVY', sorted(m for m in ('torch', 'mujoco', 'cv2') if m in sys.modules))\n"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert "HEAVY []" in out.stdout, out.stdout[-500:] + out.stderr[-1500:]
+
+
+def test_bad_demo_task_prints_only_the_error_line(capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["demo", "--task", "pickplace", "--size", "32"]) == 2
+    captured = capsys.readouterr()
+    assert captured.out == ""  # the FK table is not printed before the refusal
+    lines = captured.err.strip().splitlines()
+    assert len(lines) == 1 and "unknown tabletop task 'pickplace'" in lines[0] and "pick_place" in lines[0]
+
+
+@pytest.mark.parametrize(
+    ("argv", "message"),
+    [
+        (["demo", "--size", "0"], "--size must be >= 1, got 0"),
+        (["demo", "--n", "0"], "--n must be >= 1, got 0"),
+        (["demo", "--steps", "-1"], "--steps must be >= 0, got -1"),
+        (["demo", "--robot", "pandaa"], "unknown robot spec 'pandaa'"),
+        (["collect", "--task", "press_button", "--n", "0", "--out", "x.zarr"], "--n must be >= 1, got 0"),
+        (["collect", "--task", "press_button", "--size", "-4", "--out", "x.zarr"], "--size must be >= 1, got -4"),
+        (["collect", "--task", "press_button", "--robot", "r2d2", "--out", "x.zarr"], "unknown robot spec 'r2d2'"),
+        (
+            ["collect", "--task", "press_button", "--out", "x.zarr", "--overwrite", "--append"],
+            "--overwrite and --append exclude each other",
+        ),
+        (["collect", "--task", "press_button", "--out", "nowhere.zarr", "--append"], "does not exist"),
+        (["overlay", "--size", "0"], "--size must be >= 1, got 0"),
+        (["overlay", "--task", "sweep"], "unknown tabletop task 'sweep'"),
+        (["inspect", "missing.zarr"], "dataset not found: missing.zarr"),
+    ],
+)
+def test_options_are_validated_before_any_work(
+    argv: list[str], message: str, capsys: pytest.CaptureFixture[str], tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    monkeypatch.chdir(tmp_path)  # nothing may be written; any output would land here
+    assert main(argv) == 2
+    captured = capsys.readouterr()
+    assert captured.out == "" and message in captured.err and len(captured.err.strip().splitlines()) == 1
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_unknown_env_kind_is_refused(capsys: pytest.CaptureFixture[str]) -> None:
+    with pytest.raises(SystemExit) as exc:
+        main(["collect", "--env", "gazebo", "--task", "x", "--out", "x.zarr"])
+    assert exc.value.code == 2 and "invalid choice: 'gazebo'" in capsys.readouterr().err

@@ -82,7 +82,9 @@ class DemoWindowDataset(Dataset):
             self.index.extend((t, sl.start, sl.stop, e) for t in range(sl.start, sl.stop))
         rows = np.concatenate([np.arange(slices[e].start, slices[e].stop) for e in self.episodes])
         self.stats = {
-            k: normaliser_stats(v[rows]) for k, v in self.data.items() if not k.startswith("img") and v.dtype != np.uint8
+            k: normaliser_stats(v[rows])
+            for k, v in self.data.items()
+            if not k.startswith("img") and v.dtype != np.uint8
         }
 
     def __len__(self) -> int:
