@@ -12,7 +12,15 @@ import yourdfpy
 
 from geoprop_fk.exceptions import JointInputError, RobotDescriptionError, RobotSpecError
 from geoprop_fk.kinematics import RobotModel, available_specs
-from tests.urdf_samples import MIMIC_EXTRA, NO_JOINTS, two_link, with_joint_type
+from tests.urdf_samples import (
+    FINGERS_EXTRA,
+    MIMIC_EXTRA,
+    NO_JOINTS,
+    SENSOR_EXTRA,
+    WHEEL_EXTRA,
+    two_link,
+    with_joint_type,
+)
 
 SPECS = available_specs()
 N_CONFIGS = 50
@@ -183,6 +191,107 @@ def test_mimic_joint_follows_master() -> None:
     assert torch.allclose(pos, expected, atol=1e-14)
 
 
+def _rot_z(angle: float) -> torch.Tensor:
+    c, s = math.cos(angle), math.sin(angle)
+    return torch.tensor([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]], dtype=torch.float64)
+
+
+def _l2_frame(th1: float, th2: float) -> tuple[torch.Tensor, torch.Tensor]:
+    """Origin (3,) and rotation (3, 3) of the two-link arm's link l2."""
+    origin = torch.tensor([0.5 * math.cos(th1), 0.5 * math.sin(th1), 0.1], dtype=torch.float64)
+    return origin, _rot_z(th1 + th2)
+
+
+def test_mimic_master_off_the_path_joins_the_default_joints() -> None:
+    """finger_b mimics finger_a, whose joint is not on finger_b's path: the master is driven."""
+    model = RobotModel.from_urdf(two_link(FINGERS_EXTRA), ["finger_b"], dtype=torch.float64)
+    assert model.joint_names == ["j1", "j2", "finger_a_joint"]
+    th1, th2, q_a = 0.4, -1.1, 0.03
+    origin, R = _l2_frame(th1, th2)
+    q_b = -q_a + 0.01
+    expected = origin + R @ torch.tensor([0.1, q_b, 0.0], dtype=torch.float64)
+    pos = model(torch.tensor([th1, th2, q_a], dtype=torch.float64)).position[0]
+    assert torch.allclose(pos, expected, atol=1e-14)
+
+
+def test_mimic_chain_composes() -> None:
+    """finger_c mimics finger_b, which mimics finger_a: q_c = 2 (0.01 - q_a) + 0.003."""
+    model = RobotModel.from_urdf(two_link(FINGERS_EXTRA), ["finger_c"], dtype=torch.float64)
+    assert model.joint_names == ["j1", "j2", "finger_a_joint"]
+    th1, th2, q_a = -0.2, 0.7, 0.015
+    origin, R = _l2_frame(th1, th2)
+    q_b = -q_a + 0.01
+    q_c = 2.0 * q_b + 0.003
+    expected = origin + R @ torch.tensor([0.1 + q_c, q_b, 0.0], dtype=torch.float64)
+    pos = model(torch.tensor([th1, th2, q_a], dtype=torch.float64)).position[0]
+    assert torch.allclose(pos, expected, atol=1e-14)
+    # Driving the middle joint directly also works: finger_b_joint is then the master of finger_c.
+    direct = RobotModel.from_urdf(
+        two_link(FINGERS_EXTRA), ["finger_c"], joint_names=["j1", "j2", "finger_b_joint"], dtype=torch.float64
+    )
+    assert torch.allclose(direct(torch.tensor([th1, th2, q_b], dtype=torch.float64)).position[0], expected, atol=1e-14)
+
+
+def test_mimic_of_a_missing_joint_is_an_independent_joint() -> None:
+    with pytest.warns(UserWarning, match=r"finger_d_joint.*mimics 'no_such_joint'.*independent"):
+        model = RobotModel.from_urdf(two_link(FINGERS_EXTRA), ["finger_d"], dtype=torch.float64)
+    assert model.joint_names == ["j1", "j2", "finger_d_joint"]
+    assert "finger_d_joint" not in model.tree.mimics
+    th1, th2, q_d = 0.3, 0.2, -0.5
+    origin, _ = _l2_frame(th1, th2)
+    T = model(torch.tensor([th1, th2, q_d], dtype=torch.float64)).matrix[0]
+    assert torch.allclose(T[:3, 3], origin, atol=1e-14)
+    assert torch.allclose(T[:3, :3], _rot_z(th1 + th2 + q_d), atol=1e-14)
+
+
+def _sensor_pose() -> torch.Tensor:
+    """T_base_sensor of SENSOR_EXTRA: translate (0, 0.2, 0.3), yaw 1.0, then x 0.1 and roll 0.5."""
+    T_mount = torch.eye(4, dtype=torch.float64)
+    T_mount[:3, :3] = _rot_z(1.0)
+    T_mount[:3, 3] = torch.tensor([0.0, 0.2, 0.3])
+    c, s = math.cos(0.5), math.sin(0.5)
+    T_sensor = torch.eye(4, dtype=torch.float64)
+    T_sensor[:3, :3] = torch.tensor([[1.0, 0.0, 0.0], [0.0, c, -s], [0.0, s, c]])
+    T_sensor[:3, 3] = torch.tensor([0.1, 0.0, 0.0])
+    return T_mount @ T_sensor
+
+
+@pytest.mark.parametrize("shape", [(), (5,), (2, 3)])
+def test_ee_behind_fixed_joints_only_has_its_constant_pose(shape: tuple[int, ...]) -> None:
+    model = RobotModel.from_urdf(two_link(SENSOR_EXTRA), ["sensor"], dtype=torch.float64)
+    assert model.joint_names == []
+    T = model(torch.zeros(*shape, 0, dtype=torch.float64)).matrix
+    assert T.shape == (*shape, 1, 4, 4)
+    assert torch.allclose(T, _sensor_pose().expand(*shape, 1, 4, 4), atol=1e-15)
+    T_base = torch.eye(4, dtype=torch.float64)
+    T_base[:3, 3] = torch.tensor([1.0, 2.0, 3.0])
+    moved = model(torch.zeros(*shape, 0, dtype=torch.float64), T_world_base=T_base).matrix
+    assert torch.allclose(moved, (T_base @ _sensor_pose()).expand(*shape, 1, 4, 4), atol=1e-15)
+
+
+def test_fixed_only_ee_keeps_gradients_working(rng: torch.Generator) -> None:
+    alone = RobotModel.from_urdf(two_link(SENSOR_EXTRA), ["sensor"], dtype=torch.float64)
+    q0 = torch.zeros(4, 0, dtype=torch.float64, requires_grad=True)
+    alone(q0).position.sum().backward()  # would raise if the output had no autograd graph
+    assert q0.grad is not None and q0.grad.shape == (4, 0)
+    T_base = torch.eye(4, dtype=torch.float64, requires_grad=True)
+    assert torch.autograd.gradcheck(lambda T: alone(q0.detach(), T_world_base=T).position, (T_base,))
+    both = RobotModel.from_urdf(two_link(SENSOR_EXTRA), ["sensor", "tip"], dtype=torch.float64)
+    q = both.sample_configurations(3, rng).requires_grad_(True)
+    T = both(q).matrix
+    assert torch.allclose(T[:, 0], _sensor_pose().expand(3, 4, 4), atol=1e-15)
+    (grad,) = torch.autograd.grad(T[:, 0].sum(), q, allow_unused=False)
+    assert torch.equal(grad, torch.zeros_like(q))
+    assert torch.autograd.gradcheck(lambda x: both(x).matrix, (q,))
+
+
+def test_urdf_without_joints_is_a_rigid_body() -> None:
+    model = RobotModel.from_urdf(NO_JOINTS, ["base"], dtype=torch.float64)
+    assert model.num_joints == 0
+    assert torch.equal(model(torch.zeros(3, 0, dtype=torch.float64)).matrix, torch.eye(4).double().expand(3, 1, 4, 4))
+    assert model.sample_configurations(2).shape == (2, 0)
+
+
 def test_joint_order_is_mapped_by_name(rng: torch.Generator) -> None:
     spec_model = RobotModel.from_spec("so101", dtype=torch.float64)
     path = spec_model.spec.description_path
@@ -236,6 +345,70 @@ def test_mjcf_model_matches_mujoco(rng: torch.Generator) -> None:
         assert np.abs(T[i, 1, :3, 3] - data.body("b2").xpos).max() < 1e-12
 
 
+# ---------------------------------------------------------------- joint limits
+def test_outside_limits_marks_values_past_the_urdf_limits() -> None:
+    model = RobotModel.from_urdf(two_link(WHEEL_EXTRA), ["wheel"], dtype=torch.float64)
+    assert model.joint_names == ["j1", "j2", "wheel_joint"]  # j1, j2 in [-3, 3]; the wheel is continuous
+    q = torch.tensor([[0.0, 0.0, 0.0], [3.05, -3.2, 100.0], [-3.5, 2.9, -1e6]], dtype=torch.float64)
+    expected = torch.tensor([[False, False, False], [True, True, False], [True, False, False]])
+    assert torch.equal(model.outside_limits(q), expected)
+    with_margin = torch.tensor([[False, False, False], [False, True, False], [True, False, False]])
+    assert torch.equal(model.outside_limits(q, margin=0.1), with_margin)  # 3.05 is within 3 + 0.1
+    assert torch.equal(model.outside_limits(q.numpy()), expected)  # numpy in, same answer
+    assert torch.equal(model.outside_limits(q.float()), expected)  # any float dtype, not only the model's
+    assert model.outside_limits(q.reshape(3, 1, 3).expand(3, 4, 3)).shape == (3, 4, 3)
+    with pytest.raises(JointInputError, match=r"shape \(\.\.\., 3\).*got shape \(3, 2\)"):
+        model.outside_limits(q[:, :2])
+
+
+@pytest.mark.parametrize("spec", ["panda", "tiago_dual"])
+def test_sampled_configurations_are_inside_and_limits_match_yourdfpy(spec: str, rng: torch.Generator) -> None:
+    model = RobotModel.from_spec(spec, dtype=torch.float64)
+    q = model.sample_configurations(200, rng)
+    assert not model.outside_limits(q).any()
+    model.check_limits(q, margin=0.0)  # no error
+    urdf = yourdfpy.URDF.load(str(model.spec.description_path), load_meshes=False, build_collision_scene_graph=False)
+    for j, name in enumerate(model.joint_names):
+        joint = urdf.joint_map[name]
+        just_above = torch.zeros(model.num_joints, dtype=torch.float64)
+        just_above[j] = (joint.limit.upper if joint.type != "continuous" else 1e9) + 1e-6
+        assert bool(model.outside_limits(just_above)[j]) == (joint.type != "continuous"), name
+
+
+def test_check_limits_counts_and_names_the_worst_joint() -> None:
+    model = RobotModel.from_urdf(two_link(WHEEL_EXTRA), ["wheel"], dtype=torch.float64)
+    q = np.array([[0.0, 0.0, 0.0], [3.05, -3.2, 100.0], [-3.5, 2.9, -1e6]])
+    with pytest.raises(
+        JointInputError,
+        match=r"joint values: 2 of 9 joint values are outside .*margin 0\.1.*worst: 'j1' = -3\.5 at batch index \(2,\), "
+        r"limits \[-3, 3\]$",
+    ):
+        model.check_limits(q, what="joint values")
+    model.check_limits(q[:2], margin=0.25)  # within the margin: no error
+    model.check_limits(torch.tensor([0.0, 0.0, 1e6]))  # continuous joints are never outside
+
+
+def test_check_limits_hints_at_degrees_and_millimetres(rng: torch.Generator) -> None:
+    model = RobotModel.from_spec("panda", dtype=torch.float64)
+    q = model.sample_configurations(50, rng)
+    q_deg = q.clone()
+    q_deg[:, :7] = torch.rad2deg(q[:, :7])  # the arm in degrees, the finger still in metres
+    with pytest.raises(JointInputError, match=r"outside.*degrees instead of radians\?$") as err:
+        model.check_limits(q_deg, what="qpos")
+    assert str(err.value).startswith("qpos: ")
+    assert "millimetres" not in str(err.value)
+    q_mm = q.clone()
+    q_mm[:, 7] = q[:, 7] * 1000.0 + 1.0  # finger in millimetres (+1 so that none is exactly 0)
+    with pytest.raises(JointInputError, match=r"millimetres instead of metres\?$") as err:
+        model.check_limits(q_mm)
+    assert "degrees" not in str(err.value)
+    slightly_out = q.clone()
+    slightly_out[0, 3] = 0.3  # panda_joint4 must be <= -0.0698: out, but no unit mix-up
+    with pytest.raises(JointInputError, match=r"1 of 400 .*'panda_joint4' = 0\.3 at batch index \(0,\)") as err:
+        model.check_limits(slightly_out)
+    assert "?" not in str(err.value)
+
+
 # ---------------------------------------------------------------- bad input
 def test_unknown_ee_link_lists_available_links() -> None:
     with pytest.raises(RobotDescriptionError, match=r"unknown end-effector link.*'nope'.*available links.*'l2'"):
@@ -278,11 +451,6 @@ def test_dtype_mismatch_is_explained() -> None:
 def test_unsupported_joint_types(kind: str) -> None:
     with pytest.raises(RobotDescriptionError, match=rf"joint 'j2' .* type '{kind}'"):
         RobotModel.from_urdf(with_joint_type(kind), ["tip"])
-
-
-def test_urdf_without_joints() -> None:
-    with pytest.raises(RobotDescriptionError, match="no joints"):
-        RobotModel.from_urdf(NO_JOINTS, ["base"])
 
 
 def test_malformed_xml_names_the_file(tmp_path: Path) -> None:

@@ -13,7 +13,7 @@ are evaluated.
 from __future__ import annotations
 
 import math
-from collections.abc import Iterator, Mapping, Sequence
+from collections.abc import Collection, Iterator, Mapping, Sequence
 from functools import cached_property
 from pathlib import Path
 
@@ -188,11 +188,27 @@ class RobotModel(torch.nn.Module):
         model.spec = spec
         return model
 
+    def _mimic_source(self, joint: str, driven: Collection[str]) -> tuple[str, float, float]:
+        """Follow ``<mimic>`` from ``joint`` to the first joint in ``driven`` (or to the end of the chain).
+
+        Returns ``(source, multiplier, offset)`` with ``q_joint = multiplier * q_source + offset``.
+        """
+        mult, offset, name, seen = 1.0, 0.0, joint, [joint]
+        while name not in driven and name in self.tree.mimics:
+            master, m, o = self.tree.mimics[name]
+            mult, offset, name = mult * m, mult * o + offset, master
+            if name in seen:
+                raise RobotDescriptionError(f"{self.tree.source}: the mimic joints {seen} mimic each other in a cycle")
+            seen.append(name)
+        return name, mult, offset
+
     def _resolve_joint_names(self, joint_names: Sequence[str] | None) -> list[str]:
         tree, source = self.tree, self.tree.source
         gripper_joints = [g.joint for g in self.grippers if g is not None]
         if joint_names is None:
-            wanted = {j.name for j in tree.joints if j.mimic is None} | set(gripper_joints)
+            # every joint on the EE paths, a mimic joint replaced by the joint that drives it (its
+            # master, which may lie off the path: a fingertip that follows the other finger)
+            wanted = {self._mimic_source(j.name, ())[0] for j in tree.joints} | set(gripper_joints)
             return [n for n in tree.all_joint_names if n in wanted]
         names = [str(n) for n in joint_names]
         unknown = [n for n in names if n not in tree.all_joint_names]
@@ -212,22 +228,19 @@ class RobotModel(torch.nn.Module):
         user = {n: i for i, n in enumerate(self.joint_names)}
         src, mult, offset = [], [], []
         for joint in tree.joints:
-            if joint.name in user:
-                src.append(user[joint.name])
-                mult.append(1.0)
-                offset.append(joint.q_offset)
-            elif joint.mimic is not None and joint.mimic[0] in user:
-                src.append(user[joint.mimic[0]])
-                mult.append(joint.mimic[1])
-                offset.append(joint.mimic[2] + joint.q_offset)
-            else:
+            source, m, o = self._mimic_source(joint.name, user)
+            if source not in user:
                 needed_by = [
                     f for f, info in tree.frames.items() if self._depends_on(info.joint, tree.joints.index(joint))
                 ]
+                follows = f" (it mimics '{source}')" if source != joint.name else ""
                 raise RobotSpecError(
-                    f"{tree.source}: joint '{joint.name}' on the path to {needed_by} is not in "
+                    f"{tree.source}: joint '{joint.name}' on the path to {needed_by}{follows} is not in "
                     f"joint_names {self.joint_names}"
                 )
+            src.append(user[source])
+            mult.append(m)
+            offset.append(o + joint.q_offset)
         n = len(tree.joints)
         # Joint j's local transform T_parent_origin @ motion(q) is affine in (sin q, 1 - cos q, q):
         #   revolute  (Rodrigues, pivot p): R = I + s K + (1 - c) K^2,  t = -(s K p + (1 - c) K^2 p)
@@ -278,6 +291,10 @@ class RobotModel(torch.nn.Module):
         self._ee_joint = [tree.frames[f].joint for f in self.ee_links]
         lim = np.array([tree.joint_limits[nm] for nm in self.joint_names], dtype=np.float64)
         self._masters["joint_limits"] = lim.reshape(len(self.joint_names), 2)
+        hard = [tree.position_limits.get(nm, (-np.inf, np.inf)) for nm in self.joint_names]
+        self._masters["position_limits"] = np.array(hard, dtype=np.float64).reshape(len(self.joint_names), 2)
+        self._joint_is_revolute = np.array([tree.joint_kinds.get(nm) == REVOLUTE for nm in self.joint_names], bool)
+        self._joint_is_prismatic = np.array([tree.joint_kinds.get(nm) == PRISMATIC for nm in self.joint_names], bool)
         for key, value in self._masters.items():
             self.register_buffer(key, torch.as_tensor(value, dtype=dtype), persistent=False)
 
@@ -376,14 +393,107 @@ class RobotModel(torch.nn.Module):
             )
         return q
 
+    # ------------------------------------------------------------------ joint limits
+    def _q_float64(self, q: torch.Tensor | np.ndarray | Sequence[float]) -> torch.Tensor:
+        """Joint values (..., J) of any numeric type as float64 (on q's device for tensors)."""
+        try:
+            q64 = (
+                q.detach().to(torch.float64)
+                if isinstance(q, torch.Tensor)
+                else torch.as_tensor(np.asarray(q, dtype=np.float64))
+            )
+        except (TypeError, ValueError) as err:
+            raise JointInputError(f"joint values must be numeric, got {type(q).__name__}") from err
+        if q64.dim() == 0 or q64.shape[-1] != self.num_joints:
+            raise JointInputError(
+                f"{self.name}: expected joint values of shape (..., {self.num_joints}) in the order "
+                f"{self.joint_names}, got shape {tuple(q64.shape)}"
+            )
+        return q64
+
+    def outside_limits(self, q: torch.Tensor | np.ndarray | Sequence[float], margin: float = 0.0) -> torch.Tensor:
+        """Where joint values lie outside the description's position limits.
+
+        Args:
+            q: joint values (..., J) in :attr:`joint_names` order; torch (any dtype and device) or numpy.
+            margin: tolerance on both sides, in each joint's units (rad or m).
+
+        Returns:
+            bool (..., J), on q's device: True where ``q < lower - margin`` or ``q > upper + margin``.
+            Joints without limits (continuous, or no valid ``<limit>``) are never outside; NaN is
+            never outside either (``check_q`` refuses non-finite values).
+        """
+        if not math.isfinite(margin):
+            raise JointInputError(f"margin must be a finite number (rad or m), got {margin}")
+        q64 = self._q_float64(q)
+        lim = torch.as_tensor(self._masters["position_limits"], device=q64.device)
+        return (q64 < lim[:, 0] - margin) | (q64 > lim[:, 1] + margin)
+
+    def check_limits(
+        self, q: torch.Tensor | np.ndarray | Sequence[float], margin: float = 0.1, what: str = "q"
+    ) -> None:
+        """Refuse joint values outside the position limits (see :meth:`outside_limits`).
+
+        Args:
+            q: joint values (..., J) in :attr:`joint_names` order.
+            margin: tolerance on both sides, in each joint's units (rad or m).
+            what: what ``q`` is, for the message (e.g. ``"dataset 'demo.zarr' data/qpos"``).
+
+        Raises:
+            JointInputError: some value is outside; the message counts them, names the worst joint
+                with its value and limits, and hints at degrees or millimetres when they fit.
+        """
+        q64 = self._q_float64(q)
+        outside = self.outside_limits(q64, margin)
+        n_out = int(outside.sum())
+        if n_out == 0:
+            return
+        lim = torch.as_tensor(self._masters["position_limits"], device=q64.device)
+        excess = torch.where(outside, torch.maximum(lim[:, 0] - q64, q64 - lim[:, 1]), -math.inf)
+        index = tuple(int(i) for i in np.unravel_index(int(excess.argmax()), tuple(q64.shape)))
+        j = index[-1]
+        at = f" at batch index {index[:-1]}" if len(index) > 1 else ""
+        lo, hi = (float(v) for v in lim[j])
+        raise JointInputError(
+            f"{what}: {n_out} of {q64.numel()} joint values are outside the joint limits of {self.name} "
+            f"(margin {margin:g}); worst: '{self.joint_names[j]}' = {float(q64[index]):.6g}{at}, limits "
+            f"[{lo:.6g}, {hi:.6g}]{self._unit_hint(q64, outside, margin)}"
+        )
+
+    def _unit_hint(self, q64: torch.Tensor, outside: torch.Tensor, margin: float) -> str:
+        """'; degrees instead of radians?' (or millimetres) when rescaled values fit the limits."""
+        lim = torch.as_tensor(self._masters["position_limits"], device=q64.device)
+        limited = torch.isfinite(lim).all(-1)
+        hints = []
+        for kinds, scale, too_big, unit in (
+            (self._joint_is_revolute, math.pi / 180.0, lambda _: 2 * math.pi, "degrees instead of radians"),
+            (self._joint_is_prismatic, 1e-3, lambda bound: 50.0 * bound, "millimetres instead of metres"),
+        ):
+            cols = torch.as_tensor(kinds, device=q64.device) & limited
+            bad_cols = cols & outside.reshape(-1, self.num_joints).any(0)
+            if not bad_cols.any():
+                continue
+            biggest = float(q64[..., cols].abs().max())
+            if biggest <= too_big(float(lim[cols].abs().max())):
+                continue
+            rescaled = torch.where(cols, q64 * scale, q64)
+            if not self.outside_limits(rescaled, margin)[..., bad_cols].any():
+                hints.append(f"values up to {biggest:.4g}: {unit}?")
+        return "; " + "; ".join(hints) if hints else ""
+
     # ------------------------------------------------------------------ FK
     def base_to_ee(self, q: torch.Tensor) -> torch.Tensor:
         """``T_base_ee`` (..., A, 4, 4) for validated joint values ``q`` (..., J). No checks."""
         batch_shape = q.shape[:-1]
-        q_flat = q.reshape(-1, q.shape[-1])
+        q_flat = q.reshape(math.prod(batch_shape), q.shape[-1])  # not -1: J may be 0
         if q_flat.shape[0] > 2 * _CHUNK:  # keep intermediates cache-sized on large batches
             chunks = [self.base_to_ee(c) for c in q_flat.split(_CHUNK)]
             return torch.cat(chunks).view(*batch_shape, self.num_arms, 4, 4)
+        if not self._parents:  # every EE hangs from the root through fixed joints: constant poses
+            T = self.T_joint_ee.expand(q_flat.shape[0], self.num_arms, 4, 4)
+            # + an exact 0 that depends on q, so backward through a constant pose gives 0, not an error
+            T = T + q_flat[:, :0].sum(-1)[:, None, None, None]
+            return T.view(*batch_shape, self.num_arms, 4, 4)
         qc = q_flat[:, self.src_index].T  # (Jc, N) tree order
         if self._affine_joint_map:
             qc = qc * self.mimic_mult[:, None] + self.mimic_offset[:, None]

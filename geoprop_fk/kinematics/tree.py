@@ -10,7 +10,13 @@ topological order, each with
   MuJoCo's ``jnt_pos`` for MJCF);
 - the joint type (revolute or prismatic; continuous counts as revolute);
 
-and for every target frame the movable joint it hangs from plus the fixed offset.
+and for every target frame the movable joint it hangs from plus the fixed offset (a frame
+reached through fixed joints only hangs from the root: joint -1). A URDF with links but no
+joints is a rigid body.
+
+``<mimic>`` tags are kept as written (``mimics``: joint -> (master, multiplier, offset)); a mimic
+of a joint the file does not have (or of a fixed joint) is dropped with a warning and the joint is
+then an independent joint, as MuJoCo treats every mimic joint.
 
 Why not pytorch-kinematics' parser: it stores origins in float32 (FK off by ~1e-7 m in float64),
 ignores ``<mimic>`` and orders joints depth-first. yourdfpy keeps float64 origins and reads mimic
@@ -20,7 +26,9 @@ tags; MuJoCo gives MJCF bodies exactly as its own compiler sees them.
 from __future__ import annotations
 
 import io
+import warnings
 from dataclasses import dataclass, field
+from functools import lru_cache
 from pathlib import Path
 
 import numpy as np
@@ -65,7 +73,10 @@ class KinematicTree:
     joints: list[JointInfo]
     frames: dict[str, FrameInfo]
     all_joint_names: list[str]  # every movable joint of the description, in file order
-    joint_limits: dict[str, tuple[float, float]] = field(default_factory=dict)
+    joint_limits: dict[str, tuple[float, float]] = field(default_factory=dict)  # sampling ranges
+    # the description's position limits; (-inf, inf) for continuous / unlimited joints
+    position_limits: dict[str, tuple[float, float]] = field(default_factory=dict)
+    joint_kinds: dict[str, int] = field(default_factory=dict)  # REVOLUTE or PRISMATIC per movable joint
     mimics: dict[str, tuple[str, float, float]] = field(default_factory=dict)
     source: str = "<string>"
 
@@ -82,7 +93,6 @@ def read_urdf(urdf: str | Path) -> tuple[object, str]:
 
     Returns the yourdfpy ``Robot`` and a printable source name.
     """
-    import yourdfpy
     from lxml import etree
 
     text = str(urdf)
@@ -97,27 +107,44 @@ def read_urdf(urdf: str | Path) -> tuple[object, str]:
         except (OSError, UnicodeDecodeError) as err:
             raise RobotDescriptionError(f"cannot read URDF file {path}: {err}") from err
     try:
-        etree.fromstring(text.encode())
+        return _parse_kinematics(text), source
     except etree.XMLSyntaxError as err:
         raise RobotDescriptionError(f"malformed XML in {source}: {err}") from err
-    try:
-        robot = yourdfpy.URDF.load(
-            io.BytesIO(text.encode()),
-            build_scene_graph=False,
-            load_meshes=False,
-            build_collision_scene_graph=False,
-        ).robot
     except Exception as err:  # yourdfpy raises assorted errors on invalid URDF
         raise RobotDescriptionError(f"invalid URDF in {source}: {err}") from err
-    return robot, source
+
+
+_NON_KINEMATIC = ("visual", "collision", "inertial")
+
+
+@lru_cache(maxsize=16)
+def _parse_kinematics(text: str) -> object:
+    """yourdfpy ``Robot`` of a URDF's links and joints (geometry and inertia dropped, cached).
+
+    Parsing geometry is most of yourdfpy's time on large URDFs and FK needs none of it. The
+    cached object is shared: callers must not modify it.
+    """
+    import yourdfpy
+    from lxml import etree
+
+    root = etree.fromstring(text.encode())
+    for link in root.iter("link"):
+        for child in [c for c in link if c.tag in _NON_KINEMATIC]:
+            link.remove(child)
+    return yourdfpy.URDF.load(
+        io.BytesIO(etree.tostring(root)),
+        build_scene_graph=False,
+        load_meshes=False,
+        build_collision_scene_graph=False,
+    ).robot
 
 
 def urdf_tree(urdf: str | Path, frames: list[str]) -> KinematicTree:
     """Build the kinematic tree of a URDF for the given target frames (link names)."""
     robot, source = read_urdf(urdf)
     links = [link.name for link in robot.links]
-    if not robot.joints:
-        raise RobotDescriptionError(f"{source}: the URDF has no joints")
+    if not links:
+        raise RobotDescriptionError(f"{source}: the URDF has no links")
     joint_of_child = {}
     for joint in robot.joints:
         if joint.child in joint_of_child:
@@ -128,21 +155,24 @@ def urdf_tree(urdf: str | Path, frames: list[str]) -> KinematicTree:
         raise RobotDescriptionError(f"{source}: expected one root link, found {roots}")
 
     all_movable = [j.name for j in robot.joints if j.type in _MOVABLE_URDF]
-    limits, mimics = {}, {}
+    limits, position_limits, mimics, dangling = {}, {}, {}, {}
     for j in robot.joints:
         if j.type in _MOVABLE_URDF:
             span = np.pi if j.type != "prismatic" else 0.1  # default sampling range: rad or m
-            lo = j.limit.lower if j.limit is not None and j.limit.lower is not None else -span
-            hi = j.limit.upper if j.limit is not None and j.limit.upper is not None else span
-            if j.type == "continuous" or lo >= hi:
-                lo, hi = -span, span
-            limits[j.name] = (float(lo), float(hi))
-            if j.mimic is not None:
+            lo = j.limit.lower if j.limit is not None and j.limit.lower is not None else None
+            hi = j.limit.upper if j.limit is not None and j.limit.upper is not None else None
+            if j.type == "continuous" or lo is None or hi is None or lo >= hi:
+                limits[j.name], position_limits[j.name] = (-span, span), (-np.inf, np.inf)
+            else:
+                limits[j.name] = position_limits[j.name] = (float(lo), float(hi))
+            if j.mimic is not None and j.mimic.joint in all_movable:
                 mimics[j.name] = (
                     j.mimic.joint,
                     float(j.mimic.multiplier if j.mimic.multiplier is not None else 1.0),
                     float(j.mimic.offset if j.mimic.offset is not None else 0.0),
                 )
+            elif j.mimic is not None:
+                dangling[j.name] = j.mimic.joint
 
     unknown = [f for f in frames if f not in links]
     if unknown:
@@ -177,6 +207,13 @@ def urdf_tree(urdf: str | Path, frames: list[str]) -> KinematicTree:
             if joint.type not in _MOVABLE_URDF:
                 raise RobotDescriptionError(f"{source}: joint '{joint.name}' has unknown type '{joint.type}'")
             if joint.name not in joint_index:
+                if joint.name in dangling:
+                    warnings.warn(
+                        f"{source}: joint '{joint.name}' mimics '{dangling[joint.name]}', which is not a "
+                        "movable joint of the URDF; it is treated as an independent joint",
+                        UserWarning,
+                        stacklevel=3,
+                    )
                 axis = joint.axis if joint.axis is not None else np.array([1.0, 0.0, 0.0])
                 lo, hi = limits[joint.name]
                 joint_index[joint.name] = len(joints)
@@ -195,7 +232,8 @@ def urdf_tree(urdf: str | Path, frames: list[str]) -> KinematicTree:
                 )
             parent_idx, T_acc = joint_index[joint.name], np.eye(4)
         frame_infos[target] = FrameInfo(target, parent_idx, T_acc)
-    return KinematicTree(joints, frame_infos, all_movable, limits, mimics, source)
+    kinds = {j.name: _MOVABLE_URDF[j.type] for j in robot.joints if j.type in _MOVABLE_URDF}
+    return KinematicTree(joints, frame_infos, all_movable, limits, position_limits, kinds, mimics, source)
 
 
 def _quat_wxyz_to_matrix(quat: np.ndarray) -> np.ndarray:
@@ -251,13 +289,17 @@ def mjcf_tree_from_model(model: object, frames: list[str], source: str = "<MjMod
     all_movable = [name(mujoco.mjtObj.mjOBJ_JOINT, j) for j in range(model.njnt) if int(model.jnt_type[j]) in kinds]
     if not all_movable:
         raise RobotDescriptionError(f"{source}: the model has no hinge or slide joints")
-    limits = {}
+    limits, position_limits, joint_kinds = {}, {}, {}
     for j in range(model.njnt):
         if int(model.jnt_type[j]) in kinds:
+            jname = name(mujoco.mjtObj.mjOBJ_JOINT, j)
+            joint_kinds[jname] = kinds[int(model.jnt_type[j])]
             lo, hi = (float(v) for v in model.jnt_range[j])
             if not model.jnt_limited[j] or lo >= hi:
-                lo, hi = (-np.pi, np.pi) if int(model.jnt_type[j]) == int(mujoco.mjtJoint.mjJNT_HINGE) else (-0.1, 0.1)
-            limits[name(mujoco.mjtObj.mjOBJ_JOINT, j)] = (lo, hi)
+                span = np.pi if joint_kinds[jname] == REVOLUTE else 0.1
+                limits[jname], position_limits[jname] = (-span, span), (-np.inf, np.inf)
+            else:
+                limits[jname] = position_limits[jname] = (lo, hi)
 
     bodies = {name(mujoco.mjtObj.mjOBJ_BODY, b): b for b in range(model.nbody)}
     sites = {name(mujoco.mjtObj.mjOBJ_SITE, s): s for s in range(model.nsite)}
@@ -310,4 +352,4 @@ def mjcf_tree_from_model(model: object, frames: list[str], source: str = "<MjMod
                     )
                 parent_idx, T_acc = joint_index[j], np.eye(4)
         frame_infos[target] = FrameInfo(target, parent_idx, T_acc @ T_tail)
-    return KinematicTree(joints, frame_infos, all_movable, limits, {}, source)
+    return KinematicTree(joints, frame_infos, all_movable, limits, position_limits, joint_kinds, {}, source)
