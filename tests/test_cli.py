@@ -150,3 +150,15 @@ def test_unknown_env_kind_is_refused(capsys: pytest.CaptureFixture[str]) -> None
     with pytest.raises(SystemExit) as exc:
         main(["collect", "--env", "gazebo", "--task", "x", "--out", "x.zarr"])
     assert exc.value.code == 2 and "invalid choice: 'gazebo'" in capsys.readouterr().err
+
+
+def test_collect_refuses_an_existing_dataset_before_any_work(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    out = tmp_path / "existing.zarr"
+    out.mkdir()
+    (out / "marker").write_text("keep me")
+    assert main(["collect", "--task", "press_button", "--n", "1", "--size", "16", "--out", str(out), "--quiet"]) == 2
+    captured = capsys.readouterr()
+    assert captured.out == "" and "existing.zarr already exists; pass --overwrite" in captured.err
+    assert (out / "marker").read_text() == "keep me"

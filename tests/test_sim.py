@@ -45,6 +45,25 @@ def test_observation_and_action_contract() -> None:
         env.close()
 
 
+def test_step_refuses_joint_targets_far_outside_the_limits() -> None:
+    from geoprop_fk.exceptions import JointInputError
+
+    env = TabletopEnv("panda", "press_button", render_images=False)
+    try:
+        obs, _ = env.reset(seed=0)
+        before = env.data.qpos.copy()
+        far = obs["qpos"].copy()
+        far[1] = 100.0
+        with pytest.raises(JointInputError, match=r"1 of 8 joint values are outside .* 'panda_joint2' = 100"):
+            env.step(far)
+        with pytest.raises(JointInputError, match="degrees instead of radians"):
+            env.step(np.rad2deg(obs["qpos"]))
+        assert np.array_equal(env.data.qpos, before)  # nothing was simulated
+        env.step(obs["qpos"])  # targets inside the limits are accepted
+    finally:
+        env.close()
+
+
 def test_random_placement_depends_on_the_seed() -> None:
     env = TabletopEnv("panda", "pick_place", render_images=False)
     a = env.reset(seed=1)[1]["objects"]["cube"]

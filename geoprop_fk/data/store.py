@@ -285,9 +285,7 @@ class EpisodeStore:
         return RobotModel.from_spec(name)
 
     def _joint_states(self, robot: Any) -> list[tuple[str, Any]]:
-        """[(key, q (N, J) in ``robot.joint_names`` order)] for the joint-state keys present."""
-        import torch
-
+        """[(key, q (N, J) numpy, in ``robot.joint_names`` order)] for the joint-state keys present."""
         stored = list(self.attrs.get("joint_names", robot.joint_names))
         missing = [n for n in robot.joint_names if n not in stored]
         if missing:
@@ -302,7 +300,7 @@ class EpisodeStore:
                         f"{self.path}: key 'data/{key}' has shape {q.shape}, expected (N, {len(stored)}) "
                         f"for the joints {stored}"
                     )
-                out.append((key, torch.as_tensor(q[:, order], dtype=torch.float64)))
+                out.append((key, q[:, order]))
         return out
 
     def check_joint_limits(self, margin: float = 0.1, robot: Any = None) -> None:
@@ -311,7 +309,7 @@ class EpisodeStore:
         if robot is None:
             return
         for key, q in self._joint_states(robot):
-            robot.check_limits(q.to(robot.dtype), margin=margin, what=f"{self.path} data/{key}")
+            robot.check_limits(q, margin=margin, what=f"dataset '{self.path}' data/{key}")
 
     def count_outside_limits(self, robot: Any = None, margin: float = 0.0) -> tuple[int, int, str]:
         """(values outside the limits, values checked, what was checked) over the joint-state keys."""
@@ -321,7 +319,7 @@ class EpisodeStore:
         outside = total = 0
         keys = []
         for key, q in self._joint_states(robot):
-            mask = robot.outside_limits(q.to(robot.dtype), margin=margin)
+            mask = robot.outside_limits(q, margin=margin)
             outside += int(mask.sum())
             total += mask.numel()
             keys.append(f"data/{key}")

@@ -33,6 +33,8 @@ class TabletopEnv(gym.Env):
         image_size: (W, H) of the observation images.
         cameras: camera specs by name (default: ``front`` and ``side``).
         render_images: False skips rendering (fast expert rollouts; ``images`` is empty).
+        action_limit_margin: :meth:`step` refuses joint targets further than this outside the
+            joint limits (rad or m) with a JointInputError that counts them.
     """
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 20}
@@ -46,6 +48,7 @@ class TabletopEnv(gym.Env):
         render_images: bool = True,
         control_substeps: int = 25,
         max_steps: int | None = None,
+        action_limit_margin: float = 0.1,
     ) -> None:
         super().__init__()
         self.task: Task = make_task(task)
@@ -64,6 +67,7 @@ class TabletopEnv(gym.Env):
         self._cameras = {n: Camera.from_mujoco(self.model, self.data, n, *self.image_size) for n in cameras}
         self.render_images = render_images
         self.control_substeps = control_substeps
+        self.action_limit_margin = action_limit_margin
         self.max_steps = max_steps or self.task.max_steps
         self._renderer = None
         self._rng = np.random.default_rng()
@@ -153,6 +157,8 @@ class TabletopEnv(gym.Env):
             )
         if not np.isfinite(action).all():
             raise GeoPropError(f"action has non-finite values: {action}")
+        # Far outside the limits is a unit or ordering mistake (degrees, 100 rad), not a target.
+        self.robot.check_limits(action, margin=self.action_limit_margin, what="TabletopEnv.step action (joint targets)")
         self.data.ctrl[self.info.actuator_ids] = action
         mujoco.mj_step(self.model, self.data, nstep=self.control_substeps)
         self._steps += 1
