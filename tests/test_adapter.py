@@ -38,6 +38,30 @@ def images(B: int = 2, T: int = 2, seed: int = 0, size: int = SIZE) -> torch.Ten
     return torch.randn(B, T, 3, size, size, generator=torch.Generator().manual_seed(seed))
 
 
+def modulated_levels(
+    adapter: GeoPropAdapter, levels: list[torch.Tensor], uv: torch.Tensor, proprio: torch.Tensor, visible: torch.Tensor
+) -> list[torch.Tensor]:
+    """The slow reference: every level with its aligned cells modulated by LocalFiLM (dense maps)."""
+    return [
+        film(x, grid.aligned_cell(uv), proprio, visible)
+        for film, x, grid in zip(adapter.films, levels, adapter.grids, strict=True)
+    ]
+
+
+def reference_feature_mod(
+    adapter: GeoPropAdapter, levels: list[torch.Tensor], uv: torch.Tensor, proprio: torch.Tensor, visible: torch.Tensor
+) -> torch.Tensor:
+    """F_mod of every arm, (B, A, D, h, w): FPN(levels modulated at that arm's cells only)."""
+    per_arm = []
+    for arm in range(uv.shape[1]):
+        only = torch.zeros_like(visible)
+        only[:, arm] = visible[:, arm]
+        per_arm.append(
+            adapter.fusion(modulated_levels(adapter, levels, uv, proprio, only), adapter.grids, adapter.target_grid)
+        )
+    return torch.stack(per_arm, 1)
+
+
 def randomise_film(adapter: GeoPropAdapter, seed: int = 1) -> None:
     gen = torch.Generator().manual_seed(seed)
     with torch.no_grad():
@@ -117,7 +141,7 @@ def test_film_touches_only_the_aligned_cell(camera: Camera, robot: RobotModel) -
     levels, _ = adapter.backbone(torch.randn(2, 3, SIZE, SIZE))
     uv = torch.tensor([[[40.3, 51.7]], [[10.0, 80.2]]])
     proprio = torch.randn(2, 1, 8)
-    modulated = adapter.modulate(levels, uv, proprio, torch.ones(2, 1, dtype=torch.bool))
+    modulated = modulated_levels(adapter, levels, uv, proprio, torch.ones(2, 1, dtype=torch.bool))
     for level, (x, y, grid) in enumerate(zip(levels, modulated, adapter.grids, strict=True)):
         mask = torch.zeros_like(x, dtype=torch.bool)
         for b in range(2):
@@ -213,11 +237,13 @@ def test_out_of_view_tokens_are_finite_and_flagged(camera: Camera, robot: RobotM
     behind = camera.position_world.float() - 0.3 * camera.T_world_cam[:3, 2].float()
     off_image = torch.tensor([0.4, 3.0, 0.3])
     pos = torch.stack([behind, off_image])[:, None, None].expand(2, 4, 1, 3).clone().requires_grad_(True)
-    out = adapter(images(T=1), ee_positions=pos)
+    proprio = torch.cat((pos, torch.tensor([1.0, 0, 0, 0, 1.0]).expand(2, 4, 1, 5)), -1)
+    with pytest.warns(UserWarning, match="every end effector of this batch is out of view"):
+        out = adapter(images(T=1), ee_positions=pos, proprio=proprio)
     assert not out.visible.any()
     assert torch.isfinite(out.tokens).all()
     tau = out.tokens[:, 0]
-    assert torch.allclose(tau, (adapter.out_of_view[0] + adapter.type_embedding[0]).expand_as(tau))
+    assert torch.allclose(tau, (adapter.out_of_view_grounded + adapter.type_grounded).expand_as(tau))
     out.tokens.sum().backward()
     assert torch.isfinite(pos.grad).all()
 
@@ -228,7 +254,8 @@ def test_swapping_the_camera_changes_only_sampled_locations(camera: Camera, robo
     a = adapter(imgs, q)
     drifted = camera.perturbed(translation_m=(0.02, 0.0, 0.0), rotation_deg=(0.0, 1.0, 0.0))
     b = adapter(imgs, q, camera=drifted)
-    assert adapter.camera is drifted
+    assert adapter.camera is camera  # the drifted camera held for that call only
+    assert torch.equal(adapter(imgs, q).tokens, a.tokens)
     ta, tb = a.tokens.reshape(2, 2, 2, -1), b.tokens.reshape(2, 2, 2, -1)
     assert torch.equal(ta[:, :, 1], tb[:, :, 1])  # global token untouched
     assert not torch.allclose(ta[:, :, 0], tb[:, :, 0])
@@ -237,7 +264,7 @@ def test_swapping_the_camera_changes_only_sampled_locations(camera: Camera, robo
     levels, _ = adapter.backbone(imgs.flatten(0, 1))
     feature = adapter.fusion(levels, adapter.grids, adapter.target_grid)
     resampled = sample_at_pixels(feature, adapter.target_grid, b.uv_px.reshape(4, 1, 2))
-    assert torch.allclose(tb[:, :, 0].reshape(4, -1), resampled[:, 0] + adapter.type_embedding[0], atol=1e-5)
+    assert torch.allclose(tb[:, :, 0].reshape(4, -1), resampled[:, 0] + adapter.type_grounded, atol=1e-5)
 
 
 def test_cartesian_state_matches_joint_state(camera: Camera, robot: RobotModel) -> None:
@@ -249,7 +276,11 @@ def test_cartesian_state_matches_joint_state(camera: Camera, robot: RobotModel) 
     from_xyz = adapter(imgs, ee_positions=p[..., :3], proprio=p).tokens
     assert torch.allclose(from_q, from_xyz, atol=1e-6)
     cartesian = GeoPropAdapter(None, camera, num_arms=1).eval()  # no robot model at all
-    assert cartesian(imgs, ee_positions=p[..., :3]).tokens.shape == (2, 6, 128)
+    assert cartesian(imgs, ee_positions=p[..., :3], proprio=p).tokens.shape == (2, 6, 128)
+    with pytest.raises(JointInputError, match="reads the EE orientation and gripper opening: pass proprio"):
+        cartesian(imgs, ee_positions=p[..., :3])  # no silent identity quaternion and g = 0
+    positions_only = GeoPropAdapter(None, camera, num_arms=1, variant="mot").eval()  # no FiLM: positions suffice
+    assert positions_only(imgs, ee_positions=p[..., :3]).tokens.shape == (2, 6, 128)
 
 
 def test_vit_backbone_levels_and_tokens(camera: Camera, robot: RobotModel) -> None:
@@ -358,9 +389,9 @@ def test_fast_film_path_equals_fusion_of_modulated_levels(backbone: str, camera:
     uv = torch.tensor([[[40.3, 51.7]], [[0.2, 95.0]], [[70.0, 10.0]]])
     proprio = torch.randn(3, 1, 8)
     vis = torch.tensor([[True], [True], [False]])
-    reference = adapter.fusion(adapter.modulate(levels, uv, proprio, vis), adapter.grids, adapter.target_grid)
+    reference = reference_feature_mod(adapter, levels, uv, proprio, vis)[:, 0]
     pre = adapter.fusion.pre_activation(levels, adapter.grids, adapter.target_grid)
-    fast = adapter.fusion.head(pre + adapter.film_change(levels, uv, proprio, vis))
+    fast = adapter.fusion.head(pre + adapter.film_change(levels, uv, proprio, vis)[:, 0])
     assert torch.allclose(fast, reference, atol=1e-4, rtol=1e-4)
     assert not torch.allclose(fast[0], adapter.fusion(levels, adapter.grids, adapter.target_grid)[0], atol=1e-3)
 

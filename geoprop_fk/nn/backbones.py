@@ -1,7 +1,8 @@
 """Vision backbones that return every level the adapter modulates, with their feature grids.
 
-- ``resnet18`` (torchvision): the 4 stage outputs c2..c5 (strides 4, 8, 16, 32; 64..512
-  channels); the sampling level is stride 16 (14x14 for a 224 input, as in the paper).
+- ``resnet18`` (torchvision's layout, built with timm to expose width and norm): the 4 stage
+  outputs c2..c5 (strides 4, 8, 16, 32; 64..512 channels, or w..8w for a reduced width w); the
+  sampling level is stride 16 (14x14 for a 224 input, as in the paper). GroupNorm on request.
 - ViTs (timm; ``vit_base_patch16_224`` as in the paper, ``vit_tiny_patch16_224`` /
   ``vit_small_patch16_224`` for CPU work): the outputs of blocks [2, 5, 8, 11] reshaped to the
   patch grid (timm's ``forward_intermediates``); every level and the sampling map share that grid.
@@ -13,6 +14,7 @@ state dict. Any input size works (the ViT is built for the given size).
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Any
 
 import torch
 from torch import nn
@@ -83,24 +85,64 @@ def _expanded_conv(conv: nn.Conv2d, extra: int) -> nn.Conv2d:
     return new
 
 
-class ResNetBackbone(Backbone):
-    """torchvision ResNet stages c2..c5."""
+RESNET_BLOCKS = {"resnet18": (2, 2, 2, 2), "resnet34": (3, 4, 6, 3)}
+NORMS = ("batch", "group")
 
-    def __init__(self, name: str = "resnet18", weights_path: str | Path | None = None) -> None:
+
+def group_norm(channels: int, **factory: Any) -> nn.GroupNorm:
+    """Diffusion Policy's replacement of BatchNorm: GroupNorm with channels // 16 groups (>= 1).
+    ``factory``: device/dtype, as timm passes them to its norm layers."""
+    return nn.GroupNorm(max(1, channels // 16), channels, **factory)
+
+
+class ResNetBackbone(Backbone):
+    """ResNet stages c2..c5 (BasicBlock ResNet-18/34, torchvision's layout and parameter names).
+
+    Args:
+        name: ``resnet18`` or ``resnet34``.
+        weights_path: optional local state dict (torchvision or timm checkpoints load as is).
+        width: stem width w; the stages have w, 2w, 4w, 8w channels (64 = the standard ResNet,
+            16 = the 16-32-64-128 network for CPU work).
+        norm: ``"batch"`` (BatchNorm, as torchvision) or ``"group"`` (GroupNorm, channels // 16
+            groups, as Diffusion Policy's ``obs_encoder_group_norm``).
+
+    Built with timm's ResNet, which exposes the width and the norm layer and has torchvision's
+    geometry (7x7/2 stem, 3x3/2 max-pool, stride-2 3x3 convs with padding 1), so stage cell j of
+    stride s stays centred on pixel s * j.
+    """
+
+    def __init__(
+        self, name: str = "resnet18", weights_path: str | Path | None = None, width: int = 64, norm: str = "batch"
+    ) -> None:
         super().__init__()
-        import torchvision
+        from timm.models.resnet import BasicBlock, ResNet
 
         if name not in RESNETS:
             raise GeoPropError(f"unknown ResNet {name!r}; choose one of {RESNETS}")
-        net = getattr(torchvision.models, name)(weights=None)
+        if norm not in NORMS:
+            raise GeoPropError(f"unknown backbone norm {norm!r}; choose one of {NORMS}")
+        channels = (width, 2 * width, 4 * width, 8 * width) if isinstance(width, int) and width > 0 else ()
+        if not channels or (norm == "group" and any(c % max(1, c // 16) for c in channels)):
+            raise GeoPropError(
+                f"backbone width must be a positive integer (with GroupNorm, one whose stages split into channels // 16 "
+                f"groups, e.g. a multiple of 16), got {width!r}"
+            )
+        net = ResNet(
+            BasicBlock,
+            list(RESNET_BLOCKS[name]),
+            num_classes=0,
+            channels=channels,
+            stem_width=width,
+            norm_layer=group_norm if norm == "group" else nn.BatchNorm2d,
+        )
         _load_weights(net, weights_path, name)
-        self.name = name
-        self.stem = nn.Sequential(net.conv1, net.bn1, net.relu, net.maxpool)
+        self.name, self.width, self.norm = name, width, norm
+        self.stem = nn.Sequential(net.conv1, net.bn1, net.act1, net.maxpool)
         self.stages = nn.ModuleList([net.layer1, net.layer2, net.layer3, net.layer4])
-        self.channels = (64, 128, 256, 512)
+        self.channels = channels
         self.strides = (4, 8, 16, 32)
         self.sampling_level = 2
-        self.pooled_dim = 512
+        self.pooled_dim = channels[-1]
 
     def grids(self, width: int, height: int) -> list[FeatureGrid]:
         return [FeatureGrid.resnet(s, width, height) for s in self.strides]
@@ -167,10 +209,18 @@ class ViTBackbone(Backbone):
         return list(levels), levels[-1].mean(dim=(-2, -1))
 
 
-def build_backbone(name: str, image_size: tuple[int, int], weights_path: str | Path | None = None) -> Backbone:
-    """``resnet18``/``resnet34`` or any timm ViT name (e.g. ``vit_base_patch16_224``)."""
+def build_backbone(
+    name: str,
+    image_size: tuple[int, int],
+    weights_path: str | Path | None = None,
+    width: int = 64,
+    norm: str = "batch",
+) -> Backbone:
+    """``resnet18``/``resnet34`` (``width``, ``norm``) or any timm ViT name (e.g. ``vit_base_patch16_224``)."""
     if name in RESNETS:
-        return ResNetBackbone(name, weights_path)
+        return ResNetBackbone(name, weights_path, width=width, norm=norm)
     if name.startswith(("vit_", "deit_")):
+        if width != 64 or norm != "batch":
+            raise GeoPropError(f"backbone_width/backbone_norm apply to ResNets only, not to {name!r}")
         return ViTBackbone(name, image_size, weights_path=weights_path)
     raise GeoPropError(f"unknown backbone {name!r}; use one of {RESNETS} or a timm ViT such as 'vit_base_patch16_224'")

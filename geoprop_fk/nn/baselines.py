@@ -17,23 +17,27 @@
 from __future__ import annotations
 
 import math
+from pathlib import Path
 
 import torch
 from torch import nn
 
-from .encoder_base import EncoderOutput, RobotState, StateVisionEncoder
+from ..camera import Camera
+from ..kinematics import RobotModel
+from .encoder_base import EncoderInputs, EncoderOutput, StateVisionEncoder
 from .film import PROPRIO_DIM
 from .fusion import LevelFusion
 
 
 class NoProprioEncoder(StateVisionEncoder):
     uses_state = False
+    reads_proprio = False
     uses_camera = False
 
     def tokens_per_frame(self) -> int:
         return 1
 
-    def encode(self, frames: torch.Tensor, B: int, To: int, state: RobotState | None) -> EncoderOutput:
+    def encode(self, frames: torch.Tensor, B: int, To: int, inputs: EncoderInputs) -> EncoderOutput:
         _, pooled = self.backbone(frames)
         tokens = self.global_token(pooled).reshape(B, To, self.d_model)
         return EncoderOutput(tokens, tokens.flatten(1))
@@ -42,19 +46,45 @@ class NoProprioEncoder(StateVisionEncoder):
 class VanillaEncoder(StateVisionEncoder):
     uses_camera = False
 
-    def __init__(self, *args: object, **kwargs: object) -> None:
-        kwargs.setdefault("camera", None)
-        super().__init__(*args, **kwargs)  # type: ignore[arg-type]
-        d = self.d_model
-        self.state_mlp = nn.Sequential(nn.Linear(PROPRIO_DIM * self.num_arms, d), nn.ReLU(), nn.Linear(d, d))
+    def __init__(
+        self,
+        urdf: RobotModel | str | Path | None = None,
+        camera: Camera | str | Path | None = None,
+        *,
+        state_hidden: int | None = None,
+        backbone: str = "resnet18",
+        backbone_width: int = 64,
+        backbone_norm: str = "batch",
+        d_model: int = 128,
+        image_size: tuple[int, int] | None = None,
+        num_arms: int | None = None,
+        backbone_weights: str | Path | None = None,
+        ee_links: list[str] | None = None,
+    ) -> None:
+        """``state_hidden``: hidden width of the state MLP (default ``d_model``; larger values make
+        the parameter-matched control of the study). Other arguments: :class:`StateVisionEncoder`."""
+        super().__init__(
+            urdf,
+            camera,
+            backbone=backbone,
+            backbone_width=backbone_width,
+            backbone_norm=backbone_norm,
+            d_model=d_model,
+            image_size=image_size,
+            num_arms=num_arms,
+            backbone_weights=backbone_weights,
+            ee_links=ee_links,
+        )
+        d, h = self.d_model, state_hidden or self.d_model
+        self.state_mlp = nn.Sequential(nn.Linear(PROPRIO_DIM * self.num_arms, h), nn.ReLU(), nn.Linear(h, d))
 
     def tokens_per_frame(self) -> int:
         return 2
 
-    def encode(self, frames: torch.Tensor, B: int, To: int, state: RobotState | None) -> EncoderOutput:
-        assert state is not None
+    def encode(self, frames: torch.Tensor, B: int, To: int, inputs: EncoderInputs) -> EncoderOutput:
+        assert inputs.proprio is not None
         _, pooled = self.backbone(frames)
-        p = state.proprio[:, -To:].reshape(B * To, -1).to(pooled.dtype)
+        p = inputs.proprio[:, -To:].reshape(B * To, -1).to(pooled.dtype)
         tokens = torch.cat((self.global_token(pooled), self.state_mlp(p)[:, None]), 1)
         tokens = tokens.reshape(B, To * 2, self.d_model)
         return EncoderOutput(tokens, tokens.flatten(1))
@@ -63,9 +93,32 @@ class VanillaEncoder(StateVisionEncoder):
 class RawStateEncoder(StateVisionEncoder):
     uses_camera = False
 
-    def __init__(self, *args: object, **kwargs: object) -> None:
-        kwargs.setdefault("camera", None)
-        super().__init__(*args, **kwargs)  # type: ignore[arg-type]
+    def __init__(
+        self,
+        urdf: RobotModel | str | Path | None = None,
+        camera: Camera | str | Path | None = None,
+        *,
+        backbone: str = "resnet18",
+        backbone_width: int = 64,
+        backbone_norm: str = "batch",
+        d_model: int = 128,
+        image_size: tuple[int, int] | None = None,
+        num_arms: int | None = None,
+        backbone_weights: str | Path | None = None,
+        ee_links: list[str] | None = None,
+    ) -> None:
+        super().__init__(
+            urdf,
+            camera,
+            backbone=backbone,
+            backbone_width=backbone_width,
+            backbone_norm=backbone_norm,
+            d_model=d_model,
+            image_size=image_size,
+            num_arms=num_arms,
+            backbone_weights=backbone_weights,
+            ee_links=ee_links,
+        )
         if PROPRIO_DIM * self.num_arms > self.d_model:
             raise ValueError(f"d_model={self.d_model} is smaller than the raw state ({PROPRIO_DIM * self.num_arms})")
 
@@ -75,11 +128,11 @@ class RawStateEncoder(StateVisionEncoder):
     def flat_dim(self, obs_horizon: int = 1) -> int:
         return obs_horizon * (self.d_model + PROPRIO_DIM * self.num_arms)
 
-    def encode(self, frames: torch.Tensor, B: int, To: int, state: RobotState | None) -> EncoderOutput:
-        assert state is not None
+    def encode(self, frames: torch.Tensor, B: int, To: int, inputs: EncoderInputs) -> EncoderOutput:
+        assert inputs.proprio is not None
         _, pooled = self.backbone(frames)
         h = self.global_token(pooled)[:, 0]  # (B*To, D)
-        p = state.proprio[:, -To:].reshape(B * To, -1).to(h.dtype)
+        p = inputs.proprio[:, -To:].reshape(B * To, -1).to(h.dtype)
         padded = torch.cat((p, p.new_zeros(B * To, self.d_model - p.shape[1])), 1)
         tokens = torch.stack((h, padded), 1).reshape(B, To * 2, self.d_model)
         flat = torch.cat((h, p), 1).reshape(B, -1)
@@ -87,8 +140,36 @@ class RawStateEncoder(StateVisionEncoder):
 
 
 class HeatmapEncoder(StateVisionEncoder):
-    def __init__(self, *args: object, sigma_px: float | None = None, **kwargs: object) -> None:
-        super().__init__(*args, **kwargs)  # type: ignore[arg-type]
+    reads_proprio = False
+
+    def __init__(
+        self,
+        urdf: RobotModel | str | Path | None,
+        camera: Camera | str | Path,
+        *,
+        sigma_px: float | None = None,
+        backbone: str = "resnet18",
+        backbone_width: int = 64,
+        backbone_norm: str = "batch",
+        d_model: int = 128,
+        image_size: tuple[int, int] | None = None,
+        num_arms: int | None = None,
+        backbone_weights: str | Path | None = None,
+        ee_links: list[str] | None = None,
+    ) -> None:
+        """``sigma_px``: Gaussian width (default 4% of the shorter image side)."""
+        super().__init__(
+            urdf,
+            camera,
+            backbone=backbone,
+            backbone_width=backbone_width,
+            backbone_norm=backbone_norm,
+            d_model=d_model,
+            image_size=image_size,
+            num_arms=num_arms,
+            backbone_weights=backbone_weights,
+            ee_links=ee_links,
+        )
         w, h = self.image_size
         self.sigma_px = float(sigma_px) if sigma_px is not None else 0.04 * min(w, h)
         ys, xs = torch.meshgrid(
@@ -107,9 +188,9 @@ class HeatmapEncoder(StateVisionEncoder):
         d2 = ((self.pixel_grid[None, None] - uv_px[:, :, None, None, :].to(self.pixel_grid)) ** 2).sum(-1)
         return torch.exp(-d2 / (2 * self.sigma_px**2)) * visible[:, :, None, None]
 
-    def encode(self, frames: torch.Tensor, B: int, To: int, state: RobotState | None) -> EncoderOutput:
-        assert state is not None
-        uv, visible = self.project(state.positions[:, -To:])
+    def encode(self, frames: torch.Tensor, B: int, To: int, inputs: EncoderInputs) -> EncoderOutput:
+        assert inputs.positions is not None
+        uv, visible = self.project(inputs, inputs.positions[:, -To:])
         maps = self.heatmaps(uv.reshape(B * To, self.num_arms, 2), visible.reshape(B * To, self.num_arms))
         _, pooled = self.backbone(torch.cat((frames, maps.to(frames.dtype)), 1))
         tokens = self.global_token(pooled).reshape(B, To, self.d_model)
@@ -124,8 +205,36 @@ def sinusoidal_encoding(x: torch.Tensor, n_freqs: int) -> torch.Tensor:
 
 
 class RCPEEncoder(StateVisionEncoder):
-    def __init__(self, *args: object, n_freqs: int = 8, **kwargs: object) -> None:
-        super().__init__(*args, **kwargs)  # type: ignore[arg-type]
+    reads_proprio = False
+
+    def __init__(
+        self,
+        urdf: RobotModel | str | Path | None,
+        camera: Camera | str | Path,
+        *,
+        n_freqs: int = 8,
+        backbone: str = "resnet18",
+        backbone_width: int = 64,
+        backbone_norm: str = "batch",
+        d_model: int = 128,
+        image_size: tuple[int, int] | None = None,
+        num_arms: int | None = None,
+        backbone_weights: str | Path | None = None,
+        ee_links: list[str] | None = None,
+    ) -> None:
+        """``n_freqs``: sinusoidal frequencies per offset coordinate."""
+        super().__init__(
+            urdf,
+            camera,
+            backbone=backbone,
+            backbone_width=backbone_width,
+            backbone_norm=backbone_norm,
+            d_model=d_model,
+            image_size=image_size,
+            num_arms=num_arms,
+            backbone_weights=backbone_weights,
+            ee_links=ee_links,
+        )
         self.n_freqs = n_freqs
         self.fusion = LevelFusion(self.backbone.channels, self.d_model)
         self.pe_proj = nn.Linear(2 * 2 * n_freqs * self.num_arms, self.d_model)
@@ -144,10 +253,10 @@ class RCPEEncoder(StateVisionEncoder):
         half = torch.tensor([self.image_size[0] / 2.0, self.image_size[1] / 2.0], device=uv_px.device)
         return (self.cell_px[None, None] - uv_px[:, :, None, None, :].to(self.cell_px)) / half
 
-    def encode(self, frames: torch.Tensor, B: int, To: int, state: RobotState | None) -> EncoderOutput:
-        assert state is not None
+    def encode(self, frames: torch.Tensor, B: int, To: int, inputs: EncoderInputs) -> EncoderOutput:
+        assert inputs.positions is not None
         A = self.num_arms
-        uv, visible = self.project(state.positions[:, -To:])
+        uv, visible = self.project(inputs, inputs.positions[:, -To:])
         levels, pooled = self.backbone(frames)
         feature = self.fusion(levels, self.grids, self.target_grid)  # (N, D, h, w)
         offsets = self.relative_offsets(uv.reshape(B * To, A, 2)).clamp(-4.0, 4.0)

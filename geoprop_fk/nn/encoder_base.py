@@ -7,14 +7,27 @@ Inputs of ``forward`` (one interface for all encoders):
 - ``q``: joint-state history (B, Th, J), oldest -> newest, Th >= To (the last To frames line up
   with the images; earlier ones feed the look-ahead); or (B, J) when To = 1 and there is no
   history. FK and projection run inside, differentiably.
-- or ``ee_positions`` (B, Th, A, 3) (and optionally ``proprio`` (B, Th, A, 8)) for robots whose
-  state is already Cartesian (MetaWorld's hand position).
+- or ``ee_positions`` (B, Th, A, 3) and ``proprio`` (B, Th, A, 8) = [x, y, z, qw, qx, qy, qz, g]
+  for robots whose state is already Cartesian (MetaWorld's hand position, orientation from FK and
+  gripper opening). Encoders that read orientation or gripper (Vanilla, raw state, GeoProp with
+  FiLM) refuse Cartesian input without ``proprio`` instead of inventing an identity quaternion.
 - ``gripper``: optional normalised opening (B, Th, A) overriding the one read from ``q``.
 - ``valid``: optional (B, Th) bool, False for frames padded at the start of an episode.
+- ``camera``: a Camera for this call only (e.g. a drifted calibration at evaluation time); the
+  encoder's own camera is unchanged afterwards.
+- ``intrinsics``: optional per-sample K (B, 3, 3) of the images, e.g. after per-sample random
+  crops (the crop offset moves the principal point). Pixels are mapped from the camera's K with
+  ``uv' = K_b K^-1 [u, v, 1]`` (exact for any distortion, which acts before K) and visibility is
+  recomputed for the image size.
+
+The proprio vector that state MLPs (Vanilla, FiLM) read is normalised to about [-1, 1] with
+:meth:`StateVisionEncoder.set_state_normalisation` (dataset min/max; identity until set).
+Positions used for projection are never normalised.
 """
 
 from __future__ import annotations
 
+import warnings
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -22,10 +35,17 @@ import torch
 from torch import nn
 
 from ..camera import Camera, FeatureGrid
-from ..exceptions import GeoPropError, JointInputError
+from ..camera.projection import MIN_DEPTH
+from ..exceptions import CameraError, GeoPropError, JointInputError
 from ..kinematics import RobotModel, as_robot_model
 from .backbones import Backbone, build_backbone
 from .film import PROPRIO_DIM
+
+#: Images whose largest value exceeds this are taken for 0..255 pixel values (normalised images
+#: of any usual normalisation stay within about [-3, 3]).
+_MAX_NORMALISED_PIXEL = 20.0
+#: Half-ranges below this are treated as constant dimensions (e.g. a fixed orientation).
+_MIN_HALF_RANGE = 1e-2
 
 
 @dataclass
@@ -49,35 +69,59 @@ class EncoderOutput:
 
 
 @dataclass
-class RobotState:
-    """Per-frame EE state: positions (B, Th, A, 3), proprio (B, Th, A, 8), valid (B, Th) or None."""
+class EncoderInputs:
+    """What one call of ``forward`` hands to :meth:`StateVisionEncoder.encode`.
 
-    positions: torch.Tensor
-    proprio: torch.Tensor
+    Attributes:
+        positions: EE positions (B, Th, A, 3) in the world frame (None without state).
+        proprio: normalised proprio (B, Th, A, 8), or None when the encoder does not read it.
+        valid: (B, Th) bool or None.
+        camera: the camera of this call.
+        intrinsics: per-sample K (B, 3, 3) or None.
+    """
+
+    positions: torch.Tensor | None
+    proprio: torch.Tensor | None
     valid: torch.Tensor | None
+    camera: Camera | None
+    intrinsics: torch.Tensor | None
+
+
+def _as_camera(camera: Camera | str | Path) -> Camera:
+    return camera if isinstance(camera, Camera) else Camera.from_file(camera)
 
 
 class StateVisionEncoder(nn.Module):
     """Base class of every encoder; subclasses implement :meth:`encode`.
 
     Args:
-        robot: RobotModel, spec name, URDF path/XML (then pass ``ee_links``), or None for
-            Cartesian state (then give ``num_arms`` and pass ``ee_positions`` to forward).
+        urdf: RobotModel, spec name (``"panda"``), URDF path or XML (then pass ``ee_links``), or
+            None for Cartesian state (then give ``num_arms`` and pass ``ee_positions`` to forward).
         camera: Camera or camera-file path; required by encoders that project.
-        backbone: ``resnet18`` or a timm ViT name.
+        backbone: ``resnet18`` / ``resnet34`` or a timm ViT name.
+        backbone_width: ResNet stem width (64 = the standard ResNet; 16 gives 16-32-64-128).
+        backbone_norm: ResNet normalisation, ``"batch"`` or ``"group"`` (Diffusion Policy's
+            ``obs_encoder_group_norm``: BatchNorm and EMA weights do not mix).
         d_model: token width D.
         image_size: (W, H) of the images; defaults to the camera's size (else 224 x 224).
+        num_arms: arms for Cartesian state without a robot model.
         backbone_weights: optional local state-dict file for the backbone.
+        ee_links: EE links when ``urdf`` is a URDF path or XML.
     """
 
     uses_state: bool = True
     uses_camera: bool = True
+    #: whether the encoder reads the proprio vector (orientation, gripper), not only positions
+    reads_proprio: bool = True
 
     def __init__(
         self,
-        robot: RobotModel | str | Path | None = None,
+        urdf: RobotModel | str | Path | None = None,
         camera: Camera | str | Path | None = None,
+        *,
         backbone: str = "resnet18",
+        backbone_width: int = 64,
+        backbone_norm: str = "batch",
         d_model: int = 128,
         image_size: tuple[int, int] | None = None,
         num_arms: int | None = None,
@@ -86,46 +130,79 @@ class StateVisionEncoder(nn.Module):
     ) -> None:
         super().__init__()
         self.robot: RobotModel | None = None
-        if robot is not None:
-            self.robot = as_robot_model(robot, **({"ee_links": ee_links} if ee_links else {}))
-        if self.robot is None and num_arms is None and self.uses_state:
-            num_arms = 1
-        self.num_arms = self.robot.num_arms if self.robot is not None else int(num_arms or 1)
+        if urdf is not None:
+            self.robot = as_robot_model(urdf, **({"ee_links": ee_links} if ee_links else {}))
         if num_arms is not None and self.robot is not None and num_arms != self.robot.num_arms:
             raise GeoPropError(f"num_arms={num_arms} but robot {self.robot.name} has {self.robot.num_arms} arms")
-        self.camera: Camera | None = None
-        cam = None
-        if camera is not None:
-            cam = camera if isinstance(camera, Camera) else Camera.from_file(camera)
-        elif self.uses_camera:
+        self.num_arms = self.robot.num_arms if self.robot is not None else int(num_arms or 1)
+        cam = _as_camera(camera) if camera is not None else None
+        if cam is None and self.uses_camera:
             raise GeoPropError(f"{type(self).__name__} projects the end effector and needs a camera (Camera or file)")
         if image_size is None:
             image_size = cam.size if cam is not None else (224, 224)
         self.image_size = (int(image_size[0]), int(image_size[1]))
-        if cam is not None:
-            self.set_camera(cam)  # checks that the camera's image size is the encoder's
+        self.camera: Camera | None = self._checked_camera(cam) if cam is not None else None
         self.d_model = d_model
-        self.backbone: Backbone = build_backbone(backbone, self.image_size, backbone_weights)
+        self.backbone: Backbone = build_backbone(
+            backbone, self.image_size, backbone_weights, width=backbone_width, norm=backbone_norm
+        )
         if self.extra_input_channels():
             self.backbone.expand_input_channels(self.extra_input_channels())
         self.grids = self.backbone.grids(*self.image_size)
         self.target_grid: FeatureGrid = self.grids[self.backbone.sampling_level]
         self.global_proj = nn.Linear(self.backbone.pooled_dim, d_model)
+        # min-max normalisation of the proprio vector per arm: (p - centre) / half_range
+        self.register_buffer("proprio_centre", torch.zeros(self.num_arms, PROPRIO_DIM))
+        self.register_buffer("proprio_half_range", torch.ones(self.num_arms, PROPRIO_DIM))
+        self._warned = set()
 
     def extra_input_channels(self) -> int:
         """Image channels beyond RGB that the encoder adds itself (heatmaps)."""
         return 0
 
     # ------------------------------------------------------------------ camera
-    def set_camera(self, camera: Camera | str | Path) -> None:
-        """Swap the camera at run time (e.g. a drifted copy for the robustness study)."""
-        cam = camera if isinstance(camera, Camera) else Camera.from_file(camera)
+    def _checked_camera(self, camera: Camera | str | Path) -> Camera:
+        cam = _as_camera(camera)
         if cam.size != self.image_size:
             raise GeoPropError(
                 f"camera {cam.name!r} is {cam.width}x{cam.height} but the encoder takes {self.image_size[0]}x"
                 f"{self.image_size[1]} images; use camera.resized(...) or camera.for_policy_input(...)"
             )
-        self.camera = cam
+        return cam
+
+    def set_camera(self, camera: Camera | str | Path) -> None:
+        """Replace the encoder's camera for good (a new calibration). For one call, pass
+        ``camera=`` to ``forward`` instead."""
+        self.camera = self._checked_camera(camera)
+
+    # ------------------------------------------------------------------ state normalisation
+    def set_state_normalisation(self, low: torch.Tensor, high: torch.Tensor) -> None:
+        """Min-max normalise the proprio vector to [-1, 1] with dataset statistics.
+
+        Args:
+            low, high: per-dimension minimum and maximum, (8,) or (A, 8) (or flat (A * 8,)).
+                Dimensions whose range is (nearly) zero are centred but not scaled.
+        """
+        A = self.num_arms
+        low_t = torch.as_tensor(low, dtype=torch.float32).reshape(-1)
+        high_t = torch.as_tensor(high, dtype=torch.float32).reshape(-1)
+        if low_t.numel() == PROPRIO_DIM:
+            low_t, high_t = low_t.repeat(A), high_t.repeat(A)
+        if low_t.numel() != A * PROPRIO_DIM or high_t.numel() != A * PROPRIO_DIM:
+            raise GeoPropError(
+                f"state statistics must have {PROPRIO_DIM} or {A}x{PROPRIO_DIM} values, got {low_t.numel()} and {high_t.numel()}"
+            )
+        if (high_t < low_t).any() or not (torch.isfinite(low_t).all() and torch.isfinite(high_t).all()):
+            raise GeoPropError(
+                f"state statistics need finite low <= high, got low={low_t.tolist()} high={high_t.tolist()}"
+            )
+        with torch.no_grad():
+            self.proprio_centre.copy_(((low_t + high_t) / 2).view(A, PROPRIO_DIM))
+            self.proprio_half_range.copy_(((high_t - low_t) / 2).clamp_min(_MIN_HALF_RANGE).view(A, PROPRIO_DIM))
+
+    def normalise_proprio(self, proprio: torch.Tensor) -> torch.Tensor:
+        """(..., A, 8) raw -> normalised (about [-1, 1] over the dataset)."""
+        return (proprio - self.proprio_centre.to(proprio)) / self.proprio_half_range.to(proprio)
 
     # ------------------------------------------------------------------ sizes
     def tokens_per_frame(self) -> int:
@@ -139,12 +216,22 @@ class StateVisionEncoder(nn.Module):
         n, d = self.output_shape(obs_horizon)
         return n * d
 
+    def state_frames_needed(self, obs_horizon: int) -> int:
+        """State frames per sample the encoder uses for ``obs_horizon`` observation frames."""
+        return obs_horizon
+
     def num_parameters(self, trainable_only: bool = False) -> int:
         return sum(p.numel() for p in self.parameters() if p.requires_grad or not trainable_only)
 
     # ------------------------------------------------------------------ inputs
+    def _warn_once(self, key: str, message: str, depth: int) -> None:
+        """Warn once per encoder; ``depth``: calls between the user's ``encoder(...)`` and here."""
+        if key not in self._warned:
+            self._warned.add(key)
+            warnings.warn(message, stacklevel=depth + 4)  # + this frame and Module.__call__'s two
+
     def _images(self, images: torch.Tensor) -> tuple[torch.Tensor, int, int]:
-        """(B, [To,] C, H, W) -> (B*To, C, H, W), B, To."""
+        """(B, [To,] C, H, W) -> (B*To, C, H, W), B, To; checks dtype, size and value range."""
         if not isinstance(images, torch.Tensor) or images.dim() not in (4, 5):
             shape = tuple(images.shape) if isinstance(images, torch.Tensor) else type(images).__name__
             raise GeoPropError(f"images must be a float tensor (B, C, H, W) or (B, To, C, H, W), got {shape}")
@@ -161,6 +248,24 @@ class StateVisionEncoder(nn.Module):
             )
         if C != 3:
             raise GeoPropError(f"images must have 3 channels (RGB), got {C}")
+        finite = torch.isfinite(images)
+        if not bool(finite.all()):
+            bad = int((~finite).sum())
+            raise GeoPropError(f"images contain {bad} nan/inf values (of {images.numel()})")
+        peak = float(images.detach().abs().amax())
+        if peak > _MAX_NORMALISED_PIXEL:
+            raise GeoPropError(
+                f"images reach {peak:.1f}: they look like 0..255 pixel values; divide by 255 (and normalise) first"
+            )
+        weight_dtype = next(self.backbone.parameters()).dtype
+        if images.dtype != weight_dtype and not torch.is_autocast_enabled(images.device.type):
+            self._warn_once(
+                f"dtype {images.dtype}",
+                f"images are {images.dtype} but the encoder's weights are {weight_dtype}; converting the images "
+                f"(pass {weight_dtype} images, or move the encoder with .to(dtype))",
+                depth=2,
+            )
+            images = images.to(weight_dtype)
         return images.reshape(B * To, C, H, W), B, To
 
     def _state(
@@ -172,7 +277,8 @@ class StateVisionEncoder(nn.Module):
         proprio: torch.Tensor | None,
         gripper: torch.Tensor | None,
         valid: torch.Tensor | None,
-    ) -> RobotState:
+    ) -> tuple[torch.Tensor, torch.Tensor | None]:
+        """-> positions (B, Th, A, 3), normalised proprio (B, Th, A, 8) or None."""
         A = self.num_arms
         if (q is None) == (ee_positions is None):
             raise JointInputError("pass exactly one of q (joint states) or ee_positions (Cartesian EE positions)")
@@ -192,10 +298,12 @@ class StateVisionEncoder(nn.Module):
                 raise JointInputError(f"ee_positions must be (B={B}, Th, A={A}, 3), got {tuple(ee_positions.shape)}")
             positions = ee_positions
             if proprio is None:
-                quat = torch.zeros(*positions.shape[:-1], 4, dtype=positions.dtype, device=positions.device)
-                quat[..., 0] = 1.0
-                g = torch.zeros_like(positions[..., :1]) if gripper is None else gripper[..., None].to(positions)
-                p = torch.cat((positions, quat, g), -1)
+                if self.reads_proprio:
+                    raise JointInputError(
+                        f"{type(self).__name__} reads the EE orientation and gripper opening: pass proprio (B, Th, A, 8) = "
+                        "[x, y, z, qw, qx, qy, qz, g] with ee_positions (e.g. orientation from FK, MetaWorld's gripper)"
+                    )
+                p = None
             else:
                 if proprio.shape != (*positions.shape[:-1], PROPRIO_DIM):
                     raise JointInputError(
@@ -209,13 +317,36 @@ class StateVisionEncoder(nn.Module):
             raise JointInputError("end-effector positions contain nan/inf")
         if valid is not None and valid.shape != (B, Th):
             raise JointInputError(f"valid must be (B={B}, Th={Th}) bool, got {tuple(valid.shape)}")
-        return RobotState(positions, p, valid)
+        if p is not None:
+            p = self.normalise_proprio(p)
+        return positions, p
 
-    def project(self, positions: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """World positions (..., 3) -> (uv_px (..., 2), visible (...))."""
-        if self.camera is None:
+    def _intrinsics(self, intrinsics: torch.Tensor | None, B: int, camera: Camera | None) -> torch.Tensor | None:
+        if intrinsics is None or not self.uses_camera:  # encoders without a camera ignore it, as the camera
+            return None
+        if camera is None:
+            raise GeoPropError(f"{type(self).__name__} has no camera to apply the intrinsics to")
+        K = torch.as_tensor(intrinsics)
+        if K.shape == (3, 3):
+            K = K.expand(B, 3, 3)
+        if K.shape != (B, 3, 3) or not bool(torch.isfinite(K).all()):
+            raise CameraError(f"intrinsics must be finite per-sample K of shape (B={B}, 3, 3), got {tuple(K.shape)}")
+        return K
+
+    def project(self, inputs: EncoderInputs, positions: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """World positions (B, ..., 3) -> (uv_px (B, ..., 2), visible (B, ...)) with this call's
+        camera (and per-sample intrinsics)."""
+        if inputs.camera is None:
             raise GeoPropError(f"{type(self).__name__} has no camera")
-        uv, _, visible = self.camera.project(positions)
+        uv, depth, visible = inputs.camera.project(positions)
+        if inputs.intrinsics is not None:
+            K = inputs.camera.K.to(uv)
+            M = inputs.intrinsics.to(uv) @ torch.linalg.inv(K)  # (B, 3, 3): camera pixels -> sample pixels
+            M = M.view(M.shape[0], *([1] * (uv.dim() - 2)), 3, 3)
+            uv = (M[..., :2, :2] @ uv[..., None])[..., 0] + M[..., :2, 2]
+            W, H = self.image_size
+            inside = (uv >= -0.5).all(-1) & (uv[..., 0] <= W - 0.5) & (uv[..., 1] <= H - 0.5)
+            visible = (depth > MIN_DEPTH) & inside
         return uv, visible
 
     # ------------------------------------------------------------------ forward
@@ -228,22 +359,33 @@ class StateVisionEncoder(nn.Module):
         proprio: torch.Tensor | None = None,
         gripper: torch.Tensor | None = None,
         valid: torch.Tensor | None = None,
-        camera: Camera | None = None,
+        camera: Camera | str | Path | None = None,
+        intrinsics: torch.Tensor | None = None,
     ) -> EncoderOutput:
         """Encode a batch (see the module docstring for the inputs).
 
-        ``camera``, when given, replaces the encoder's camera (``set_camera``) for this call and
-        the following ones, e.g. to evaluate a trained model with a drifted calibration.
+        ``camera``, when given, is used for this call only (e.g. a drifted calibration at
+        evaluation time); ``set_camera`` replaces the encoder's camera for good.
         """
-        if camera is not None:
-            self.set_camera(camera)
+        cam = self._checked_camera(camera) if camera is not None else self.camera
         frames, B, To = self._images(images)
-        state = None
+        positions = proprio_n = None
         if self.uses_state:
-            state = self._state(B, To, q, ee_positions, proprio, gripper, valid)
-        return self.encode(frames, B, To, state)
+            positions, proprio_n = self._state(B, To, q, ee_positions, proprio, gripper, valid)
+        inputs = EncoderInputs(
+            positions, proprio_n, valid, cam if self.uses_camera else None, self._intrinsics(intrinsics, B, cam)
+        )
+        out = self.encode(frames, B, To, inputs)
+        if out.visible is not None and out.visible.numel() and not bool(out.visible.any()):
+            self._warn_once(
+                "out_of_view",
+                f"{type(self).__name__}: every end effector of this batch is out of view of camera "
+                f"{cam.name if cam else None!r} (behind it or outside the image): check the calibration and the frames",
+                depth=1,
+            )
+        return out
 
-    def encode(self, frames: torch.Tensor, B: int, To: int, state: RobotState | None) -> EncoderOutput:
+    def encode(self, frames: torch.Tensor, B: int, To: int, inputs: EncoderInputs) -> EncoderOutput:
         raise NotImplementedError
 
     def global_token(self, pooled: torch.Tensor) -> torch.Tensor:

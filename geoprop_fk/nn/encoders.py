@@ -2,8 +2,11 @@
 
 from __future__ import annotations
 
+from pathlib import Path
 from typing import Any
 
+from ..camera import Camera
+from ..kinematics import RobotModel
 from .adapter import GeoPropAdapter
 from .baselines import HeatmapEncoder, NoProprioEncoder, RawStateEncoder, RCPEEncoder, VanillaEncoder
 from .encoder_base import StateVisionEncoder
@@ -21,26 +24,21 @@ ENCODERS: dict[str, tuple[type[StateVisionEncoder], dict[str, Any]]] = {
 }
 
 
-def build_encoder(name: str, robot: Any = None, camera: Any = None, **kwargs: Any) -> StateVisionEncoder:
+def build_encoder(
+    name: str, urdf: RobotModel | str | Path | None = None, camera: Camera | str | Path | None = None, **kwargs: Any
+) -> StateVisionEncoder:
     """Build encoder ``name`` (see :data:`ENCODERS`) for a robot and camera.
 
-    Encoders that do not use the camera (no_proprio, vanilla, vanilla_raw) ignore it, and
-    no_proprio ignores the robot; so a policy switches encoders with this one argument.
+    Every encoder takes ``(urdf, camera, **options)``; the ones that do not use the camera
+    (no_proprio, vanilla, vanilla_raw) take its image size only, and no_proprio ignores the robot
+    (keeping its number of arms), so a policy switches encoders with this one argument.
     """
     if name not in ENCODERS:
         raise ValueError(f"unknown encoder {name!r}; choose one of {sorted(ENCODERS)}")
     cls, defaults = ENCODERS[name]
     args = {**defaults, **kwargs}
-    if cls is GeoPropAdapter:
-        return GeoPropAdapter(robot, camera, **args)
     if not cls.uses_state:
-        args.setdefault("num_arms", getattr(robot, "num_arms", None))
-        robot = None
-    if not cls.uses_camera:
-        if camera is not None and "image_size" not in args:
-            from ..camera import Camera
-
-            cam = camera if isinstance(camera, Camera) else Camera.from_file(camera)
-            args["image_size"] = cam.size
-        camera = None
-    return cls(robot=robot, camera=camera, **args)
+        if urdf is not None and "num_arms" not in args:
+            args["num_arms"] = getattr(urdf, "num_arms", None)
+        urdf = None
+    return cls(urdf, camera, **args)

@@ -133,7 +133,8 @@ class LevelFusion(nn.Module):
         ``cells[l]`` (B, A, 2) only (the local FiLM), without recomputing the dense levels.
 
         ``mix`` and resampling are linear, so a change d at one cell adds
-        ``(W_l d) x response(cell)``.
+        ``(W_l d) x response(cell)``. Returns one change per arm, (B, A, out_channels, h, w):
+        each arm's modulation stays its own (the paper modulates per arm).
         """
         # Levels on the same grid (all of a ViT's) share the cell and its response: sum their
         # projected changes first, then spread them once.
@@ -144,6 +145,6 @@ class LevelFusion(nn.Module):
         for grid, members in groups.items():
             projected = sum(deltas[i] @ self.level_weight(i).T for i in members)  # (B, A, D)
             response = self.response(grid, target, cells[members[0]], deltas[members[0]].dtype)  # (B, A, h, w)
-            change = torch.einsum("bad,bahw->bdhw", projected, response)
+            change = projected[..., None, None] * response[:, :, None]
             total = change if total is None else total + change
         return total
