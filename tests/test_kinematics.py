@@ -19,6 +19,7 @@ from tests.urdf_samples import (
     SENSOR_EXTRA,
     WHEEL_EXTRA,
     two_link,
+    with_j2_limit,
     with_joint_type,
 )
 
@@ -359,6 +360,16 @@ def test_outside_limits_marks_values_past_the_urdf_limits() -> None:
     assert model.outside_limits(q.reshape(3, 1, 3).expand(3, 4, 3)).shape == (3, 4, 3)
     with pytest.raises(JointInputError, match=r"shape \(\.\.\., 3\).*got shape \(3, 2\)"):
         model.outside_limits(q[:, :2])
+
+
+def test_outside_limits_of_one_sided_and_empty_limits() -> None:
+    """A missing lower/upper leaves that side open; lower >= upper is no limit (as for sampling)."""
+    one_sided = RobotModel.from_urdf(with_j2_limit('<limit upper="1" effort="1" velocity="1"/>'), ["tip"])
+    q = torch.tensor([[0.0, -50.0], [0.0, 1.5]])
+    assert torch.equal(one_sided.outside_limits(q), torch.tensor([[False, False], [False, True]]))
+    assert not one_sided.outside_limits(one_sided.sample_configurations(100)).any()
+    empty = RobotModel.from_urdf(with_j2_limit('<limit lower="0" upper="0" effort="1" velocity="1"/>'), ["tip"])
+    assert not empty.outside_limits(torch.tensor([[0.0, 7.0]])).any()
 
 
 @pytest.mark.parametrize("spec", ["panda", "tiago_dual"])

@@ -91,3 +91,11 @@ WHEEL_EXTRA = """
     <parent link="l2"/><child link="wheel"/><origin xyz="0.25 0 0" rpy="0 0 0"/><axis xyz="0 0 1"/>
   </joint>
 """
+
+
+def with_j2_limit(limit: str) -> str:
+    """The two-link arm with ``<limit .../>`` of joint j2 replaced by ``limit``."""
+    text = two_link()
+    head, tail = text.split('<joint name="j2"', 1)
+    old = '<limit lower="-3" upper="3" effort="1" velocity="1"/>'
+    return head + '<joint name="j2"' + tail.replace(old, limit, 1)

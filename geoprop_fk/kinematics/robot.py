@@ -7,7 +7,12 @@ end-effector poses in the world frame: ``T_world_ee = T_world_base @ T_base_ee(q
 The FK kernel is plain torch autograd over float64-exact constants, so first AND second
 derivatives are correct (pytorch-kinematics' default analytic backward gets second derivatives
 silently wrong) and any leading batch shape works. Only the joints on the paths to the EE links
-are evaluated.
+are evaluated; an EE reached through fixed joints only has a constant pose (with the batch
+shape, and a zero gradient rather than no graph).
+
+The default joint list is every joint on the EE paths, a mimic joint replaced by the joint that
+drives it (possibly off the path: a fingertip that follows the other finger). ``outside_limits``
+and ``check_limits`` compare joint values with the description's position limits.
 """
 
 from __future__ import annotations
@@ -395,13 +400,12 @@ class RobotModel(torch.nn.Module):
 
     # ------------------------------------------------------------------ joint limits
     def _q_float64(self, q: torch.Tensor | np.ndarray | Sequence[float]) -> torch.Tensor:
-        """Joint values (..., J) of any numeric type as float64 (on q's device for tensors)."""
+        """Joint values (..., J) of any numeric type as float64 (on q's device; CPU for MPS: no float64)."""
         try:
-            q64 = (
-                q.detach().to(torch.float64)
-                if isinstance(q, torch.Tensor)
-                else torch.as_tensor(np.asarray(q, dtype=np.float64))
-            )
+            if isinstance(q, torch.Tensor):
+                q64 = (q.detach().cpu() if q.device.type == "mps" else q.detach()).to(torch.float64)
+            else:
+                q64 = torch.as_tensor(np.asarray(q, dtype=np.float64))
         except (TypeError, ValueError) as err:
             raise JointInputError(f"joint values must be numeric, got {type(q).__name__}") from err
         if q64.dim() == 0 or q64.shape[-1] != self.num_joints:
@@ -419,7 +423,7 @@ class RobotModel(torch.nn.Module):
             margin: tolerance on both sides, in each joint's units (rad or m).
 
         Returns:
-            bool (..., J), on q's device: True where ``q < lower - margin`` or ``q > upper + margin``.
+            bool (..., J), on q's device (CPU for MPS): True where ``q < lower - margin`` or ``q > upper + margin``.
             Joints without limits (continuous, or no valid ``<limit>``) are never outside; NaN is
             never outside either (``check_q`` refuses non-finite values).
         """

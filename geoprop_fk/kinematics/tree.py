@@ -159,12 +159,16 @@ def urdf_tree(urdf: str | Path, frames: list[str]) -> KinematicTree:
     for j in robot.joints:
         if j.type in _MOVABLE_URDF:
             span = np.pi if j.type != "prismatic" else 0.1  # default sampling range: rad or m
-            lo = j.limit.lower if j.limit is not None and j.limit.lower is not None else None
-            hi = j.limit.upper if j.limit is not None and j.limit.upper is not None else None
-            if j.type == "continuous" or lo is None or hi is None or lo >= hi:
-                limits[j.name], position_limits[j.name] = (-span, span), (-np.inf, np.inf)
-            else:
-                limits[j.name] = position_limits[j.name] = (float(lo), float(hi))
+            has_lower = j.limit is not None and j.limit.lower is not None
+            has_upper = j.limit is not None and j.limit.upper is not None
+            lo = float(j.limit.lower) if has_lower else -span
+            hi = float(j.limit.upper) if has_upper else span
+            limits[j.name] = (-span, span) if j.type == "continuous" or lo >= hi else (lo, hi)
+            # position limits as written (one-sided allowed); none for continuous or empty ranges
+            lower = float(j.limit.lower) if has_lower else -np.inf
+            upper = float(j.limit.upper) if has_upper else np.inf
+            unlimited = j.type == "continuous" or lower >= upper
+            position_limits[j.name] = (-np.inf, np.inf) if unlimited else (lower, upper)
             if j.mimic is not None and j.mimic.joint in all_movable:
                 mimics[j.name] = (
                     j.mimic.joint,
