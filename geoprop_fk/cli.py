@@ -222,8 +222,9 @@ def _inspect(args: argparse.Namespace) -> int:
         env = MetaWorldEnv(str(attrs.get("task")), render_images=False)
         robot = env.robot
         env.close()
-    outside, total, what = store.count_outside_limits(robot=robot, margin=args.margin)
-    print(f"  joint values outside the limits (margin {args.margin}): {outside} of {total} ({what})")
+    outside, total, what = store.count_outside_limits(robot=robot, margin=0.0)
+    far, _, _ = store.count_outside_limits(robot=robot, margin=args.margin)
+    print(f"  joint values outside the limits: {outside} of {total}, more than {args.margin:g} outside: {far} ({what})")
     return 0
 
 
@@ -301,7 +302,11 @@ def _add_inspect(sub: argparse._SubParsersAction) -> None:
     ins = sub.add_parser("inspect", help="verify a dataset; print keys, episodes, steps, cameras, joint-limit count")
     ins.add_argument("dataset", help="dataset path (<name>.zarr)")
     ins.add_argument(
-        "--margin", type=float, default=0.0, help="tolerance beyond the joint limits, rad or m (default: %(default)s)"
+        "--margin",
+        type=float,
+        default=0.1,
+        help="also count values further than this outside the limits (rad or m; opening a dataset for "
+        "training refuses those) (default: %(default)s)",
     )
     ins.set_defaults(func=_inspect, validate=_validate_inspect)
 

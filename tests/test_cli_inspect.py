@@ -49,7 +49,10 @@ def test_inspect_reports_the_dataset_and_the_values_outside_the_limits(
     assert "2 episodes, 10 steps" in text and "robot panda" in text and "task press_button" in text
     assert "data/qpos: shape (10, 8) float64" in text and "data/img_front: shape (10, 8, 8, 3) uint8" in text
     assert "cameras: ['front', 'side']" in text
-    assert f"joint values outside the limits (margin 0.0): {outside} of 80 (data/qpos against panda's limits)" in text
+    assert (
+        f"joint values outside the limits: {outside} of 80, more than 0.1 outside: {outside} "
+        "(data/qpos against panda's limits)"
+    ) in text
 
 
 def test_inspect_names_a_missing_chunk_in_one_line(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
