@@ -5,7 +5,7 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 VENV=${GEOPROP_VENV:-.venv}
 PY=${PYTHON:-python3}
-EXTRAS=${GEOPROP_EXTRAS:-vision,sim,metaworld,notebooks,bench,dev}
+EXTRAS=${GEOPROP_EXTRAS:-vision,sim,metaworld,policy,notebooks,bench,dev}
 
 need_deb=()
 for pkg in libegl1 libegl-mesa0 libgl1-mesa-dri libopengl0 libosmesa6; do

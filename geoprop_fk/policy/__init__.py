@@ -1,5 +1,18 @@
-"""Policy heads (Diffusion Policy's conditional 1D UNet)."""
+"""Diffusion Policy around any geoprop-fk encoder: config, preprocessing, UNet, save/load."""
 
+from .config import PolicyConfig
+from .diffusion import DiffusionPolicy, ObservationHistory, image_key, observation_record, stack_windows
+from .preprocess import ImagePreprocessor, policy_camera
 from .unet1d import ConditionalUnet1D
 
-__all__ = ["ConditionalUnet1D"]
+__all__ = [
+    "ConditionalUnet1D",
+    "DiffusionPolicy",
+    "ImagePreprocessor",
+    "ObservationHistory",
+    "PolicyConfig",
+    "image_key",
+    "observation_record",
+    "policy_camera",
+    "stack_windows",
+]

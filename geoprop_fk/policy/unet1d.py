@@ -1,7 +1,8 @@
 """Diffusion Policy's ConditionalUnet1D (Chi et al., 2023), the policy head of the paper.
 
-A 1D temporal UNet over the action chunk (B, T, action_dim), conditioned by FiLM on the
-diffusion-step embedding concatenated with the encoder's flat observation vector. Layout and
+A 1D temporal UNet over the action chunk (B, T, action_dim), conditioned by FiLM (scale and
+bias, DP's ``cond_predict_scale=True``) on the diffusion-step embedding concatenated with the
+encoder's flat observation vector. Layout and
 defaults follow the original (down dims 256, 512, 1024; kernel 5; GroupNorm 8; Mish). Written
 here because neither diffusers nor timm ships this conditional variant (diffusers' UNet1DModel
 has no global conditioning); the noise schedulers come from diffusers.
@@ -38,16 +39,34 @@ class Conv1dBlock(nn.Sequential):
 
 
 class ConditionalResidualBlock1D(nn.Module):
-    def __init__(self, c_in: int, c_out: int, cond_dim: int, kernel_size: int = 5, n_groups: int = 8) -> None:
+    """Two conv blocks with FiLM conditioning in between: ``scale * h + bias`` from the condition
+    (Diffusion Policy's ``cond_predict_scale=True``), or ``h + bias`` with ``predict_scale=False``."""
+
+    def __init__(
+        self,
+        c_in: int,
+        c_out: int,
+        cond_dim: int,
+        kernel_size: int = 5,
+        n_groups: int = 8,
+        predict_scale: bool = True,
+    ) -> None:
         super().__init__()
         self.blocks = nn.ModuleList(
             [Conv1dBlock(c_in, c_out, kernel_size, n_groups), Conv1dBlock(c_out, c_out, kernel_size, n_groups)]
         )
-        self.cond_encoder = nn.Sequential(nn.Mish(), nn.Linear(cond_dim, c_out))
+        self.predict_scale = predict_scale
+        self.cond_encoder = nn.Sequential(nn.Mish(), nn.Linear(cond_dim, 2 * c_out if predict_scale else c_out))
         self.residual_conv = nn.Conv1d(c_in, c_out, 1) if c_in != c_out else nn.Identity()
 
     def forward(self, x: torch.Tensor, cond: torch.Tensor) -> torch.Tensor:
-        out = self.blocks[0](x) + self.cond_encoder(cond)[..., None]
+        out = self.blocks[0](x)
+        film = self.cond_encoder(cond)[..., None]  # (B, C or 2C, 1)
+        if self.predict_scale:
+            scale, bias = film.chunk(2, dim=1)
+            out = scale * out + bias
+        else:
+            out = out + film
         return self.blocks[1](out) + self.residual_conv(x)
 
 
@@ -65,6 +84,7 @@ class ConditionalUnet1D(nn.Module):
         down_dims: Sequence[int] = (256, 512, 1024),
         kernel_size: int = 5,
         n_groups: int = 8,
+        cond_predict_scale: bool = True,
     ) -> None:
         super().__init__()
         all_dims = [input_dim, *down_dims]
@@ -76,7 +96,10 @@ class ConditionalUnet1D(nn.Module):
         in_out = list(zip(all_dims[:-1], all_dims[1:], strict=True))
         mid = all_dims[-1]
         self.mid_modules = nn.ModuleList(
-            [ConditionalResidualBlock1D(mid, mid, cond_dim, kernel_size, n_groups) for _ in range(2)]
+            [
+                ConditionalResidualBlock1D(mid, mid, cond_dim, kernel_size, n_groups, cond_predict_scale)
+                for _ in range(2)
+            ]
         )
         self.down_modules = nn.ModuleList()
         for i, (c_in, c_out) in enumerate(in_out):
@@ -84,8 +107,8 @@ class ConditionalUnet1D(nn.Module):
             self.down_modules.append(
                 nn.ModuleList(
                     [
-                        ConditionalResidualBlock1D(c_in, c_out, cond_dim, kernel_size, n_groups),
-                        ConditionalResidualBlock1D(c_out, c_out, cond_dim, kernel_size, n_groups),
+                        ConditionalResidualBlock1D(c_in, c_out, cond_dim, kernel_size, n_groups, cond_predict_scale),
+                        ConditionalResidualBlock1D(c_out, c_out, cond_dim, kernel_size, n_groups, cond_predict_scale),
                         nn.Conv1d(c_out, c_out, 3, 2, 1) if not last else nn.Identity(),
                     ]
                 )
@@ -96,8 +119,10 @@ class ConditionalUnet1D(nn.Module):
             self.up_modules.append(
                 nn.ModuleList(
                     [
-                        ConditionalResidualBlock1D(c_out * 2, c_in, cond_dim, kernel_size, n_groups),
-                        ConditionalResidualBlock1D(c_in, c_in, cond_dim, kernel_size, n_groups),
+                        ConditionalResidualBlock1D(
+                            c_out * 2, c_in, cond_dim, kernel_size, n_groups, cond_predict_scale
+                        ),
+                        ConditionalResidualBlock1D(c_in, c_in, cond_dim, kernel_size, n_groups, cond_predict_scale),
                         nn.ConvTranspose1d(c_in, c_in, 4, 2, 1) if not last else nn.Identity(),
                     ]
                 )

@@ -1,0 +1,153 @@
+"""``PolicyConfig``: everything that defines a Diffusion Policy (saved as ``config.json``).
+
+Variants compare fairly because the encoder is one field: data, backbone, UNet, schedule and
+seed are otherwise identical. Two presets: :func:`PolicyConfig.cpu` (the miniature that trains
+on a 2-core CPU: 16-32-64-128 GroupNorm ResNet-18, 84 px crops of 96 px images, UNet 64-128-256,
+DDIM 10) and :func:`PolicyConfig.paper` (224 px, full ResNet-18, UNet 256-512-1024).
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, field, fields
+from typing import Any
+
+from ..exceptions import GeoPropError
+
+STATE_MODES = ("joint", "cartesian")
+
+
+@dataclass
+class PolicyConfig:
+    """Diffusion Policy around any encoder of :data:`geoprop_fk.nn.ENCODERS`.
+
+    Attributes:
+        encoder: ``geoprop`` (Full), ``geoprop_base`` / ``geoprop_mot`` / ``geoprop_film``
+            (ablations), ``no_proprio``, ``vanilla``, ``vanilla_raw``, ``heatmap``, ``rc_pe``.
+        state_mode: ``joint`` (joint states through FK; joint-target actions, the tabletop) or
+            ``cartesian`` (EE position + orientation + gripper from the observation; EE-delta
+            actions, MetaWorld).
+        robot: robot spec name or path for ``joint`` mode (None for ``cartesian``).
+        camera: name of the dataset/env camera the policy sees.
+        image_size: (W, H) the images are resized to before cropping (None: as recorded).
+        crop_size: (W, H) of the random crop in training / centre crop at inference (DP's
+            augmentation; None: no crop). Each crop shifts its camera's principal point.
+        backbone, backbone_width, backbone_norm, d_model: the encoder's backbone and token width.
+        history, lookahead_steps, history_stride: GeoProp's look-ahead fit.
+        state_hidden: the Vanilla state MLP's hidden width (parameter-matched control).
+        obs_horizon: To; action_horizon: Ta (the predicted chunk); n_action_steps: actions executed
+            per prediction.
+        down_dims, kernel_size, diffusion_step_embed_dim, cond_predict_scale: the 1D UNet.
+        num_train_timesteps, num_inference_steps, beta_schedule, prediction_type: DDPM training,
+            DDIM sampling.
+        action_dim: set from the dataset.
+    """
+
+    encoder: str = "geoprop"
+    state_mode: str = "joint"
+    robot: str | None = "panda"
+    camera: str | None = None
+    image_size: tuple[int, int] | None = None
+    crop_size: tuple[int, int] | None = (84, 84)
+    backbone: str = "resnet18"
+    backbone_width: int = 16
+    backbone_norm: str = "group"
+    d_model: int = 64
+    history: int = 4
+    lookahead_steps: int = 1
+    history_stride: int = 1
+    state_hidden: int | None = None
+    obs_horizon: int = 2
+    action_horizon: int = 16
+    n_action_steps: int = 8
+    down_dims: tuple[int, ...] = (64, 128, 256)
+    kernel_size: int = 5
+    diffusion_step_embed_dim: int = 64
+    cond_predict_scale: bool = True
+    num_train_timesteps: int = 100
+    num_inference_steps: int = 10
+    beta_schedule: str = "squaredcos_cap_v2"
+    prediction_type: str = "epsilon"
+    action_dim: int | None = None
+    extra: dict[str, Any] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        from ..nn import ENCODERS
+
+        if self.encoder not in ENCODERS:
+            raise GeoPropError(f"unknown encoder {self.encoder!r}; choose one of {sorted(ENCODERS)}")
+        if self.state_mode not in STATE_MODES:
+            raise GeoPropError(f"unknown state_mode {self.state_mode!r}; choose one of {STATE_MODES}")
+        if self.state_mode == "joint" and not self.robot:
+            raise GeoPropError("state_mode='joint' needs a robot spec (robot=...)")
+        for name in ("obs_horizon", "action_horizon", "n_action_steps", "num_inference_steps", "num_train_timesteps"):
+            if int(getattr(self, name)) < 1:
+                raise GeoPropError(f"{name} must be >= 1, got {getattr(self, name)}")
+        if self.n_action_steps > self.action_horizon - self.obs_horizon + 1:
+            raise GeoPropError(
+                f"n_action_steps={self.n_action_steps} exceeds the chunk's future actions "
+                f"(action_horizon - obs_horizon + 1 = {self.action_horizon - self.obs_horizon + 1})"
+            )
+        if self.action_horizon % 2 ** (len(self.down_dims) - 1):
+            raise GeoPropError(
+                f"action_horizon={self.action_horizon} must be divisible by 2**(len(down_dims)-1) = "
+                f"{2 ** (len(self.down_dims) - 1)} (the UNet halves it per level)"
+            )
+        if self.num_inference_steps > self.num_train_timesteps:
+            raise GeoPropError(
+                f"num_inference_steps={self.num_inference_steps} > num_train_timesteps={self.num_train_timesteps}"
+            )
+        for name in ("image_size", "crop_size"):
+            value = getattr(self, name)
+            if value is not None:
+                value = tuple(int(v) for v in value)
+                if len(value) != 2 or min(value) < 16:
+                    raise GeoPropError(f"{name} must be (W, H) with both >= 16, got {value}")
+                setattr(self, name, value)
+        self.down_dims = tuple(int(d) for d in self.down_dims)
+
+    # ------------------------------------------------------------------ presets
+    @classmethod
+    def cpu(cls, **overrides: Any) -> PolicyConfig:
+        """The CPU miniature (the defaults)."""
+        return cls(**overrides)
+
+    @classmethod
+    def paper(cls, **overrides: Any) -> PolicyConfig:
+        """The paper's setting: 224 px, full-width ResNet-18 (GroupNorm), obs horizon 2, chunk 32."""
+        settings: dict[str, Any] = {
+            "image_size": (256, 256),
+            "crop_size": (224, 224),
+            "backbone_width": 64,
+            "d_model": 128,
+            "action_horizon": 32,
+            "n_action_steps": 16,
+            "down_dims": (256, 512, 1024),
+            "diffusion_step_embed_dim": 128,
+            "num_inference_steps": 100,
+        }
+        return cls(**{**settings, **overrides})
+
+    # ------------------------------------------------------------------ serialisation
+    def to_dict(self) -> dict[str, Any]:
+        out = asdict(self)
+        for key, value in out.items():
+            if isinstance(value, tuple):
+                out[key] = list(value)
+        return out
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> PolicyConfig:
+        known = {f.name for f in fields(cls)}
+        unknown = sorted(set(data) - known)
+        if unknown:
+            raise GeoPropError(f"unknown policy config keys {unknown}; known: {sorted(known)}")
+        values = dict(data)
+        for key in ("image_size", "crop_size", "down_dims"):
+            if values.get(key) is not None:
+                values[key] = tuple(values[key])
+        return cls(**values)
+
+    @property
+    def policy_image_size(self) -> tuple[int, int] | None:
+        """(W, H) of the images the encoder sees (the crop, else the resized size)."""
+        return self.crop_size or self.image_size

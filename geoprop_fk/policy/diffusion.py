@@ -1,0 +1,395 @@
+"""``DiffusionPolicy``: Diffusion Policy (Chi et al., 2023) around any geoprop-fk encoder.
+
+- Observation: a window of ``obs_horizon`` images of one camera and ``state_frames`` state frames
+  (the look-ahead needs more history than the images), exactly as :class:`DemoWindowDataset`
+  yields it, so a dataset sample or an env observation goes in as it is (uint8 HWC images;
+  conversion, resize, crop and normalisation happen here).
+- State: ``joint`` mode feeds joint states ``qpos`` (B, Th, J) through the robot's FK;
+  ``cartesian`` mode feeds ``ee_pos`` (B, Th, A, 3) with ``ee_quat_wxyz`` and ``gripper`` as
+  the proprio vector. The proprio vector of the state MLPs is min-max normalised with the
+  dataset statistics (stored in the encoder's buffers).
+- Actions: min-max normalised to [-1, 1]; a ConditionalUnet1D predicts the noise of a chunk of
+  ``action_horizon`` actions that starts at t - To + 1 (DP's alignment); DDPM noise in training,
+  DDIM sampling at inference (diffusers' schedulers).
+- ``save_pretrained(dir)`` / ``DiffusionPolicy.from_pretrained(dir)``: config.json,
+  model.safetensors (normalisation statistics included), camera.json (the calibration of the
+  recorded images) and robot.yaml (the robot spec) - loadable without the training code.
+"""
+
+from __future__ import annotations
+
+import json
+import shutil
+from collections import deque
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from torch import nn
+
+from ..camera import Camera
+from ..exceptions import GeoPropError
+from ..nn import GeoPropAdapter, VanillaEncoder, build_encoder
+from ..nn.encoder_base import StateVisionEncoder
+from .config import PolicyConfig
+from .preprocess import ImagePreprocessor, policy_camera
+from .unet1d import ConditionalUnet1D
+
+CONFIG_FILE, WEIGHTS_FILE, CAMERA_FILE, ROBOT_FILE, STATS_FILE = (
+    "config.json",
+    "model.safetensors",
+    "camera.json",
+    "robot.yaml",
+    "stats.json",
+)
+_MIN_HALF_RANGE = 1e-4
+
+
+def image_key(camera: str) -> str:
+    """The dataset key of a camera's images (``img_<camera>``)."""
+    return f"img_{camera}"
+
+
+def observation_record(obs: Mapping[str, Any]) -> dict[str, np.ndarray]:
+    """An env observation ({"images": {cam: HWC}, "qpos": ..., ...}) as one dataset frame
+    ({"img_<cam>": HWC, "qpos": ..., ...}), the layout collection writes and training reads."""
+    record = {image_key(n): np.asarray(im) for n, im in obs.get("images", {}).items()}
+    record.update({k: np.asarray(v) for k, v in obs.items() if k != "images"})
+    return record
+
+
+class ObservationHistory:
+    """The last ``length`` frames of one env, as a dataset window (padded by repeating the first).
+
+    ``push(obs)`` adds an env observation; ``window()`` returns {key: (length, ...)} plus
+    ``valid`` (length,) bool, the format :meth:`DiffusionPolicy.predict_action` takes (batch it
+    with :func:`stack_windows`).
+    """
+
+    def __init__(self, length: int, keys: list[str]) -> None:
+        self.length, self.keys = length, list(keys)
+        self.frames: deque[dict[str, np.ndarray]] = deque(maxlen=length)
+
+    def reset(self) -> None:
+        self.frames.clear()
+
+    def push(self, obs: Mapping[str, Any]) -> None:
+        record = observation_record(obs)
+        missing = [k for k in self.keys if k not in record]
+        if missing:
+            raise GeoPropError(f"the observation lacks {missing} (it has {sorted(record)})")
+        self.frames.append({k: record[k] for k in self.keys})
+
+    def window(self) -> dict[str, np.ndarray]:
+        if not self.frames:
+            raise GeoPropError("no observation yet: push one first (after env.reset)")
+        pad = self.length - len(self.frames)
+        frames = [self.frames[0]] * pad + list(self.frames)
+        out = {k: np.stack([f[k] for f in frames]) for k in self.keys}
+        out["valid"] = np.arange(self.length) >= pad
+        return out
+
+
+def stack_windows(windows: list[dict[str, np.ndarray]]) -> dict[str, torch.Tensor]:
+    """A list of :meth:`ObservationHistory.window` results -> one batch of tensors."""
+    return {k: torch.as_tensor(np.stack([w[k] for w in windows])) for k in windows[0]}
+
+
+class DiffusionPolicy(nn.Module):
+    """Diffusion Policy with a geoprop-fk encoder.
+
+    Args:
+        config: the policy's :class:`PolicyConfig` (``action_dim`` set).
+        camera: calibration of the recorded images (the policy resizes/crops and adapts it).
+        action_stats: {"min": (action_dim,), "max": (action_dim,)} from the dataset.
+        proprio_stats: {"min": (A*8,), "max": (A*8,)} of the proprio vector, or None.
+        robot: robot spec name/path for ``joint`` mode (default ``config.robot``).
+    """
+
+    def __init__(
+        self,
+        config: PolicyConfig,
+        camera: Camera,
+        action_stats: Mapping[str, Any] | None = None,
+        proprio_stats: Mapping[str, Any] | None = None,
+        robot: str | Path | None = None,
+    ) -> None:
+        super().__init__()
+        from diffusers import DDIMScheduler, DDPMScheduler
+
+        if config.action_dim is None or config.action_dim < 1:
+            raise GeoPropError(f"config.action_dim must be set from the dataset, got {config.action_dim}")
+        self.config = config
+        self.camera = camera
+        self.nominal_camera = policy_camera(camera, config.image_size, config.crop_size)
+        self.preprocess = ImagePreprocessor(config.image_size, config.crop_size)
+        self.robot_source = robot if robot is not None else config.robot
+        self.encoder: StateVisionEncoder = build_encoder(
+            config.encoder,
+            self.robot_source if config.state_mode == "joint" else None,
+            self.nominal_camera,
+            **self._encoder_options(config),
+        )
+        self.unet = ConditionalUnet1D(
+            config.action_dim,
+            self.encoder.flat_dim(config.obs_horizon),
+            diffusion_step_embed_dim=config.diffusion_step_embed_dim,
+            down_dims=config.down_dims,
+            kernel_size=config.kernel_size,
+            cond_predict_scale=config.cond_predict_scale,
+        )
+        schedule = {
+            "num_train_timesteps": config.num_train_timesteps,
+            "beta_schedule": config.beta_schedule,
+            "clip_sample": True,
+            "prediction_type": config.prediction_type,
+        }
+        self.noise_scheduler = DDPMScheduler(**schedule)
+        self.sampler = DDIMScheduler(**schedule, set_alpha_to_one=True, steps_offset=0)
+        self.register_buffer("action_centre", torch.zeros(config.action_dim))
+        self.register_buffer("action_half_range", torch.ones(config.action_dim))
+        if action_stats is not None:
+            self.set_action_stats(action_stats)
+        if proprio_stats is not None:
+            self.encoder.set_state_normalisation(proprio_stats["min"], proprio_stats["max"])
+        self._history: ObservationHistory | None = None
+        self._actions: deque[np.ndarray] = deque()
+
+    @staticmethod
+    def _encoder_options(config: PolicyConfig) -> dict[str, Any]:
+        from ..nn import ENCODERS
+
+        options: dict[str, Any] = {
+            "backbone": config.backbone,
+            "backbone_width": config.backbone_width,
+            "backbone_norm": config.backbone_norm,
+            "d_model": config.d_model,
+        }
+        cls = ENCODERS[config.encoder][0]
+        if config.state_mode == "cartesian" or not cls.uses_state:
+            options["num_arms"] = 1 if config.state_mode == "cartesian" else None
+        if cls is GeoPropAdapter:
+            options.update(
+                history=config.history, lookahead_steps=config.lookahead_steps, history_stride=config.history_stride
+            )
+        if cls is VanillaEncoder and config.state_hidden:
+            options["state_hidden"] = config.state_hidden
+        return {k: v for k, v in options.items() if v is not None}
+
+    # ------------------------------------------------------------------ sizes and keys
+    @property
+    def state_frames(self) -> int:
+        """State frames per sample: To plus the look-ahead fit's extra history."""
+        return self.encoder.state_frames_needed(self.config.obs_horizon)
+
+    @property
+    def state_history(self) -> int:
+        """The ``state_history`` argument of :class:`DemoWindowDataset` for this policy."""
+        return self.state_frames - self.config.obs_horizon + 1
+
+    @property
+    def image_key(self) -> str:
+        return image_key(self.camera.name if self.config.camera is None else self.config.camera)
+
+    @property
+    def observation_keys(self) -> list[str]:
+        state = ["qpos"] if self.config.state_mode == "joint" else ["ee_pos", "ee_quat_wxyz", "gripper"]
+        return [self.image_key, *state]
+
+    def set_action_stats(self, stats: Mapping[str, Any]) -> None:
+        low = torch.as_tensor(np.asarray(stats["min"], dtype=np.float32)).reshape(-1)
+        high = torch.as_tensor(np.asarray(stats["max"], dtype=np.float32)).reshape(-1)
+        if low.numel() != self.config.action_dim or high.numel() != self.config.action_dim:
+            raise GeoPropError(
+                f"action statistics have {low.numel()} values but the policy's actions have {self.config.action_dim}"
+            )
+        with torch.no_grad():
+            self.action_centre.copy_((low + high) / 2)
+            self.action_half_range.copy_(((high - low) / 2).clamp_min(_MIN_HALF_RANGE))
+
+    def normalise_actions(self, actions: torch.Tensor) -> torch.Tensor:
+        return (actions - self.action_centre) / self.action_half_range
+
+    def unnormalise_actions(self, actions: torch.Tensor) -> torch.Tensor:
+        return actions * self.action_half_range + self.action_centre
+
+    # ------------------------------------------------------------------ observation encoding
+    def encoder_inputs(
+        self,
+        batch: Mapping[str, torch.Tensor],
+        train: bool,
+        camera: Camera | None = None,
+        generator: torch.Generator | None = None,
+    ) -> tuple[torch.Tensor, dict[str, Any]]:
+        """A batch of windows -> (images (B, To, 3, h, w), keyword arguments of the encoder).
+
+        ``camera``: a calibration of the recorded images to use instead of the trained one (a
+        drifted camera at evaluation time; the rendered images stay the same).
+        """
+        cfg = self.config
+        key = self.image_key
+        if key not in batch:
+            raise GeoPropError(f"the batch has no images {key!r} (keys: {sorted(batch)})")
+        nominal = self.nominal_camera if camera is None else policy_camera(camera, cfg.image_size, cfg.crop_size)
+        images = torch.as_tensor(batch[key])[:, -cfg.obs_horizon :]
+        device = self.action_centre.device
+        images, K = self.preprocess(images, nominal, train, generator)
+        th = self.state_frames
+
+        def state(name: str) -> torch.Tensor:
+            if name not in batch:
+                raise GeoPropError(
+                    f"the batch lacks {name!r} for state_mode={cfg.state_mode!r} (keys: {sorted(batch)})"
+                )
+            x = torch.as_tensor(batch[name])
+            if x.shape[1] < th:
+                raise GeoPropError(
+                    f"{name!r} has {x.shape[1]} frames per sample but the policy needs {th} "
+                    f"(DemoWindowDataset(state_history={self.state_history}))"
+                )
+            return x[:, -th:].to(device=device, dtype=torch.float32)
+
+        kwargs: dict[str, Any] = {"camera": nominal if camera is not None else None, "intrinsics": K}
+        if "valid" in batch:
+            kwargs["valid"] = torch.as_tensor(batch["valid"])[:, -th:].to(device)
+        if self.encoder.uses_state:
+            if cfg.state_mode == "joint":
+                kwargs["q"] = state("qpos")
+            else:
+                pos, quat, grip = state("ee_pos"), state("ee_quat_wxyz"), state("gripper")
+                if pos.dim() == 3:
+                    pos, quat = pos[:, :, None], quat[:, :, None]
+                if grip.dim() == 2:
+                    grip = grip[..., None]
+                kwargs["ee_positions"] = pos
+                kwargs["proprio"] = torch.cat((pos, quat, grip[..., None]), -1)
+        return images.to(device), kwargs
+
+    def condition(
+        self,
+        batch: Mapping[str, torch.Tensor],
+        train: bool,
+        camera: Camera | None = None,
+        generator: torch.Generator | None = None,
+    ) -> torch.Tensor:
+        """The UNet's global condition (B, F)."""
+        images, kwargs = self.encoder_inputs(batch, train, camera, generator)
+        return self.encoder(images, **kwargs).flat
+
+    # ------------------------------------------------------------------ training
+    def compute_loss(self, batch: Mapping[str, torch.Tensor], generator: torch.Generator | None = None) -> torch.Tensor:
+        """DDPM noise-prediction loss of a batch of windows (``action`` (B, Ta, action_dim))."""
+        actions = torch.as_tensor(batch["action"]).to(self.action_centre)
+        if actions.shape[1:] != (self.config.action_horizon, self.config.action_dim):
+            raise GeoPropError(
+                f"actions must be (B, Ta={self.config.action_horizon}, {self.config.action_dim}), got {tuple(actions.shape)}"
+            )
+        cond = self.condition(batch, train=True, generator=generator)
+        target = self.normalise_actions(actions)
+        noise = torch.randn(target.shape, generator=generator, device=target.device, dtype=target.dtype)
+        steps = torch.randint(
+            0, self.noise_scheduler.config.num_train_timesteps, (target.shape[0],), generator=generator
+        ).to(target.device)
+        noisy = self.noise_scheduler.add_noise(target, noise, steps)
+        pred = self.unet(noisy, steps, cond.to(noisy.dtype) if cond.dtype != noisy.dtype else cond)
+        goal = noise if self.config.prediction_type == "epsilon" else target
+        return torch.nn.functional.mse_loss(pred.float(), goal)
+
+    # ------------------------------------------------------------------ inference
+    @torch.no_grad()
+    def predict_action(
+        self,
+        batch: Mapping[str, torch.Tensor],
+        camera: Camera | None = None,
+        generator: torch.Generator | None = None,
+    ) -> torch.Tensor:
+        """Sample an action chunk (B, Ta, action_dim) in the dataset's units (DDIM)."""
+        cond = self.condition(batch, train=False, camera=camera)
+        B = cond.shape[0]
+        x = torch.randn(
+            B,
+            self.config.action_horizon,
+            self.config.action_dim,
+            generator=generator,
+            device=cond.device,
+        )
+        self.sampler.set_timesteps(self.config.num_inference_steps)
+        for t in self.sampler.timesteps:
+            eps = self.unet(x, t.to(cond.device), cond)
+            x = self.sampler.step(eps, t, x, generator=generator).prev_sample
+        return self.unnormalise_actions(x)
+
+    def executed_actions(self, chunk: torch.Tensor) -> torch.Tensor:
+        """The actions of a chunk that a control loop executes: (B, n_action_steps, action_dim)
+        starting at the current step (index To - 1 of the chunk)."""
+        start = self.config.obs_horizon - 1
+        return chunk[:, start : start + self.config.n_action_steps]
+
+    def new_history(self) -> ObservationHistory:
+        return ObservationHistory(self.state_frames, self.observation_keys)
+
+    def reset(self) -> None:
+        """Forget the observation and action queues (call at every env reset)."""
+        self._history = self.new_history()
+        self._actions.clear()
+
+    def select_action(self, obs: Mapping[str, Any], camera: Camera | None = None) -> np.ndarray:
+        """One control step: push the env observation, return the next action (action_dim,).
+
+        Keeps the observation and action queues; a new chunk is sampled every
+        ``n_action_steps`` calls. Call :meth:`reset` when the env resets.
+        """
+        if self._history is None:
+            self.reset()
+        assert self._history is not None
+        self._history.push(obs)
+        if not self._actions:
+            chunk = self.predict_action(stack_windows([self._history.window()]), camera=camera)
+            self._actions.extend(self.executed_actions(chunk)[0].cpu().numpy())
+        return self._actions.popleft()
+
+    # ------------------------------------------------------------------ save / load
+    def save_pretrained(self, directory: str | Path) -> Path:
+        """Write config.json, model.safetensors, camera.json, robot.yaml and stats.json."""
+        from safetensors.torch import save_file
+
+        out = Path(directory)
+        out.mkdir(parents=True, exist_ok=True)
+        state = {k: v.detach().cpu().contiguous() for k, v in self.state_dict().items()}
+        save_file(state, str(out / WEIGHTS_FILE))
+        (out / CONFIG_FILE).write_text(json.dumps(self.config.to_dict(), indent=2) + "\n")
+        self.camera.save(out / CAMERA_FILE)
+        robot = self.encoder.robot
+        spec = getattr(robot, "spec", None) if robot is not None else None
+        if spec is not None and getattr(spec, "source", None) is not None:
+            shutil.copyfile(spec.source, out / ROBOT_FILE)
+        stats = {
+            "action_min": self.unnormalise_actions(-torch.ones(self.config.action_dim)).tolist(),
+            "action_max": self.unnormalise_actions(torch.ones(self.config.action_dim)).tolist(),
+            "proprio_centre": self.encoder.proprio_centre.flatten().tolist(),
+            "proprio_half_range": self.encoder.proprio_half_range.flatten().tolist(),
+        }
+        (out / STATS_FILE).write_text(json.dumps(stats, indent=2) + "\n")
+        return out
+
+    @classmethod
+    def from_pretrained(cls, directory: str | Path, map_location: str | torch.device = "cpu") -> DiffusionPolicy:
+        """Load a policy written by :meth:`save_pretrained` (no training code needed)."""
+        from safetensors.torch import load_file
+
+        src = Path(directory)
+        for name in (CONFIG_FILE, WEIGHTS_FILE, CAMERA_FILE):
+            if not (src / name).is_file():
+                raise GeoPropError(f"{src} is not a saved policy: {name} is missing")
+        config = PolicyConfig.from_dict(json.loads((src / CONFIG_FILE).read_text()))
+        robot = src / ROBOT_FILE if (src / ROBOT_FILE).is_file() else config.robot
+        policy = cls(config, Camera.from_file(src / CAMERA_FILE), robot=robot)
+        state = load_file(str(src / WEIGHTS_FILE), device=str(map_location))
+        missing, unexpected = policy.load_state_dict(state, strict=False)
+        if missing or unexpected:
+            raise GeoPropError(
+                f"{src / WEIGHTS_FILE} does not match the config: missing {missing[:5]}, unexpected {unexpected[:5]}"
+            )
+        return policy.to(map_location).eval()
