@@ -7,6 +7,7 @@
 - ``overlay``: a PNG of a camera frame with the projected EE and the grounded feature cell.
 - ``inspect``: keys, episodes, steps, cameras of a dataset and joint values outside the limits.
 - ``calibrate``: intrinsics / hand-eye / board-pose calibration, and rendered test captures.
+- ``train``: train a Diffusion Policy (options: the fields of ``TrainConfig``, parsed by draccus).
 
 Heavy modules (torch, mujoco, OpenCV) are imported inside the commands, so ``--help`` is fast.
 Every option is validated before any work starts; errors are one line on stderr (exit code 2).
@@ -27,7 +28,9 @@ DEFAULT_CAMERA = CALIB_DIR / "panda_front.json"
 ENV_KINDS = ("tabletop", "metaworld")  # mirrors geoprop_fk.sim.collect.ENV_KINDS (not imported: fast --help)
 
 #: Modules whose ``add_parser(subparsers)`` adds a subcommand (more plug in the same way).
-SUBCOMMAND_MODULES: list[str] = ["geoprop_fk.calibration.cli"]
+SUBCOMMAND_MODULES: list[str] = ["geoprop_fk.calibration.cli", "geoprop_fk.training.cli"]
+#: Subcommands whose arguments another parser reads (draccus dataclass configs): ``run(argv)``.
+PASSTHROUGH_COMMANDS: dict[str, str] = {"train": "geoprop_fk.training.cli"}
 
 
 # ---------------------------------------------------------------- validation (before any work)
@@ -333,6 +336,13 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if argv and argv[0] in PASSTHROUGH_COMMANDS:
+        try:
+            return int(importlib.import_module(PASSTHROUGH_COMMANDS[argv[0]]).run(argv[1:]))
+        except ValueError as err:
+            print(f"geoprop-fk {argv[0]}: error: {err}", file=sys.stderr)
+            return 2
     args = build_parser().parse_args(argv)
     try:
         validate = getattr(args, "validate", None)

@@ -8,7 +8,7 @@ DDIM 10) and :func:`PolicyConfig.paper` (224 px, full ResNet-18, UNet 256-512-10
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass, field, fields
+from dataclasses import asdict, dataclass, fields
 from typing import Any
 
 from ..exceptions import GeoPropError
@@ -26,7 +26,8 @@ class PolicyConfig:
         state_mode: ``joint`` (joint states through FK; joint-target actions, the tabletop) or
             ``cartesian`` (EE position + orientation + gripper from the observation; EE-delta
             actions, MetaWorld).
-        robot: robot spec name or path for ``joint`` mode (None for ``cartesian``).
+        robot: robot spec name or path for ``joint`` mode (None: the dataset's robot; unused in
+            ``cartesian`` mode).
         camera: name of the dataset/env camera the policy sees.
         image_size: (W, H) the images are resized to before cropping (None: as recorded).
         crop_size: (W, H) of the random crop in training / centre crop at inference (DP's
@@ -42,33 +43,35 @@ class PolicyConfig:
         action_dim: set from the dataset.
     """
 
-    encoder: str = "geoprop"
-    state_mode: str = "joint"
-    robot: str | None = "panda"
-    camera: str | None = None
-    image_size: tuple[int, int] | None = None
-    crop_size: tuple[int, int] | None = (84, 84)
-    backbone: str = "resnet18"
-    backbone_width: int = 16
-    backbone_norm: str = "group"
-    d_model: int = 64
-    history: int = 4
-    lookahead_steps: int = 1
-    history_stride: int = 1
-    state_hidden: int | None = None
-    obs_horizon: int = 2
-    action_horizon: int = 16
-    n_action_steps: int = 8
-    down_dims: tuple[int, ...] = (64, 128, 256)
-    kernel_size: int = 5
-    diffusion_step_embed_dim: int = 64
-    cond_predict_scale: bool = True
-    num_train_timesteps: int = 100
-    num_inference_steps: int = 10
-    beta_schedule: str = "squaredcos_cap_v2"
-    prediction_type: str = "epsilon"
-    action_dim: int | None = None
-    extra: dict[str, Any] = field(default_factory=dict)
+    encoder: str = "geoprop"  # geoprop | geoprop_base | geoprop_mot | geoprop_film | no_proprio | vanilla | vanilla_raw | heatmap | rc_pe
+    state_mode: str = "joint"  # joint (FK of joint states) or cartesian (EE position/orientation/gripper)
+    robot: str | None = None  # robot spec name or path (None: the dataset's robot)
+    camera: str | None = None  # dataset camera the policy sees (None: the first)
+    image_size: tuple[int, int] | None = None  # (W, H) to resize the images to before cropping (None: as recorded)
+    crop_size: tuple[int, int] | None = (
+        84,
+        84,
+    )  # (W, H) random crop in training, centre crop at inference (None: no crop)
+    backbone: str = "resnet18"  # resnet18 | resnet34 | a timm ViT name
+    backbone_width: int = 16  # ResNet stem width: 64 = standard, 16 = 16-32-64-128
+    backbone_norm: str = "group"  # batch | group (GroupNorm, DP's obs_encoder_group_norm)
+    d_model: int = 64  # token width D
+    history: int = 4  # frames in GeoProp's quadratic look-ahead fit
+    lookahead_steps: int = 1  # control steps from the newest frame to the look-ahead point
+    history_stride: int = 1  # control steps between the frames of the look-ahead fit
+    state_hidden: int | None = None  # hidden width of the Vanilla state MLP (None: d_model)
+    obs_horizon: int = 2  # observation frames To
+    action_horizon: int = 16  # predicted action chunk Ta (a multiple of 2^(levels-1))
+    n_action_steps: int = 8  # actions executed per prediction
+    down_dims: tuple[int, ...] = (64, 128, 256)  # 1D UNet channels per level
+    kernel_size: int = 5  # 1D UNet kernel size
+    diffusion_step_embed_dim: int = 64  # diffusion-step embedding width
+    cond_predict_scale: bool = True  # UNet conditioning predicts scale and bias (DP's cond_predict_scale)
+    num_train_timesteps: int = 100  # DDPM training timesteps
+    num_inference_steps: int = 10  # DDIM sampling steps
+    beta_schedule: str = "squaredcos_cap_v2"  # diffusers beta schedule
+    prediction_type: str = "epsilon"  # epsilon | sample
+    action_dim: int | None = None  # action size (set from the dataset)
 
     def __post_init__(self) -> None:
         from ..nn import ENCODERS
@@ -77,8 +80,6 @@ class PolicyConfig:
             raise GeoPropError(f"unknown encoder {self.encoder!r}; choose one of {sorted(ENCODERS)}")
         if self.state_mode not in STATE_MODES:
             raise GeoPropError(f"unknown state_mode {self.state_mode!r}; choose one of {STATE_MODES}")
-        if self.state_mode == "joint" and not self.robot:
-            raise GeoPropError("state_mode='joint' needs a robot spec (robot=...)")
         for name in ("obs_horizon", "action_horizon", "n_action_steps", "num_inference_steps", "num_train_timesteps"):
             if int(getattr(self, name)) < 1:
                 raise GeoPropError(f"{name} must be >= 1, got {getattr(self, name)}")
@@ -87,7 +88,7 @@ class PolicyConfig:
                 f"n_action_steps={self.n_action_steps} exceeds the chunk's future actions "
                 f"(action_horizon - obs_horizon + 1 = {self.action_horizon - self.obs_horizon + 1})"
             )
-        if self.action_horizon % 2 ** (len(self.down_dims) - 1):
+        if divmod(self.action_horizon, 2 ** (len(self.down_dims) - 1))[1]:  # no percent sign: draccus help
             raise GeoPropError(
                 f"action_horizon={self.action_horizon} must be divisible by 2**(len(down_dims)-1) = "
                 f"{2 ** (len(self.down_dims) - 1)} (the UNet halves it per level)"

@@ -126,6 +126,8 @@ class DiffusionPolicy(nn.Module):
         self.nominal_camera = policy_camera(camera, config.image_size, config.crop_size)
         self.preprocess = ImagePreprocessor(config.image_size, config.crop_size)
         self.robot_source = robot if robot is not None else config.robot
+        if config.state_mode == "joint" and self.robot_source is None:
+            raise GeoPropError("state_mode='joint' needs a robot spec (config.robot or robot=...)")
         self.encoder: StateVisionEncoder = build_encoder(
             config.encoder,
             self.robot_source if config.state_mode == "joint" else None,
@@ -296,6 +298,10 @@ class DiffusionPolicy(nn.Module):
         pred = self.unet(noisy, steps, cond.to(noisy.dtype) if cond.dtype != noisy.dtype else cond)
         goal = noise if self.config.prediction_type == "epsilon" else target
         return torch.nn.functional.mse_loss(pred.float(), goal)
+
+    def forward(self, batch: Mapping[str, torch.Tensor], generator: torch.Generator | None = None) -> torch.Tensor:
+        """The training loss (:meth:`compute_loss`), as ``forward`` so DDP wrappers sync gradients."""
+        return self.compute_loss(batch, generator)
 
     # ------------------------------------------------------------------ inference
     @torch.no_grad()

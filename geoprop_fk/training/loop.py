@@ -1,0 +1,433 @@
+"""The training loop (``geoprop-fk train``): one process on a CPU up to many GPUs with Accelerate.
+
+- Data: :class:`DemoWindowDataset` windows of the training episodes (the last
+  ``val_episodes`` episodes are held out for the validation loss). The data order is a seeded
+  permutation per epoch, split across processes; the crops and the diffusion noise of a step come
+  from a generator seeded by (seed, process, step). So a resumed run repeats exactly what the
+  uninterrupted one would have done.
+- Optimisation: AdamW, cosine schedule with linear warm-up (diffusers' ``get_scheduler``), EMA
+  of the weights (diffusers' ``EMAModel``), bf16 autocast on request.
+- Outputs in ``out/``: ``checkpoints/last.pt`` (weights, EMA, optimiser, scheduler, step, the
+  resolved config; written atomically), ``metrics.jsonl`` (TensorBoard too when installed),
+  ``loss.png``, ``train_config.yaml`` and ``policy/`` (the EMA policy, ``save_pretrained``).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import shutil
+import tempfile
+import time
+from collections.abc import Iterator
+from dataclasses import dataclass, replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from tqdm import tqdm
+
+from ..camera import Camera
+from ..data import DatasetError, DemoWindowDataset, EpisodeStore
+from ..exceptions import GeoPropError
+from ..policy import DiffusionPolicy, PolicyConfig
+from .config import TrainConfig
+
+
+@dataclass
+class TrainResult:
+    """What a run produced."""
+
+    policy_dir: Path | None
+    steps: int
+    total_steps: int
+    train_loss: float
+    val_loss: float | None
+    seconds: float
+    samples_per_s: float
+    finished: bool
+    policy: DiffusionPolicy | None = None  # this process's trained policy (training weights, not EMA)
+
+
+# ---------------------------------------------------------------------------- set-up
+def resolve_policy_config(config: PolicyConfig, store: EpisodeStore) -> PolicyConfig:
+    """Fill ``state_mode``, ``robot``, ``camera`` and ``action_dim`` from the dataset; refuse a
+    dataset that does not match the config (naming the file and the mismatch)."""
+    attrs = store.attrs
+    cameras = sorted(attrs.get("cameras", {}))
+    if not cameras:
+        raise DatasetError(f"{store.path}: the dataset records no camera calibration (attrs['cameras'])")
+    camera = config.camera or cameras[0]
+    if camera not in cameras:
+        raise DatasetError(f"{store.path}: no camera {camera!r} in the dataset; it has {cameras}")
+    action_dim = int(np.prod(store.array("action").shape[1:]))
+    if config.action_dim is not None and config.action_dim != action_dim:
+        raise DatasetError(
+            f"{store.path}: actions have {action_dim} values but the config says action_dim={config.action_dim}"
+        )
+    env = attrs.get("env", "tabletop")
+    updates: dict[str, Any] = {"camera": camera, "action_dim": action_dim}
+    if env == "metaworld":
+        if config.state_mode == "joint" and config.robot is not None:
+            raise DatasetError(
+                f"{store.path} is a MetaWorld dataset (EE-delta actions, Cartesian state) but the config asks for "
+                f"joint states of robot {config.robot!r}; use policy.state_mode=cartesian"
+            )
+        updates.update(state_mode="cartesian", robot=None)
+        if "ee_quat_wxyz" not in store.keys:
+            raise DatasetError(
+                f"{store.path} has no 'ee_quat_wxyz' (the hand orientation the proprio vector carries); "
+                "collect it again with this version (geoprop-fk collect --env metaworld ...)"
+            )
+    elif config.state_mode == "cartesian":  # EE position/orientation/gripper from the recorded keys
+        updates["robot"] = None
+    else:
+        robot = attrs.get("robot")
+        if config.robot is not None and robot is not None and Path(str(config.robot)).stem != robot:
+            raise DatasetError(
+                f"{store.path} was recorded with robot {robot!r} but the config says robot={config.robot!r}"
+            )
+        updates["robot"] = config.robot or robot
+        if updates["robot"] is None:
+            raise DatasetError(f"{store.path}: the dataset names no robot; set policy.robot")
+    return replace(config, **updates)
+
+
+def _check_joint_order(policy: DiffusionPolicy, store: EpisodeStore) -> None:
+    robot = policy.encoder.robot
+    names = store.attrs.get("joint_names")
+    if robot is not None and names is not None and list(names) != list(robot.joint_names):
+        raise DatasetError(
+            f"{store.path}: joint order {list(names)} differs from robot {robot.name}'s {list(robot.joint_names)}"
+        )
+
+
+def _rows(store: EpisodeStore, episodes: list[int]) -> np.ndarray:
+    slices = store.episode_slices()
+    return np.concatenate([np.arange(slices[e].start, slices[e].stop) for e in episodes])
+
+
+def proprio_stats(policy: DiffusionPolicy, dataset: DemoWindowDataset, rows: np.ndarray) -> dict[str, np.ndarray]:
+    """Min/max of the proprio vector (A*8,) over the training frames."""
+    if policy.config.state_mode == "joint":
+        assert policy.encoder.robot is not None
+        q = torch.as_tensor(dataset.data["qpos"][rows], dtype=torch.float32)
+        p = policy.encoder.robot.proprio(q)  # (N, A, 8)
+    else:
+        pos = torch.as_tensor(dataset.data["ee_pos"][rows], dtype=torch.float32)
+        quat = torch.as_tensor(dataset.data["ee_quat_wxyz"][rows], dtype=torch.float32)
+        grip = torch.as_tensor(dataset.data["gripper"][rows], dtype=torch.float32)
+        p = torch.cat(
+            (pos.reshape(len(rows), -1, 3), quat.reshape(len(rows), -1, 4), grip.reshape(len(rows), -1, 1)), -1
+        )
+    flat = p.reshape(len(rows), -1)
+    return {"min": flat.amin(0).numpy(), "max": flat.amax(0).numpy()}
+
+
+def build_policy(cfg: TrainConfig) -> tuple[DiffusionPolicy, DemoWindowDataset, DemoWindowDataset | None]:
+    """The policy (normalisation set from the training episodes) and the train/val datasets."""
+    store = EpisodeStore(cfg.dataset)
+    pcfg = resolve_policy_config(cfg.policy, store)
+    camera = Camera.from_dict(store.attrs["cameras"][pcfg.camera])
+    policy = DiffusionPolicy(pcfg, camera)
+    _check_joint_order(policy, store)
+    n = store.n_episodes
+    n_val = min(cfg.val_episodes, n - 1)
+    train_eps, val_eps = list(range(n - n_val)), list(range(n - n_val, n))
+    size = tuple(store.attrs.get("image_size", camera.size))
+    crop = pcfg.crop_size
+    ref = pcfg.image_size or size
+    if crop is not None and (crop[0] > ref[0] or crop[1] > ref[1]):
+        raise GeoPropError(f"policy.crop_size {crop} is larger than the images {tuple(ref)} of {store.path}")
+
+    def windows(episodes: list[int]) -> DemoWindowDataset:
+        return DemoWindowDataset(
+            cfg.dataset,
+            obs_horizon=pcfg.obs_horizon,
+            action_horizon=pcfg.action_horizon,
+            obs_keys=policy.observation_keys,
+            state_history=policy.state_history,
+            episode_indices=episodes,
+        )
+
+    train_ds = windows(train_eps)
+    val_ds = windows(val_eps) if val_eps else None
+    policy.set_action_stats(train_ds.stats["action"])
+    if policy.encoder.uses_state:
+        stats = proprio_stats(policy, train_ds, _rows(store, train_eps))
+        policy.encoder.set_state_normalisation(stats["min"], stats["max"])
+    return policy, train_ds, val_ds
+
+
+def epoch_batches(n: int, batch_size: int, world: int, rank: int, seed: int, epoch: int) -> list[list[int]]:
+    """This process's batches of one epoch: a seeded permutation (the same on every process) cut
+    into ``world * batch_size`` blocks (drop-last; repeated when n is smaller than one block)."""
+    gen = torch.Generator().manual_seed(seed * 1_000_003 + epoch)
+    perm = torch.randperm(n, generator=gen)
+    block = batch_size * world
+    if n < block:
+        perm = perm.repeat(math.ceil(block / n))
+    steps = len(perm) // block
+    return [perm[s * block + rank * batch_size : s * block + (rank + 1) * batch_size].tolist() for s in range(steps)]
+
+
+def step_generator(seed: int, rank: int, step: int) -> torch.Generator:
+    """The generator of one step's crops and noise (no state to save: resume is exact)."""
+    return torch.Generator().manual_seed((seed * 7919 + rank) * 1_000_033 + step)
+
+
+# ---------------------------------------------------------------------------- files
+def _atomic_torch_save(obj: Any, path: Path) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
+    os.close(fd)
+    try:
+        torch.save(obj, tmp)
+        os.replace(tmp, path)
+    finally:
+        if os.path.exists(tmp):
+            os.remove(tmp)
+
+
+def _save_policy_atomically(policy: DiffusionPolicy, directory: Path) -> None:
+    tmp = Path(tempfile.mkdtemp(prefix=f".{directory.name}.", dir=directory.parent))
+    try:
+        policy.save_pretrained(tmp)
+        old = directory.with_name(f".{directory.name}.old")
+        if directory.exists():
+            os.replace(directory, old)
+        os.replace(tmp, directory)
+        shutil.rmtree(old, ignore_errors=True)
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+
+
+def config_dict(cfg: TrainConfig) -> dict[str, Any]:
+    import draccus
+
+    return draccus.encode(cfg)
+
+
+def write_loss_plot(metrics_path: Path, png: Path) -> Path | None:
+    """Loss curves (train, validation) from metrics.jsonl as a PNG."""
+    if not metrics_path.is_file():
+        return None
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    rows = [json.loads(line) for line in metrics_path.read_text().splitlines() if line.strip()]
+    train = [(r["step"], r["loss"]) for r in rows if "loss" in r]
+    val = [(r["step"], r["val_loss"]) for r in rows if "val_loss" in r]
+    fig, ax = plt.subplots(figsize=(6, 3.5), dpi=110)
+    if train:
+        ax.plot(*zip(*train, strict=True), label="train (noise MSE)", lw=1)
+    if val:
+        ax.plot(*zip(*val, strict=True), "o-", label="validation (EMA weights)", ms=3)
+    ax.set_xlabel("optimiser step")
+    ax.set_ylabel("loss")
+    ax.set_yscale("log")
+    ax.grid(alpha=0.3)
+    ax.legend()
+    fig.tight_layout()
+    fig.savefig(png)
+    plt.close(fig)
+    return png
+
+
+class _Metrics:
+    """metrics.jsonl (and TensorBoard when installed), kept consistent across resumes."""
+
+    def __init__(self, out: Path, resume_step: int | None, enabled: bool) -> None:
+        self.path = out / "metrics.jsonl"
+        self.enabled = enabled
+        self.tb = None
+        if not enabled:
+            return
+        out.mkdir(parents=True, exist_ok=True)
+        if resume_step is None:
+            self.path.write_text("")
+        elif self.path.is_file():  # drop lines past the checkpoint (written before an interruption)
+            keep = [
+                ln for ln in self.path.read_text().splitlines() if ln.strip() and json.loads(ln)["step"] <= resume_step
+            ]
+            self.path.write_text("".join(ln + "\n" for ln in keep))
+        try:
+            from torch.utils.tensorboard import SummaryWriter
+
+            self.tb = SummaryWriter(str(out / "tensorboard"))
+        except ImportError:
+            self.tb = None
+
+    def log(self, row: dict[str, Any]) -> None:
+        if not self.enabled:
+            return
+        with self.path.open("a") as f:
+            f.write(json.dumps(row) + "\n")
+        if self.tb is not None:
+            for key, value in row.items():
+                if key != "step" and isinstance(value, (int, float)):
+                    self.tb.add_scalar(key, value, row["step"])
+
+    def close(self) -> None:
+        if self.tb is not None:
+            self.tb.close()
+
+
+# ---------------------------------------------------------------------------- the loop
+def _batches(dataset: DemoWindowDataset, batches: list[list[int]], workers: int) -> Iterator[dict[str, torch.Tensor]]:
+    loader = torch.utils.data.DataLoader(dataset, batch_sampler=batches, num_workers=workers)
+    yield from loader
+
+
+@torch.no_grad()
+def validation_loss(
+    policy: DiffusionPolicy, dataset: DemoWindowDataset, batch_size: int, seed: int, autocast: Any
+) -> float:
+    """Mean loss over (up to 8 batches of) the held-out windows, fixed noise."""
+    policy.eval()
+    losses = []
+    order = list(range(len(dataset)))
+    for k, start in enumerate(range(0, len(order), batch_size)):
+        if k == 8:
+            break
+        batch = torch.utils.data.default_collate([dataset[i] for i in order[start : start + batch_size]])
+        with autocast():
+            losses.append(float(policy.compute_loss(batch, step_generator(seed, 10_000, k))))
+    policy.train()
+    return float(np.mean(losses))
+
+
+def train(cfg: TrainConfig) -> TrainResult:
+    """Train a policy as ``cfg`` says; resumable (``cfg.resume``) and interruptible
+    (``cfg.stop_after_steps``). Launch with ``accelerate launch`` / ``torchrun`` for several
+    processes (DDP; gloo on CPUs)."""
+    from accelerate import Accelerator, DistributedDataParallelKwargs
+    from diffusers.optimization import get_scheduler
+    from diffusers.training_utils import EMAModel
+
+    accelerator = Accelerator(
+        cpu=not torch.cuda.is_available(), kwargs_handlers=[DistributedDataParallelKwargs(find_unused_parameters=True)]
+    )
+    rank, world, main = accelerator.process_index, accelerator.num_processes, accelerator.is_main_process
+    out = cfg.out_dir
+    if cfg.resume and not cfg.checkpoint_path.is_file():
+        raise GeoPropError(f"--resume: no checkpoint at {cfg.checkpoint_path} (train without --resume first)")
+    torch.manual_seed(cfg.seed)
+    policy, train_ds, val_ds = build_policy(cfg)
+    if cfg.channels_last:
+        policy.encoder.backbone.to(memory_format=torch.channels_last)
+    steps_per_epoch = len(epoch_batches(len(train_ds), cfg.batch_size, world, rank, cfg.seed, 0))
+    total = cfg.steps if cfg.steps > 0 else cfg.epochs * steps_per_epoch
+    optimizer = torch.optim.AdamW(policy.parameters(), lr=cfg.lr, betas=cfg.betas, weight_decay=cfg.weight_decay)
+    scheduler = get_scheduler(
+        "cosine", optimizer, num_warmup_steps=int(cfg.warmup_ratio * total), num_training_steps=total
+    )
+    ema = EMAModel(policy.parameters(), decay=cfg.ema_max_decay, use_ema_warmup=True, power=cfg.ema_power)
+    step = 0
+    if cfg.resume:
+        ckpt = torch.load(cfg.checkpoint_path, map_location="cpu", weights_only=False)
+        if ckpt["total_steps"] != total:
+            raise GeoPropError(
+                f"{cfg.checkpoint_path} was written for a {ckpt['total_steps']}-step schedule, this config has {total} steps"
+            )
+        policy.load_state_dict(ckpt["policy"])
+        optimizer.load_state_dict(ckpt["optimizer"])
+        scheduler.load_state_dict(ckpt["scheduler"])
+        ema.load_state_dict(ckpt["ema"])
+        step = int(ckpt["step"])
+    ema.to(accelerator.device)
+    model, optimizer = accelerator.prepare(policy, optimizer)
+    unwrapped: DiffusionPolicy = accelerator.unwrap_model(model)
+    device_type = accelerator.device.type
+
+    def autocast() -> Any:
+        return torch.autocast(device_type, dtype=torch.bfloat16, enabled=cfg.precision == "bf16")
+
+    metrics = _Metrics(out, step if cfg.resume else None, main)
+    if main:
+        import draccus
+
+        out.mkdir(parents=True, exist_ok=True)
+        with (out / "train_config.yaml").open("w") as f:
+            draccus.dump(cfg, f)
+
+    def checkpoint() -> None:
+        if main:
+            _atomic_torch_save(
+                {
+                    "policy": unwrapped.state_dict(),
+                    "optimizer": optimizer.state_dict(),
+                    "scheduler": scheduler.state_dict(),
+                    "ema": ema.state_dict(),
+                    "step": step,
+                    "total_steps": total,
+                    "train_config": config_dict(cfg),
+                    "policy_config": unwrapped.config.to_dict(),
+                },
+                cfg.checkpoint_path,
+            )
+        accelerator.wait_for_everyone()
+
+    stop_at = min(total, cfg.stop_after_steps) if cfg.stop_after_steps else total
+    bar = tqdm(total=total, initial=step, desc=f"train {unwrapped.config.encoder}", disable=not (main and cfg.progress))
+    t0, samples, last_loss, val = time.perf_counter(), 0, float("nan"), None
+    model.train()
+    while step < stop_at:
+        epoch, offset = divmod(step, steps_per_epoch)
+        batches = epoch_batches(len(train_ds), cfg.batch_size, world, rank, cfg.seed, epoch)[offset:]
+        for batch in _batches(train_ds, batches, cfg.num_workers):
+            with autocast():
+                loss = model(batch, step_generator(cfg.seed, rank, step))
+            accelerator.backward(loss)
+            optimizer.step()
+            scheduler.step()
+            optimizer.zero_grad(set_to_none=True)
+            ema.step(unwrapped.parameters())
+            step += 1
+            samples += len(batch["action"]) * world
+            last_loss = float(loss.detach())
+            rate = samples / max(time.perf_counter() - t0, 1e-9)
+            bar.update(1)
+            bar.set_postfix(loss=f"{last_loss:.4f}", samples_s=f"{rate:.1f}")
+            row: dict[str, Any] = {}
+            if step % cfg.log_every == 0 or step == stop_at:
+                row = {
+                    "step": step,
+                    "epoch": epoch,
+                    "loss": last_loss,
+                    "lr": scheduler.get_last_lr()[0],
+                    "samples_per_s": rate,
+                }
+            if main and val_ds is not None and (step % cfg.val_every == 0 or step == total):
+                ema.store(unwrapped.parameters())
+                ema.copy_to(unwrapped.parameters())
+                val = validation_loss(unwrapped, val_ds, cfg.batch_size, cfg.seed, autocast)
+                ema.restore(unwrapped.parameters())
+                row = {**(row or {"step": step, "epoch": epoch}), "val_loss": val}
+            if row:
+                metrics.log(row)
+            if step % cfg.checkpoint_every == 0 and step < stop_at:
+                checkpoint()
+            if step >= stop_at:
+                break
+    bar.close()
+    checkpoint()
+    seconds = time.perf_counter() - t0
+    finished = step >= total
+    policy_dir = None
+    if main:
+        ema.store(unwrapped.parameters())
+        ema.copy_to(unwrapped.parameters())
+        policy_dir = cfg.policy_dir
+        _save_policy_atomically(unwrapped, policy_dir)
+        ema.restore(unwrapped.parameters())
+        write_loss_plot(metrics.path, out / "loss.png")
+    metrics.close()
+    accelerator.wait_for_everyone()
+    return TrainResult(
+        policy_dir, step, total, last_loss, val, seconds, samples / max(seconds, 1e-9), finished, unwrapped
+    )

@@ -1,0 +1,293 @@
+"""Diffusion Policy training: every encoder learns, save/load, resume, two processes, bad input,
+and the crop augmentation against the renderer's pixels."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from geoprop_fk.data import DatasetError
+from geoprop_fk.exceptions import GeoPropError
+from geoprop_fk.nn import ENCODERS
+from geoprop_fk.policy import DiffusionPolicy, PolicyConfig
+from geoprop_fk.training import TrainConfig, build_policy, train
+
+REPO = Path(__file__).resolve().parent.parent
+SIZE, CROP = 48, 40
+
+
+def tiny_policy_config(**overrides: object) -> PolicyConfig:
+    settings: dict[str, object] = {
+        "camera": "front",
+        "crop_size": (CROP, CROP),
+        "backbone_width": 16,
+        "d_model": 32,
+        "down_dims": (32, 64),
+        "diffusion_step_embed_dim": 32,
+        "action_horizon": 8,
+        "n_action_steps": 4,
+        "num_inference_steps": 3,
+    }
+    return PolicyConfig(**{**settings, **overrides})
+
+
+@pytest.fixture(scope="module")
+def dataset(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    from geoprop_fk.sim.collect import collect_demos
+
+    out = tmp_path_factory.mktemp("demos") / "press.zarr"
+    return collect_demos("tabletop", "press_button", 3, out, image_size=(SIZE, SIZE), progress=False).path
+
+
+def train_config(dataset: Path, out: Path, **overrides: object) -> TrainConfig:
+    settings: dict[str, object] = {
+        "dataset": str(dataset),
+        "out": str(out),
+        "policy": tiny_policy_config(),
+        "steps": 6,
+        "batch_size": 8,
+        "log_every": 1,
+        "val_every": 3,
+        "checkpoint_every": 2,
+        "progress": False,
+        "precision": "fp32",
+    }
+    return TrainConfig(**{**settings, **overrides})
+
+
+@pytest.mark.parametrize("encoder", sorted(ENCODERS))
+def test_training_steps_lower_the_loss_for_every_encoder(encoder: str, dataset: Path, tmp_path: Path) -> None:
+    cfg = train_config(dataset, tmp_path, policy=tiny_policy_config(encoder=encoder))
+    torch.manual_seed(0)
+    policy, train_ds, _ = build_policy(cfg)
+    batch = torch.utils.data.default_collate(
+        [train_ds[i] for i in range(0, len(train_ds), max(1, len(train_ds) // 16))]
+    )
+    optimiser = torch.optim.Adam(policy.parameters(), lr=1e-3)
+
+    def fixed_loss() -> float:
+        with torch.no_grad():
+            return float(policy.compute_loss(batch, torch.Generator().manual_seed(123)))
+
+    before = fixed_loss()
+    for step in range(8):
+        loss = policy.compute_loss(batch, torch.Generator().manual_seed(step))
+        optimiser.zero_grad()
+        loss.backward()
+        optimiser.step()
+    assert fixed_loss() < before, encoder
+
+
+def test_save_and_load_give_identical_actions(dataset: Path, tmp_path: Path) -> None:
+    policy, train_ds, _ = build_policy(train_config(dataset, tmp_path))
+    policy.eval()
+    batch = torch.utils.data.default_collate([train_ds[i] for i in (0, 5, 17)])
+    policy.save_pretrained(tmp_path / "saved")
+    assert {p.name for p in (tmp_path / "saved").iterdir()} >= {
+        "config.json",
+        "model.safetensors",
+        "camera.json",
+        "robot.yaml",
+    }
+    loaded = DiffusionPolicy.from_pretrained(tmp_path / "saved")
+    a = policy.predict_action(batch, generator=torch.Generator().manual_seed(0))
+    b = loaded.predict_action(batch, generator=torch.Generator().manual_seed(0))
+    assert torch.equal(a, b) and a.shape == (3, 8, policy.config.action_dim)
+    assert torch.equal(loaded.encoder.proprio_centre, policy.encoder.proprio_centre)
+    assert torch.equal(loaded.action_half_range, policy.action_half_range)
+    with pytest.raises(GeoPropError, match="is not a saved policy: model.safetensors is missing"):
+        (tmp_path / "saved" / "model.safetensors").unlink()
+        DiffusionPolicy.from_pretrained(tmp_path / "saved")
+
+
+def test_resume_equals_an_uninterrupted_run(dataset: Path, tmp_path: Path) -> None:
+    full = train(train_config(dataset, tmp_path / "full"))
+    assert full.finished and full.steps == 6
+    part = train(train_config(dataset, tmp_path / "cut", stop_after_steps=3))
+    assert not part.finished and part.steps == 3
+    rest = train(train_config(dataset, tmp_path / "cut", resume=True))
+    assert rest.finished and rest.steps == 6
+    a = torch.load(tmp_path / "full/checkpoints/last.pt", weights_only=False)
+    b = torch.load(tmp_path / "cut/checkpoints/last.pt", weights_only=False)
+    for key, value in a["policy"].items():
+        assert torch.allclose(value.float(), b["policy"][key].float(), atol=1e-6), key
+    for x, y in zip(a["ema"]["shadow_params"], b["ema"]["shadow_params"], strict=True):
+        assert torch.allclose(x, y, atol=1e-6)
+    lines = (tmp_path / "cut/metrics.jsonl").read_text().splitlines()
+    assert [eval(ln)["step"] for ln in lines if '"loss"' in ln] == [1, 2, 3, 4, 5, 6]  # noqa: S307 - our JSON
+    assert (tmp_path / "cut/loss.png").stat().st_size > 0
+    assert (tmp_path / "cut/train_config.yaml").read_text().count("stop_after_steps") == 1
+
+
+def test_two_processes_train_to_identical_weights(dataset: Path, tmp_path: Path) -> None:
+    script = tmp_path / "ddp.py"
+    script.write_text(
+        "import sys, torch\n"
+        "from geoprop_fk.training import TrainConfig, train\n"
+        "from tests.test_training import train_config\n"
+        "from pathlib import Path\n"
+        "cfg = train_config(Path(sys.argv[1]), Path(sys.argv[2]), steps=3, val_episodes=0)\n"
+        "from accelerate import PartialState\n"
+        "result = train(cfg)\n"
+        "state = PartialState()\n"
+        "torch.save(result.policy.state_dict(), Path(sys.argv[2]) / f'weights_rank{state.process_index}.pt')\n"
+        "print('world', state.num_processes, 'rank', state.process_index, 'steps', result.steps)\n"
+    )
+    env = {**os.environ, "PYTHONPATH": str(REPO), "OMP_NUM_THREADS": "1"}
+    cmd = [sys.executable, "-m", "torch.distributed.run", "--nproc_per_node", "2", "--master_port", "29531"]
+    out = subprocess.run(
+        [*cmd, str(script), str(dataset), str(tmp_path / "run")],
+        capture_output=True,
+        text=True,
+        env=env,
+        cwd=REPO,
+        timeout=600,
+    )
+    assert out.returncode == 0, out.stderr[-3000:]
+    assert "world 2 rank 0 steps 3" in out.stdout and "world 2 rank 1 steps 3" in out.stdout
+    # every rank saved its own weights next to the shared checkpoint
+    ranks = [torch.load(tmp_path / "run" / f"weights_rank{r}.pt", weights_only=True) for r in (0, 1)]
+    for key, value in ranks[0].items():
+        assert torch.equal(value, ranks[1][key]), key
+    single = torch.load(tmp_path / "run/checkpoints/last.pt", weights_only=False)["policy"]
+    initial, _, _ = build_policy(train_config(dataset, tmp_path / "x", steps=3, val_episodes=0))
+    moved = [k for k, v in single.items() if v.is_floating_point() and not torch.equal(v, initial.state_dict()[k])]
+    assert moved, "the weights did not train"
+
+
+# ---------------------------------------------------------------- bad input, before training starts
+def test_bad_training_input_is_named(dataset: Path, tmp_path: Path) -> None:
+    with pytest.raises(DatasetError, match="was recorded with robot 'panda' but the config says robot='ur5'"):
+        train(train_config(dataset, tmp_path, policy=tiny_policy_config(robot="ur5")))
+    with pytest.raises(DatasetError, match=r"no camera 'wrist' in the dataset; it has \['front', 'side'\]"):
+        train(train_config(dataset, tmp_path, policy=tiny_policy_config(camera="wrist")))
+    with pytest.raises(DatasetError, match="actions have 8 values but the config says action_dim=7"):
+        train(train_config(dataset, tmp_path, policy=tiny_policy_config(action_dim=7)))
+    with pytest.raises(GeoPropError, match=r"crop_size \(64, 64\) is larger than the images"):
+        train(train_config(dataset, tmp_path, policy=tiny_policy_config(crop_size=(64, 64))))
+    with pytest.raises(GeoPropError, match="--resume: no checkpoint at"):
+        train(train_config(dataset, tmp_path / "never", resume=True))
+    with pytest.raises(DatasetError, match="dataset not found"):
+        train(train_config(tmp_path / "missing.zarr", tmp_path))
+    with pytest.raises(GeoPropError, match="unknown encoder 'transformer'"):
+        tiny_policy_config(encoder="transformer")
+    with pytest.raises(GeoPropError, match="n_action_steps=9 exceeds"):
+        tiny_policy_config(n_action_steps=9)
+
+
+def test_train_command_line(dataset: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    from geoprop_fk.cli import main
+
+    argv = ["train", "--dataset", str(dataset), "--out", str(tmp_path / "cli"), "--steps", "2", "--batch_size", "4"]
+    argv += ["--progress", "false", "--precision", "fp32", "--policy.crop_size", f"[{CROP}, {CROP}]"]
+    argv += ["--policy.down_dims", "[32, 64]", "--policy.action_horizon", "8", "--policy.n_action_steps", "4"]
+    assert main(argv) == 0
+    assert "train: finished; 2/2 steps" in capsys.readouterr().out
+    assert DiffusionPolicy.from_pretrained(tmp_path / "cli" / "policy").config.down_dims == (32, 64)
+    assert main(["train", "--dataset", str(tmp_path / "nope.zarr")]) == 2
+    assert "geoprop-fk train: error: dataset not found" in capsys.readouterr().err
+
+
+# ---------------------------------------------------------------- crops and the camera
+def test_random_crops_keep_the_projected_ee_on_the_rendered_ee() -> None:
+    """Render the EE marker, crop at random offsets as training does, and compare the marker's
+    centroid in each crop with the adapter's projection through the per-sample intrinsics."""
+    from geoprop_fk.nn import GeoPropAdapter
+    from geoprop_fk.policy import ImagePreprocessor, policy_camera
+    from geoprop_fk.sim.marker_check import site_centroid
+    from geoprop_fk.sim.tabletop import TabletopEnv
+
+    size, crop = 96, 80
+    env = TabletopEnv("panda", "pick_place", image_size=(size, size), render_images=False)
+    try:
+        env.reset(seed=3)
+        site = env.model.site("ee_marker").id
+        env.model.site_size[site] = [0.02, 0, 0]
+        _, count = site_centroid(env.model, env.data, "front", (size, size), site)
+        assert count > 12
+        import mujoco
+
+        opt = mujoco.MjvOption()
+        opt.geomgroup[:] = 0
+        opt.sitegroup[:] = 0
+        opt.sitegroup[env.model.site_group[site]] = 1
+        from geoprop_fk.sim.render import fast_renderer
+
+        renderer = fast_renderer(env.model, size, size)
+        renderer.enable_segmentation_rendering()
+        renderer.update_scene(env.data, camera="front", scene_option=opt)
+        seg = renderer.render()
+        renderer.close()
+        mask = (seg[..., 0] == site) & (seg[..., 1] == int(mujoco.mjtObj.mjOBJ_SITE))
+        image = np.repeat((mask * 255).astype(np.uint8)[..., None], 3, -1)
+        camera = env.camera("front")
+        q = torch.as_tensor(env.qpos, dtype=torch.float32)
+    finally:
+        env.close()
+    nominal = policy_camera(camera, None, (crop, crop))
+    B = 12
+    images, K = ImagePreprocessor(None, (crop, crop))(
+        torch.as_tensor(image).expand(B, 1, size, size, 3),
+        nominal,
+        train=True,
+        generator=torch.Generator().manual_seed(1),
+    )
+    assert K is not None and len({tuple(k[:2, 2].tolist()) for k in K}) > 1  # different crops
+    adapter = GeoPropAdapter("panda", nominal, variant="base", backbone_width=16).eval()
+    out = adapter(images, q.expand(B, 1, -1), intrinsics=K)
+    compared = 0
+    for b in range(B):
+        ys, xs = np.nonzero(images[b, 0, 0].numpy() > 0)  # the marker's pixels in this crop
+        if len(xs) < mask.sum():
+            continue  # the crop cuts the marker: its centroid would be biased
+        centroid = np.array([xs.mean(), ys.mean()])
+        assert np.linalg.norm(out.uv_px[b, 0, 0].numpy() - centroid) < 0.5, b
+        compared += 1
+    assert compared >= 3
+
+
+def test_select_action_keeps_the_queues(dataset: Path, tmp_path: Path) -> None:
+    from geoprop_fk.sim.tabletop import TabletopEnv
+
+    policy, _, _ = build_policy(train_config(dataset, tmp_path))
+    policy.eval()
+    calls = []
+    original = policy.predict_action
+
+    def counting(batch: dict, **kwargs: object) -> torch.Tensor:
+        calls.append(batch["valid"].clone())
+        return original(batch, **kwargs)
+
+    policy.predict_action = counting  # type: ignore[method-assign]
+    env = TabletopEnv("panda", "press_button", image_size=(SIZE, SIZE))
+    try:
+        obs, _ = env.reset(seed=0)
+        policy.reset()
+        for _ in range(9):
+            action = policy.select_action(obs)
+            assert action.shape == (policy.config.action_dim,)
+            obs, *_ = env.step(action)
+    finally:
+        env.close()
+    assert len(calls) == 3  # steps 0, 4, 8 with n_action_steps = 4
+    assert calls[0].tolist() == [[False] * (policy.state_frames - 1) + [True]]  # padded history at the start
+    assert calls[1][0].sum() == min(5, policy.state_frames)
+
+
+def test_cartesian_state_policy(dataset: Path, tmp_path: Path) -> None:
+    """Cartesian mode (MetaWorld's): position, orientation and gripper from the recorded keys."""
+    cfg = train_config(dataset, tmp_path, policy=tiny_policy_config(state_mode="cartesian"))
+    policy, train_ds, _ = build_policy(cfg)
+    assert policy.encoder.robot is None and set(policy.observation_keys) >= {"ee_pos", "ee_quat_wxyz", "gripper"}
+    batch = torch.utils.data.default_collate([train_ds[i] for i in range(4)])
+    assert torch.isfinite(policy.compute_loss(batch)).all()
+    half = policy.encoder.proprio_half_range[0]
+    assert (half[3:7] < 1.0).all() and half[7] > 0  # orientation and gripper statistics are real, not placeholders
+    assert replace(cfg.policy, state_mode="joint").state_mode == "joint"
