@@ -1,18 +1,79 @@
 """Camera calibration: intrinsics from board images, extrinsics from a known board pose or by
-hand-eye (board on the gripper), differentiable refinement through our FK and projection."""
+hand-eye (board on the gripper), differentiable refinement through our FK and projection.
 
-from .boards import Board, CalibrationError, CharucoSpec, CheckerBoard, parse_board
-from .detect import detect_corners, detect_in_files, list_images, read_image
-from .extrinsics import (
-    HandEyeResult,
-    board_pose_in_camera,
-    calibrate_hand_eye,
-    check_motion_diversity,
-    extrinsics_from_board_pose,
-    hand_eye_from_detections,
-)
-from .intrinsics import IntrinsicsResult, calibrate_intrinsics, calibrate_intrinsics_from_detections
-from .refine import RefinementResult, refine_hand_eye
+Public names are imported on first use, so the command line's parser (``calibration.cli``) does
+not pay for torch or OpenCV until a command runs.
+"""
+
+from __future__ import annotations
+
+import importlib
+from typing import TYPE_CHECKING
+
+#: public name -> submodule that defines it (imported lazily by ``__getattr__``).
+_LAZY = {
+    "Board": "boards",
+    "CalibrationError": "boards",
+    "CharucoSpec": "boards",
+    "CheckerBoard": "boards",
+    "parse_board": "boards",
+    "detect_corners": "detect",
+    "detect_in_files": "detect",
+    "list_images": "detect",
+    "read_image": "detect",
+    "HandEyeResult": "extrinsics",
+    "board_pose_in_camera": "extrinsics",
+    "calibrate_hand_eye": "extrinsics",
+    "check_motion_diversity": "extrinsics",
+    "extrinsics_from_board_pose": "extrinsics",
+    "hand_eye_from_detections": "extrinsics",
+    "joint_states_by_name": "extrinsics",
+    "joints_moving_link": "extrinsics",
+    "IntrinsicsResult": "intrinsics",
+    "calibrate_intrinsics": "intrinsics",
+    "calibrate_intrinsics_from_detections": "intrinsics",
+    "JointRefinementResult": "refine",
+    "RefinementResult": "refine",
+    "hand_eye_rms_px": "refine",
+    "refine_hand_eye": "refine",
+    "refine_intrinsics_and_hand_eye": "refine",
+}
+
+if TYPE_CHECKING:  # for type checkers and IDEs
+    from .boards import Board, CalibrationError, CharucoSpec, CheckerBoard, parse_board
+    from .detect import detect_corners, detect_in_files, list_images, read_image
+    from .extrinsics import (
+        HandEyeResult,
+        board_pose_in_camera,
+        calibrate_hand_eye,
+        check_motion_diversity,
+        extrinsics_from_board_pose,
+        hand_eye_from_detections,
+        joint_states_by_name,
+        joints_moving_link,
+    )
+    from .intrinsics import IntrinsicsResult, calibrate_intrinsics, calibrate_intrinsics_from_detections
+    from .refine import (
+        JointRefinementResult,
+        RefinementResult,
+        hand_eye_rms_px,
+        refine_hand_eye,
+        refine_intrinsics_and_hand_eye,
+    )
+
+
+def __getattr__(name: str) -> object:
+    """Resolve a public name on first use (``from geoprop_fk.calibration import X`` works as usual)."""
+    if name in _LAZY:
+        value = getattr(importlib.import_module(f"{__name__}.{_LAZY[name]}"), name)
+        globals()[name] = value
+        return value
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
+
+def __dir__() -> list[str]:
+    return sorted(set(globals()) | set(_LAZY))
+
 
 __all__ = [
     "Board",
@@ -21,6 +82,7 @@ __all__ = [
     "CheckerBoard",
     "HandEyeResult",
     "IntrinsicsResult",
+    "JointRefinementResult",
     "RefinementResult",
     "board_pose_in_camera",
     "calibrate_hand_eye",
@@ -31,8 +93,12 @@ __all__ = [
     "detect_in_files",
     "extrinsics_from_board_pose",
     "hand_eye_from_detections",
+    "hand_eye_rms_px",
+    "joint_states_by_name",
+    "joints_moving_link",
     "list_images",
     "parse_board",
     "read_image",
     "refine_hand_eye",
+    "refine_intrinsics_and_hand_eye",
 ]

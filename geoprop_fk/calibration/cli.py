@@ -1,7 +1,10 @@
 """``geoprop-fk calibrate ...``: intrinsics, hand-eye extrinsics, board-pose extrinsics, and the
 rendered capture generator used to validate them.
 
-Nothing is written unless the calibration succeeded; camera files are written atomically.
+Options are checked before any work starts (one clear line for a bad board, a missing folder or
+file); torch, OpenCV and MuJoCo are imported inside the commands, so building the parser (and
+``--help``) stays cheap. Nothing is written unless the calibration succeeded; camera files are
+written atomically.
 """
 
 from __future__ import annotations
@@ -9,16 +12,23 @@ from __future__ import annotations
 import argparse
 import json
 from pathlib import Path
+from typing import Any
 
-import numpy as np
-import torch
 
-from ..camera import Camera
-from .boards import CalibrationError, parse_board
+class DefaultsFormatter(argparse.ArgumentDefaultsHelpFormatter):
+    """Shows every option's default; required options have none, unset ones say so."""
+
+    def _get_help_string(self, action: argparse.Action) -> str:
+        text = action.help or ""
+        if "%(default)" in text or action.required or action.default is argparse.SUPPRESS or not action.option_strings:
+            return text
+        return text + (" (default: none)" if action.default is None else " (default: %(default)s)")
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
-    cal = sub.add_parser("calibrate", help="calibrate a camera from checkerboard / ChArUco images")
+    cal = sub.add_parser(
+        "calibrate", help="calibrate a camera from checkerboard / ChArUco images", formatter_class=DefaultsFormatter
+    )
     csub = cal.add_subparsers(dest="calib_command", required=True)
 
     def board_args(p: argparse.ArgumentParser) -> None:
@@ -27,68 +37,141 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         )
         p.add_argument("--square", type=float, default=None, help="square size in metres (with COLSxROWS)")
 
-    intr = csub.add_parser("intrinsics", help="intrinsics from a folder of board images")
+    intr = csub.add_parser(
+        "intrinsics", help="intrinsics from a folder of board images", formatter_class=DefaultsFormatter
+    )
     intr.add_argument("--images", required=True, help="folder of board images")
     board_args(intr)
     intr.add_argument("--out", required=True, help="camera file to write (e.g. calib/my_camera.json)")
-    intr.add_argument("--min-views", type=int, default=5)
-    intr.add_argument("--reject-px", type=float, default=1.0, help="drop views with a larger RMS error")
+    intr.add_argument("--min-views", type=int, default=5, help="fewest views with the board")
+    intr.add_argument("--reject-px", type=float, default=1.0, help="drop views with a larger RMS error (px)")
     intr.add_argument("--rational", action="store_true", help="rational distortion model (8 coefficients)")
     intr.add_argument("--tangential", action="store_true", help="also estimate tangential distortion p1, p2")
     intr.add_argument("--png", default=None, help="write detected/reprojected corners of the worst view")
     intr.set_defaults(func=_intrinsics)
 
-    he = csub.add_parser("handeye", help="eye-to-hand extrinsics: board on the gripper, camera fixed")
+    he = csub.add_parser(
+        "handeye", help="eye-to-hand extrinsics: board on the gripper, camera fixed", formatter_class=DefaultsFormatter
+    )
     he.add_argument("--images", required=True, help="folder of board images (sorted by name)")
-    he.add_argument("--joints", required=True, help="JSON {joint_names, q: [[...], ...]} one row per image")
+    he.add_argument(
+        "--joints",
+        required=True,
+        help="JSON {joint_names, q: [[...], ...]}, one row per image; only the joints that move the board's link "
+        "are required (others take their home value)",
+    )
     he.add_argument("--robot", default="panda", help="robot spec")
-    he.add_argument("--intrinsics", required=True, help="camera file with the intrinsics")
+    source = he.add_mutually_exclusive_group(required=True)
+    source.add_argument(
+        "--intrinsics",
+        help="camera file with the intrinsics (JSON, OpenCV YAML or ROS camera_info; extrinsics not needed)",
+    )
+    source.add_argument(
+        "--intrinsics-images",
+        help="folder of intrinsics board images of the same camera: calibrate the intrinsics from them and refine "
+        "intrinsics and extrinsics over both sessions together (most accurate)",
+    )
     board_args(he)
-    he.add_argument("--out", required=True)
+    he.add_argument("--out", required=True, help="camera file to write")
     he.add_argument("--no-refine", action="store_true", help="OpenCV's calibrateHandEye only")
-    he.add_argument("--refine-intrinsics", action="store_true", help="also refine fx, fy, cx, cy")
+    he.add_argument(
+        "--refine-intrinsics", action="store_true", help="also refine fx, fy, cx, cy from the hand-eye views alone"
+    )
     he.add_argument("--png", default=None, help="write detected vs FK-reprojected corners of one view")
+    he.add_argument("--quiet", action="store_true", help="no progress output")
     he.set_defaults(func=_handeye)
 
-    bp = csub.add_parser("board-pose", help="extrinsics from one image of a board at a known pose in the base frame")
-    bp.add_argument("--image", required=True)
-    bp.add_argument("--intrinsics", required=True)
+    bp = csub.add_parser(
+        "board-pose",
+        help="extrinsics from one image of a board at a known pose in the base frame",
+        formatter_class=DefaultsFormatter,
+    )
+    bp.add_argument("--image", required=True, help="image of the board")
+    bp.add_argument(
+        "--intrinsics", required=True, help="camera file with the intrinsics (JSON, OpenCV YAML or ROS camera_info)"
+    )
     bp.add_argument("--board-pose", required=True, help="JSON with T_world_board (4x4)")
     board_args(bp)
-    bp.add_argument("--out", required=True)
+    bp.add_argument("--out", required=True, help="camera file to write")
     bp.set_defaults(func=_board_pose)
 
-    ren = csub.add_parser("render", help="render a capture session in the simulator (with ground truth)")
-    ren.add_argument("--kind", choices=["intrinsics", "handeye"], default="intrinsics")
+    ren = csub.add_parser(
+        "render",
+        help="render a capture session in the simulator (with ground truth)",
+        formatter_class=DefaultsFormatter,
+    )
+    ren.add_argument("--kind", choices=["intrinsics", "handeye"], default="intrinsics", help="kind of session")
     ren.add_argument("--out", required=True, help="folder for images, joints.json and truth.json")
-    ren.add_argument("--views", type=int, default=20)
-    ren.add_argument("--seed", type=int, default=0)
+    ren.add_argument("--views", type=int, default=20, help="number of views")
+    ren.add_argument("--seed", type=int, default=0, help="random seed of the board poses")
+    ren.add_argument("--quiet", action="store_true", help="no progress bar")
     ren.set_defaults(func=_render)
 
 
+# ---------------------------------------------------------------- validation (before any work)
+def _folder(path: str, option: str) -> Path:
+    from .boards import CalibrationError
+
+    folder = Path(path).expanduser()
+    if not folder.is_dir():
+        raise CalibrationError(f"{option} {path}: folder not found")
+    return folder
+
+
+def _file(path: str, option: str) -> Path:
+    from .boards import CalibrationError
+
+    file = Path(path).expanduser()
+    if not file.is_file():
+        raise CalibrationError(f"{option} {path}: file not found")
+    return file
+
+
+def _positive(value: float, option: str) -> None:
+    from .boards import CalibrationError
+
+    if not value > 0:
+        raise CalibrationError(f"{option} must be positive, got {value}")
+
+
+def _board(args: argparse.Namespace) -> Any:
+    from .boards import parse_board
+
+    return parse_board(args.board, args.square)
+
+
+def _out(path: str, option: str = "--out") -> Path:
+    from .boards import CalibrationError
+
+    out = Path(path).expanduser()
+    if out.is_dir():
+        raise CalibrationError(f"{option} {path} is a folder; give a camera file path (e.g. calib/my_camera.json)")
+    if out.suffix not in (".json", ".yaml", ".yml"):
+        raise CalibrationError(f"{option} {path}: camera files end in .json, .yaml or .yml")
+    return out
+
+
+# ---------------------------------------------------------------- commands
 def _intrinsics(args: argparse.Namespace) -> int:
-    from .detect import read_image
+    folder = _folder(args.images, "--images")
+    board = _board(args)
+    out = _out(args.out)
+    _positive(args.min_views, "--min-views")
+    _positive(args.reject_px, "--reject-px")
+
+    from .detect import detect_corners, read_image
     from .intrinsics import calibrate_intrinsics
     from .report_png import save_corner_png
 
-    board = parse_board(args.board, args.square)
     result = calibrate_intrinsics(
-        args.images,
-        board,
-        args.min_views,
-        args.reject_px,
-        args.rational,
-        name=Path(args.out).stem,
-        tangential=args.tangential,
+        folder, board, args.min_views, args.reject_px, args.rational, name=out.stem, tangential=args.tangential
     )
     print(result.report())
-    path = result.camera.save(args.out)
-    print(f"wrote {path}")
+    path = result.camera.save(out)
+    print(f"wrote {path} (intrinsics only: extrinsics come from `calibrate handeye` or `calibrate board-pose`)")
     if args.png:
         worst = max(result.per_view_px, key=result.per_view_px.get)
-        img_path = Path(args.images) / worst
-        from .detect import detect_corners
-
+        img_path = folder / worst
         corners, ids = detect_corners(read_image(img_path), board)
         T = result.extrinsics[worst]
         reproj, _, _ = result.camera.with_extrinsics(T).project(board.object_points()[ids])
@@ -99,37 +182,85 @@ def _intrinsics(args: argparse.Namespace) -> int:
     return 0
 
 
-def _load_joints(path: str, joint_names: list[str]) -> np.ndarray:
+def load_joint_states(path: str | Path, robot: Any, arm: int = 0) -> Any:
+    """Joint states (V, J) in ``robot.joint_names`` order from a JSON {joint_names, q}.
+
+    ``joint_names`` may list only the joints that move the board's link, in any order; without
+    ``joint_names`` the rows must follow the robot's joint order (all joints, or exactly the
+    joints that move the link).
+    """
+    import numpy as np
+
+    from .boards import CalibrationError
+    from .extrinsics import joint_states_by_name, joints_moving_link
+
     try:
         data = json.loads(Path(path).read_text())
         q = np.asarray(data["q"], dtype=np.float64)
     except (OSError, json.JSONDecodeError, KeyError, TypeError, ValueError) as err:
         raise CalibrationError(f"{path}: expected JSON {{joint_names, q: [[...], ...]}}: {err}") from err
-    names = data.get("joint_names", joint_names)
-    if list(names) != list(joint_names):
-        order = [list(names).index(n) for n in joint_names if n in names]
-        if len(order) != len(joint_names):
-            raise CalibrationError(f"{path}: joint_names {names} do not cover the robot's {joint_names}")
-        q = q[:, order]
-    return q
+    names = data.get("joint_names")
+    if names is None:
+        moving = joints_moving_link(robot, arm)
+        width = q.shape[1] if q.ndim == 2 else -1
+        if width not in (robot.num_joints, len(moving)):
+            raise CalibrationError(
+                f"{path}: rows of {width} values without joint_names; give joint_names, or rows of all "
+                f"{robot.num_joints} joints {robot.joint_names} or of the {len(moving)} joints {moving}"
+            )
+        names = robot.joint_names if width == robot.num_joints else moving
+    return joint_states_by_name(robot, names, q, arm, source=str(path))
 
 
 def _handeye(args: argparse.Namespace) -> int:
+    folder = _folder(args.images, "--images")
+    joints = _file(args.joints, "--joints")
+    intrinsics_file = _file(args.intrinsics, "--intrinsics") if args.intrinsics else None
+    intrinsics_folder = _folder(args.intrinsics_images, "--intrinsics-images") if args.intrinsics_images else None
+    board = _board(args)
+    out = _out(args.out)
+    if args.no_refine and (args.refine_intrinsics or intrinsics_folder):
+        from .boards import CalibrationError
+
+        raise CalibrationError("--no-refine cannot be combined with --refine-intrinsics or --intrinsics-images")
+
+    import numpy as np
+    import torch
+
+    from ..camera import Camera
     from ..kinematics import RobotModel
     from .detect import detect_corners, list_images, read_image
     from .extrinsics import calibrate_hand_eye
+    from .intrinsics import calibrate_intrinsics
     from .report_png import save_corner_png
 
-    board = parse_board(args.board, args.square)
+    say = (lambda *a: None) if args.quiet else (lambda *a: print(*a, flush=True))
     robot = RobotModel.from_spec(args.robot, dtype=torch.float64)
-    camera = Camera.from_file(args.intrinsics)
-    images = list_images(args.images)
-    q = _load_joints(args.joints, robot.joint_names)
+    q = load_joint_states(joints, robot)
+    images = list_images(folder)
+    session = None
+    if intrinsics_file is not None:
+        camera = Camera.from_file(intrinsics_file).intrinsics_only()
+    else:
+        say(f"intrinsics from {intrinsics_folder} ...")
+        session = calibrate_intrinsics(intrinsics_folder, board, name=out.stem)
+        say(session.report())
+        camera = session.camera
+    say(f"hand-eye from {len(images)} images in {folder} ...")
     result = calibrate_hand_eye(
-        camera, robot, images, q, board, refine=not args.no_refine, refine_intrinsics=args.refine_intrinsics
+        camera,
+        robot,
+        images,
+        q,
+        board,
+        progress=not args.quiet,
+        refine=not args.no_refine,
+        refine_intrinsics=args.refine_intrinsics,
+        intrinsics_session=session,
+        verbose=not args.quiet,
     )
     print(result.report())
-    path = result.camera.save(args.out)
+    path = result.camera.save(out)
     print(f"wrote {path}")
     if args.png:
         found = detect_corners(read_image(images[0]), board)
@@ -149,26 +280,45 @@ def _handeye(args: argparse.Namespace) -> int:
 
 
 def _board_pose(args: argparse.Namespace) -> int:
+    image = _file(args.image, "--image")
+    intrinsics = _file(args.intrinsics, "--intrinsics")
+    pose_file = _file(args.board_pose, "--board-pose")
+    board = _board(args)
+    out = _out(args.out)
+
+    import numpy as np
+
+    from ..camera import Camera
+    from .boards import CalibrationError
     from .extrinsics import extrinsics_from_board_pose
 
-    board = parse_board(args.board, args.square)
-    camera = Camera.from_file(args.intrinsics)
     try:
-        T = np.asarray(json.loads(Path(args.board_pose).read_text())["T_world_board"], dtype=np.float64)
-    except (OSError, json.JSONDecodeError, KeyError, ValueError) as err:
+        T = np.asarray(json.loads(pose_file.read_text())["T_world_board"], dtype=np.float64)
+    except (OSError, json.JSONDecodeError, KeyError, TypeError, ValueError) as err:
         raise CalibrationError(f"{args.board_pose}: expected JSON with T_world_board (4x4): {err}") from err
-    calibrated, rms = extrinsics_from_board_pose(camera, args.image, board, T)
+    if T.shape != (4, 4):
+        raise CalibrationError(f"{args.board_pose}: T_world_board must be 4x4, got shape {T.shape}")
+    camera = Camera.from_file(intrinsics).intrinsics_only()
+    calibrated, rms = extrinsics_from_board_pose(camera, image, board, T)
     print(
         f"PnP RMS reprojection error {rms:.3f} px; camera position {np.round(calibrated.position_world.numpy(), 4).tolist()} m"
     )
-    print(f"wrote {calibrated.save(args.out)}")
+    print(f"wrote {calibrated.save(out)}")
     return 0
 
 
 def _render(args: argparse.Namespace) -> int:
+    from .boards import CalibrationError
+
+    if args.views < 1:
+        raise CalibrationError(f"--views must be at least 1, got {args.views}")
+    out = Path(args.out).expanduser()
+    if out.exists() and not out.is_dir():
+        raise CalibrationError(f"--out {args.out} is a file; give a folder for the rendered session")
+
     from ..sim.calib_views import render_capture
 
-    cap = render_capture(args.out, args.kind, args.views, seed=args.seed)
+    cap = render_capture(out, args.kind, args.views, seed=args.seed, progress=not args.quiet)
     print(
         f"rendered {len(cap.images)} views of a {cap.board.cols}x{cap.board.rows} board into {cap.folder} (truth.json holds the true camera)"
     )

@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -15,8 +15,28 @@ from ..camera import Camera
 from ..camera.transforms import invert_T, make_T
 from ..kinematics import RobotModel
 from .boards import Board, CalibrationError
-from .detect import detect_corners, read_image
-from .refine import RefinementResult, refine_hand_eye
+from .detect import detect_corners, detect_in_files, read_image
+from .intrinsics import IntrinsicsResult
+from .refine import (
+    JointRefinementResult,
+    RefinementResult,
+    hand_eye_rms_px,
+    refine_hand_eye,
+    refine_intrinsics_and_hand_eye,
+)
+
+#: Warn when the FK-predicted corners' RMS is this many times the RMS that a camera calibrated on
+#: the same views reaches (intrinsics and a board pose per view fitted freely): the floor that
+#: the detections allow, whatever intrinsics were given.
+RMS_WARNING_RATIO = 3.0
+#: A fit worse than any of these cannot come from good joint states and intrinsics.
+HOPELESS_RMS_PX = 10.0
+HOPELESS_RESIDUAL_MM = 20.0
+HOPELESS_RESIDUAL_DEG = 3.0
+HINT = (
+    "check the joint order (joint_names in the joints file must name the values in each row) and the intrinsics "
+    "(a camera file calibrated for this camera at this image size)"
+)
 
 
 def board_pose_in_camera(
@@ -49,6 +69,56 @@ def extrinsics_from_board_pose(
         raise CalibrationError(f"no board found in {image if isinstance(image, (str, Path)) else 'the image'}")
     T_cam_board, rms = board_pose_in_camera(camera, *found, board)
     return camera.with_extrinsics(T_cam_board @ invert_T(np.asarray(T_world_board, dtype=np.float64))), rms
+
+
+def joints_moving_link(robot: RobotModel, arm: int = 0, step_rad: float = 0.1) -> list[str]:
+    """Names of the joints that move arm ``arm``'s EE link (the link holding the board), in
+    ``robot.joint_names`` order (e.g. the Panda's 7 arm joints, not its finger)."""
+    q0 = robot.home().to(torch.float64)
+    q = q0.repeat(robot.num_joints + 1, 1)
+    q[1:] += step_rad * torch.eye(robot.num_joints, dtype=torch.float64)
+    with torch.no_grad():
+        T = robot(q.to(robot.dtype)).matrix[:, arm].double()
+    moved = (T[1:] - T[0]).abs().flatten(1).amax(1) > 1e-9
+    return [name for name, m in zip(robot.joint_names, moved.tolist(), strict=True) if m]
+
+
+def joint_states_by_name(
+    robot: RobotModel, joint_names: Sequence[str], q: np.ndarray, arm: int = 0, source: str = "joint states"
+) -> np.ndarray:
+    """Reorder logged joint states (V, len(joint_names)) into ``robot.joint_names`` order (V, J).
+
+    Only the joints that move the board's link (:func:`joints_moving_link`) are required; the
+    others (e.g. a gripper finger) take their home value when they are not logged.
+
+    Raises:
+        CalibrationError: unknown or duplicate names, missing joints that move the link, or a
+            shape that does not match the names.
+    """
+    names = [str(n) for n in joint_names]
+    q = np.asarray(q, dtype=np.float64)
+    if q.ndim != 2 or q.shape[1] != len(names):
+        raise CalibrationError(
+            f"{source}: q must be (views, {len(names)}) for joint_names {names}, got shape {q.shape}"
+        )
+    duplicates = sorted({n for n in names if names.count(n) > 1})
+    unknown = [n for n in names if n not in robot.joint_names]
+    if duplicates or unknown:
+        raise CalibrationError(
+            f"{source}: joint_names {names}: duplicate {duplicates}, unknown {unknown}; the robot's joints are "
+            f"{robot.joint_names}"
+        )
+    needed = joints_moving_link(robot, arm)
+    missing = [n for n in needed if n not in names]
+    if missing:
+        raise CalibrationError(
+            f"{source}: joint_names {names} miss {missing}, which move the board's link "
+            f"{robot.ee_links[arm]!r}; log every one of {needed}"
+        )
+    out = np.tile(robot.home().double().numpy(), (len(q), 1))
+    for k, name in enumerate(names):
+        out[:, robot.joint_names.index(name)] = q[:, k]
+    return out
 
 
 def rotation_angle_deg(R: np.ndarray) -> float:
@@ -94,18 +164,43 @@ class HandEyeResult:
     residual_mm: float  # mean board-position disagreement, PnP vs FK prediction (after refinement)
     residual_deg: float
     rms_px_opencv: float
-    rms_px_refined: float
-    refinement: RefinementResult | None
+    rms_px_refined: float  # the returned camera's RMS (= rms_px_opencv without refinement)
+    refinement: RefinementResult | JointRefinementResult | None
     views: int
+    rms_px_pnp: float = float("nan")  # per-view PnP RMS with these intrinsics (free board pose per view)
+    rms_px_free: float = float("nan")  # RMS of a camera calibrated on these views (the detections' floor)
+    warnings: list[str] = field(default_factory=list)
 
     def report(self) -> str:
-        return "\n".join(
-            [
-                f"views {self.views}; reprojection RMS of FK-predicted corners: OpenCV {self.rms_px_opencv:.3f} px -> refined {self.rms_px_refined:.3f} px",
-                f"residuals (PnP board pose vs FK prediction): {self.residual_mm:.2f} mm, {self.residual_deg:.3f} deg (mean)",
-                f"camera position in the base frame: {np.round(self.camera.position_world.numpy(), 4).tolist()} m",
-            ]
-        )
+        stage = "refined" if self.refinement is not None else "not refined"
+        lines = [
+            f"views {self.views}; reprojection RMS of FK-predicted corners: OpenCV {self.rms_px_opencv:.3f} px -> "
+            f"{stage} {self.rms_px_refined:.3f} px (per-view PnP with these intrinsics {self.rms_px_pnp:.3f} px; "
+            f"a camera calibrated on these views {self.rms_px_free:.3f} px)",
+            f"residuals (PnP board pose vs FK prediction): {self.residual_mm:.2f} mm, {self.residual_deg:.3f} deg (mean)",
+            f"camera position in the base frame: {np.round(self.camera.position_world.numpy(), 4).tolist()} m",
+        ]
+        if isinstance(self.refinement, JointRefinementResult):
+            c = self.camera
+            lines.append(
+                f"intrinsics refined with the intrinsics session (its RMS {self.refinement.rms_intrinsics_before_px:.3f} -> "
+                f"{self.refinement.rms_intrinsics_after_px:.3f} px): fx = {c.fx:.2f}, fy = {c.fy:.2f}, cx = {c.cx:.2f}, cy = {c.cy:.2f}"
+            )
+        lines += [f"WARNING: {w}" for w in self.warnings]
+        return "\n".join(lines)
+
+
+def _free_camera_rms_px(camera: Camera, corners: list[np.ndarray], ids: list[np.ndarray], board: Board) -> float:
+    """RMS (px) of ``cv2.calibrateCamera`` on the given views, started from ``camera``'s
+    intrinsics (k1, k2 free, as the intrinsics calibration): what the detections allow."""
+    import cv2
+
+    obj = [board.object_points()[i].astype(np.float32) for i in ids]
+    img = [c.astype(np.float32) for c in corners]
+    dist = camera.dist.numpy() if camera.dist is not None else np.zeros(5)
+    flags = cv2.CALIB_USE_INTRINSIC_GUESS | cv2.CALIB_FIX_K3 | cv2.CALIB_ZERO_TANGENT_DIST
+    rms, *_ = cv2.calibrateCamera(obj, img, camera.size, camera.K.numpy().copy(), dist.copy(), flags=flags)
+    return float(rms)
 
 
 def _mean_pose(Ts: Sequence[np.ndarray]) -> np.ndarray:
@@ -137,8 +232,25 @@ def hand_eye_from_detections(
     refine_intrinsics: bool = False,
     method: str = "park",
     verbose: bool = False,
+    intrinsics_session: IntrinsicsResult | None = None,
 ) -> HandEyeResult:
-    """Eye-to-hand calibration from detected corners and joint states (one per view)."""
+    """Eye-to-hand calibration from detected corners and joint states (one per view).
+
+    OpenCV's ``calibrateHandEye`` (``method``), then LM on the FK-predicted corners' reprojection
+    error (``refine``; ``refine_intrinsics`` also frees fx, fy, cx, cy). With
+    ``intrinsics_session`` (the :class:`IntrinsicsResult` of a board session of the same camera)
+    the intrinsics and extrinsics are refined over both sessions together (the most accurate
+    path, BENCHMARKS.md). A refined answer is kept only when it lowers the hand-eye RMS.
+
+    Raises:
+        CalibrationError: mismatched inputs, degenerate motions, or a hopeless fit (the joint
+            states and images do not describe one rigid set-up: wrong joint order or intrinsics).
+
+    A fit whose RMS is several times what the intrinsics reach per view is returned with a
+    warning (``result.warnings``, also issued as a ``UserWarning``).
+    """
+    import warnings as warnings_module
+
     import cv2
 
     q = np.asarray(q, dtype=np.float64)
@@ -158,7 +270,8 @@ def hand_eye_from_detections(
         raise CalibrationError(f"hand-eye calibration needs at least 3 views with the board, got {len(q)}")
     T_base_ee = robot(torch.as_tensor(q)).matrix[:, arm].numpy()
     check_motion_diversity(T_base_ee)
-    T_cam_board = [board_pose_in_camera(camera, c, i, board)[0] for c, i in zip(corners, ids, strict=True)]
+    pnp = [board_pose_in_camera(camera, c, i, board) for c, i in zip(corners, ids, strict=True)]
+    T_cam_board, rms_views = [T for T, _ in pnp], [rms for _, rms in pnp]
     # Eye-to-hand: feed base->gripper (inverse FK) as "gripper2base"; the result is cam->base.
     T_ee_base = [invert_T(T) for T in T_base_ee]
     methods = {
@@ -176,12 +289,44 @@ def hand_eye_from_detections(
         [T[:3, 3] for T in T_cam_board],
         method=methods[method],
     )
+    R_cam2base = np.asarray(R_cam2base, dtype=np.float64)
+    if not np.all(np.isfinite(R_cam2base)) or np.linalg.det(R_cam2base) < 0.5:
+        raise CalibrationError(
+            f"hand-eye fit failed: OpenCV's calibrateHandEye ({method}) returned no rotation "
+            f"(det = {np.linalg.det(R_cam2base):+.3f}): the joint states do not explain the board's motions; {HINT}"
+        )
     T_base_cam = make_T(R_cam2base, t_cam2base.reshape(-1))
     T_cam_base = invert_T(T_base_cam)
     T_ee_board = _mean_pose([T_ee_base[i] @ T_base_cam @ T_cam_board[i] for i in range(len(q))])
     opencv_camera = camera.with_extrinsics(T_cam_base)
-    result_camera, result_board, refinement = opencv_camera, T_ee_board, None
-    if refine:
+    result_camera, result_board = opencv_camera, T_ee_board
+    refinement: RefinementResult | JointRefinementResult | None = None
+    rms_cv = hand_eye_rms_px(robot, q, corners, ids, board.object_points(), opencv_camera, T_ee_board, arm)
+    rms_result = rms_cv
+    if refine and intrinsics_session is not None:
+        names = intrinsics_session.used
+        missing = [k for k in names if k not in intrinsics_session.detections or k not in intrinsics_session.extrinsics]
+        if missing:
+            raise CalibrationError(f"intrinsics session: no detections/board poses for views {missing}")
+        refinement = refine_intrinsics_and_hand_eye(
+            robot,
+            q,
+            corners,
+            ids,
+            board.object_points(),
+            camera,
+            T_cam_base,
+            T_ee_board,
+            [intrinsics_session.detections[k][0] for k in names],
+            [intrinsics_session.detections[k][1] for k in names],
+            [intrinsics_session.extrinsics[k] for k in names],
+            arm,
+            verbose=verbose,
+        )
+        if refinement.rms_after_px <= rms_cv:
+            result_camera, result_board = refinement.camera, refinement.T_ee_board
+            rms_result = refinement.rms_after_px
+    elif refine:
         refinement = refine_hand_eye(
             robot,
             q,
@@ -199,11 +344,39 @@ def hand_eye_from_detections(
             K = refinement.K if refine_intrinsics else camera.K.numpy()
             result_camera = Camera(K, refinement.T_cam_base, camera.width, camera.height, camera.dist, camera.name)
             result_board = refinement.T_ee_board
+            rms_result = refinement.rms_after_px
     mm, deg = _pose_residuals(result_camera.T_cam_world.numpy(), result_board, T_base_ee, T_cam_board)
-    rms_cv = refinement.rms_before_px if refinement else float("nan")
-    rms_ref = refinement.rms_after_px if refinement else rms_cv
+    if rms_result > HOPELESS_RMS_PX or mm > HOPELESS_RESIDUAL_MM or deg > HOPELESS_RESIDUAL_DEG:
+        raise CalibrationError(
+            f"hand-eye fit failed: the FK-predicted board corners are {rms_result:.1f} px RMS off the detections and "
+            f"the board poses disagree by {mm:.1f} mm / {deg:.2f} deg per view (limits {HOPELESS_RMS_PX:g} px, "
+            f"{HOPELESS_RESIDUAL_MM:g} mm, {HOPELESS_RESIDUAL_DEG:g} deg); {HINT}"
+        )
+    rms_pnp = float(np.sqrt(np.mean([r**2 for r in rms_views])))
+    rms_free = _free_camera_rms_px(camera, corners, ids, board)
+    notes = []
+    if rms_result > RMS_WARNING_RATIO * rms_free:
+        notes.append(
+            f"the hand-eye reprojection RMS {rms_result:.3f} px is {rms_result / rms_free:.1f}x the {rms_free:.3f} px "
+            f"that a camera calibrated on these very views reaches (residuals {mm:.2f} mm, {deg:.3f} deg per view); "
+            f"the result is likely off by millimetres: {HINT}"
+        )
+    for note in notes:
+        warnings_module.warn(note, stacklevel=2)
     return HandEyeResult(
-        result_camera, result_board, opencv_camera, T_ee_board, mm, deg, rms_cv, rms_ref, refinement, len(q)
+        result_camera,
+        result_board,
+        opencv_camera,
+        T_ee_board,
+        mm,
+        deg,
+        rms_cv,
+        rms_result,
+        refinement,
+        len(q),
+        rms_pnp,
+        rms_free,
+        notes,
     )
 
 
@@ -213,24 +386,21 @@ def calibrate_hand_eye(
     images: Sequence[str | Path],
     q: np.ndarray,
     board: Board,
+    progress: bool = False,
     **kwargs: object,
 ) -> HandEyeResult:
     """Eye-to-hand calibration from image files and the joint states they were taken at.
 
-    Views where no board is found are dropped with a warning (with their joint states).
+    Views where no board is found are dropped with a warning (with their joint states);
+    ``progress`` shows a progress bar over the corner detection. ``kwargs``: as
+    :func:`hand_eye_from_detections`.
     """
-    import warnings
-
     q = np.asarray(q, dtype=np.float64)
     if len(images) != len(q):
         raise CalibrationError(f"got {len(images)} images but {len(q)} joint states; they must pair one to one")
-    corners, ids, keep = [], [], []
-    for i, path in enumerate(images):
-        found = detect_corners(read_image(path), board)
-        if found is None:
-            warnings.warn(f"no board found in {path}; skipping it and its joint state", stacklevel=2)
-            continue
-        corners.append(found[0])
-        ids.append(found[1])
-        keep.append(i)
+    paths = [Path(p) for p in images]
+    found = detect_in_files(paths, board, progress=progress)  # warns about (and skips) views without a board
+    keep = [i for i, p in enumerate(paths) if p in found]
+    corners = [found[paths[i]][0] for i in keep]
+    ids = [found[paths[i]][1] for i in keep]
     return hand_eye_from_detections(camera, robot, q[keep], corners, ids, board, **kwargs)  # type: ignore[arg-type]

@@ -18,7 +18,7 @@ COVERAGE_GRID = (8, 6)
 
 @dataclass
 class IntrinsicsResult:
-    """Calibrated intrinsics (the camera's extrinsics are the identity) and diagnostics."""
+    """Calibrated intrinsics (an intrinsics-only camera: no extrinsics yet) and diagnostics."""
 
     camera: Camera
     rms_px: float
@@ -29,6 +29,7 @@ class IntrinsicsResult:
     rejected: list[str]
     skipped: list[str] = field(default_factory=list)
     extrinsics: dict[str, np.ndarray] = field(default_factory=dict)  # view -> T_cam_board
+    detections: Detections = field(default_factory=dict)  # view -> (corners, ids), used views only
 
     def report(self) -> str:
         c = self.camera
@@ -120,7 +121,7 @@ def calibrate_intrinsics_from_detections(
         T[:3, :3] = cv2.Rodrigues(rv)[0]
         T[:3, 3] = tv.reshape(-1)
         extrinsics[k] = T
-    camera = Camera(K, np.eye(4), width, height, dist=dist.reshape(-1), name=name)
+    camera = Camera(K, None, width, height, dist=dist.reshape(-1), name=name)
     return IntrinsicsResult(
         camera=camera,
         rms_px=float(rms),
@@ -131,6 +132,7 @@ def calibrate_intrinsics_from_detections(
         rejected=rejected,
         skipped=list(skipped),
         extrinsics=extrinsics,
+        detections={k: detections[k] for k in used},
     )
 
 

@@ -99,9 +99,12 @@ def render_capture(
     board: CheckerBoard | None = None,
     seed: int = 0,
     camera_spec: CameraSpec = CALIB_CAMERA,
+    progress: bool = False,
 ) -> Capture:
-    """Render a capture session into ``folder`` (see module docstring)."""
+    """Render a capture session into ``folder`` (see module docstring); ``progress`` shows a
+    progress bar over the views (on stderr)."""
     import cv2
+    from tqdm import tqdm
 
     if kind not in ("intrinsics", "handeye"):
         raise ValueError(f"kind must be 'intrinsics' or 'handeye', got {kind!r}")
@@ -140,6 +143,7 @@ def render_capture(
     # IK starts from the home pose (gripper down), then from the last solution.
     q = robot.home().numpy()
     attempts = 0
+    bar = tqdm(total=n_views, desc=f"render {kind} views", unit="view", disable=not progress, leave=False)
     try:
         while len(images) < n_views and attempts < 50 * n_views:
             attempts += 1
@@ -191,7 +195,9 @@ def render_capture(
             cv2.imwrite(str(path), cv2.cvtColor(img, cv2.COLOR_RGB2BGR))
             images.append(path)
             poses.append(T_world_board)
+            bar.update()
     finally:
+        bar.close()
         renderer.close()
     truth = {
         "camera": camera.to_dict(),

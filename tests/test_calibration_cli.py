@@ -1,0 +1,150 @@
+"""``geoprop-fk calibrate``: help texts with defaults, light imports, options checked before any
+work, progress output of ``calibrate render``."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from geoprop_fk.cli import build_parser, main
+
+COMMANDS = ["intrinsics", "handeye", "board-pose", "render"]
+
+
+def _calibrate_parsers() -> dict[str, argparse.ArgumentParser]:
+    parser = build_parser()
+    top = next(a for a in parser._actions if isinstance(a, argparse._SubParsersAction))
+    calibrate = top.choices["calibrate"]
+    sub = next(a for a in calibrate._actions if isinstance(a, argparse._SubParsersAction))
+    return dict(sub.choices)
+
+
+@pytest.mark.parametrize("command", COMMANDS)
+def test_every_option_shows_its_default(command: str) -> None:
+    parser = _calibrate_parsers()[command]
+    formatter = parser._get_formatter()
+    for action in parser._actions:
+        if not action.option_strings or action.help == argparse.SUPPRESS or "-h" in action.option_strings:
+            continue
+        text = formatter._expand_help(action) if action.help else ""
+        assert text, f"{command} {action.option_strings} has no help text"
+        if not action.required:
+            assert "(default: " in text, f"{command} {action.option_strings}: {text!r} shows no default"
+    assert "(default: 5)" in parser.format_help() or command != "intrinsics"
+
+
+def test_calibrate_parser_imports_no_heavy_module() -> None:
+    code = (
+        "import argparse, sys; from geoprop_fk.calibration.cli import add_parser; "
+        "add_parser(argparse.ArgumentParser().add_subparsers()); "
+        "heavy = [m for m in ('torch', 'cv2', 'mujoco', 'numpy') if m in sys.modules]; print(heavy)"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
+    assert out.strip() == "[]", out
+
+
+def _run(argv: list[str], capsys: pytest.CaptureFixture) -> tuple[int, str]:
+    rc = main(["calibrate", *argv])
+    return rc, capsys.readouterr().err
+
+
+def test_bad_options_give_one_line_before_any_work(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
+    images = tmp_path / "imgs"
+    images.mkdir()
+    joints = tmp_path / "joints.json"
+    joints.write_text(json.dumps({"q": []}))
+    intr = tmp_path / "intr.json"
+    intr.write_text("{}")
+    board = ["--board", "9x6", "--square", "0.025"]
+    cases = [
+        (
+            ["intrinsics", "--images", str(images), "--board", "nine", "--square", "0.025", "--out", "c.json"],
+            "COLSxROWS",
+        ),
+        (["intrinsics", "--images", str(tmp_path / "none"), *board, "--out", "c.json"], "--images .*folder not found"),
+        (["intrinsics", "--images", str(images), *board, "--out", str(tmp_path / "c.txt")], r"end in \.json"),
+        (["intrinsics", "--images", str(images), *board, "--out", "c.json", "--min-views", "0"], "--min-views must"),
+        (
+            [
+                "handeye",
+                "--images",
+                str(images),
+                "--joints",
+                str(tmp_path / "j.json"),
+                "--intrinsics",
+                str(intr),
+                *board,
+                "--out",
+                "c.json",
+            ],
+            "--joints .*file not found",
+        ),
+        (
+            [
+                "handeye",
+                "--images",
+                str(images),
+                "--joints",
+                str(joints),
+                "--intrinsics",
+                str(tmp_path / "i.json"),
+                *board,
+                "--out",
+                "c.json",
+            ],
+            "--intrinsics .*file not found",
+        ),
+        (
+            [
+                "handeye",
+                "--images",
+                str(images),
+                "--joints",
+                str(joints),
+                "--intrinsics",
+                str(intr),
+                "--board",
+                "9x6",
+                "--out",
+                "c.json",
+            ],
+            "needs the square size",
+        ),
+        (
+            [
+                "board-pose",
+                "--image",
+                str(tmp_path / "x.png"),
+                "--intrinsics",
+                str(intr),
+                "--board-pose",
+                str(joints),
+                *board,
+                "--out",
+                "c.json",
+            ],
+            "--image .*file not found",
+        ),
+        (["render", "--out", str(joints)], "is a file"),
+        (["render", "--out", str(tmp_path / "r"), "--views", "0"], "--views must be at least 1"),
+    ]
+    for argv, message in cases:
+        rc, err = _run(argv, capsys)
+        assert rc == 2, argv
+        lines = err.strip().splitlines()
+        assert len(lines) == 1 and "error:" in lines[0], err
+        assert __import__("re").search(message, lines[0]), (message, lines[0])
+    assert not (tmp_path / "r").exists()  # nothing rendered
+
+
+def test_render_shows_progress(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
+    out = tmp_path / "he"
+    assert main(["calibrate", "render", "--kind", "handeye", "--out", str(out), "--views", "3"]) == 0
+    captured = capsys.readouterr()
+    assert "render handeye views" in captured.err and "rendered 3 views" in captured.out
+    assert len(json.loads((out / "joints.json").read_text())["q"]) == 3

@@ -1,0 +1,187 @@
+"""Hand-eye from the files users have: logged arm joints only, intrinsics-only camera files,
+hopeless fits (shuffled joints), warnings for inconsistent intrinsics, and the joint refinement of
+intrinsics and extrinsics over an intrinsics session and a hand-eye session."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from geoprop_fk.calibration import (
+    CalibrationError,
+    CheckerBoard,
+    IntrinsicsResult,
+    calibrate_intrinsics,
+    detect_corners,
+    hand_eye_from_detections,
+    joint_states_by_name,
+    joints_moving_link,
+    read_image,
+)
+from geoprop_fk.calibration.extrinsics import rotation_angle_deg
+from geoprop_fk.camera import Camera
+from geoprop_fk.cli import main
+from geoprop_fk.kinematics import RobotModel
+from geoprop_fk.sim.calib_views import Capture, render_capture
+
+BOARD = CheckerBoard(9, 6, 0.025)
+ARGS_BOARD = ["--board", "9x6", "--square", "0.025"]
+
+
+@pytest.fixture(scope="module")
+def intr_capture(tmp_path_factory: pytest.TempPathFactory) -> Capture:
+    return render_capture(tmp_path_factory.mktemp("intr"), "intrinsics", 15, seed=3)
+
+
+@pytest.fixture(scope="module")
+def he_capture(tmp_path_factory: pytest.TempPathFactory) -> Capture:
+    return render_capture(tmp_path_factory.mktemp("he"), "handeye", 12, seed=4)
+
+
+@pytest.fixture(scope="module")
+def session(intr_capture: Capture) -> IntrinsicsResult:
+    return calibrate_intrinsics(intr_capture.folder, BOARD)
+
+
+@pytest.fixture(scope="module")
+def detections(he_capture: Capture) -> tuple[list[np.ndarray], list[np.ndarray]]:
+    found = [detect_corners(read_image(p), BOARD) for p in he_capture.images]
+    return [c for c, _ in found], [i for _, i in found]
+
+
+@pytest.fixture(scope="module")
+def robot() -> RobotModel:
+    return RobotModel.from_spec("panda", dtype=torch.float64)
+
+
+def pose_errors(camera: Camera, truth: Camera) -> tuple[float, float]:
+    mm = 1000 * float(np.linalg.norm(camera.position_world.numpy() - truth.position_world.numpy()))
+    return mm, rotation_angle_deg(camera.T_cam_world.numpy()[:3, :3].T @ truth.T_cam_world.numpy()[:3, :3])
+
+
+# ---------------------------------------------------------------- joints
+def test_only_the_joints_that_move_the_board_link_are_required(robot: RobotModel, he_capture: Capture) -> None:
+    arm = [f"panda_joint{i}" for i in range(1, 8)]
+    assert joints_moving_link(robot) == arm  # the finger does not move the hand
+    order = arm[::-1]  # logged in another order, without the finger
+    logged = he_capture.q[:, [robot.joint_names.index(n) for n in order]]
+    q = joint_states_by_name(robot, order, logged)
+    np.testing.assert_array_equal(q[:, :7], he_capture.q[:, :7])
+    with pytest.raises(CalibrationError, match=r"miss \['panda_joint4'\], which move the board's link"):
+        joint_states_by_name(robot, [n for n in arm if n != "panda_joint4"], he_capture.q[:, [0, 1, 2, 4, 5, 6]])
+    with pytest.raises(CalibrationError, match=r"unknown \['elbow'\]"):
+        joint_states_by_name(robot, [*arm, "elbow"], np.zeros((3, 8)))
+
+
+def test_shuffled_joint_names_are_a_hopeless_fit(
+    robot: RobotModel, he_capture: Capture, session: IntrinsicsResult, detections: tuple
+) -> None:
+    for swap in ([1, 0], [5, 6]):  # names that do not match the logged values
+        q = he_capture.q.copy()
+        q[:, swap] = q[:, swap[::-1]]
+        with pytest.raises(CalibrationError, match="hand-eye fit failed.*check the joint order.*intrinsics"):
+            hand_eye_from_detections(session.camera, robot, q, *detections, BOARD)
+
+
+def test_wrong_intrinsics_give_a_warning(
+    robot: RobotModel, he_capture: Capture, session: IntrinsicsResult, detections: tuple
+) -> None:
+    good = hand_eye_from_detections(session.camera, robot, he_capture.q, *detections, BOARD)
+    assert not good.warnings and good.rms_px_refined < 2 * good.rms_px_pnp
+    K = session.camera.K.numpy().copy()
+    K[:2, :2] *= 1.1  # focal length off by 10%: PnP absorbs it per view (in depth), FK cannot
+    wrong = Camera(K, None, 640, 480, session.camera.dist)
+    message = r"reprojection RMS .* is \d+\.\dx the .* px that a camera calibrated on these very views"
+    with pytest.warns(UserWarning, match=message):
+        result = hand_eye_from_detections(wrong, robot, he_capture.q, *detections, BOARD)
+    assert result.warnings and "WARNING" in result.report()
+
+
+def test_without_refinement_the_real_rms_is_reported(
+    robot: RobotModel, he_capture: Capture, session: IntrinsicsResult, detections: tuple
+) -> None:
+    result = hand_eye_from_detections(session.camera, robot, he_capture.q, *detections, BOARD, refine=False)
+    assert np.isfinite(result.rms_px_opencv) and result.rms_px_refined == result.rms_px_opencv
+    assert 0 < result.rms_px_opencv < 2.0 and "nan" not in result.report()
+
+
+# ---------------------------------------------------------------- joint refinement
+def test_joint_refinement_of_intrinsics_and_extrinsics(
+    robot: RobotModel, he_capture: Capture, session: IntrinsicsResult, detections: tuple
+) -> None:
+    alone = hand_eye_from_detections(session.camera, robot, he_capture.q, *detections, BOARD)
+    joint = hand_eye_from_detections(
+        session.camera, robot, he_capture.q, *detections, BOARD, intrinsics_session=session
+    )
+    truth = he_capture.camera
+    mm, deg = pose_errors(joint.camera, truth)
+    mm_cv, deg_cv = pose_errors(joint.opencv_camera, truth)
+    assert mm < 1.0 and deg < 0.05, (mm, deg)
+    assert mm < mm_cv and deg < deg_cv  # better than OpenCV's calibrateHandEye on the same views
+    assert joint.rms_px_refined <= alone.rms_px_opencv
+    assert joint.refinement.rms_intrinsics_after_px < 0.2  # the board session still fits
+    assert abs(joint.camera.fx / truth.fx - 1) < 0.002 and "intrinsics refined" in joint.report()
+
+
+# ---------------------------------------------------------------- command line
+def _write_joints(path: Path, names: list[str], q: np.ndarray) -> Path:
+    path.write_text(json.dumps({"joint_names": names, "q": q.tolist()}))
+    return path
+
+
+def test_cli_handeye_with_a_ros_intrinsics_file_and_arm_joints_only(
+    tmp_path: Path, he_capture: Capture, session: IntrinsicsResult, robot: RobotModel, capsys: pytest.CaptureFixture
+) -> None:
+    ros = session.camera.save(tmp_path / "ost.yaml", fmt="ros")
+    arm = joints_moving_link(robot)
+    joints = _write_joints(tmp_path / "arm.json", arm[::-1], he_capture.q[:, :7][:, ::-1])
+    out = tmp_path / "cam.json"
+    argv = ["calibrate", "handeye", "--images", str(he_capture.folder), "--joints", str(joints)]
+    assert main([*argv, "--intrinsics", str(ros), *ARGS_BOARD, "--out", str(out)]) == 0
+    printed = capsys.readouterr()
+    assert "LM iteration" in printed.out and "detect corners" in printed.err  # progress
+    mm, deg = pose_errors(Camera.from_file(out), he_capture.camera)
+    assert mm < 2.0 and deg < 0.1
+    assert main([*argv, "--intrinsics", str(ros), *ARGS_BOARD, "--out", str(out), "--no-refine", "--quiet"]) == 0
+    printed = capsys.readouterr().out
+    assert "nan" not in printed and "not refined" in printed and "LM iteration" not in printed
+
+
+def test_cli_handeye_with_intrinsics_images(tmp_path: Path, he_capture: Capture, intr_capture: Capture) -> None:
+    out = tmp_path / "cam.yaml"
+    joints = he_capture.folder / "joints.json"
+    argv = ["calibrate", "handeye", "--images", str(he_capture.folder), "--joints", str(joints), "--quiet"]
+    assert main([*argv, "--intrinsics-images", str(intr_capture.folder), *ARGS_BOARD, "--out", str(out)]) == 0
+    camera = Camera.from_file(out)
+    mm, deg = pose_errors(camera, he_capture.camera)
+    assert mm < 1.0 and deg < 0.05 and camera.dist is not None
+
+
+def test_cli_board_pose_with_an_opencv_intrinsics_file(tmp_path: Path, intr_capture: Capture) -> None:
+    session = calibrate_intrinsics(intr_capture.folder, BOARD)
+    intr = session.camera.save(tmp_path / "intr.yaml")  # OpenCV FileStorage, no T_cam_world
+    assert "T_cam_world" not in intr.read_text()
+    pose = tmp_path / "pose.json"
+    pose.write_text(json.dumps({"T_world_board": intr_capture.T_world_board[2].tolist()}))
+    out = tmp_path / "cam.json"
+    argv = ["calibrate", "board-pose", "--image", str(intr_capture.images[2]), "--intrinsics", str(intr)]
+    assert main([*argv, "--board-pose", str(pose), *ARGS_BOARD, "--out", str(out)]) == 0
+    mm, deg = pose_errors(Camera.from_file(out), intr_capture.camera)
+    assert mm < 3.0 and deg < 0.3  # one view's PnP
+
+
+def test_cli_shuffled_joints_write_nothing(
+    tmp_path: Path, he_capture: Capture, session: IntrinsicsResult, robot: RobotModel, capsys: pytest.CaptureFixture
+) -> None:
+    intr = session.camera.save(tmp_path / "intr.json")
+    names = list(robot.joint_names)
+    names[0], names[1] = names[1], names[0]
+    joints = _write_joints(tmp_path / "shuffled.json", names, he_capture.q)
+    out = tmp_path / "cam.json"
+    argv = ["calibrate", "handeye", "--images", str(he_capture.folder), "--joints", str(joints), "--quiet"]
+    assert main([*argv, "--intrinsics", str(intr), *ARGS_BOARD, "--out", str(out)]) == 2
+    assert "check the joint order" in capsys.readouterr().err and not out.exists()
