@@ -310,17 +310,21 @@ class DiffusionPolicy(nn.Module):
         batch: Mapping[str, torch.Tensor],
         camera: Camera | None = None,
         generator: torch.Generator | None = None,
+        noise: torch.Tensor | None = None,
     ) -> torch.Tensor:
-        """Sample an action chunk (B, Ta, action_dim) in the dataset's units (DDIM)."""
+        """Sample an action chunk (B, Ta, action_dim) in the dataset's units (DDIM, eta = 0).
+
+        ``noise``: the initial sample (B, Ta, action_dim); with it the result of each sample is
+        independent of the others in the batch (drawn from ``generator`` otherwise).
+        """
         cond = self.condition(batch, train=False, camera=camera)
-        B = cond.shape[0]
-        x = torch.randn(
-            B,
-            self.config.action_horizon,
-            self.config.action_dim,
-            generator=generator,
-            device=cond.device,
-        )
+        shape = (cond.shape[0], self.config.action_horizon, self.config.action_dim)
+        if noise is not None:
+            if tuple(noise.shape) != shape:
+                raise GeoPropError(f"noise must be {shape}, got {tuple(noise.shape)}")
+            x = noise.to(device=cond.device, dtype=torch.float32)
+        else:
+            x = torch.randn(shape, generator=generator, device=cond.device)
         self.sampler.set_timesteps(self.config.num_inference_steps)
         for t in self.sampler.timesteps:
             eps = self.unet(x, t.to(cond.device), cond)
