@@ -1,0 +1,315 @@
+"""Diffusion Policy speed: training throughput per encoder, CPU speed-ups, control-step latency.
+
+Everything runs side by side in one process (interleaved A B A B ... repeats, medians, ratios
+to Vanilla), because the 2-core machine is shared and noisy.
+
+1. Training throughput: one Adam step of ``DiffusionPolicy.compute_loss`` (encoder + UNet,
+   forward + backward + update), samples/s, per encoder, at the CPU setting
+   (``PolicyConfig()``: width-16 GroupNorm ResNet-18, 84 px crops of 96 px, UNet 64-128-256,
+   batch 64) and at the paper setting (``PolicyConfig.paper()``: 224 px crops of 256 px, full
+   ResNet-18, UNet 256-512-1024; a smaller batch, see ``--paper-batch``).
+2. CPU variants of the CPU-setting step (GeoProp): float32, bf16 autocast of the whole step,
+   bf16 autocast of the backbone only (FK, projection, FiLM, fusion and UNet stay float32),
+   the same with channels_last, and ``torch.compile`` of the backbone (compile time apart).
+   "Safe" is checked: losses of the same batches stay finite and close to float32, and the
+   projected EE pixels are compared with float32.
+3. Control-step latency: ``predict_action`` at batch 1 (eval, no_grad; preprocessing, encoder
+   and DDIM sampling) with 10 and 100 DDIM steps, GeoProp vs Vanilla, and where the time goes
+   (encoder vs one UNet call).
+
+Batches are synthetic but in the dataset's format (uint8 HWC images at the recorded size, qpos
+(B, Th, 8) near the Panda's home pose so the EE is in view, valid, action (B, Ta, 8)), so data
+loading is not measured; the camera is calib/panda_front.json resized to the recorded size.
+
+    .venv/bin/python benchmarks/policy.py            # full run (~10 min on 2 cores)
+    .venv/bin/python benchmarks/policy.py --quick    # fewer repeats and encoders (~2-3 min)
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import sys
+import time
+from collections.abc import Callable, Iterator
+from pathlib import Path
+from typing import Any
+
+import torch
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from common import interleaved_median_seconds, print_table  # noqa: E402
+
+from geoprop_fk.camera import Camera  # noqa: E402
+from geoprop_fk.kinematics import RobotModel  # noqa: E402
+from geoprop_fk.policy import DiffusionPolicy, PolicyConfig  # noqa: E402
+
+CALIB = Path(__file__).resolve().parent.parent / "calib" / "panda_front.json"
+ALL_ENCODERS = ("no_proprio", "vanilla", "geoprop", "heatmap", "rc_pe", "vanilla_raw")
+QUICK_ENCODERS = ("no_proprio", "vanilla", "geoprop")
+Batch = dict[str, torch.Tensor]
+
+
+# ---------------------------------------------------------------------------- set-up
+def build_policy(config: PolicyConfig, recorded_size: int, seed: int = 0) -> DiffusionPolicy:
+    """A policy for images recorded at ``recorded_size`` px (square), joint actions of the Panda."""
+    torch.manual_seed(seed)
+    camera = Camera.from_file(CALIB).for_policy_input(recorded_size)
+    policy = DiffusionPolicy(config, camera)
+    robot = RobotModel.from_spec("panda")
+    home = robot.home()
+    policy.set_action_stats({"min": (home - 0.3).numpy(), "max": (home + 0.3).numpy()})
+    return policy
+
+
+def synthetic_batch(policy: DiffusionPolicy, batch: int, recorded_size: int, seed: int = 0) -> Batch:
+    """A batch in DemoWindowDataset's format: images (B, To, H, W, 3) uint8, qpos (B, Th, J),
+    valid (B, Th), action (B, Ta, J)."""
+    gen = torch.Generator().manual_seed(seed)
+    cfg = policy.config
+    home = RobotModel.from_spec("panda").home()
+    th = policy.state_frames
+    return {
+        policy.image_key: torch.randint(
+            0, 256, (batch, cfg.obs_horizon, recorded_size, recorded_size, 3), generator=gen, dtype=torch.uint8
+        ),
+        "qpos": (home + 0.05 * torch.randn(batch, th, home.numel(), generator=gen)).double(),
+        "valid": torch.ones(batch, th, dtype=torch.bool),
+        "action": (home + 0.1 * torch.randn(batch, cfg.action_horizon, home.numel(), generator=gen)).double(),
+    }
+
+
+def bf16_backbone(policy: DiffusionPolicy) -> None:
+    """Run the encoder's backbone under bf16 autocast and hand float32 levels on (everything
+    after the backbone - FK, projection, FiLM, fusion, sampling, UNet - stays float32)."""
+    backbone = policy.encoder.backbone
+    inner = backbone.forward
+
+    def forward(images: torch.Tensor) -> tuple[list[torch.Tensor], torch.Tensor]:
+        with torch.autocast("cpu", dtype=torch.bfloat16):
+            levels, pooled = inner(images)
+        return [x.float() for x in levels], pooled.float()
+
+    backbone.forward = forward  # type: ignore[method-assign]
+
+
+def channels_last(policy: DiffusionPolicy) -> None:
+    policy.encoder.backbone.to(memory_format=torch.channels_last)
+
+
+@contextlib.contextmanager
+def no_context() -> Iterator[None]:
+    yield
+
+
+def whole_step_bf16() -> contextlib.AbstractContextManager[Any]:
+    return torch.autocast("cpu", dtype=torch.bfloat16)
+
+
+class Trainer:
+    """One policy, its Adam optimiser and a fixed batch; ``step()`` is one training step."""
+
+    def __init__(
+        self,
+        policy: DiffusionPolicy,
+        batch: Batch,
+        context: Callable[[], contextlib.AbstractContextManager[Any]] = no_context,
+        seed: int = 0,
+    ) -> None:
+        self.policy, self.batch, self.context = policy.train(), batch, context
+        self.optimiser = torch.optim.Adam(policy.parameters(), lr=1e-4, betas=(0.95, 0.999), weight_decay=1e-6)
+        self.generator = torch.Generator().manual_seed(seed)
+        self.losses: list[float] = []
+
+    def step(self) -> float:
+        self.optimiser.zero_grad(set_to_none=True)
+        with self.context():
+            loss = self.policy.compute_loss(self.batch, generator=self.generator)
+        loss.backward()
+        self.optimiser.step()
+        self.losses.append(float(loss.detach()))
+        return self.losses[-1]
+
+
+# ---------------------------------------------------------------------------- 1. throughput
+def throughput(encoders: tuple[str, ...], config: Callable[..., PolicyConfig], size: int, batch: int, repeats: int):
+    trainers = {}
+    for name in encoders:
+        policy = build_policy(config(encoder=name, action_dim=8, robot="panda"), size)
+        trainers[name] = Trainer(policy, synthetic_batch(policy, batch, size))
+    seconds = interleaved_median_seconds({n: t.step for n, t in trainers.items()}, repeats)
+    base = seconds.get("vanilla", next(iter(seconds.values())))
+    rows = []
+    for name, s in seconds.items():
+        params = sum(p.numel() for p in trainers[name].policy.parameters())
+        rows.append([name, f"{params / 1e6:.2f}M", f"{s * 1e3:.0f}", f"{batch / s:.1f}", f"{s / base:.2f}"])
+    return rows
+
+
+# ---------------------------------------------------------------------------- 2. CPU variants
+def variant_trainers(batch: Batch, size: int, encoder: str, compile_backbone: bool) -> dict[str, Trainer]:
+    def fresh(setup: Callable[[DiffusionPolicy], None] | None = None, context=no_context) -> Trainer:
+        policy = build_policy(
+            PolicyConfig(encoder=encoder, action_dim=8, robot="panda"), size, seed=0
+        )  # identical weights
+        if setup is not None:
+            setup(policy)
+        return Trainer(policy, batch, context, seed=1)  # identical noise and crops
+
+    trainers = {
+        "float32": fresh(),
+        "float32 + channels_last": fresh(channels_last),
+        "bf16 autocast, whole step": fresh(context=whole_step_bf16),
+        "bf16 autocast, backbone only": fresh(bf16_backbone),
+        "bf16 backbone + channels_last": fresh(lambda p: (channels_last(p), bf16_backbone(p))),
+    }
+    if compile_backbone:
+        trainers["torch.compile(backbone), float32"] = fresh(lambda p: p.encoder.backbone.compile())
+    return trainers
+
+
+def pixel_error(policy: DiffusionPolicy, batch: Batch) -> float:
+    """Largest |uv_px(bf16 autocast of everything) - uv_px(float32)| of the projected EEs."""
+    images, kwargs = policy.encoder_inputs(batch, train=False)
+    with torch.no_grad():
+        ref = policy.encoder(images, **kwargs).uv_px
+        with torch.autocast("cpu", dtype=torch.bfloat16):
+            low = policy.encoder(images, **kwargs).uv_px
+    return float((low.float() - ref).abs().max())
+
+
+def cpu_variants(
+    size: int, batch_size: int, repeats: int, check_steps: int, compile_backbone: bool, encoder: str = "geoprop"
+):
+    probe = build_policy(PolicyConfig(encoder=encoder, action_dim=8, robot="panda"), size)
+    batch = synthetic_batch(probe, batch_size, size)
+    trainers = variant_trainers(batch, size, encoder, compile_backbone)
+    compile_s = {}
+    for name, trainer in trainers.items():  # first step: compilation (and warm-up) timed apart
+        t0 = time.perf_counter()
+        trainer.step()
+        compile_s[name] = time.perf_counter() - t0
+    for _ in range(check_steps - 1):  # the same batches through every variant: losses comparable
+        for trainer in trainers.values():
+            trainer.step()
+    ref = list(trainers["float32"].losses)
+    n_ref = len(ref)
+    seconds = interleaved_median_seconds({n: t.step for n, t in trainers.items()}, repeats, warmup=0)
+    base = seconds["float32"]
+    rows = []
+    for name, trainer in trainers.items():
+        own = trainer.losses[:n_ref]
+        finite = all(torch.isfinite(torch.tensor(trainer.losses)).tolist())
+        rel = max(abs(a - b) / abs(b) for a, b in zip(own, ref, strict=True))
+        rows.append(
+            [
+                name,
+                f"{seconds[name] * 1e3:.0f}",
+                f"{batch_size / seconds[name]:.1f}",
+                f"{base / seconds[name]:.2f}x",
+                f"{compile_s[name]:.1f}",
+                "yes" if finite else "NO",
+                f"{rel * 100:.2f}%",
+            ]
+        )
+    return rows, pixel_error(probe, batch), n_ref
+
+
+# ---------------------------------------------------------------------------- 3. latency
+def latency(size: int, repeats: int, steps_list: tuple[int, ...]):
+    policies = {}
+    batches = {}
+    for name in ("vanilla", "geoprop"):
+        policy = build_policy(PolicyConfig(encoder=name, action_dim=8, robot="panda"), size).eval()
+        policies[name] = policy
+        batches[name] = synthetic_batch(policy, 1, size)
+    rows = []
+    for steps in steps_list:
+        for policy in policies.values():
+            policy.config.num_inference_steps = steps
+        fns = {n: (lambda p=p, b=batches[n]: p.predict_action(b)) for n, p in policies.items()}
+        with torch.no_grad():
+            res = interleaved_median_seconds(fns, repeats if steps <= 10 else max(3, repeats // 4), warmup=2)
+        rows.append(
+            [
+                str(steps),
+                f"{res['vanilla'] * 1e3:.1f}",
+                f"{res['geoprop'] * 1e3:.1f}",
+                f"{(res['geoprop'] / res['vanilla'] - 1) * 100:+.1f}%",
+            ]
+        )
+    # where the time goes: the encoder (with preprocessing) and one UNet call, batch 1
+    parts = []
+    with torch.no_grad():
+        for name, policy in policies.items():
+            cond = policy.condition(batches[name], train=False)
+            x = torch.randn(1, policy.config.action_horizon, policy.config.action_dim)
+            t = torch.tensor(5)
+            res = interleaved_median_seconds(
+                {
+                    "encoder": lambda p=policy, b=batches[name]: p.condition(b, train=False),
+                    "unet": lambda p=policy, c=cond: p.unet(x, t, c),
+                    "ddim step": lambda p=policy: p.sampler.step(x, t, x),
+                },
+                repeats,
+                warmup=3,
+            )
+            parts.append(
+                [name, f"{res['encoder'] * 1e3:.1f}", f"{res['unet'] * 1e3:.2f}", f"{res['ddim step'] * 1e3:.2f}"]
+            )
+    return rows, parts
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--quick", action="store_true", help="fewer repeats and encoders (a smoke run)")
+    parser.add_argument("--threads", type=int, default=2, help="torch threads (default 2)")
+    parser.add_argument("--batch", type=int, default=64, help="CPU-setting training batch (default 64)")
+    parser.add_argument("--paper-batch", type=int, default=8, help="paper-setting training batch (default 8)")
+    parser.add_argument("--skip-paper", action="store_true", help="leave out the 224 px paper setting")
+    args = parser.parse_args()
+    torch.set_num_threads(args.threads)
+    quick = args.quick
+    encoders = QUICK_ENCODERS if quick else ALL_ENCODERS
+    t_start = time.perf_counter()
+    print(f"torch {torch.__version__}, threads={torch.get_num_threads()}, synthetic batches in the dataset format")
+
+    rows = throughput(encoders, PolicyConfig.cpu, 96, args.batch, 3 if quick else 5)
+    print(
+        f"\n1a. Training step, CPU setting (84 px crops of 96, width-16 ResNet-18, UNet 64-128-256), batch {args.batch}"
+    )
+    print_table(["encoder", "policy params", "ms/step", "samples/s", "time vs vanilla"], rows)
+    if not args.skip_paper:
+        rows = throughput(QUICK_ENCODERS, PolicyConfig.paper, 256, args.paper_batch, 2 if quick else 3)
+        print(
+            f"\n1b. Training step, paper setting (224 px crops of 256, ResNet-18, UNet 256-512-1024), "
+            f"batch {args.paper_batch}"
+        )
+        print_table(["encoder", "policy params", "ms/step", "samples/s", "time vs vanilla"], rows)
+
+    rows, px_err, n_check = cpu_variants(96, args.batch, 3 if quick else 5, 3 if quick else 5, not quick)
+    print(f"\n2. CPU variants of the GeoProp training step (CPU setting, batch {args.batch})")
+    print_table(
+        [
+            "variant",
+            "ms/step",
+            "samples/s",
+            "speed-up",
+            "first step s",
+            "finite",
+            f"max loss diff vs fp32 ({n_check} steps)",
+        ],
+        rows,
+    )
+    print(f"EE pixel error with the whole encoder under bf16 autocast (FK + projection in bf16): {px_err:.3f} px")
+
+    rows, parts = latency(96, 11 if quick else 31, (10, 100))
+    print("\n3. Control-step latency, predict_action at batch 1 (CPU setting), ms (median)")
+    print_table(["DDIM steps", "Vanilla ms", "GeoProp ms", "GeoProp overhead"], rows)
+    print("\nWhere the time goes (batch 1, ms): encoder incl. preprocessing, one UNet call, one DDIM update")
+    print_table(["encoder", "encoder ms", "UNet ms/call", "DDIM step ms"], parts)
+    print(f"\ntotal {time.perf_counter() - t_start:.0f} s")
+
+
+if __name__ == "__main__":
+    main()
