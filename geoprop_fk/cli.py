@@ -28,7 +28,7 @@ DEFAULT_CAMERA = CALIB_DIR / "panda_front.json"
 ENV_KINDS = ("tabletop", "metaworld")  # mirrors geoprop_fk.sim.collect.ENV_KINDS (not imported: fast --help)
 
 #: Modules whose ``add_parser(subparsers)`` adds a subcommand (more plug in the same way).
-SUBCOMMAND_MODULES: list[str] = ["geoprop_fk.calibration.cli", "geoprop_fk.training.cli"]
+SUBCOMMAND_MODULES: list[str] = ["geoprop_fk.calibration.cli", "geoprop_fk.training.cli", "geoprop_fk.evaluation.cli"]
 #: Subcommands whose arguments another parser reads (draccus dataclass configs): ``run(argv)``.
 PASSTHROUGH_COMMANDS: dict[str, str] = {"train": "geoprop_fk.training.cli"}
 

@@ -6,7 +6,9 @@
   @ T_cam_world`` (a roll of pi about the optical axis; K is unchanged because the principal
   point is the image centre).
 - Proprio both as the Sawyer's 7 joint positions (FK through an MJCF :class:`RobotModel` built
-  from the task's compiled model, agreeing with MuJoCo) and as the hand position ``obs[0:3]``.
+  from the task's compiled model, agreeing with MuJoCo) and as the hand position ``obs[0:3]``
+  with the hand's orientation ``ee_quat_wxyz`` (A=1, 4) (MuJoCo's ``xquat`` of the ``hand``
+  body, the Sawyer FK's orientation) and MetaWorld's gripper opening ``gripper`` (1,).
 - Actions are MetaWorld's: xyz mocap delta (x 0.01 m) and gripper effort, (4,).
 - Scripted experts: ``metaworld.policies`` (they read the goal from the observation).
 
@@ -28,6 +30,7 @@ from ..kinematics import RobotModel
 from .render import fast_renderer
 
 SAWYER_JOINTS = [f"right_j{i}" for i in range(7)]
+HAND_BODY = "hand"
 #: The tasks the project tests; every MetaWorld v3 task name works.
 PAPER_TASKS = ("sweep-into", "basketball", "pick-place", "hand-insert", "button-press", "drawer-close")
 FLIP_180 = np.diag([-1.0, -1.0, 1.0, 1.0])
@@ -98,9 +101,10 @@ class MetaWorldEnv:
         self.render_images = render_images
         self.max_steps = max_steps
         self.robot = RobotModel.from_mjcf(
-            self.model, ["hand"], joint_names=SAWYER_JOINTS, name="sawyer", dtype=torch.float64
+            self.model, [HAND_BODY], joint_names=SAWYER_JOINTS, name="sawyer", dtype=torch.float64
         )
         self._qpos_adr = [int(self.model.joint(n).qposadr[0]) for n in SAWYER_JOINTS]
+        self._hand_body = int(self.model.body(HAND_BODY).id)
         self._renderer = None
         self._steps = 0
         self._camera: Camera | None = None
@@ -138,6 +142,7 @@ class MetaWorldEnv:
             "qpos": self.data.qpos[self._qpos_adr].copy(),
             "gripper": np.array([float(state[3])]),
             "ee_pos": np.asarray(state[None, 0:3], dtype=np.float64),
+            "ee_quat_wxyz": self.data.xquat[None, self._hand_body].copy(),  # (1, 4): the hand's orientation
             "state": np.asarray(state, dtype=np.float64),
         }
 

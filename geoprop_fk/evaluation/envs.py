@@ -1,0 +1,137 @@
+"""``EvaluationEnv``: a TabletopEnv or MetaWorldEnv as a flat gym.Env for vector envs.
+
+Gymnasium's vector envs share observations through flat spaces, so the env's nested
+``{"images": {cam: HWC}, ...}`` becomes the dataset layout ``{"img_<cam>": HWC, "qpos": ...,
+...}`` (what :class:`geoprop_fk.policy.ObservationHistory` reads), restricted to the keys the
+policy needs, and ``info`` keeps only ``success`` and ``step`` (no Camera objects through pipes).
+Only the policy's camera is rendered.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+
+from ..exceptions import GeoPropError
+
+ENV_KINDS = ("tabletop", "metaworld")
+
+
+def check_task(env_kind: str, task: str) -> str:
+    """The task name, or a GeoPropError naming the unknown task and the known ones."""
+    if env_kind not in ENV_KINDS:
+        raise GeoPropError(f"unknown environment kind {env_kind!r}; choose one of {ENV_KINDS}")
+    if env_kind == "tabletop":
+        from ..sim.tasks import TASKS
+
+        if task not in TASKS:
+            raise GeoPropError(f"unknown tabletop task {task!r}; known tasks: {sorted(TASKS)}")
+        return task
+    from ..sim.metaworld_env import metaworld_task_names
+
+    name = task.removesuffix("-v3")
+    if name not in metaworld_task_names():
+        raise GeoPropError(f"unknown MetaWorld task {task!r}; known tasks: {metaworld_task_names()}")
+    return name
+
+
+def _box_like(value: np.ndarray) -> gym.spaces.Box:
+    if value.dtype == np.uint8:
+        return gym.spaces.Box(0, 255, value.shape, np.uint8)
+    return gym.spaces.Box(-np.inf, np.inf, value.shape, np.float64)
+
+
+class EvaluationEnv(gym.Env):
+    """One evaluation env (built inside a vector-env worker).
+
+    Args:
+        kind: ``tabletop`` or ``metaworld``.
+        task: the env's task name.
+        image_size: (W, H) of the rendered images (the policy's recorded size).
+        camera_name: the camera the policy sees (the only one rendered).
+        keys: observation keys to return (dataset layout, e.g. ``["img_front", "qpos"]``).
+        robot: tabletop robot spec.
+        max_steps: episode length limit (None: the task's).
+        torch_threads: torch threads in this process (1 in subprocess workers, so the env
+            workers and the main process's batched inference do not oversubscribe the cores).
+    """
+
+    metadata = {"render_modes": []}
+
+    def __init__(
+        self,
+        kind: str,
+        task: str,
+        image_size: tuple[int, int],
+        camera_name: str,
+        keys: list[str],
+        robot: str = "panda",
+        max_steps: int | None = None,
+        torch_threads: int | None = None,
+    ) -> None:
+        super().__init__()
+        if torch_threads is not None:
+            import torch
+
+            torch.set_num_threads(torch_threads)
+        if kind == "tabletop":
+            from ..sim.scene import DEFAULT_CAMERAS
+            from ..sim.tabletop import TabletopEnv
+
+            if camera_name not in DEFAULT_CAMERAS:
+                raise GeoPropError(f"the tabletop has no camera {camera_name!r}; cameras: {sorted(DEFAULT_CAMERAS)}")
+            self.env: Any = TabletopEnv(
+                robot,
+                task,
+                image_size=image_size,
+                cameras={camera_name: DEFAULT_CAMERAS[camera_name]},
+                max_steps=max_steps,
+            )
+        elif kind == "metaworld":
+            from ..sim.metaworld_env import MetaWorldEnv
+
+            self.env = MetaWorldEnv(task, image_size=image_size, camera_name=camera_name, max_steps=max_steps or 500)
+        else:
+            raise GeoPropError(f"unknown environment kind {kind!r}; choose one of {ENV_KINDS}")
+        self.kind, self.keys, self.camera_name = kind, list(keys), camera_name
+        self.max_steps = int(self.env.max_steps)
+        self.action_space = gym.spaces.Box(
+            np.asarray(self.env.action_space.low, np.float64),
+            np.asarray(self.env.action_space.high, np.float64),
+            dtype=np.float64,
+        )
+        obs, _ = self.env.reset(seed=0)
+        self.observation_space = gym.spaces.Dict({k: _box_like(v) for k, v in self._flat(obs).items()})
+
+    def _flat(self, obs: dict[str, Any]) -> dict[str, np.ndarray]:
+        from ..policy import observation_record
+
+        record = observation_record(obs)
+        missing = [k for k in self.keys if k not in record]
+        if missing:
+            raise GeoPropError(f"the {self.kind} env's observations lack {missing} (they have {sorted(record)})")
+        return {k: np.asarray(record[k]) for k in self.keys}
+
+    @staticmethod
+    def _small_info(info: dict[str, Any]) -> dict[str, Any]:
+        return {"success": bool(info["success"]), "step": int(info["step"])}
+
+    def reset(
+        self, *, seed: int | None = None, options: dict[str, Any] | None = None
+    ) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
+        super().reset(seed=seed)
+        obs, info = self.env.reset(seed=seed)
+        return self._flat(obs), self._small_info(info)
+
+    def step(self, action: np.ndarray) -> tuple[dict[str, np.ndarray], float, bool, bool, dict[str, Any]]:
+        obs, reward, terminated, truncated, info = self.env.step(np.asarray(action))
+        return self._flat(obs), float(reward), bool(terminated), bool(truncated), self._small_info(info)
+
+    def camera_dict(self) -> dict[str, Any]:
+        """The calibration of the rendered camera (``Camera.to_dict``; plain data for the pipes)."""
+        return self.env.cameras[self.camera_name].to_dict()
+
+    def close(self) -> None:
+        self.env.close()

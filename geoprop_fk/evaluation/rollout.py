@@ -1,0 +1,284 @@
+"""``evaluate_policy``: roll a saved policy out over fixed seeds in parallel envs.
+
+- Seeds: episode ``i`` runs env seed ``seed + i`` (default start 10_000, away from the
+  demonstration seeds 0, 1, ...); the policy's diffusion noise for that episode comes from a
+  ``torch.Generator`` seeded with the same number, so an episode's outcome depends on its seed
+  only - not on ``n_envs`` or on which worker ran it.
+- Parallel envs: gymnasium's ``AsyncVectorEnv`` (spawned subprocess workers that render
+  themselves) for ``n_envs >= 2``, ``SyncVectorEnv`` for 1; autoreset disabled; a finished env is
+  reset with the next seed through ``reset(seed=..., options={"reset_mask": mask})``. One batched
+  sampling call per decision step in the main process; per-env observation histories and action
+  queues (``n_action_steps`` actions per chunk, as :meth:`DiffusionPolicy.select_action`).
+- Drift: ``camera=`` (a calibration of the raw env images, or several, episode ``i`` using
+  ``cameras[i % K]``) or ``drift=`` (a :class:`DriftSetting` applied to the policy's camera) goes
+  to the policy's encoder; the images stay the same. Encoders that take no camera ignore it.
+"""
+
+from __future__ import annotations
+
+import time
+import warnings
+from collections import deque
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from functools import partial
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from ..camera import Camera
+from ..exceptions import GeoPropError
+from .drift import DriftSetting
+from .envs import EvaluationEnv, check_task
+from .result import EpisodeResult, EvaluationResult
+
+#: First evaluation seed (demonstrations are collected from seed 0 upwards).
+DEFAULT_START_SEED = 10_000
+#: The state mode a policy needs for each env kind.
+STATE_MODE_OF_ENV = {"tabletop": "joint", "metaworld": "cartesian"}
+
+
+@dataclass
+class _Slot:
+    """The state of one vector-env worker: the episode it runs and its queues."""
+
+    episode: int | None  # index into the seeds, None when idle
+    history: Any
+    generator: torch.Generator | None = None
+    actions: deque[np.ndarray] = field(default_factory=deque)
+    steps: int = 0
+
+
+def _make_vector_env(env_fn: Any, n_envs: int) -> Any:
+    import gymnasium as gym
+    from gymnasium.vector import AutoresetMode
+
+    if n_envs == 1:
+        return gym.vector.SyncVectorEnv([env_fn], autoreset_mode=AutoresetMode.DISABLED)
+    return gym.vector.AsyncVectorEnv(
+        [partial(env_fn, torch_threads=1)] * n_envs, context="spawn", autoreset_mode=AutoresetMode.DISABLED
+    )
+
+
+def _robot_name(policy: Any) -> str:
+    """The tabletop robot spec of a policy: its config's, else its encoder's robot, else panda."""
+    if policy.config.robot:
+        return str(policy.config.robot)
+    robot = getattr(policy.encoder, "robot", None)
+    return str(getattr(robot, "name", None) or "panda")
+
+
+def _camera_name(policy: Any) -> str:
+    return policy.config.camera or policy.camera.name
+
+
+def _resolve_cameras(
+    policy: Any, camera: Camera | Sequence[Camera] | None, drift: DriftSetting | None
+) -> list[Camera] | None:
+    if camera is not None and drift is not None:
+        raise GeoPropError("give camera= (a drifted camera) or drift= (a drift of the policy's camera), not both")
+    if drift is not None:
+        return drift.cameras(policy.camera)
+    if camera is None:
+        return None
+    cameras = [camera] if isinstance(camera, Camera) else list(camera)
+    if not cameras or not all(isinstance(c, Camera) for c in cameras):
+        raise GeoPropError(f"camera= must be a Camera or a non-empty list of Cameras, got {camera!r}")
+    for c in cameras:
+        if c.size != policy.camera.size:
+            raise GeoPropError(
+                f"camera= must calibrate the raw env images of {policy.camera.size} (the policy's recorded size), got {c.size}"
+            )
+    return cameras
+
+
+def evaluate_policy(
+    policy: Any,
+    env_kind: str,
+    task: str,
+    n_episodes: int,
+    seed: int = DEFAULT_START_SEED,
+    n_envs: int = 2,
+    max_steps: int | None = None,
+    camera: Camera | Sequence[Camera] | None = None,
+    drift: DriftSetting | None = None,
+    image_size: tuple[int, int] | None = None,
+    robot: str | None = None,
+    video_path: str | Path | None = None,
+    progress: bool = True,
+) -> EvaluationResult:
+    """Roll ``policy`` out for ``n_episodes`` episodes (env seeds ``seed .. seed + n - 1``).
+
+    Args:
+        policy: a :class:`geoprop_fk.policy.DiffusionPolicy` or the directory of a saved one.
+        env_kind: ``tabletop`` (joint-state policies) or ``metaworld`` (Cartesian policies).
+        task: the env's task (``pick_place``; MetaWorld ``pick-place``).
+        n_envs: parallel envs (subprocess workers when >= 2; capped at ``n_episodes``).
+        max_steps: episode length limit (None: the task's).
+        camera: calibration(s) of the raw env images the policy uses instead of its own (drift).
+        drift: a :class:`DriftSetting` applied to the policy's camera (exclusive with ``camera``).
+        image_size: (W, H) rendered (default: the policy's recorded size, ``policy.camera.size``).
+        robot: tabletop robot spec (default: the policy's).
+        video_path: ``.mp4``/``.gif`` video or ``.png`` strip of the first episode with the
+            projected EE and grounding cell drawn with the camera the policy used.
+
+    Returns:
+        :class:`EvaluationResult` (per-episode seed/success/steps, rate, Wilson interval, time).
+    """
+    from tqdm import tqdm
+
+    from ..policy import DiffusionPolicy, stack_windows
+
+    t0 = time.perf_counter()
+    if n_episodes < 1 or n_envs < 1:
+        raise GeoPropError(f"n_episodes and n_envs must be >= 1, got {n_episodes} and {n_envs}")
+    if max_steps is not None and max_steps < 1:
+        raise GeoPropError(f"max_steps must be >= 1 or None, got {max_steps}")
+    task = check_task(env_kind, task)
+    source = None
+    if isinstance(policy, (str, Path)):
+        source = str(policy)
+        policy = DiffusionPolicy.from_pretrained(policy)
+    wanted_mode = STATE_MODE_OF_ENV[env_kind]
+    if policy.config.state_mode != wanted_mode:
+        raise GeoPropError(
+            f"a {env_kind} env needs a policy with state_mode={wanted_mode!r}, this one has {policy.config.state_mode!r}"
+        )
+    cameras = _resolve_cameras(policy, camera, drift)
+    image_size = tuple(image_size) if image_size is not None else policy.camera.size
+    if tuple(image_size) != tuple(policy.camera.size):
+        raise GeoPropError(
+            f"image_size {image_size} differs from the policy's recorded images {policy.camera.size}; "
+            "its camera calibrates those (leave image_size out)"
+        )
+    robot = robot or _robot_name(policy)
+    policy.eval()
+    seeds = [int(seed) + i for i in range(n_episodes)]
+    n_envs = min(n_envs, n_episodes)
+    keys = list(dict.fromkeys([*policy.observation_keys, "ee_pos"]))
+    env_fn = partial(EvaluationEnv, env_kind, task, image_size, _camera_name(policy), keys, robot, max_steps)
+    venv = _make_vector_env(env_fn, n_envs)
+    cfg = policy.config
+    low, high = venv.single_action_space.low, venv.single_action_space.high
+    idle_action = (low + high) / 2.0
+    last_action = np.tile(idle_action, (n_envs, 1))
+    results: dict[int, EpisodeResult] = {}
+    frames: list[tuple[np.ndarray, np.ndarray]] = []
+    image_key = policy.image_key
+    bar = tqdm(total=n_episodes, desc=f"evaluate {task}", unit="episode", disable=not progress)
+    try:
+        env_max_steps = int(venv.get_attr("max_steps")[0])
+        _warn_if_camera_differs(policy, venv)
+        slots = [_Slot(None, policy.new_history()) for _ in range(n_envs)]
+        next_episode = 0
+
+        def start(mask: np.ndarray, obs: dict[str, np.ndarray] | None = None) -> dict[str, np.ndarray]:
+            """Reset the masked envs with the next seeds (idle ones re-use their last seed)."""
+            nonlocal next_episode
+            reset_seeds: list[int | None] = [None] * n_envs
+            for i in np.flatnonzero(mask):
+                slot = slots[i]
+                if next_episode < n_episodes:
+                    slot.episode, next_episode = next_episode, next_episode + 1
+                    slot.generator = torch.Generator().manual_seed(seeds[slot.episode])
+                else:
+                    slot.episode, slot.generator = None, None
+                reset_seeds[i] = seeds[slot.episode] if slot.episode is not None else seeds[-1]
+                slot.history.reset()
+                slot.actions.clear()
+                slot.steps = 0
+            options = None if mask.all() else {"reset_mask": mask}
+            new_obs, _ = venv.reset(seed=reset_seeds, options=options)
+            for i in np.flatnonzero(mask):
+                if slots[i].episode is not None:
+                    slots[i].history.push({k: v[i] for k, v in new_obs.items()})
+                    if slots[i].episode == 0 and video_path is not None:
+                        frames.append((new_obs[image_key][i].copy(), new_obs["ee_pos"][i].copy()))
+            return new_obs
+
+        start(np.ones(n_envs, dtype=bool))
+        while len(results) < n_episodes:
+            need = [i for i, s in enumerate(slots) if s.episode is not None and not s.actions]
+            groups: dict[int, list[int]] = {}
+            for i in need:
+                groups.setdefault(_drift_index(slots[i].episode, cameras), []).append(i)
+            for k, members in groups.items():
+                batch = stack_windows([slots[i].history.window() for i in members])
+                noise = torch.stack(
+                    [torch.randn(cfg.action_horizon, cfg.action_dim, generator=slots[i].generator) for i in members]
+                )
+                chunk = policy.predict_action(batch, camera=cameras[k] if cameras else None, noise=noise)
+                executed = policy.executed_actions(chunk).cpu().numpy().astype(np.float64)
+                for j, i in enumerate(members):
+                    slots[i].actions.extend(executed[j])
+            actions = np.empty((n_envs, len(low)))
+            for i, slot in enumerate(slots):
+                if slot.episode is not None:
+                    last_action[i] = slot.actions.popleft()
+                    actions[i] = last_action[i]
+                else:  # idle worker (no episodes left): hold still
+                    actions[i] = last_action[i] if cfg.state_mode == "joint" else idle_action
+            obs, _, terminated, truncated, info = venv.step(actions)
+            done = np.zeros(n_envs, dtype=bool)
+            for i, slot in enumerate(slots):
+                slot.steps += 1
+                finished = bool(terminated[i] or truncated[i])
+                if slot.episode is None:
+                    done[i] = finished
+                    continue
+                if slot.episode == 0 and video_path is not None:
+                    frames.append((obs[image_key][i].copy(), obs["ee_pos"][i].copy()))
+                if finished:
+                    success = bool(terminated[i]) or bool(np.asarray(info.get("success", [False] * n_envs))[i])
+                    e = slot.episode
+                    final = np.asarray(obs["ee_pos"][i], dtype=np.float64).reshape(-1, 3).tolist()
+                    results[e] = EpisodeResult(seeds[e], success, slot.steps, _drift_index(e, cameras), final)
+                    bar.update(1)
+                    bar.set_postfix(success=sum(r.success for r in results.values()))
+                    done[i] = True
+                else:
+                    slot.history.push({k: v[i] for k, v in obs.items()})
+            if done.any() and len(results) < n_episodes:
+                start(done)
+    finally:
+        bar.close()
+        venv.close()
+    episodes = [results[e] for e in range(n_episodes)]
+    if video_path is not None and frames:
+        from .video import write_episode_video
+
+        used = cameras[0] if cameras else policy.camera
+        write_episode_video(video_path, frames, used, policy, fps=20 if env_kind == "tabletop" else 40)
+    label = drift.label() if drift is not None else ("custom camera" if cameras else "no drift")
+    return EvaluationResult(
+        env=env_kind,
+        task=task,
+        encoder=cfg.encoder,
+        episodes=episodes,
+        n_envs=n_envs,
+        wall_s=time.perf_counter() - t0,
+        max_steps=env_max_steps,
+        drift=drift.to_dict() if drift is not None else None,
+        drift_label=label,
+        policy=source,
+        extra={"start_seed": int(seed)},
+    )
+
+
+def _drift_index(episode: int | None, cameras: list[Camera] | None) -> int:
+    return 0 if not cameras or episode is None else episode % len(cameras)
+
+
+def _warn_if_camera_differs(policy: Any, venv: Any) -> None:
+    """Warn when the env's camera is not the one the policy was trained with (other scene/size)."""
+    env_camera = Camera.from_dict(venv.call("camera_dict")[0])
+    K_ok = np.allclose(env_camera.K.double().numpy(), policy.camera.K.double().numpy(), atol=1e-3)
+    T_ok = np.allclose(env_camera.T_cam_world.double().numpy(), policy.camera.T_cam_world.double().numpy(), atol=1e-4)
+    if not (K_ok and T_ok and env_camera.size == policy.camera.size):
+        warnings.warn(
+            f"the env's camera {env_camera.name!r} differs from the policy's recorded camera "
+            f"(intrinsics equal: {K_ok}, extrinsics equal: {T_ok}); was the policy trained on this env?",
+            stacklevel=3,
+        )
