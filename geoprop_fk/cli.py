@@ -69,7 +69,11 @@ def _check_robot(robot: str) -> None:
 
 
 def _validate_demo(args: argparse.Namespace) -> None:
-    _positive(args, "n", "size")
+    _positive(args, "n", "size", "envs")
+    for name in ("demos", "train_steps", "episodes", "policy_size", "policy_crop", "batch_size"):
+        value = getattr(args, name)
+        if value is not None and value < 1:
+            raise GeoPropError(f"--{name.replace('_', '-')} must be >= 1, got {value}")
     _non_negative(args, "steps")
     _check_robot(args.robot)
     _check_task("tabletop", args.task)
@@ -173,6 +177,23 @@ def _demo(args: argparse.Namespace) -> int:
     _print_fk(args.robot, args.camera, args.n, args.seed)
     path = write_overlay("tabletop", args.task, Path(args.out), args.size, args.seed, args.robot, steps=args.steps)
     print(f"wrote {path}")
+    if args.no_policy:
+        return 0
+    from dataclasses import replace
+
+    from .main_job import FULL, QUICK, run_main_job
+
+    settings = replace(FULL if args.full else QUICK, task=args.task, robot=args.robot, seed=args.seed)
+    overrides = {
+        "demos": args.demos,
+        "train_steps": args.train_steps,
+        "episodes": args.episodes,
+        "image_size": args.policy_size,
+        "crop": args.policy_crop,
+        "batch_size": args.batch_size,
+    }
+    settings = replace(settings, **{k: v for k, v in overrides.items() if v is not None})
+    run_main_job(settings, args.out_dir, n_envs=args.envs, progress=not args.quiet)
     return 0
 
 
@@ -233,10 +254,14 @@ def _inspect(args: argparse.Namespace) -> int:
 
 # ---------------------------------------------------------------- parser
 def _add_demo(sub: argparse._SubParsersAction) -> None:
+    from .main_job import FULL, QUICK  # plain settings, no heavy imports
+
     demo = sub.add_parser("demo", help="run the main job on the built-in default (MuJoCo tabletop, Panda)")
     demo.add_argument("--robot", default="panda", help="robot spec name or path (default: %(default)s)")
     demo.add_argument(
-        "--task", default="pick_place", help="tabletop task: press_button, push_puck, pick_place (default: %(default)s)"
+        "--task",
+        default="press_button",
+        help="tabletop task: press_button, push_puck, pick_place (default: %(default)s)",
     )
     demo.add_argument(
         "--camera",
@@ -254,6 +279,57 @@ def _add_demo(sub: argparse._SubParsersAction) -> None:
     demo.add_argument(
         "--seed", type=int, default=0, help="seed of the configurations and the scene (default: %(default)s)"
     )
+    demo.add_argument(
+        "--no-policy",
+        action="store_true",
+        help="only the FK printout and the overlay, no collect/train/evaluate (default: off)",
+    )
+    demo.add_argument(
+        "--full",
+        action="store_true",
+        help=f"the full setting ({FULL.demos} demos, {FULL.image_size} px, {FULL.train_steps} steps, {FULL.episodes} episodes) instead of the quick one (default: off)",
+    )
+    demo.add_argument(
+        "--out-dir", default="outputs", help="folder of the demos, the run and the results (default: %(default)s)"
+    )
+    demo.add_argument(
+        "--demos",
+        type=int,
+        default=None,
+        help=f"demonstrations to collect (default: {QUICK.demos}; --full: {FULL.demos})",
+    )
+    demo.add_argument(
+        "--train-steps",
+        type=int,
+        default=None,
+        help=f"optimiser steps (default: {QUICK.train_steps}; --full: {FULL.train_steps})",
+    )
+    demo.add_argument(
+        "--batch-size",
+        type=int,
+        default=None,
+        help=f"training batch (default: {QUICK.batch_size}; --full: {FULL.batch_size})",
+    )
+    demo.add_argument(
+        "--episodes",
+        type=int,
+        default=None,
+        help=f"evaluation episodes per policy (default: {QUICK.episodes}; --full: {FULL.episodes})",
+    )
+    demo.add_argument(
+        "--policy-size",
+        type=int,
+        default=None,
+        help=f"recorded image size for the policy (default: {QUICK.image_size}; --full: {FULL.image_size})",
+    )
+    demo.add_argument(
+        "--policy-crop",
+        type=int,
+        default=None,
+        help=f"random/centre crop of the policy images (default: {QUICK.crop}; --full: {FULL.crop})",
+    )
+    demo.add_argument("--envs", type=int, default=2, help="parallel evaluation envs (default: %(default)s)")
+    demo.add_argument("--quiet", action="store_true", help="no progress bars (default: off)")
     demo.set_defaults(func=_demo, validate=_validate_demo)
 
 

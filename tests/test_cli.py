@@ -14,7 +14,7 @@ def test_demo_writes_the_overlay(tmp_path: Path, capsys: pytest.CaptureFixture[s
     import cv2
 
     out = tmp_path / "overlay.png"
-    assert main(["demo", "--n", "3", "--size", "96", "--steps", "5", "--out", str(out)]) == 0
+    assert main(["demo", "--no-policy", "--n", "3", "--size", "96", "--steps", "5", "--out", str(out)]) == 0
     text = capsys.readouterr().out
     assert "robot panda" in text and text.count("pixel = (") == 3 and f"wrote {out}" in text
     img = cv2.imread(str(out))[..., ::-1]  # RGB
@@ -85,6 +85,9 @@ def test_help_names_every_option_and_its_default(command: str, monkeypatch: pyte
         help_text = " ".join((action.help % {"default": action.default}).split())
         assert help_text in text
         if not action.option_strings or action.required:
+            continue
+        if action.default is None:  # a default that depends on another option (e.g. --full): named in words
+            assert "(default: " in help_text, f"{command} {name}: {help_text!r} does not state its default"
             continue
         shown = "off" if isinstance(action.default, bool) and not action.default else str(action.default)
         assert f"(default: {shown})" in help_text, f"{command} {name}: {help_text!r} does not state its default"
