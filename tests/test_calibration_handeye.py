@@ -87,6 +87,19 @@ def test_shuffled_joint_names_are_a_hopeless_fit(
             hand_eye_from_detections(session.camera, robot, q, *detections, BOARD)
 
 
+@pytest.mark.parametrize("refine_intrinsics", [False, True])
+def test_noisy_views_are_neither_refused_nor_warned_about(
+    robot: RobotModel, he_capture: Capture, session: IntrinsicsResult, detections: tuple, refine_intrinsics: bool
+) -> None:
+    rng = np.random.default_rng(1)
+    corners = [c + rng.normal(0, 0.5, c.shape) for c in detections[0]]
+    q = he_capture.q + rng.normal(0, 0.001, he_capture.q.shape)
+    result = hand_eye_from_detections(
+        session.camera, robot, q, corners, detections[1], BOARD, refine_intrinsics=refine_intrinsics
+    )
+    assert result.rms_px_refined < 1.5 and not result.warnings, result.report()
+
+
 def test_wrong_intrinsics_give_a_warning(
     robot: RobotModel, he_capture: Capture, session: IntrinsicsResult, detections: tuple
 ) -> None:

@@ -29,10 +29,10 @@ from .refine import (
 #: the same views reaches (intrinsics and a board pose per view fitted freely): the floor that
 #: the detections allow, whatever intrinsics were given.
 RMS_WARNING_RATIO = 3.0
-#: A fit worse than any of these cannot come from good joint states and intrinsics.
+#: A fit worse than either cannot come from good joint states and intrinsics (the board-pose
+#: residual in mm is no criterion: PnP depth moves by millimetres with sub-pixel noise).
 HOPELESS_RMS_PX = 10.0
-HOPELESS_RESIDUAL_MM = 20.0
-HOPELESS_RESIDUAL_DEG = 3.0
+HOPELESS_RESIDUAL_DEG = 5.0
 HINT = (
     "check the joint order (joint_names in the joints file must name the values in each row) and the intrinsics "
     "(a camera file calibrated for this camera at this image size)"
@@ -345,12 +345,14 @@ def hand_eye_from_detections(
             result_camera = Camera(K, refinement.T_cam_base, camera.width, camera.height, camera.dist, camera.name)
             result_board = refinement.T_ee_board
             rms_result = refinement.rms_after_px
+    if result_camera is not opencv_camera and not torch.equal(result_camera.K, camera.K):  # refined intrinsics
+        T_cam_board = [board_pose_in_camera(result_camera, c, i, board)[0] for c, i in zip(corners, ids, strict=True)]
     mm, deg = _pose_residuals(result_camera.T_cam_world.numpy(), result_board, T_base_ee, T_cam_board)
-    if rms_result > HOPELESS_RMS_PX or mm > HOPELESS_RESIDUAL_MM or deg > HOPELESS_RESIDUAL_DEG:
+    if rms_result > HOPELESS_RMS_PX or deg > HOPELESS_RESIDUAL_DEG:
         raise CalibrationError(
             f"hand-eye fit failed: the FK-predicted board corners are {rms_result:.1f} px RMS off the detections and "
             f"the board poses disagree by {mm:.1f} mm / {deg:.2f} deg per view (limits {HOPELESS_RMS_PX:g} px, "
-            f"{HOPELESS_RESIDUAL_MM:g} mm, {HOPELESS_RESIDUAL_DEG:g} deg); {HINT}"
+            f"{HOPELESS_RESIDUAL_DEG:g} deg); {HINT}"
         )
     rms_pnp = float(np.sqrt(np.mean([r**2 for r in rms_views])))
     rms_free = _free_camera_rms_px(camera, corners, ids, board)
