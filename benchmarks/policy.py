@@ -267,27 +267,51 @@ def main() -> None:
     parser.add_argument("--batch", type=int, default=64, help="CPU-setting training batch (default 64)")
     parser.add_argument("--paper-batch", type=int, default=8, help="paper-setting training batch (default 8)")
     parser.add_argument("--skip-paper", action="store_true", help="leave out the 224 px paper setting")
+    parser.add_argument(
+        "--sections",
+        nargs="+",
+        choices=("throughput", "variants", "latency"),
+        default=["throughput", "variants", "latency"],
+        help="which parts to run (default: all)",
+    )
+    parser.add_argument("--repeats", type=int, default=None, help="timed repeats per candidate (default 5, quick 3)")
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
     quick = args.quick
     encoders = QUICK_ENCODERS if quick else ALL_ENCODERS
     t_start = time.perf_counter()
-    print(f"torch {torch.__version__}, threads={torch.get_num_threads()}, synthetic batches in the dataset format")
+    print(
+        f"torch {torch.__version__}, threads={torch.get_num_threads()}, synthetic batches in the dataset format",
+        flush=True,
+    )
 
-    rows = throughput(encoders, PolicyConfig.cpu, 96, args.batch, 3 if quick else 5)
+    repeats = args.repeats or (3 if quick else 5)
+    if "throughput" in args.sections:
+        throughput_section(args, encoders, repeats)
+    if "variants" in args.sections:
+        variants_section(args, repeats, quick)
+    if "latency" in args.sections:
+        latency_section(quick)
+    print(f"\ntotal {time.perf_counter() - t_start:.0f} s")
+
+
+def throughput_section(args: argparse.Namespace, encoders: tuple[str, ...], repeats: int) -> None:
+    rows = throughput(encoders, PolicyConfig.cpu, 96, args.batch, repeats)
     print(
         f"\n1a. Training step, CPU setting (84 px crops of 96, width-16 ResNet-18, UNet 64-128-256), batch {args.batch}"
     )
     print_table(["encoder", "policy params", "ms/step", "samples/s", "time vs vanilla"], rows)
     if not args.skip_paper:
-        rows = throughput(QUICK_ENCODERS, PolicyConfig.paper, 256, args.paper_batch, 2 if quick else 3)
+        rows = throughput(QUICK_ENCODERS, PolicyConfig.paper, 256, args.paper_batch, max(2, repeats - 2))
         print(
             f"\n1b. Training step, paper setting (224 px crops of 256, ResNet-18, UNet 256-512-1024), "
             f"batch {args.paper_batch}"
         )
         print_table(["encoder", "policy params", "ms/step", "samples/s", "time vs vanilla"], rows)
 
-    rows, px_err, n_check = cpu_variants(96, args.batch, 3 if quick else 5, 3 if quick else 5, not quick)
+
+def variants_section(args: argparse.Namespace, repeats: int, quick: bool) -> None:
+    rows, px_err, n_check = cpu_variants(96, args.batch, repeats, 3 if quick else 5, not quick)
     print(f"\n2. CPU variants of the GeoProp training step (CPU setting, batch {args.batch})")
     print_table(
         [
@@ -303,12 +327,13 @@ def main() -> None:
     )
     print(f"EE pixel error with the whole encoder under bf16 autocast (FK + projection in bf16): {px_err:.3f} px")
 
+
+def latency_section(quick: bool) -> None:
     rows, parts = latency(96, 11 if quick else 31, (10, 100))
     print("\n3. Control-step latency, predict_action at batch 1 (CPU setting), ms (median)")
     print_table(["DDIM steps", "Vanilla ms", "GeoProp ms", "GeoProp overhead"], rows)
     print("\nWhere the time goes (batch 1, ms): encoder incl. preprocessing, one UNet call, one DDIM update")
     print_table(["encoder", "encoder ms", "UNet ms/call", "DDIM step ms"], parts)
-    print(f"\ntotal {time.perf_counter() - t_start:.0f} s")
 
 
 if __name__ == "__main__":
