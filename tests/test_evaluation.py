@@ -134,8 +134,10 @@ def final_positions(result: EvaluationResult) -> np.ndarray:
 @pytest.mark.slow  # spawns two env workers (~10-20 s of start-up on 2 cores)
 def test_parallel_envs_give_the_same_episodes_as_one(policies: dict[str, Path], tmp_path: Path) -> None:
     kwargs = {"n_episodes": 3, "seed": 123, "max_steps": 10, "progress": False}
+    threads = torch.get_num_threads()
     one = evaluate_policy(policies["geoprop"], "tabletop", TASK, n_envs=1, **kwargs)
     two = evaluate_policy(policies["geoprop"], "tabletop", TASK, n_envs=2, video_path=tmp_path / "strip.png", **kwargs)
+    assert torch.get_num_threads() == threads  # workers run 1 thread each; the main process keeps its own
     assert outcomes(one) == outcomes(two) == [(123, False, 10), (124, False, 10), (125, False, 10)]
     assert one.n_envs == 1 and two.n_envs == 2
     np.testing.assert_allclose(final_positions(one), final_positions(two), atol=1e-5)

@@ -9,6 +9,7 @@ Only the policy's camera is rendered.
 
 from __future__ import annotations
 
+import multiprocessing
 from typing import Any
 
 import gymnasium as gym
@@ -72,7 +73,8 @@ class EvaluationEnv(gym.Env):
         torch_threads: int | None = None,
     ) -> None:
         super().__init__()
-        if torch_threads is not None:
+        if torch_threads is not None and multiprocessing.parent_process() is not None:
+            # only in a worker: AsyncVectorEnv also builds one env in the main process (for its spaces)
             import torch
 
             torch.set_num_threads(torch_threads)

@@ -199,6 +199,7 @@ def evaluate_policy(
             return new_obs
 
         start(np.ones(n_envs, dtype=bool))
+        startup_s = time.perf_counter() - t0  # policy load, worker start-up, first resets
         while len(results) < n_episodes:
             need = [i for i, s in enumerate(slots) if s.episode is not None and not s.actions]
             groups: dict[int, list[int]] = {}
@@ -263,7 +264,7 @@ def evaluate_policy(
         drift=drift.to_dict() if drift is not None else None,
         drift_label=label,
         policy=source,
-        extra={"start_seed": int(seed)},
+        extra={"start_seed": int(seed), "startup_s": startup_s},
     )
 
 
