@@ -165,3 +165,24 @@ def test_collect_refuses_an_existing_dataset_before_any_work(
     captured = capsys.readouterr()
     assert captured.out == "" and "existing.zarr already exists; pass --overwrite" in captured.err
     assert (out / "marker").read_text() == "keep me"
+
+
+@pytest.mark.slow
+def test_main_job_runs_end_to_end_and_resumes(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """The main job on a tiny setting: collect, train, evaluate trained vs untrained; a second
+    run reuses the demos and the finished policy instead of redoing them."""
+    import json
+
+    argv = ["demo", "--n", "2", "--size", "48", "--steps", "2", "--out", str(tmp_path / "overlay.png")]
+    argv += ["--out-dir", str(tmp_path), "--demos", "2", "--train-steps", "3", "--episodes", "2"]
+    argv += ["--policy-size", "40", "--policy-crop", "32", "--batch-size", "8", "--envs", "1", "--quiet"]
+    assert main(argv) == 0
+    text = capsys.readouterr().out
+    assert "main job: untrained GeoProp policy on press_button: " in text and "(95% Wilson)" in text
+    assert "main job: trained   GeoProp policy on press_button: " in text
+    report = json.loads((tmp_path / "main_job.json").read_text())
+    assert len(report["trained"]["episodes"]) == 2 and len(report["untrained"]["episodes"]) == 2
+    assert (tmp_path / "train" / "loss.png").stat().st_size > 0 and (tmp_path / "overlay.png").is_file()
+    assert main(argv) == 0
+    again = capsys.readouterr().out
+    assert "reusing" in again and "main job: reusing the trained policy" in again
