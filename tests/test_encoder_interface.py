@@ -238,3 +238,15 @@ def test_backbone_stage_cells_are_centred_on_stride_times_j(width: int) -> None:
         ys, xs = torch.nonzero(grad.abs().sum(dim=(0, 1)) > 0, as_tuple=True)
         centre = ((xs.min() + xs.max()).item() / 2, (ys.min() + ys.max()).item() / 2)
         assert abs(centre[0] - stride * j) <= 1.0 and abs(centre[1] - stride * i) <= 1.0, (width, stride)
+
+
+def test_geometry_stays_in_full_precision_under_bf16_autocast(camera: Camera, robot: RobotModel) -> None:
+    """bf16 autocast (the training loop's option) must not run FK and projection in bf16: that
+    moved the EE by up to 7 mm and its pixel by up to 0.9 px at 96 px."""
+    enc = GeoPropAdapter(robot, camera, backbone_width=16).eval()
+    q = home_history(robot, B=8, T=5, seed=3)
+    exact = enc(images(B=8), q).uv_px
+    with torch.autocast("cpu", dtype=torch.bfloat16):
+        out = enc(images(B=8), q)
+    assert out.uv_px.dtype == torch.float32
+    assert torch.allclose(out.uv_px, exact, atol=1e-4)

@@ -87,6 +87,11 @@ class EncoderInputs:
     intrinsics: torch.Tensor | None
 
 
+def _full_precision(x: torch.Tensor) -> torch.autocast:
+    """A context that switches autocast off for ``x``'s device (geometry stays in x's dtype)."""
+    return torch.autocast(x.device.type, enabled=False)
+
+
 def _as_camera(camera: Camera | str | Path) -> Camera:
     return camera if isinstance(camera, Camera) else Camera.from_file(camera)
 
@@ -289,7 +294,8 @@ class StateVisionEncoder(nn.Module):
                 q = q[:, None]
             if q.dim() != 3 or q.shape[0] != B:
                 raise JointInputError(f"q must be (B={B}, Th, J={self.robot.num_joints}), got {tuple(q.shape)}")
-            p = self.robot.proprio(q, gripper)  # (B, Th, A, 8)
+            with _full_precision(q):  # FK in float32/64 even under bf16 autocast (mm-level errors otherwise)
+                p = self.robot.proprio(q, gripper)  # (B, Th, A, 8)
             positions = p[..., :3]
         else:
             if ee_positions.dim() == 3:
@@ -338,7 +344,8 @@ class StateVisionEncoder(nn.Module):
         camera (and per-sample intrinsics)."""
         if inputs.camera is None:
             raise GeoPropError(f"{type(self).__name__} has no camera")
-        uv, depth, visible = inputs.camera.project(positions)
+        with _full_precision(positions):  # projection in full precision under autocast (sub-pixel)
+            uv, depth, visible = inputs.camera.project(positions)
         if inputs.intrinsics is not None:
             K = inputs.camera.K.to(uv)
             M = inputs.intrinsics.to(uv) @ torch.linalg.inv(K)  # (B, 3, 3): camera pixels -> sample pixels
