@@ -13,11 +13,11 @@ demo: setup
 	$(PY) -m geoprop_fk.cli demo
 
 lint: setup
-	$(PY) -m ruff check geoprop_fk tests benchmarks
-	$(PY) -m ruff format --check geoprop_fk tests benchmarks
+	$(PY) -m ruff check geoprop_fk tests benchmarks examples
+	$(PY) -m ruff format --check geoprop_fk tests benchmarks examples
 
 test: lint
 	$(PY) -m pytest -q -ra $(PYTEST_ARGS)
 
 bench: setup
-	for b in fk projection adapter sim calibration; do $(PY) benchmarks/$$b.py || exit 1; done
+	for b in fk projection adapter sim calibration policy evaluation; do $(PY) benchmarks/$$b.py || exit 1; done
