@@ -140,9 +140,11 @@ def test_parallel_envs_give_the_same_episodes_as_one(policies: dict[str, Path], 
     assert torch.get_num_threads() == threads  # workers run 1 thread each; the main process keeps its own
     assert outcomes(one) == outcomes(two) == [(123, False, 10), (124, False, 10), (125, False, 10)]
     assert one.n_envs == 1 and two.n_envs == 2
-    np.testing.assert_allclose(final_positions(one), final_positions(two), atol=1e-5)
-    # the episodes differ from each other (seeded scenes and noise), so equality above is not trivial
-    assert np.abs(final_positions(one)[0] - final_positions(one)[1]).max() > 1e-3
+    # Batched inference differs from batch-1 in the last float bits; an untrained policy that drives
+    # the arm into the table amplifies that through contacts to ~1e-5..1e-4 m over 10 steps.
+    np.testing.assert_allclose(final_positions(one), final_positions(two), atol=1e-3)
+    # the episodes differ from each other by far more (seeded scenes and noise): equality is not trivial
+    assert np.abs(final_positions(one)[0] - final_positions(one)[1]).max() > 1e-2
     import cv2
 
     strip = cv2.imread(str(tmp_path / "strip.png"))
