@@ -291,3 +291,16 @@ def test_cartesian_state_policy(dataset: Path, tmp_path: Path) -> None:
     half = policy.encoder.proprio_half_range[0]
     assert (half[3:7] < 1.0).all() and half[7] > 0  # orientation and gripper statistics are real, not placeholders
     assert replace(cfg.policy, state_mode="joint").state_mode == "joint"
+
+
+def test_paper_presets_build_with_resnet18_and_vit_b() -> None:
+    """The paper's setting: 224 px crops with a full-width ResNet-18 (GroupNorm) or ViT-B/16."""
+    from geoprop_fk.camera import Camera
+
+    camera = Camera.from_file(REPO / "calib" / "panda_front.json").resized(256, 256)
+    for backbone, channels in (("resnet18", (64, 128, 256, 512)), ("vit_base_patch16_224", (768,) * 4)):
+        cfg = PolicyConfig.paper(backbone=backbone, robot="panda", action_dim=8)
+        policy = DiffusionPolicy(cfg, camera)
+        assert policy.encoder.backbone.channels == channels and policy.nominal_camera.size == (224, 224)
+        assert (policy.encoder.target_grid.width, policy.encoder.target_grid.height) == (14, 14)
+        assert policy.config.action_horizon == 32 and policy.config.obs_horizon == 2

@@ -162,13 +162,11 @@ class DiffusionPolicy(nn.Module):
     @staticmethod
     def _encoder_options(config: PolicyConfig) -> dict[str, Any]:
         from ..nn import ENCODERS
+        from ..nn.backbones import RESNETS
 
-        options: dict[str, Any] = {
-            "backbone": config.backbone,
-            "backbone_width": config.backbone_width,
-            "backbone_norm": config.backbone_norm,
-            "d_model": config.d_model,
-        }
+        options: dict[str, Any] = {"backbone": config.backbone, "d_model": config.d_model}
+        if config.backbone in RESNETS:  # width and norm are ResNet settings (ViTs keep their own)
+            options.update(backbone_width=config.backbone_width, backbone_norm=config.backbone_norm)
         cls = ENCODERS[config.encoder][0]
         if config.state_mode == "cartesian" or not cls.uses_state:
             options["num_arms"] = 1 if config.state_mode == "cartesian" else None
