@@ -1,13 +1,17 @@
 """Calibration accuracy on rendered 640x480 captures with known ground truth.
 
-    .venv/bin/python benchmarks/calibration.py [--captures 3]
+    .venv/bin/python benchmarks/calibration.py [--captures 5] [--noise-draws 3]
 
-Per capture seed: intrinsics from 20 rendered board views; extrinsics by hand-eye (board on the
-Panda's gripper, 30 views) with OpenCV's calibrateHandEye and after our LM refinement, on
-noise-free detections and with Gaussian corner noise of 0.5 px plus joint noise of 0.001 rad
-(three noise draws per capture). Targets: fx, fy within 0.5%, principal point within 1 px, RMS
-<= 0.3 px; extrinsics within 2 mm / 0.1 deg noise-free and 5 mm / 0.3 deg with noise; the
-refinement never worse than OpenCV.
+The path a user takes, end to end, per capture seed: intrinsics from an intrinsics session of
+the same camera (20 rendered board views), then hand-eye (board on the Panda's gripper, 30
+views of an independent session) with THOSE intrinsics - never the true ones. On the same
+detections, side by side: OpenCV's calibrateHandEye (Park) alone; our LM refinement of the
+extrinsics (the default of ``calibrate handeye --intrinsics FILE``); the same with fx, fy, cx,
+cy freed on the hand-eye views (``--refine-intrinsics``); and the joint refinement of
+intrinsics and extrinsics over both sessions (``--intrinsics-images DIR``). Targets for the
+refined camera pose on noise-free renders: <= 0.5 mm and <= 0.03 deg, beating OpenCV alone.
+Then the same with Gaussian corner noise of 0.5 px on the hand-eye views plus joint noise of
+0.001 rad (targets 5 mm / 0.3 deg).
 """
 
 from __future__ import annotations
@@ -15,6 +19,7 @@ from __future__ import annotations
 import argparse
 import sys
 import tempfile
+import time
 import warnings
 from pathlib import Path
 
@@ -24,18 +29,21 @@ import torch
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from common import print_table  # noqa: E402
 
-from geoprop_fk.calibration import (
+from geoprop_fk.calibration import (  # noqa: E402
     CheckerBoard,
     calibrate_intrinsics,
     detect_corners,
     hand_eye_from_detections,
     read_image,
-)  # noqa: E402
+)
 from geoprop_fk.calibration.extrinsics import rotation_angle_deg  # noqa: E402
 from geoprop_fk.kinematics import RobotModel  # noqa: E402
 from geoprop_fk.sim.calib_views import render_capture  # noqa: E402
 
 BOARD = CheckerBoard(9, 6, 0.025)
+TARGET_MM, TARGET_DEG = 0.5, 0.03
+NOISY_MM, NOISY_DEG = 5.0, 0.3
+VARIANTS = ("OpenCV alone", "LM extrinsics", "LM + fx fy cx cy", "joint LM (both sessions)")
 
 
 def pose_error(camera: object, truth: object) -> tuple[float, float]:
@@ -44,65 +52,118 @@ def pose_error(camera: object, truth: object) -> tuple[float, float]:
     return mm, rotation_angle_deg(R.T @ Rt)
 
 
+def run_variants(session: object, robot: RobotModel, q: np.ndarray, corners: list, ids: list) -> dict:
+    """Camera of each variant on the same detections, and the joint refinement's result."""
+    base = hand_eye_from_detections(session.camera, robot, q, corners, ids, BOARD)
+    free = hand_eye_from_detections(session.camera, robot, q, corners, ids, BOARD, refine_intrinsics=True)
+    t0 = time.perf_counter()
+    joint = hand_eye_from_detections(session.camera, robot, q, corners, ids, BOARD, intrinsics_session=session)
+    seconds = time.perf_counter() - t0
+    cams = dict(zip(VARIANTS, (base.opencv_camera, base.camera, free.camera, joint.camera), strict=True))
+    return {"cameras": cams, "joint": joint, "seconds": seconds}
+
+
+def cells(errors: dict[str, tuple[float, float]]) -> list[str]:
+    return [f"{errors[v][0]:.2f} / {errors[v][1]:.3f}" for v in VARIANTS]
+
+
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__)
-    parser.add_argument("--captures", type=int, default=3)
-    parser.add_argument("--noise-draws", type=int, default=3)
-    parser.add_argument("--handeye-views", type=int, default=30)
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--captures", type=int, default=5, help="independent capture seeds (default: 5)")
+    parser.add_argument("--noise-draws", type=int, default=3, help="noise draws per capture (default: 3)")
+    parser.add_argument("--handeye-views", type=int, default=30, help="hand-eye views (default: 30)")
+    parser.add_argument("--intrinsics-views", type=int, default=20, help="intrinsics views (default: 20)")
     args = parser.parse_args()
     warnings.simplefilter("ignore")
     robot = RobotModel.from_spec("panda", dtype=torch.float64)
-    intr_rows, he_rows = [], []
-    worse = 0
+    intr_rows, clean_rows, noisy_rows = [], [], []
+    clean: dict[str, list[tuple[float, float]]] = {v: [] for v in VARIANTS}
+    noisy: dict[str, list[tuple[float, float]]] = {v: [] for v in VARIANTS}
+    beats, joint_seconds = 0, []
     with tempfile.TemporaryDirectory() as tmp:
         for seed in range(args.captures):
-            cap = render_capture(Path(tmp) / f"intr{seed}", "intrinsics", 20, seed=seed)
-            res = calibrate_intrinsics(cap.folder, BOARD)
-            c, t = res.camera, cap.camera
+            cap = render_capture(Path(tmp) / f"intr{seed}", "intrinsics", args.intrinsics_views, seed=seed)
+            session = calibrate_intrinsics(cap.folder, BOARD)
+            he = render_capture(Path(tmp) / f"he{seed}", "handeye", args.handeye_views, seed=100 + seed)
+            truth = he.camera
+            found = [detect_corners(read_image(p), BOARD) for p in he.images]
+            corners0, ids = [c for c, _ in found], [i for _, i in found]
+            out = run_variants(session, robot, he.q, corners0, ids)
+            joint_seconds.append(out["seconds"])
+            errors = {v: pose_error(c, truth) for v, c in out["cameras"].items()}
+            for v in VARIANTS:
+                clean[v].append(errors[v])
+            j, cv = errors[VARIANTS[3]], errors[VARIANTS[0]]
+            beats += int(j[0] < cv[0] and j[1] < cv[1])
+            met = j[0] <= TARGET_MM and j[1] <= TARGET_DEG
+            clean_rows.append([str(seed), *cells(errors), "yes" if met else "NO"])
+            c, jc = session.camera, out["joint"].camera
             intr_rows.append(
                 [
                     str(seed),
-                    f"{100 * (c.fx / t.fx - 1):+.3f}%",
-                    f"{100 * (c.fy / t.fy - 1):+.3f}%",
-                    f"{c.cx - t.cx:+.2f}",
-                    f"{c.cy - t.cy:+.2f}",
-                    f"{res.rms_px:.3f}",
+                    f"{100 * (c.fx / truth.fx - 1):+.3f}% -> {100 * (jc.fx / truth.fx - 1):+.3f}%",
+                    f"{100 * (c.fy / truth.fy - 1):+.3f}% -> {100 * (jc.fy / truth.fy - 1):+.3f}%",
+                    f"{c.cx - truth.cx:+.2f} -> {jc.cx - truth.cx:+.2f}",
+                    f"{c.cy - truth.cy:+.2f} -> {jc.cy - truth.cy:+.2f}",
+                    f"{session.rms_px:.3f}",
+                    f"{out['joint'].rms_px_opencv:.3f} -> {out['joint'].rms_px_refined:.3f}",
                 ]
             )
-            he = render_capture(Path(tmp) / f"he{seed}", "handeye", args.handeye_views, seed=100 + seed)
-            clean = [detect_corners(read_image(p), BOARD) for p in he.images]
-            corners0, ids = [c for c, _ in clean], [i for _, i in clean]
             rng = np.random.default_rng(seed)
-            cases = [("noise-free", corners0, he.q)]
             for k in range(args.noise_draws):
-                noisy = [c + rng.normal(0, 0.5, c.shape) for c in corners0]
-                cases.append((f"noise draw {k}", noisy, he.q + rng.normal(0, 0.001, he.q.shape)))
-            for label, corners, q in cases:
-                r = hand_eye_from_detections(res.camera, robot, q, corners, ids, BOARD)
-                mm_cv, deg_cv = pose_error(r.opencv_camera, he.camera)
-                mm_ref, deg_ref = pose_error(r.camera, he.camera)
-                worse += int(r.rms_px_refined > r.rms_px_opencv)
-                he_rows.append(
-                    [
-                        str(seed),
-                        label,
-                        f"{mm_cv:.2f}",
-                        f"{deg_cv:.3f}",
-                        f"{mm_ref:.2f}",
-                        f"{deg_ref:.3f}",
-                        f"{r.rms_px_opencv:.3f} -> {r.rms_px_refined:.3f}",
-                    ]
+                corners = [c + rng.normal(0, 0.5, c.shape) for c in corners0]
+                q = he.q + rng.normal(0, 0.001, he.q.shape)
+                out = run_variants(session, robot, q, corners, ids)
+                errors = {v: pose_error(c, truth) for v, c in out["cameras"].items()}
+                for v in VARIANTS:
+                    noisy[v].append(errors[v])
+                j = errors[VARIANTS[3]]
+                noisy_rows.append(
+                    [str(seed), str(k), *cells(errors), "yes" if j[0] <= NOISY_MM and j[1] <= NOISY_DEG else "NO"]
                 )
-    print("Intrinsics (20 views, 640x480, k1 k2 estimated) vs ground truth")
-    print_table(["capture", "fx err", "fy err", "cx err px", "cy err px", "RMS px"], intr_rows)
+            print(f"capture {seed} done", file=sys.stderr, flush=True)
+
     print(
-        f"\nHand-eye extrinsics ({args.handeye_views} views) vs ground truth: camera position (mm) and rotation (deg)"
+        f"Intrinsics from the intrinsics session ({args.intrinsics_views} views; k1 k2 estimated) vs ground truth, "
+        "and after the joint refinement with the hand-eye session"
     )
     print_table(
-        ["capture", "detections", "OpenCV mm", "OpenCV deg", "refined mm", "refined deg", "reprojection RMS px"],
-        he_rows,
+        [
+            "capture",
+            "fx err",
+            "fy err",
+            "cx err px",
+            "cy err px",
+            "intrinsics RMS px",
+            "hand-eye RMS px (OpenCV -> joint)",
+        ],
+        intr_rows,
     )
-    print(f"\nrefinement worse than OpenCV (reprojection RMS) in {worse} of {len(he_rows)} runs")
+    header = ["capture", *[f"{v} mm / deg" for v in VARIANTS], f"joint <= {TARGET_MM} mm, {TARGET_DEG} deg"]
+    print(
+        f"\nCamera pose vs ground truth, noise-free renders, {args.handeye_views} hand-eye views, own intrinsics "
+        "(position error mm / rotation error deg)"
+    )
+    print_table(header, clean_rows)
+    print(f"\nSame, with 0.5 px corner noise and 0.001 rad joint noise ({args.noise_draws} draws per capture)")
+    print_table(["capture", "draw", *header[1:-1], f"joint <= {NOISY_MM} mm, {NOISY_DEG} deg"], noisy_rows)
+
+    def summary(results: dict[str, list[tuple[float, float]]]) -> list[list[str]]:
+        rows = []
+        for v in VARIANTS:
+            mm, deg = np.array(results[v]).T
+            rows.append([v, f"{np.median(mm):.2f}", f"{mm.max():.2f}", f"{np.median(deg):.3f}", f"{deg.max():.3f}"])
+        return rows
+
+    print("\nSummary, noise-free (over captures)")
+    print_table(["variant", "median mm", "max mm", "median deg", "max deg"], summary(clean))
+    print("\nSummary, with noise (over captures and draws)")
+    print_table(["variant", "median mm", "max mm", "median deg", "max deg"], summary(noisy))
+    met = sum(r[-1] == "yes" for r in clean_rows)
+    print(
+        f"\njoint refinement: target met in {met} of {len(clean_rows)} noise-free captures; better than OpenCV alone "
+        f"(both mm and deg) in {beats} of {len(clean_rows)}; median {np.median(joint_seconds):.1f} s per joint fit"
+    )
 
 
 if __name__ == "__main__":

@@ -308,6 +308,13 @@ def hand_eye_from_detections(
         missing = [k for k in names if k not in intrinsics_session.detections or k not in intrinsics_session.extrinsics]
         if missing:
             raise CalibrationError(f"intrinsics session: no detections/board poses for views {missing}")
+        # Extrinsics first (fixed intrinsics): a start close to the optimum, and the hand-eye
+        # residual scale (detection plus joint-reading noise) that weighs the two sessions.
+        start = refine_hand_eye(
+            robot, q, corners, ids, board.object_points(), camera, T_cam_base, T_ee_board, False, arm, verbose=verbose
+        )
+        if start.rms_after_px > start.rms_before_px:
+            start = RefinementResult(T_cam_base, T_ee_board, camera.K.numpy(), rms_cv, rms_cv, 0)
         refinement = refine_intrinsics_and_hand_eye(
             robot,
             q,
@@ -315,13 +322,14 @@ def hand_eye_from_detections(
             ids,
             board.object_points(),
             camera,
-            T_cam_base,
-            T_ee_board,
+            start.T_cam_base,
+            start.T_ee_board,
             [intrinsics_session.detections[k][0] for k in names],
             [intrinsics_session.detections[k][1] for k in names],
             [intrinsics_session.extrinsics[k] for k in names],
             arm,
             verbose=verbose,
+            sigma_px=(max(start.rms_after_px, 1e-3), max(intrinsics_session.rms_px, 1e-3)),
         )
         if refinement.rms_after_px <= rms_cv:
             result_camera, result_board = refinement.camera, refinement.T_ee_board

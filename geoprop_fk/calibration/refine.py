@@ -230,6 +230,7 @@ def refine_intrinsics_and_hand_eye(
     max_iterations: int = 50,
     verbose: bool = False,
     intrinsics_board_points: np.ndarray | None = None,
+    sigma_px: tuple[float, float] | None = None,
 ) -> JointRefinementResult:
     """LM over both sessions: fx, fy, cx, cy, the estimated distortion terms, ``T_cam_base``,
     ``T_ee_board`` and one board pose per intrinsics view.
@@ -243,6 +244,10 @@ def refine_intrinsics_and_hand_eye(
         intrinsics_corners / intrinsics_ids / intrinsics_T_cam_board: the intrinsics session's
             detections and initial board poses (4, 4) per view (from the intrinsics calibration).
         intrinsics_board_points: that session's board corners (default: ``board_points``).
+        sigma_px: (hand-eye, intrinsics) residual scales in px: each session's residuals are
+            divided by its scale (maximum likelihood for Gaussian errors), so a session with noisy
+            detections or joint readings cannot drag the intrinsics away from a clean board
+            session. Default: each session's RMS at the start.
     """
     dt = torch.float64
     if len(intrinsics_corners) != len(intrinsics_T_cam_board) or len(intrinsics_corners) != len(intrinsics_ids):
@@ -281,7 +286,7 @@ def refine_intrinsics_and_hand_eye(
             coeffs[i] = dist0[i] + theta[o_d + j]
         return K, coeffs
 
-    def residual(theta: torch.Tensor) -> torch.Tensor:
+    def raw_residual(theta: torch.Tensor) -> torch.Tensor:
         K, coeffs = intrinsics(theta)
         T_cam = _update(T_cam0, theta[:6])
         T_board = _update(T_board0, theta[6:12])
@@ -296,6 +301,25 @@ def refine_intrinsics_and_hand_eye(
         return torch.cat((r_he.reshape(-1), r_in.reshape(-1)))
 
     m_he = 2 * len(he_target)
+
+    def split_rms(r: torch.Tensor) -> tuple[float, float]:
+        return (
+            float(torch.sqrt((r[:m_he] ** 2).sum() / len(he_target))),
+            float(torch.sqrt((r[m_he:] ** 2).sum() / len(in_target))),
+        )
+
+    with torch.no_grad():
+        rms_he0, rms_in0 = split_rms(raw_residual(torch.zeros(n, dtype=dt)))
+    sigma_he, sigma_in = sigma_px if sigma_px is not None else (rms_he0, rms_in0)
+    if not (sigma_he > 0 and sigma_in > 0):
+        raise ValueError(f"sigma_px must be positive (hand-eye, intrinsics) scales in px, got {(sigma_he, sigma_in)}")
+    scale = torch.cat(
+        (torch.full((m_he,), 1.0 / sigma_he, dtype=dt), torch.full((2 * len(in_target),), 1.0 / sigma_in, dtype=dt))
+    )
+
+    def residual(theta: torch.Tensor) -> torch.Tensor:
+        return raw_residual(theta) * scale
+
     # Each intrinsics view's 6 pose parameters move only that view's residuals, so one JVP per
     # pose component serves every view at once (column grouping); the shared parameters get one
     # JVP each. 18 + n_dist JVPs instead of n.
@@ -313,26 +337,18 @@ def refine_intrinsics_and_hand_eye(
         pose_cols = jvps[n_shared:].T.repeat(1, n_views)  # (M, 6 W): column o_in + 6 v + k <- group k
         return torch.cat((jvps[:n_shared].T, pose_cols * pose_mask), 1)
 
-    def split_rms(r: torch.Tensor) -> tuple[float, float]:
-        return (
-            float(torch.sqrt((r[:m_he] ** 2).sum() / len(he_target))),
-            float(torch.sqrt((r[m_he:] ** 2).sum() / len(in_target))),
-        )
-
-    with torch.no_grad():
-        rms_he0, rms_in0 = split_rms(residual(torch.zeros(n, dtype=dt)))
     theta, _, _, it = levenberg_marquardt(
         residual,
         n,
         max_iterations,
         verbose,
-        "joint LM",
+        "joint LM (residuals / sigma)",
         len(he_target) + len(in_target),
         tolerance=1e-9,
         jacobian=grouped_jacobian,
     )
     with torch.no_grad():
-        rms_he, rms_in = split_rms(residual(theta))
+        rms_he, rms_in = split_rms(raw_residual(theta))
         K, coeffs = intrinsics(theta)
         dist = torch.stack(coeffs) if coeffs else None
         T_cam = _update(T_cam0, theta[:6]).numpy()
