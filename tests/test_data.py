@@ -33,7 +33,7 @@ def test_store_layout_and_attributes(demo_path: Path) -> None:
     assert attrs["complete"] and attrs["robot"] == "panda" and attrs["task"] == "press_button"
     assert attrs["image_size"] == [32, 32] and attrs["joint_names"][0] == "panda_joint1"
     cam = attrs["cameras"]["front"]
-    camera = Camera(cam["K"], cam["T_cam_world"], cam["width"], cam["height"], cam["dist"] or None, cam["name"])
+    camera = Camera.from_dict(cam)
     assert camera.size == (32, 32)  # the calibration of the stored images travels with them
 
 

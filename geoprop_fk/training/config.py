@@ -33,7 +33,9 @@ class TrainConfig:
             holds the EMA weights.
         val_episodes: episodes held out for the validation loss (the last ones; 0 = none).
         val_every, log_every, checkpoint_every: in optimiser steps.
-        precision: ``bf16`` (autocast; the CPU default, measured faster and safe) or ``fp32``.
+        precision: ``fp32`` (the default: on the 2-core CPU bf16 autocast was not faster at the
+            CPU setting, 0.87-1.00x, see BENCHMARKS.md) or ``bf16`` (autocast; FK and projection
+            stay in full precision).
         channels_last: memory format of the images and backbone.
         num_workers: DataLoader workers (0 = load in the training process).
         seed: seeds the weights, the data order, the crops and the noise.
@@ -61,7 +63,7 @@ class TrainConfig:
     val_every: int = 200  # steps between validation losses
     log_every: int = 10  # steps between metrics lines
     checkpoint_every: int = 500  # steps between checkpoints
-    precision: str = "bf16"  # bf16 (autocast) | fp32
+    precision: str = "fp32"  # fp32 | bf16 (autocast; geometry stays fp32)
     channels_last: bool = False  # channels_last memory format for the backbone
     num_workers: int = 0  # DataLoader workers (0: in process)
     seed: int = 0  # seeds weights, data order, crops and noise
