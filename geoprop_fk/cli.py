@@ -23,9 +23,9 @@ from pathlib import Path
 
 from .assets import CALIB_DIR
 from .exceptions import GeoPropError
+from .sim.task_names import ENV_KINDS, check_task
 
 DEFAULT_CAMERA = CALIB_DIR / "panda_front.json"
-ENV_KINDS = ("tabletop", "metaworld")  # mirrors geoprop_fk.sim.collect.ENV_KINDS (not imported: fast --help)
 
 #: Modules whose ``add_parser(subparsers)`` adds a subcommand (more plug in the same way).
 SUBCOMMAND_MODULES: list[str] = ["geoprop_fk.calibration.cli", "geoprop_fk.training.cli", "geoprop_fk.evaluation.cli"]
@@ -48,20 +48,6 @@ def _non_negative(args: argparse.Namespace, *names: str) -> None:
             raise GeoPropError(f"--{name} must be >= 0, got {value}")
 
 
-def _check_task(env: str, task: str) -> None:
-    if env == "tabletop":
-        from .sim.tasks import TASKS
-
-        if task not in TASKS:
-            raise GeoPropError(f"unknown tabletop task {task!r}; known tasks: {sorted(TASKS)}")
-    else:
-        from .sim.metaworld_env import metaworld_task_names
-
-        known = metaworld_task_names()
-        if task.removesuffix("-v3") not in known:
-            raise GeoPropError(f"unknown MetaWorld task {task!r}; known tasks: {known}")
-
-
 def _check_robot(robot: str) -> None:
     from .kinematics.spec import load_spec
 
@@ -76,7 +62,7 @@ def _validate_demo(args: argparse.Namespace) -> None:
             raise GeoPropError(f"--{name.replace('_', '-')} must be >= 1, got {value}")
     _non_negative(args, "steps")
     _check_robot(args.robot)
-    _check_task("tabletop", args.task)
+    check_task("tabletop", args.task)
     from .camera import Camera
 
     Camera.from_file(args.camera)  # CameraError: "camera file not found: ..." / malformed
@@ -88,7 +74,7 @@ def _validate_collect(args: argparse.Namespace) -> None:
         raise GeoPropError("--overwrite and --append exclude each other: replace the dataset or add to it")
     if args.env == "tabletop":
         _check_robot(args.robot)
-    _check_task(args.env, args.task)
+    check_task(args.env, args.task)
     out = Path(args.out)
     if out.exists() and not (args.overwrite or args.append):
         raise GeoPropError(f"{out} already exists; pass --overwrite to replace it or --append to add episodes to it")
@@ -101,7 +87,7 @@ def _validate_overlay(args: argparse.Namespace) -> None:
     _non_negative(args, "steps")
     if args.env == "tabletop":
         _check_robot(args.robot)
-    _check_task(args.env, args.task)
+    check_task(args.env, args.task)
 
 
 def _validate_inspect(args: argparse.Namespace) -> None:

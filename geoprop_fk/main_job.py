@@ -33,13 +33,16 @@ class MainJobSettings:
     crop: int = 56
     train_steps: int = 800
     batch_size: int = 32
+    #: 1e-3 for the short quick schedule (the paper's 1e-4 left the noise loss at 0.13 after 800
+    #: steps and the policy at 0/20; 1e-3 reached 0.025); the full setting uses the paper's 1e-4.
+    lr: float = 1e-3
     episodes: int = 20
     encoder: str = "geoprop"
     seed: int = 0
 
 
 QUICK = MainJobSettings()
-FULL = MainJobSettings(demos=50, image_size=96, crop=84, train_steps=6000, batch_size=64, episodes=50)
+FULL = MainJobSettings(demos=50, image_size=96, crop=84, train_steps=6000, batch_size=64, episodes=50, lr=1e-4)
 
 
 @dataclass
@@ -103,6 +106,7 @@ def train_config(settings: MainJobSettings, dataset: Path, out: Path, progress: 
         policy=policy,
         steps=settings.train_steps,
         batch_size=settings.batch_size,
+        lr=settings.lr,
         val_every=max(1, settings.train_steps // 4),
         checkpoint_every=max(1, settings.train_steps // 8),
         log_every=10,
@@ -142,7 +146,10 @@ def run_main_job(
         seconds = result.seconds
         print(f"main job: trained {result.steps} steps in {seconds:.0f} s ({result.samples_per_s:.1f} samples/s)")
     trained = DiffusionPolicy.from_pretrained(cfg.policy_dir)
-    untrained, _, _ = build_policy(replace(cfg, resume=False))  # same config and statistics, random weights
+    import torch
+
+    torch.manual_seed(settings.seed)  # the training run's initial weights
+    untrained, _, _ = build_policy(replace(cfg, resume=False))  # same config and statistics, untrained
     untrained.eval()
     results = {}
     for name, policy in (("untrained", untrained), ("trained", trained)):

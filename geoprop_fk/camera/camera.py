@@ -65,6 +65,11 @@ def _check_principal_point(cx: float, cy: float, width: int, height: int, name: 
     )
 
 
+def center_crop_offset(size: tuple[int, int], crop: tuple[int, int]) -> tuple[int, int]:
+    """(x0, y0) of a centre crop ``crop`` (W, H) of an image ``size`` (W, H), as torchvision's CenterCrop."""
+    return int(round((size[0] - crop[0]) / 2.0)), int(round((size[1] - crop[1]) / 2.0))
+
+
 class Camera:
     """A calibrated pinhole camera (OpenCV model).
 
@@ -255,8 +260,7 @@ class Camera:
 
     def center_cropped(self, width: int, height: int) -> Camera:
         """The camera after ``torchvision.transforms.CenterCrop((height, width))``."""
-        x0 = int(round((self.width - width) / 2.0))
-        y0 = int(round((self.height - height) / 2.0))
+        x0, y0 = center_crop_offset(self.size, (width, height))
         return self.cropped(x0, y0, width, height)
 
     def resized_shorter_side(self, size: int) -> Camera:

@@ -16,26 +16,7 @@ import gymnasium as gym
 import numpy as np
 
 from ..exceptions import GeoPropError
-
-ENV_KINDS = ("tabletop", "metaworld")
-
-
-def check_task(env_kind: str, task: str) -> str:
-    """The task name, or a GeoPropError naming the unknown task and the known ones."""
-    if env_kind not in ENV_KINDS:
-        raise GeoPropError(f"unknown environment kind {env_kind!r}; choose one of {ENV_KINDS}")
-    if env_kind == "tabletop":
-        from ..sim.tasks import TASKS
-
-        if task not in TASKS:
-            raise GeoPropError(f"unknown tabletop task {task!r}; known tasks: {sorted(TASKS)}")
-        return task
-    from ..sim.metaworld_env import metaworld_task_names
-
-    name = task.removesuffix("-v3")
-    if name not in metaworld_task_names():
-        raise GeoPropError(f"unknown MetaWorld task {task!r}; known tasks: {metaworld_task_names()}")
-    return name
+from ..sim.task_names import ENV_KINDS, check_task  # noqa: F401 - re-exported for the evaluation
 
 
 def _box_like(value: np.ndarray) -> gym.spaces.Box:

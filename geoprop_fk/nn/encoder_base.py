@@ -186,7 +186,8 @@ class StateVisionEncoder(nn.Module):
 
         Args:
             low, high: per-dimension minimum and maximum, (8,) or (A, 8) (or flat (A * 8,)).
-                Dimensions whose range is (nearly) zero are centred but not scaled.
+                Dimensions whose range is (nearly) zero are centred; their half-range is clamped to
+                at least 0.01 so that noise on them is not blown up.
         """
         A = self.num_arms
         low_t = torch.as_tensor(low, dtype=torch.float32).reshape(-1)

@@ -44,7 +44,8 @@ CONFIG_FILE, WEIGHTS_FILE, CAMERA_FILE, ROBOT_FILE, STATS_FILE = (
     "robot.yaml",
     "stats.json",
 )
-_MIN_HALF_RANGE = 1e-4
+#: Action dimensions whose dataset range is below twice this are centred, not scaled up.
+_MIN_ACTION_HALF_RANGE = 1e-4
 
 
 def image_key(camera: str) -> str:
@@ -168,8 +169,8 @@ class DiffusionPolicy(nn.Module):
         if config.backbone in RESNETS:  # width and norm are ResNet settings (ViTs keep their own)
             options.update(backbone_width=config.backbone_width, backbone_norm=config.backbone_norm)
         cls = ENCODERS[config.encoder][0]
-        if config.state_mode == "cartesian" or not cls.uses_state:
-            options["num_arms"] = 1 if config.state_mode == "cartesian" else None
+        if config.state_mode == "cartesian":
+            options["num_arms"] = 1
         if cls is GeoPropAdapter:
             options.update(
                 history=config.history, lookahead_steps=config.lookahead_steps, history_stride=config.history_stride
@@ -207,7 +208,7 @@ class DiffusionPolicy(nn.Module):
             )
         with torch.no_grad():
             self.action_centre.copy_((low + high) / 2)
-            self.action_half_range.copy_(((high - low) / 2).clamp_min(_MIN_HALF_RANGE))
+            self.action_half_range.copy_(((high - low) / 2).clamp_min(_MIN_ACTION_HALF_RANGE))
 
     def normalise_actions(self, actions: torch.Tensor) -> torch.Tensor:
         return (actions - self.action_centre) / self.action_half_range
@@ -233,8 +234,8 @@ class DiffusionPolicy(nn.Module):
         if key not in batch:
             raise GeoPropError(f"the batch has no images {key!r} (keys: {sorted(batch)})")
         nominal = self.nominal_camera if camera is None else policy_camera(camera, cfg.image_size, cfg.crop_size)
-        images = torch.as_tensor(batch[key])[:, -cfg.obs_horizon :]
         device = self.action_centre.device
+        images = torch.as_tensor(batch[key])[:, -cfg.obs_horizon :].to(device)  # uint8 moves, not float
         images, K = self.preprocess(images, nominal, train, generator)
         th = self.state_frames
 
@@ -259,12 +260,10 @@ class DiffusionPolicy(nn.Module):
                 kwargs["q"] = state("qpos")
             else:
                 pos, quat, grip = state("ee_pos"), state("ee_quat_wxyz"), state("gripper")
-                if pos.dim() == 3:
-                    pos, quat = pos[:, :, None], quat[:, :, None]
-                if grip.dim() == 2:
-                    grip = grip[..., None]
+                B = pos.shape[0]  # (B, Th, [A,] ...) -> (B, Th, A, ...)
+                pos, quat, grip = pos.reshape(B, th, -1, 3), quat.reshape(B, th, -1, 4), grip.reshape(B, th, -1, 1)
                 kwargs["ee_positions"] = pos
-                kwargs["proprio"] = torch.cat((pos, quat, grip[..., None]), -1)
+                kwargs["proprio"] = torch.cat((pos, quat, grip), -1)
         return images.to(device), kwargs
 
     def condition(
@@ -288,7 +287,8 @@ class DiffusionPolicy(nn.Module):
             )
         cond = self.condition(batch, train=True, generator=generator)
         target = self.normalise_actions(actions)
-        noise = torch.randn(target.shape, generator=generator, device=target.device, dtype=target.dtype)
+        # noise drawn on the CPU (the step generators are CPU generators), the same on every device
+        noise = torch.randn(target.shape, generator=generator, dtype=target.dtype).to(target.device)
         steps = torch.randint(
             0, self.noise_scheduler.config.num_train_timesteps, (target.shape[0],), generator=generator
         ).to(target.device)
@@ -322,7 +322,7 @@ class DiffusionPolicy(nn.Module):
                 raise GeoPropError(f"noise must be {shape}, got {tuple(noise.shape)}")
             x = noise.to(device=cond.device, dtype=torch.float32)
         else:
-            x = torch.randn(shape, generator=generator, device=cond.device)
+            x = torch.randn(shape, generator=generator).to(cond.device)
         self.sampler.set_timesteps(self.config.num_inference_steps)
         for t in self.sampler.timesteps:
             eps = self.unet(x, t.to(cond.device), cond)

@@ -14,6 +14,7 @@ import torch
 import torch.nn.functional as F
 
 from ..camera import Camera
+from ..camera.camera import center_crop_offset
 from ..exceptions import GeoPropError
 
 #: ImageNet statistics (the usual normalisation of torchvision/timm backbones).
@@ -25,11 +26,6 @@ def policy_camera(raw: Camera, image_size: tuple[int, int] | None, crop_size: tu
     """The nominal camera of the policy's input: ``raw`` resized to ``image_size``, centre-cropped."""
     cam = raw.resized(*image_size) if image_size is not None and raw.size != tuple(image_size) else raw
     return cam.center_cropped(*crop_size) if crop_size is not None else cam
-
-
-def centre_crop_offset(size: tuple[int, int], crop: tuple[int, int]) -> tuple[int, int]:
-    """(x0, y0) of ``Camera.center_cropped`` / torchvision's CenterCrop."""
-    return int(round((size[0] - crop[0]) / 2.0)), int(round((size[1] - crop[1]) / 2.0))
 
 
 def to_float_images(images: torch.Tensor | np.ndarray) -> torch.Tensor:
@@ -86,7 +82,7 @@ class ImagePreprocessor:
             cw, ch = self.crop_size
             if cw > W or ch > H:
                 raise GeoPropError(f"crop {cw}x{ch} is larger than the images ({W}x{H})")
-            cx0, cy0 = centre_crop_offset((W, H), (cw, ch))
+            cx0, cy0 = center_crop_offset((W, H), (cw, ch))
             if train:
                 x0 = torch.randint(0, W - cw + 1, (B,), generator=generator)
                 y0 = torch.randint(0, H - ch + 1, (B,), generator=generator)
@@ -95,10 +91,10 @@ class ImagePreprocessor:
                     0, 1
                 )
                 if nominal is not None:
-                    K = nominal.K.to(torch.float32).expand(B, 3, 3).clone()
-                    K[:, 0, 2] -= (x0 - cx0).float()
-                    K[:, 1, 2] -= (y0 - cy0).float()
+                    K = nominal.K.to(device=x.device, dtype=torch.float32).expand(B, 3, 3).clone()
+                    K[:, 0, 2] -= (x0 - cx0).float().to(x.device)
+                    K[:, 1, 2] -= (y0 - cy0).float().to(x.device)
             else:
                 x = x[..., cy0 : cy0 + ch, cx0 : cx0 + cw]
-        x = (x - self.mean) / self.std
+        x = (x - self.mean.to(x)) / self.std.to(x)
         return x.reshape(B, To, C, *x.shape[-2:]).contiguous(), K

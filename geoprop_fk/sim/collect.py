@@ -13,8 +13,7 @@ from tqdm import tqdm
 from ..data import DatasetError, EpisodeWriter
 from ..data.store import APPEND_COMPATIBLE_ATTRS
 from ..exceptions import GeoPropError
-
-ENV_KINDS = ("tabletop", "metaworld")
+from .task_names import ENV_KINDS
 
 
 @dataclass

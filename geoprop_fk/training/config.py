@@ -83,8 +83,9 @@ class TrainConfig:
             raise GeoPropError(f"warmup_ratio must be in [0, 1), got {self.warmup_ratio}")
         if self.lr <= 0:
             raise GeoPropError(f"lr must be > 0, got {self.lr}")
-        if self.val_episodes < 0 or self.stop_after_steps < 0:
-            raise GeoPropError("val_episodes and stop_after_steps must be >= 0")
+        for name in ("val_episodes", "stop_after_steps", "steps", "num_workers"):
+            if getattr(self, name) < 0:
+                raise GeoPropError(f"{name} must be >= 0, got {getattr(self, name)}")
 
     @property
     def out_dir(self) -> Path:

@@ -195,13 +195,50 @@ def _save_policy_atomically(policy: DiffusionPolicy, directory: Path) -> None:
     tmp = Path(tempfile.mkdtemp(prefix=f".{directory.name}.", dir=directory.parent))
     try:
         policy.save_pretrained(tmp)
-        old = directory.with_name(f".{directory.name}.old")
+        old = directory.with_name(f".{directory.name}.old-{os.getpid()}")
+        shutil.rmtree(old, ignore_errors=True)
         if directory.exists():
             os.replace(directory, old)
         os.replace(tmp, directory)
         shutil.rmtree(old, ignore_errors=True)
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
+
+
+def _atomic_write_text(path: Path, text: str) -> None:
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
+    with os.fdopen(fd, "w") as f:
+        f.write(text)
+    os.replace(tmp, path)
+
+
+def _json_lines(path: Path) -> list[dict[str, Any]]:
+    """The parsable lines of a JSONL file (a line torn by an interruption is skipped)."""
+    rows = []
+    for line in path.read_text().splitlines():
+        try:
+            rows.append(json.loads(line))
+        except json.JSONDecodeError:
+            continue
+    return rows
+
+
+#: TrainConfig fields a resumed run may change (they do not change what the run computes).
+RESUMABLE_CHANGES = (
+    "resume",
+    "stop_after_steps",
+    "progress",
+    "num_workers",
+    "log_every",
+    "val_every",
+    "checkpoint_every",
+)
+
+
+def resume_mismatches(saved: dict[str, Any], current: dict[str, Any]) -> list[str]:
+    """Fields of the resolved config that differ between a checkpoint and this run."""
+    keys = sorted((set(saved) | set(current)) - set(RESUMABLE_CHANGES))
+    return [f"{k}: {saved.get(k)!r} -> {current.get(k)!r}" for k in keys if saved.get(k) != current.get(k)]
 
 
 def config_dict(cfg: TrainConfig) -> dict[str, Any]:
@@ -219,7 +256,7 @@ def write_loss_plot(metrics_path: Path, png: Path) -> Path | None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    rows = [json.loads(line) for line in metrics_path.read_text().splitlines() if line.strip()]
+    rows = _json_lines(metrics_path)
     train = [(r["step"], r["loss"]) for r in rows if "loss" in r]
     val = [(r["step"], r["val_loss"]) for r in rows if "val_loss" in r]
     fig, ax = plt.subplots(figsize=(6, 3.5), dpi=110)
@@ -250,11 +287,9 @@ class _Metrics:
         out.mkdir(parents=True, exist_ok=True)
         if resume_step is None:
             self.path.write_text("")
-        elif self.path.is_file():  # drop lines past the checkpoint (written before an interruption)
-            keep = [
-                ln for ln in self.path.read_text().splitlines() if ln.strip() and json.loads(ln)["step"] <= resume_step
-            ]
-            self.path.write_text("".join(ln + "\n" for ln in keep))
+        elif self.path.is_file():  # drop lines past the checkpoint and a torn last line (an interruption)
+            keep = [row for row in _json_lines(self.path) if row["step"] <= resume_step]
+            _atomic_write_text(self.path, "".join(json.dumps(row) + "\n" for row in keep))
         try:
             from torch.utils.tensorboard import SummaryWriter
 
@@ -334,6 +369,16 @@ def train(cfg: TrainConfig) -> TrainResult:
             raise GeoPropError(
                 f"{cfg.checkpoint_path} was written for a {ckpt['total_steps']}-step schedule, this config has {total} steps"
             )
+        changed = resume_mismatches(ckpt["train_config"], config_dict(cfg))
+        if ckpt.get("world", world) != world:
+            changed.append(f"processes: {ckpt['world']} -> {world}")
+        if ckpt.get("dataset_windows", len(train_ds)) != len(train_ds):
+            changed.append(f"training windows: {ckpt['dataset_windows']} -> {len(train_ds)} (the dataset changed)")
+        if changed:
+            raise GeoPropError(
+                f"--resume: {cfg.checkpoint_path} is from a different run; resuming would not repeat it: "
+                + "; ".join(changed)
+            )
         policy.load_state_dict(ckpt["policy"])
         optimizer.load_state_dict(ckpt["optimizer"])
         scheduler.load_state_dict(ckpt["scheduler"])
@@ -367,6 +412,8 @@ def train(cfg: TrainConfig) -> TrainResult:
                     "total_steps": total,
                     "train_config": config_dict(cfg),
                     "policy_config": unwrapped.config.to_dict(),
+                    "world": world,
+                    "dataset_windows": len(train_ds),
                 },
                 cfg.checkpoint_path,
             )
