@@ -31,7 +31,7 @@ class MainJobSettings:
     demos: int = 20
     image_size: int = 64
     crop: int = 56
-    train_steps: int = 800
+    train_steps: int = 1000
     batch_size: int = 32
     #: 1e-3 for the short quick schedule (the paper's 1e-4 left the noise loss at 0.13 after 800
     #: steps and the policy at 0/20; 1e-3 reached 0.025); the full setting uses the paper's 1e-4.
@@ -115,6 +115,18 @@ def train_config(settings: MainJobSettings, dataset: Path, out: Path, progress: 
     )
 
 
+def heldout_action_error(policy: Any, dataset: Any, max_windows: int = 64) -> float:
+    """Mean |executed action - expert action| over (up to ``max_windows``) windows of ``dataset``,
+    sampled with fixed noise: an open-loop measure of what the policy learned."""
+    import torch
+
+    step = max(1, len(dataset) // max_windows)
+    batch = torch.utils.data.default_collate([dataset[i] for i in range(0, len(dataset), step)][:max_windows])
+    pred = policy.predict_action(batch, generator=torch.Generator().manual_seed(0))
+    expert = torch.as_tensor(batch["action"]).to(pred)
+    return float((policy.executed_actions(pred) - policy.executed_actions(expert)).abs().mean())
+
+
 def run_main_job(
     settings: MainJobSettings = QUICK, out_dir: str | Path = "outputs", n_envs: int = 2, progress: bool = True
 ) -> MainJobReport:
@@ -149,8 +161,14 @@ def run_main_job(
     import torch
 
     torch.manual_seed(settings.seed)  # the training run's initial weights
-    untrained, _, _ = build_policy(replace(cfg, resume=False))  # same config and statistics, untrained
+    untrained, _, val_ds = build_policy(replace(cfg, resume=False))  # same config and statistics, untrained
     untrained.eval()
+    action_error = {}
+    if val_ds is not None:  # open loop on the held-out demonstrations: how far from the expert's actions
+        action_error = {
+            "untrained": heldout_action_error(untrained, val_ds),
+            "trained": heldout_action_error(trained, val_ds),
+        }
     results = {}
     for name, policy in (("untrained", untrained), ("trained", trained)):
         res = evaluate_policy(
@@ -166,12 +184,18 @@ def run_main_job(
             f"main job: {name:9s} GeoProp policy on {settings.task}: {res.successes}/{res.n_episodes} = "
             f"{100 * res.success_rate:.1f}% [{100 * lo:.1f}, {100 * hi:.1f}] (95% Wilson)"
         )
+    if action_error:
+        print(
+            f"main job: executed-action error on the held-out demo episode (mean |a - a_expert|, joint units): "
+            f"untrained {action_error['untrained']:.4f}, trained {action_error['trained']:.4f}"
+        )
     print(f"main job: loss curve {report.loss_png}, policy {report.policy_dir}")
     (out / "main_job.json").write_text(
         json.dumps(
             {
                 "settings": settings.__dict__,
                 "train_seconds": seconds,
+                "heldout_action_error": action_error,
                 "trained": results["trained"].to_dict(),
                 "untrained": results["untrained"].to_dict(),
             },

@@ -182,6 +182,7 @@ def test_main_job_runs_end_to_end_and_resumes(tmp_path: Path, capsys: pytest.Cap
     assert "main job: trained   GeoProp policy on press_button: " in text
     report = json.loads((tmp_path / "main_job.json").read_text())
     assert len(report["trained"]["episodes"]) == 2 and len(report["untrained"]["episodes"]) == 2
+    assert set(report["heldout_action_error"]) == {"trained", "untrained"} and "executed-action error" in text
     assert (tmp_path / "train" / "loss.png").stat().st_size > 0 and (tmp_path / "overlay.png").is_file()
     assert main(argv) == 0
     again = capsys.readouterr().out
