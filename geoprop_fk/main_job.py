@@ -31,7 +31,7 @@ class MainJobSettings:
     demos: int = 20
     image_size: int = 64
     crop: int = 56
-    train_steps: int = 1000
+    train_steps: int = 800  # ~4-8 min of training on the 2-core VM (its speed varies 60-105 samples/s)
     batch_size: int = 32
     #: 1e-3 for the short quick schedule (the paper's 1e-4 left the noise loss at 0.13 after 800
     #: steps and the policy at 0/20; 1e-3 reached 0.025); the full setting uses the paper's 1e-4.
