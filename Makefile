@@ -20,4 +20,4 @@ test: lint
 	$(PY) -m pytest -q -ra $(PYTEST_ARGS)
 
 bench: setup
-	for b in fk projection adapter sim calibration policy evaluation; do $(PY) benchmarks/$$b.py || exit 1; done
+	for b in fk projection adapter sim calibration policy evaluation training_setup; do $(PY) benchmarks/$$b.py || exit 1; done
