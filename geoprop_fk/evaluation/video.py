@@ -30,14 +30,15 @@ def policy_view(image_rgb: np.ndarray, raw_camera: Camera, policy: Any) -> tuple
     """A raw env frame (H, W, 3) as the policy's input (resize, centre crop) and its camera."""
     import cv2
 
-    from ..policy.preprocess import centre_crop_offset, policy_camera
+    from ..camera.camera import center_crop_offset
+    from ..policy.preprocess import policy_camera
 
     cfg = policy.config
     img = np.asarray(image_rgb)
     if cfg.image_size is not None and (img.shape[1], img.shape[0]) != tuple(cfg.image_size):
         img = cv2.resize(img, tuple(cfg.image_size), interpolation=cv2.INTER_AREA)
     if cfg.crop_size is not None:
-        x0, y0 = centre_crop_offset((img.shape[1], img.shape[0]), cfg.crop_size)
+        x0, y0 = center_crop_offset((img.shape[1], img.shape[0]), cfg.crop_size)
         img = img[y0 : y0 + cfg.crop_size[1], x0 : x0 + cfg.crop_size[0]]
     return np.ascontiguousarray(img), policy_camera(raw_camera, cfg.image_size, cfg.crop_size)
 
