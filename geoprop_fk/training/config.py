@@ -34,7 +34,7 @@ class TrainConfig:
         val_episodes: episodes held out for the validation loss (the last ones; 0 = none).
         val_every, log_every, checkpoint_every: in optimiser steps.
         precision: ``fp32`` (the default: on the 2-core CPU bf16 autocast was not faster at the
-            CPU setting, 0.87-1.00x, see BENCHMARKS.md) or ``bf16`` (autocast; FK and projection
+            CPU setting, 0.87-1.00x of fp32 speed, see BENCHMARKS.md) or ``bf16`` (autocast; FK and projection
             stay in full precision).
         channels_last: memory format of the images and backbone.
         num_workers: DataLoader workers (0 = load in the training process).
