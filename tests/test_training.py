@@ -293,6 +293,53 @@ def test_cartesian_state_policy(dataset: Path, tmp_path: Path) -> None:
     assert replace(cfg.policy, state_mode="joint").state_mode == "joint"
 
 
+def test_relative_actions_are_offsets_from_the_newest_joint_state(dataset: Path, tmp_path: Path) -> None:
+    """Joint mode predicts offsets from q_t: statistics of the offsets, q_t added back on output."""
+    policy, train_ds, _ = build_policy(train_config(dataset, tmp_path, policy=tiny_policy_config(encoder="no_proprio")))
+    assert policy.config.relative_actions is None and policy.config.uses_relative_actions
+    offsets = train_ds.action_offsets("qpos")
+    sample = train_ds[7]
+    np.testing.assert_allclose(
+        offsets[7 * policy.config.action_horizon : 8 * policy.config.action_horizon],
+        (sample["action"] - sample["qpos"][-1]).numpy(),
+    )
+    low, high = offsets.min(0), offsets.max(0)
+    np.testing.assert_allclose(policy.action_centre.numpy(), (low + high) / 2, atol=1e-6)
+    # the offsets span far less than the absolute targets: that is the point of them
+    assert (high - low)[:7].max() < 0.5 * (train_ds.stats["action"]["max"] - train_ds.stats["action"]["min"])[:7].max()
+
+    # No-Proprio's network sees no state, so shifting q_t shifts its actions by exactly that much
+    policy.eval()
+    batch = torch.utils.data.default_collate([train_ds[i] for i in (0, 9)])
+    shifted = {**batch, "qpos": batch["qpos"] + 0.05}
+    a = policy.predict_action(batch, generator=torch.Generator().manual_seed(0))
+    b = policy.predict_action(shifted, generator=torch.Generator().manual_seed(0))
+    arm = slice(0, 7)  # the finger target sits at its joint limit already, where it is clamped (below)
+    torch.testing.assert_close((b - a)[..., arm], torch.full_like(a[..., arm], 0.05), atol=1e-5, rtol=0)
+    # ... until the targets reach the joint limits, where they are clamped
+    from geoprop_fk.kinematics import RobotModel
+
+    upper = torch.as_tensor(RobotModel.from_spec("panda").position_limits[:, 1], dtype=torch.float32)
+    beyond = policy.predict_action({**batch, "qpos": batch["qpos"] + 10.0}, generator=torch.Generator().manual_seed(0))
+    torch.testing.assert_close(beyond, upper.expand_as(beyond))
+
+    absolute, _, _ = build_policy(
+        train_config(dataset, tmp_path, policy=tiny_policy_config(encoder="no_proprio", relative_actions=False))
+    )
+    np.testing.assert_allclose(
+        absolute.action_centre.numpy(),
+        (train_ds.stats["action"]["min"] + train_ds.stats["action"]["max"]) / 2,
+        atol=1e-6,
+    )
+    # a config saved before the field existed was trained on absolute targets
+    saved = policy.config.to_dict()
+    del saved["relative_actions"]
+    assert not PolicyConfig.from_dict(saved).uses_relative_actions
+    with pytest.raises(GeoPropError, match="relative_actions=True needs state_mode='joint'"):
+        tiny_policy_config(state_mode="cartesian", relative_actions=True)
+    assert not tiny_policy_config(state_mode="cartesian").uses_relative_actions
+
+
 def test_paper_presets_build_with_resnet18_and_vit_b() -> None:
     """The paper's setting: 224 px crops with a full-width ResNet-18 (GroupNorm) or ViT-B/16."""
     from geoprop_fk.camera import Camera

@@ -117,6 +117,22 @@ class DemoWindowDataset(Dataset):
         sample["valid"] = torch.as_tensor(idx["valid"])
         return sample
 
+    def action_offsets(self, state_key: str = "qpos") -> np.ndarray:
+        """Every sample's actions minus its newest state frame: (N * Ta, action_dim).
+
+        The values a policy with relative actions learns; their statistics normalise them.
+        """
+        actions, states = self.data[self.action_key], self.data[state_key]
+        if actions.shape[1:] != states.shape[1:]:
+            raise DatasetError(
+                f"{self.store.path}: relative actions need actions shaped like {state_key!r}, "
+                f"got {actions.shape[1:]} and {states.shape[1:]}"
+            )
+        action_rows = np.stack([self.indices(i)["action"] for i in range(len(self))])  # (N, Ta)
+        state_rows = np.array([t for t, *_ in self.index])  # the newest frame of each sample
+        offsets = actions[action_rows] - states[state_rows][:, None]
+        return offsets.reshape(-1, *actions.shape[1:])
+
     def is_image_key(self, key: str) -> bool:
         """Images get ``obs_horizon`` frames; everything else the longer state window."""
         arr = self.data[key]

@@ -41,6 +41,13 @@ class PolicyConfig:
         num_train_timesteps, num_inference_steps, beta_schedule, prediction_type: DDPM training,
             DDIM sampling.
         action_dim: set from the dataset.
+        relative_actions: predict joint targets as offsets from the newest observed joint state
+            q_t (normalised as offsets; :meth:`DiffusionPolicy.predict_action` adds q_t back).
+            A demonstration moves the joints by at most a few hundredths of a radian per step, a
+            few percent of their range, so absolute targets leave almost nothing of the motion in
+            the normalised loss. None: True in ``joint`` mode, False in ``cartesian`` mode
+            (MetaWorld's actions are EE deltas already). The network of ``no_proprio`` still sees
+            no state; only its outputs are anchored at q_t.
     """
 
     encoder: str = "geoprop"  # geoprop | geoprop_base | geoprop_mot | geoprop_film | no_proprio | vanilla | vanilla_raw | heatmap | rc_pe
@@ -72,6 +79,7 @@ class PolicyConfig:
     beta_schedule: str = "squaredcos_cap_v2"  # diffusers beta schedule
     prediction_type: str = "epsilon"  # epsilon | sample
     action_dim: int | None = None  # action size (set from the dataset)
+    relative_actions: bool | None = None  # joint targets as offsets from the newest joint state (None: joint mode)
 
     def __post_init__(self) -> None:
         from ..nn import ENCODERS
@@ -105,6 +113,16 @@ class PolicyConfig:
                     raise GeoPropError(f"{name} must be (W, H) with both >= 16, got {value}")
                 setattr(self, name, value)
         self.down_dims = tuple(int(d) for d in self.down_dims)
+        if self.relative_actions and self.state_mode != "joint":
+            raise GeoPropError(
+                "relative_actions=True needs state_mode='joint' (joint targets relative to the joint state); "
+                f"state_mode={self.state_mode!r} actions are used as recorded"
+            )
+
+    @property
+    def uses_relative_actions(self) -> bool:
+        """Whether actions are offsets from the newest joint state (``relative_actions`` resolved)."""
+        return self.state_mode == "joint" if self.relative_actions is None else bool(self.relative_actions)
 
     # ------------------------------------------------------------------ presets
     @classmethod
@@ -143,6 +161,8 @@ class PolicyConfig:
         if unknown:
             raise GeoPropError(f"unknown policy config keys {unknown}; known: {sorted(known)}")
         values = dict(data)
+        # configs written before relative actions existed trained on absolute joint targets
+        values.setdefault("relative_actions", False)
         for key in ("image_size", "crop_size", "down_dims"):
             if values.get(key) is not None:
                 values[key] = tuple(values[key])

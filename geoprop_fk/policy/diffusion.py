@@ -31,6 +31,7 @@ from torch import nn
 
 from ..camera import Camera
 from ..exceptions import GeoPropError
+from ..kinematics.robot import as_robot_model
 from ..nn import GeoPropAdapter, VanillaEncoder, build_encoder
 from ..nn.encoder_base import StateVisionEncoder
 from .config import PolicyConfig
@@ -157,6 +158,12 @@ class DiffusionPolicy(nn.Module):
             self.set_action_stats(action_stats)
         if proprio_stats is not None:
             self.encoder.set_state_normalisation(proprio_stats["min"], proprio_stats["max"])
+        #: (action_dim, 2) joint position limits the relative-action targets are clamped to
+        self.action_limits = torch.full((config.action_dim, 2), float("inf")) * torch.tensor([-1.0, 1.0])
+        if config.uses_relative_actions:
+            robot = self.encoder.robot if self.encoder.robot is not None else as_robot_model(self.robot_source)
+            if robot.num_joints == config.action_dim:  # else action_reference names the mismatch
+                self.action_limits = robot.position_limits.detach().to("cpu", torch.float32).clone()
         self._history: ObservationHistory | None = None
         self._actions: deque[np.ndarray] = deque()
 
@@ -209,6 +216,23 @@ class DiffusionPolicy(nn.Module):
         with torch.no_grad():
             self.action_centre.copy_((low + high) / 2)
             self.action_half_range.copy_(((high - low) / 2).clamp_min(_MIN_ACTION_HALF_RANGE))
+
+    def action_reference(self, batch: Mapping[str, torch.Tensor]) -> torch.Tensor:
+        """What the predicted actions are relative to: the newest joint state q_t (B, 1,
+        action_dim) with ``relative_actions``, else zeros (B, 1, action_dim)."""
+        device = self.action_centre.device
+        if not self.config.uses_relative_actions:
+            n = len(next(iter(batch.values())))
+            return torch.zeros(n, 1, self.config.action_dim, device=device)
+        if "qpos" not in batch:
+            raise GeoPropError(f"relative actions need 'qpos' in the batch (keys: {sorted(batch)})")
+        q_t = torch.as_tensor(batch["qpos"])[:, -1].to(device=device, dtype=torch.float32)
+        if q_t.shape[-1] != self.config.action_dim:
+            raise GeoPropError(
+                f"relative actions need one action per joint: 'qpos' has {q_t.shape[-1]} values, "
+                f"the actions {self.config.action_dim}"
+            )
+        return q_t[:, None]
 
     def normalise_actions(self, actions: torch.Tensor) -> torch.Tensor:
         return (actions - self.action_centre) / self.action_half_range
@@ -286,7 +310,7 @@ class DiffusionPolicy(nn.Module):
                 f"actions must be (B, Ta={self.config.action_horizon}, {self.config.action_dim}), got {tuple(actions.shape)}"
             )
         cond = self.condition(batch, train=True, generator=generator)
-        target = self.normalise_actions(actions)
+        target = self.normalise_actions(actions - self.action_reference(batch))
         # noise drawn on the CPU (the step generators are CPU generators), the same on every device
         noise = torch.randn(target.shape, generator=generator, dtype=target.dtype).to(target.device)
         steps = torch.randint(
@@ -327,7 +351,12 @@ class DiffusionPolicy(nn.Module):
         for t in self.sampler.timesteps:
             eps = self.unet(x, t.to(cond.device), cond)
             x = self.sampler.step(eps, t, x, generator=generator).prev_sample
-        return self.unnormalise_actions(x)
+        actions = self.unnormalise_actions(x)
+        if not self.config.uses_relative_actions:
+            return actions  # within the dataset's range: the sampler clips to [-1, 1]
+        # offsets from q_t can add up past the joint limits (an untrained policy's do): clamp the targets
+        low, high = self.action_limits.to(actions.device).unbind(-1)
+        return torch.clamp(actions + self.action_reference(batch), low, high)
 
     def executed_actions(self, chunk: torch.Tensor) -> torch.Tensor:
         """The actions of a chunk that a control loop executes: (B, n_action_steps, action_dim)

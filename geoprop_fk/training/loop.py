@@ -30,7 +30,7 @@ import torch
 from tqdm import tqdm
 
 from ..camera import Camera
-from ..data import DatasetError, DemoWindowDataset, EpisodeStore
+from ..data import DatasetError, DemoWindowDataset, EpisodeStore, normaliser_stats
 from ..exceptions import GeoPropError
 from ..policy import DiffusionPolicy, PolicyConfig
 from .config import TrainConfig
@@ -154,7 +154,10 @@ def build_policy(cfg: TrainConfig) -> tuple[DiffusionPolicy, DemoWindowDataset, 
 
     train_ds = windows(train_eps)
     val_ds = windows(val_eps) if val_eps else None
-    policy.set_action_stats(train_ds.stats["action"])
+    if pcfg.uses_relative_actions:
+        policy.set_action_stats(normaliser_stats(train_ds.action_offsets("qpos")))
+    else:
+        policy.set_action_stats(train_ds.stats["action"])
     if policy.encoder.uses_state:
         stats = proprio_stats(policy, train_ds, _rows(store, train_eps))
         policy.encoder.set_state_normalisation(stats["min"], stats["max"])
