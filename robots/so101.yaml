@@ -7,3 +7,14 @@ arms:
   - name: arm
     ee_link: gripper_frame_link
     gripper: {joint: gripper, open: 1.74533, closed: 0.0}
+# LeRobot's SO-101 follower (so_follower.py, use_degrees=True): arm joints in degrees about the
+# middle of the calibrated range (MotorNormMode.DEGREES), the gripper 0..100 over its range of
+# motion (MotorNormMode.RANGE_0_100), here the URDF's gripper limits.
+lerobot:
+  state:
+    - {joint: shoulder_pan, name: shoulder_pan.pos, unit: deg}
+    - {joint: shoulder_lift, name: shoulder_lift.pos, unit: deg}
+    - {joint: elbow_flex, name: elbow_flex.pos, unit: deg}
+    - {joint: wrist_flex, name: wrist_flex.pos, unit: deg}
+    - {joint: wrist_roll, name: wrist_roll.pos, unit: deg}
+    - {joint: gripper, name: gripper.pos, unit: percent, range: [-0.174533, 1.74533]}

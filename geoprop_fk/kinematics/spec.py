@@ -15,6 +15,19 @@ Example (``robots/panda.yaml``)::
 
 Exactly one of ``urdf`` / ``mjcf`` is given; paths are ``example-robot-data://...``, absolute, or
 relative to the spec file.
+
+Optional ``lerobot`` section: how LeRobot datasets name and scale the joints (their
+``observation.state`` / ``action`` feature names and units), one entry per ``joint_names`` entry::
+
+    lerobot:
+      state:
+        - {joint: shoulder_pan, name: shoulder_pan.pos, unit: deg}
+        - {joint: gripper, name: gripper.pos, unit: percent, range: [-0.174533, 1.74533]}
+
+Units: ``rad``, ``deg``, ``m`` (robot value = value [converted to rad] + ``offset``, offset in
+robot units, 0 by default), ``percent`` (0..100 over ``range`` [lo, hi] in robot units, LeRobot's
+``range_0_100``) and ``signed_percent`` (-100..100 over ``range``, LeRobot's ``range_m100_100``).
+Without the section a dataset's feature names are the joint names and its values radians/metres.
 """
 
 from __future__ import annotations
@@ -48,6 +61,50 @@ class ArmSpec:
     gripper: GripperSpec | None = None
 
 
+#: Units a ``lerobot.state`` entry may declare.
+LEROBOT_UNITS = ("rad", "deg", "m", "percent", "signed_percent")
+
+
+@dataclass(frozen=True)
+class LeRobotFeature:
+    """One joint as a LeRobot dataset stores it: robot value = ``scale * value + shift``.
+
+    Attributes:
+        joint: the spec's joint name.
+        name: the dataset's feature name (e.g. ``shoulder_pan.pos``).
+        unit: one of :data:`LEROBOT_UNITS`.
+        range: (lo, hi) in robot units that 0..100 (``percent``) or -100..100
+            (``signed_percent``) span; None for the other units.
+        offset: robot value at dataset value 0 (``rad``/``deg``/``m`` only).
+    """
+
+    joint: str
+    name: str
+    unit: str
+    range: tuple[float, float] | None = None
+    offset: float = 0.0
+
+    @property
+    def scale(self) -> float:
+        """d(robot value) / d(dataset value)."""
+        if self.unit == "deg":
+            return float(np.pi / 180.0)
+        if self.unit in ("rad", "m"):
+            return 1.0
+        assert self.range is not None
+        lo, hi = self.range
+        return (hi - lo) / (100.0 if self.unit == "percent" else 200.0)
+
+    @property
+    def shift(self) -> float:
+        """Robot value at dataset value 0."""
+        if self.unit in ("deg", "rad", "m"):
+            return self.offset
+        assert self.range is not None
+        lo, hi = self.range
+        return lo if self.unit == "percent" else (lo + hi) / 2.0
+
+
 @dataclass(frozen=True)
 class RobotSpec:
     """A parsed robot spec (see module docstring)."""
@@ -60,6 +117,8 @@ class RobotSpec:
     T_world_base: np.ndarray = field(default_factory=lambda: np.eye(4))
     source: Path | None = None
     home: tuple[float, ...] | None = None
+    #: LeRobot feature names and units, in ``joint_names`` order (None: no ``lerobot`` section).
+    lerobot: tuple[LeRobotFeature, ...] | None = None
 
 
 def available_specs() -> list[str]:
@@ -90,6 +149,49 @@ def _require(mapping: dict[str, Any], key: str, where: str) -> Any:
     if not isinstance(mapping, dict) or key not in mapping:
         raise RobotSpecError(f"{where}: missing required key '{key}'")
     return mapping[key]
+
+
+def _parse_lerobot(section: Any, joint_names: list[str] | None, where: str) -> tuple[LeRobotFeature, ...]:
+    """The ``lerobot`` section -> one :class:`LeRobotFeature` per joint, in ``joint_names`` order."""
+    where = f"{where}: lerobot"
+    if not joint_names:
+        raise RobotSpecError(f"{where}: needs 'joint_names' (the joints the names map to)")
+    entries = _require(section, "state", where)
+    if not isinstance(entries, list):
+        raise RobotSpecError(f"{where}.state must be a list of {{joint, name, unit}} entries, got {entries!r}")
+    by_joint: dict[str, LeRobotFeature] = {}
+    for i, entry in enumerate(entries):
+        at = f"{where}.state[{i}]"
+        joint, name, unit = (str(_require(entry, key, at)) for key in ("joint", "name", "unit"))
+        if joint not in joint_names:
+            raise RobotSpecError(f"{at}: joint {joint!r} is not in joint_names {joint_names}")
+        if joint in by_joint:
+            raise RobotSpecError(f"{at}: joint {joint!r} is listed twice")
+        if unit not in LEROBOT_UNITS:
+            raise RobotSpecError(f"{at}: unit {unit!r} for joint {joint!r}; expected one of {LEROBOT_UNITS}")
+        span = None
+        if unit in ("percent", "signed_percent"):
+            raw = _require(entry, "range", at)
+            try:
+                lo, hi = (float(v) for v in raw)
+            except (TypeError, ValueError) as err:
+                raise RobotSpecError(f"{at}: range must be [lo, hi] in robot units, got {raw!r}") from err
+            if not (np.isfinite([lo, hi]).all() and lo != hi):
+                raise RobotSpecError(f"{at}: range must be two different finite numbers, got {raw!r}")
+            span = (lo, hi)
+        elif "range" in entry:
+            raise RobotSpecError(f"{at}: 'range' applies to percent units only, not to unit {unit!r}")
+        offset = float(entry.get("offset", 0.0))
+        if offset and span is not None:
+            raise RobotSpecError(f"{at}: 'offset' applies to rad/deg/m only; put the span into 'range'")
+        by_joint[joint] = LeRobotFeature(joint, name, unit, span, offset)
+    missing = [j for j in joint_names if j not in by_joint]
+    if missing:
+        raise RobotSpecError(f"{where}.state lacks the joints {missing}; it must list every joint of {joint_names}")
+    names = [f.name for f in by_joint.values()]
+    if len(set(names)) != len(names):
+        raise RobotSpecError(f"{where}.state: feature names must be distinct, got {names}")
+    return tuple(by_joint[j] for j in joint_names)
 
 
 def load_spec(name_or_path: str | Path) -> RobotSpec:
@@ -142,6 +244,7 @@ def load_spec(name_or_path: str | Path) -> RobotSpec:
         if not isinstance(home, list) or not joint_names or len(home) != len(joint_names):
             raise RobotSpecError(f"{where}: 'home' must list one value per entry of 'joint_names'")
         home = tuple(float(v) for v in home)
+    lerobot = _parse_lerobot(data["lerobot"], joint_names, where) if data.get("lerobot") is not None else None
     return RobotSpec(
         name=str(name),
         description_path=description,
@@ -151,4 +254,5 @@ def load_spec(name_or_path: str | Path) -> RobotSpec:
         T_world_base=T,
         source=path,
         home=home,
+        lerobot=lerobot,
     )
