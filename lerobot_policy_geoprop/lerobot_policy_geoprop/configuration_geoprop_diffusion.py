@@ -1,0 +1,131 @@
+"""``GeopropDiffusionConfig``: LeRobot's ``DiffusionConfig`` with a geoprop-fk observation encoder.
+
+Everything of LeRobot's Diffusion Policy stays as LeRobot defines it (UNet, noise scheduler,
+horizon/n_obs_steps/n_action_steps, optimiser and scheduler presets, ``resize_shape`` /
+``crop_shape`` / ``crop_is_random``); the fields below choose and configure the encoder that
+replaces LeRobot's ResNet + spatial-softmax image encoder and its raw state concatenation.
+
+Differences from ``diffusion``:
+- ``observation.state`` and the images stay in the dataset's units (normalisation IDENTITY): the
+  policy maps the state by feature name to the robot spec's joints in radians and runs FK; the
+  images go to the encoder in [0, 1] (it resizes, crops and normalises them itself, shifting the
+  principal point of each crop). Actions are min-max normalised as in LeRobot.
+- The observation window is ``state_frames`` long (GeoProp's look-ahead fits a quadratic to
+  more state frames than ``n_obs_steps``); the encoder sees the last ``n_obs_steps`` images.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+from lerobot.configs.policies import PreTrainedConfig
+from lerobot.configs.types import NormalizationMode
+from lerobot.policies.diffusion.configuration_diffusion import DiffusionConfig
+from lerobot.utils.constants import OBS_IMAGES, OBS_STATE
+
+
+@PreTrainedConfig.register_subclass("geoprop_diffusion")
+@dataclass
+class GeopropDiffusionConfig(DiffusionConfig):
+    """LeRobot Diffusion Policy around a geoprop-fk encoder.
+
+    Args:
+        encoder: a name of ``geoprop_fk.nn.ENCODERS``: ``geoprop`` (Full), ``geoprop_base`` /
+            ``geoprop_mot`` / ``geoprop_film``, ``no_proprio``, ``vanilla``, ``vanilla_raw``,
+            ``heatmap``, ``rc_pe``.
+        robot: robot spec name (``so101``, ``panda``) or YAML path; its joints (and optional
+            ``lerobot:`` section) say how ``observation.state`` maps to joint angles. None: the
+            robot named in the dataset's metadata (geoprop-fk's LeRobot writer stores it).
+        camera: the camera the encoder sees (``observation.images.<camera>``; None: the first).
+        camera_file: calibration (JSON/YAML camera file) of that camera's recorded images. None:
+            the calibration stored in the dataset's metadata (geoprop-fk's LeRobot writer puts it
+            there); one of the two is required.
+        backbone_width: ResNet stem width (64 = standard ResNet, 16 = the CPU miniature).
+        d_model: token width of the encoder.
+        history, lookahead_steps, history_stride: GeoProp's look-ahead fit (frames, steps ahead,
+            steps between fitted frames).
+        state_hidden: hidden width of the Vanilla state MLP (None: d_model).
+        state_names, action_names: the dataset's ``observation.state`` / ``action`` feature
+            names; filled from the dataset when the policy is made and saved with it.
+    """
+
+    encoder: str = "geoprop"
+    robot: str | None = None
+    camera: str | None = None
+    camera_file: str | None = None
+    backbone_width: int = 16
+    d_model: int = 64
+    history: int = 4
+    lookahead_steps: int = 1
+    history_stride: int = 1
+    state_hidden: int | None = None
+    state_names: list[str] | None = None
+    action_names: list[str] | None = None
+
+    normalization_mapping: dict[str, NormalizationMode] = field(
+        default_factory=lambda: {
+            "VISUAL": NormalizationMode.IDENTITY,  # [0, 1]: the encoder normalises its own input
+            "STATE": NormalizationMode.IDENTITY,  # dataset units: mapped to radians by name, then FK
+            "ACTION": NormalizationMode.MIN_MAX,
+        }
+    )
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        from geoprop_fk.nn import ENCODERS
+
+        if self.encoder not in ENCODERS:
+            raise ValueError(f"unknown encoder {self.encoder!r}; choose one of {sorted(ENCODERS)}")
+        if self.pretrained_backbone_weights is not None:
+            raise ValueError(
+                f"pretrained_backbone_weights={self.pretrained_backbone_weights!r}: the geoprop encoders build "
+                "their backbone from scratch here; leave it None"
+            )
+        for name in ("history", "lookahead_steps", "history_stride", "backbone_width", "d_model"):
+            if int(getattr(self, name)) < 1:
+                raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
+
+    # ------------------------------------------------------------------ geometry of the windows
+    @property
+    def state_frames(self) -> int:
+        """State frames per sample: ``n_obs_steps`` plus the look-ahead fit's extra history."""
+        from geoprop_fk.nn import ENCODERS, GeoPropAdapter
+        from geoprop_fk.nn.adapter import VARIANTS
+        from geoprop_fk.nn.motion import QuadraticExtrapolator
+
+        cls, defaults = ENCODERS[self.encoder]
+        if cls is GeoPropAdapter and VARIANTS[defaults["variant"]].motion:
+            span = QuadraticExtrapolator(
+                self.history, steps_ahead=self.lookahead_steps, stride=self.history_stride
+            ).span
+            return self.n_obs_steps + span - 1
+        return self.n_obs_steps
+
+    @property
+    def observation_delta_indices(self) -> list:
+        """Every observation key gets ``state_frames`` frames (LeRobot has one window for all)."""
+        return list(range(1 - self.state_frames, 1))
+
+    @property
+    def image_key(self) -> str:
+        """``observation.images.<camera>`` of the camera the encoder sees."""
+        if self.camera is not None:
+            return f"{OBS_IMAGES}.{self.camera}"
+        if not self.image_features:
+            raise ValueError("the policy has no image features (observation.images.<camera>)")
+        return next(iter(self.image_features))
+
+    @property
+    def camera_name(self) -> str:
+        return self.image_key.removeprefix(f"{OBS_IMAGES}.")
+
+    def validate_features(self) -> None:
+        super().validate_features()
+        if self.robot_state_feature is None:
+            raise ValueError(
+                f"the policy needs {OBS_STATE!r} among its input features, got {sorted(self.input_features)}"
+            )
+        if self.image_key not in self.image_features:
+            raise ValueError(
+                f"camera {self.camera!r}: no {self.image_key!r} among the images {sorted(self.image_features)}"
+            )

@@ -1,0 +1,334 @@
+"""``GeopropDiffusionPolicy``: LeRobot's DiffusionPolicy whose observation encoder is geoprop-fk's.
+
+LeRobot's own pieces do the rest: ``DiffusionModel``'s conditional UNet, noise scheduler,
+``compute_loss``, ``conditional_sample`` and ``generate_actions``, ``DiffusionPolicy``'s
+``forward`` / ``select_action`` queues and ``PreTrainedPolicy``'s save/load. What changes:
+
+- ``GeopropDiffusionModel._prepare_global_conditioning``: the UNet's global condition is
+  ``encoder(images, q, valid, intrinsics).flat`` (B, F) of a geoprop-fk encoder, where q (B, Th, J)
+  are the joint angles in radians that the dataset's ``observation.state`` (B, Th, S), in dataset
+  units, maps to by feature name (the robot spec's ``lerobot:`` section), and the images are the
+  last ``n_obs_steps`` frames of one camera, resized and cropped by geoprop-fk's
+  ``ImagePreprocessor`` (a random crop per sample in training shifts that sample's principal point).
+- The state window is ``config.state_frames`` long (the look-ahead's history); LeRobot's
+  ``observation.state`` of ``n_obs_steps`` frames is its tail, so LeRobot's checks hold.
+- ``save_pretrained`` also writes ``camera.json`` (the calibration of the recorded images) and,
+  for a spec given as a file, ``robot.yaml``; ``from_pretrained`` reads them back.
+"""
+
+from __future__ import annotations
+
+import shutil
+from collections import deque
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from lerobot.policies.diffusion.modeling_diffusion import (
+    DiffusionConditionalUnet1d,
+    DiffusionModel,
+    DiffusionPolicy,
+    _make_noise_scheduler,
+)
+from lerobot.policies.pretrained import PreTrainedPolicy
+from lerobot.utils.constants import ACTION, OBS_IMAGES, OBS_STATE
+from torch import Tensor
+
+from geoprop_fk.camera import Camera
+from geoprop_fk.nn import build_encoder
+from geoprop_fk.nn.encoder_base import StateVisionEncoder
+from geoprop_fk.policy import DiffusionPolicy as GeopropDP
+from geoprop_fk.policy import PolicyConfig
+from geoprop_fk.policy.preprocess import ImagePreprocessor, policy_camera
+
+from .configuration_geoprop_diffusion import GeopropDiffusionConfig
+from .state_map import dataset_camera, dataset_robot, joint_map
+
+#: Batch key of the full state window (B, Th, S) the encoder reads (``observation.state`` keeps To).
+STATE_WINDOW = "observation.state_window"
+#: Batch key of the window's validity (B, Th) bool (False: copies padding an episode's start).
+STATE_VALID = "observation.state_valid"
+CAMERA_FILE, ROBOT_FILE = "camera.json", "robot.yaml"
+
+
+def _geoprop_policy_config(config: GeopropDiffusionConfig) -> PolicyConfig:
+    """The geoprop-fk PolicyConfig whose encoder options equal this config's (LeRobot's (H, W)
+    ``resize_shape`` / ``crop_shape`` become our (W, H) ``image_size`` / ``crop_size``)."""
+
+    def wh(hw: tuple[int, int] | None) -> tuple[int, int] | None:
+        return None if hw is None else (int(hw[1]), int(hw[0]))
+
+    return PolicyConfig(
+        encoder=config.encoder,
+        robot=config.robot,
+        image_size=wh(config.resize_shape),
+        crop_size=wh(config.crop_shape),
+        backbone=config.vision_backbone,
+        backbone_width=config.backbone_width,
+        backbone_norm="group" if config.use_group_norm else "batch",
+        d_model=config.d_model,
+        history=config.history,
+        lookahead_steps=config.lookahead_steps,
+        history_stride=config.history_stride,
+        state_hidden=config.state_hidden,
+        obs_horizon=config.n_obs_steps,
+        action_horizon=config.horizon,
+        n_action_steps=config.n_action_steps,
+        down_dims=config.down_dims,
+        action_dim=config.action_feature.shape[0],
+    )
+
+
+class GeopropDiffusionModel(DiffusionModel):
+    """LeRobot's DiffusionModel with a geoprop-fk encoder as its global conditioning.
+
+    Args:
+        config: the policy config (features set).
+        camera: calibration of the recorded images of ``config.image_key``.
+    """
+
+    def __init__(self, config: GeopropDiffusionConfig, camera: Camera) -> None:
+        torch.nn.Module.__init__(self)  # DiffusionModel.__init__ would build LeRobot's RGB encoder
+        self.config = config
+        ours = _geoprop_policy_config(config)
+        self.camera = camera
+        self.nominal_camera = policy_camera(camera, ours.image_size, ours.crop_size)
+        self.preprocess = ImagePreprocessor(ours.image_size, ours.crop_size)
+        self.encoder: StateVisionEncoder = build_encoder(
+            config.encoder, config.robot, self.nominal_camera, **GeopropDP._encoder_options(ours)
+        )
+        if self.encoder.state_frames_needed(config.n_obs_steps) != config.state_frames:
+            raise ValueError(
+                f"encoder {config.encoder!r} reads {self.encoder.state_frames_needed(config.n_obs_steps)} state "
+                f"frames but config.state_frames is {config.state_frames}"
+            )
+        names = config.state_names
+        if names is None:
+            raise ValueError("config.state_names (the dataset's observation.state names) must be set")
+        if config.robot is None and self.encoder.uses_state:
+            raise ValueError(f"encoder {config.encoder!r} needs a robot spec: set robot (a spec name or YAML path)")
+        self.state_map = joint_map(config.robot, names) if config.robot is not None else None
+        self.unet = DiffusionConditionalUnet1d(config, global_cond_dim=self.encoder.flat_dim(config.n_obs_steps))
+        if config.compile_model:
+            self.unet = torch.compile(self.unet, mode=config.compile_mode)
+        self.noise_scheduler = _make_noise_scheduler(
+            config.noise_scheduler_type,
+            num_train_timesteps=config.num_train_timesteps,
+            beta_start=config.beta_start,
+            beta_end=config.beta_end,
+            beta_schedule=config.beta_schedule,
+            clip_sample=config.clip_sample,
+            clip_sample_range=config.clip_sample_range,
+            prediction_type=config.prediction_type,
+        )
+        self.num_inference_steps = config.num_inference_steps or self.noise_scheduler.config.num_train_timesteps
+
+    def joint_angles(self, state: Tensor) -> Tensor:
+        """Dataset-unit states (..., S) -> joint angles (..., J) in radians, the spec's order."""
+        assert self.state_map is not None
+        return self.state_map.to_robot(state.float())
+
+    def global_condition(self, batch: dict[str, Tensor], camera: Camera | None = None) -> Tensor:
+        """The UNet's condition (B, F).
+
+        Args:
+            batch: ``observation.images`` (B, T, n_cams, 3, H, W) in [0, 1] (T >= To),
+                ``observation.state_window`` (B, Th, S) in dataset units (else
+                ``observation.state``), optional ``observation.state_valid`` (B, Th) bool.
+            camera: a calibration of the recorded images to use instead of the trained one (drift).
+        """
+        cfg = self.config
+        cam_index = list(cfg.image_features).index(cfg.image_key)
+        images = batch[OBS_IMAGES][:, -cfg.n_obs_steps :, cam_index]
+        nominal = (
+            self.nominal_camera
+            if camera is None
+            else policy_camera(camera, self.preprocess.image_size, self.preprocess.crop_size)
+        )
+        images, K = self.preprocess(images, nominal, train=self.training and cfg.crop_is_random)
+        kwargs: dict[str, Any] = {"camera": nominal if camera is not None else None, "intrinsics": K}
+        if self.encoder.uses_state:
+            window = batch.get(STATE_WINDOW, batch[OBS_STATE])
+            th = cfg.state_frames
+            if window.shape[1] < th:
+                raise ValueError(f"the state window has {window.shape[1]} frames, the encoder needs {th}")
+            kwargs["q"] = self.joint_angles(window[:, -th:])
+            if STATE_VALID in batch:
+                kwargs["valid"] = batch[STATE_VALID][:, -th:]
+        return self.encoder(images, **kwargs).flat
+
+    def _prepare_global_conditioning(self, batch: dict[str, Tensor]) -> Tensor:
+        return self.global_condition(batch)
+
+
+class GeopropDiffusionPolicy(DiffusionPolicy):
+    """LeRobot's Diffusion Policy with a geoprop-fk observation encoder (see the module docstring).
+
+    Args:
+        config: the policy config.
+        dataset_meta: LeRobotDatasetMetadata (``make_policy`` passes it): the feature names of
+            ``observation.state`` / ``action``, the calibration if the dataset stores one, and the
+            states for the proprio statistics.
+        dataset_stats: unused (LeRobot's processors normalise the actions).
+    """
+
+    config_class = GeopropDiffusionConfig
+    name = "geoprop_diffusion"
+
+    def __init__(
+        self,
+        config: GeopropDiffusionConfig,
+        dataset_meta: Any = None,
+        dataset_stats: dict[str, Any] | None = None,
+        **kwargs: Any,
+    ) -> None:
+        PreTrainedPolicy.__init__(self, config)
+        config.validate_features()
+        self.config = config
+        if dataset_meta is not None:
+            _fill_names(config, dataset_meta)
+            config.robot = config.robot or dataset_robot(dataset_meta)
+        camera = _policy_camera(config, dataset_meta)
+        self._queues: dict[str, deque] | None = None
+        self._observed = 0
+        self.diffusion = GeopropDiffusionModel(config, camera)
+        if dataset_meta is not None and self.diffusion.encoder.uses_state:
+            low, high = proprio_range(self.diffusion, dataset_meta)
+            self.diffusion.encoder.set_state_normalisation(low, high)
+        self.reset()
+
+    @property
+    def encoder(self) -> StateVisionEncoder:
+        return self.diffusion.encoder
+
+    @property
+    def camera(self) -> Camera:
+        """The calibration of the recorded images."""
+        return self.diffusion.camera
+
+    # ------------------------------------------------------------------ training
+    def _windows(self, batch: dict[str, Tensor]) -> dict[str, Tensor]:
+        """Split the long state window off ``observation.state`` (which keeps the last To frames)."""
+        batch = dict(batch)
+        window = batch[OBS_STATE]
+        if window.dim() == 2:  # (B, S): a single frame
+            window = window[:, None]
+        batch[STATE_WINDOW] = window
+        batch[OBS_STATE] = window[:, -self.config.n_obs_steps :]
+        pad = batch.get(f"{OBS_STATE}_is_pad")
+        if pad is not None and STATE_VALID not in batch:
+            batch[STATE_VALID] = ~pad.bool()
+        for key in self.config.image_features:
+            if key in batch and batch[key].dim() == 5:
+                batch[key] = batch[key][:, -self.config.n_obs_steps :]
+        return batch
+
+    def forward(self, batch: dict[str, Tensor]) -> tuple[Tensor, None]:
+        return super().forward(self._windows(batch))
+
+    # ------------------------------------------------------------------ inference
+    def reset(self) -> None:
+        """Clear the queues (call on env.reset()); the state queue holds ``state_frames`` frames."""
+        super().reset()
+        assert self._queues is not None
+        self._queues[OBS_STATE] = deque(maxlen=self.config.state_frames)
+        self._observed = 0
+
+    @torch.no_grad()
+    def predict_action_chunk(self, batch: dict[str, Tensor], noise: Tensor | None = None) -> Tensor:
+        """The executed actions (B, n_action_steps, action_dim), normalised, from the queues."""
+        assert self._queues is not None
+        window = {k: torch.stack(list(self._queues[k]), dim=1) for k in batch if k in self._queues}
+        th = self.config.state_frames
+        valid = torch.arange(th, device=window[OBS_STATE].device) >= th - min(self._observed, th)
+        window[STATE_VALID] = valid.expand(window[OBS_STATE].shape[0], th)
+        window = self._windows(window)
+        return self.diffusion.generate_actions(window, noise=noise)
+
+    @torch.no_grad()
+    def select_action(self, batch: dict[str, Tensor], noise: Tensor | None = None) -> Tensor:
+        """LeRobot's select_action (observation/action queues); counts the real frames seen."""
+        self._observed += 1
+        return super().select_action(batch, noise=noise)
+
+    @torch.no_grad()
+    def predict_window_chunk(
+        self, batch: dict[str, Tensor], noise: Tensor | None = None, camera: Camera | None = None
+    ) -> Tensor:
+        """The whole chunk (B, horizon, action_dim), normalised, from an explicit window (no queues).
+
+        Args:
+            batch: ``observation.images.<cam>`` (B, To.., 3, H, W) in [0, 1], ``observation.state``
+                (B, Th, S) in dataset units, optional ``observation.state_valid`` (B, Th) bool.
+            noise: the initial sample (B, horizon, action_dim) (None: drawn).
+            camera: a calibration of the recorded images to use instead of the trained one.
+        """
+        batch = self._windows(batch)
+        batch[OBS_IMAGES] = torch.stack([batch[key] for key in self.config.image_features], dim=-4)
+        cond = self.diffusion.global_condition(batch, camera=camera)
+        return self.diffusion.conditional_sample(cond.shape[0], global_cond=cond, noise=noise)
+
+    # ------------------------------------------------------------------ save / load
+    def _save_pretrained(self, save_directory: Path) -> None:
+        super()._save_pretrained(save_directory)
+        self.camera.save(Path(save_directory) / CAMERA_FILE)
+        robot = self.config.robot
+        if robot is not None and Path(robot).suffix in (".yaml", ".yml") and Path(robot).is_file():
+            shutil.copyfile(robot, Path(save_directory) / ROBOT_FILE)
+
+    @classmethod
+    def from_pretrained(cls, pretrained_name_or_path: str | Path, *, config: Any = None, **kwargs: Any) -> Any:
+        """LeRobot's from_pretrained; the camera (and robot spec file) saved beside the weights win."""
+        from lerobot.configs.policies import PreTrainedConfig
+
+        src = Path(pretrained_name_or_path)
+        if config is None:
+            config = PreTrainedConfig.from_pretrained(pretrained_name_or_path)
+        if (src / CAMERA_FILE).is_file():
+            config.camera_file = str(src / CAMERA_FILE)
+        if (src / ROBOT_FILE).is_file():
+            config.robot = str(src / ROBOT_FILE)
+        kwargs.setdefault("strict", True)
+        return super().from_pretrained(pretrained_name_or_path, config=config, **kwargs)
+
+
+def _fill_names(config: GeopropDiffusionConfig, meta: Any) -> None:
+    """Set ``config.state_names`` / ``action_names`` from the dataset; refuse a different dataset."""
+    for key, attr in ((OBS_STATE, "state_names"), (ACTION, "action_names")):
+        names = meta.features.get(key, {}).get("names")
+        if isinstance(names, dict):  # LeRobot sometimes nests them: {"motors": [...]}
+            names = next(iter(names.values()))
+        if names is None:
+            continue
+        names = [str(n) for n in names]
+        saved = getattr(config, attr)
+        if saved is not None and list(saved) != names:
+            raise ValueError(f"the dataset's {key} names {names} differ from the policy's {attr} {list(saved)}")
+        setattr(config, attr, names)
+
+
+def _policy_camera(config: GeopropDiffusionConfig, meta: Any) -> Camera:
+    if config.camera_file is not None:
+        return Camera.from_file(config.camera_file)
+    camera = dataset_camera(meta, config.camera_name) if meta is not None else None
+    if camera is None:
+        raise ValueError(
+            f"no calibration for camera {config.camera_name!r}: set camera_file (a camera JSON/YAML) or use a "
+            "dataset whose metadata stores it (geoprop-fk collect --format lerobot)"
+        )
+    return camera
+
+
+def proprio_range(model: GeopropDiffusionModel, meta: Any) -> tuple[Tensor, Tensor]:
+    """Min/max (A*8,) of the proprio vector (EE pose + gripper) over every frame of the dataset."""
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    dataset = LeRobotDataset(meta.repo_id, root=meta.root)
+    states = np.asarray(dataset.hf_dataset.with_format("numpy", columns=[OBS_STATE])[OBS_STATE], dtype=np.float32)
+    q = model.joint_angles(torch.from_numpy(states))
+    robot = model.encoder.robot
+    assert robot is not None
+    with torch.no_grad():
+        flat = robot.proprio(q.to(robot.position_limits.device)).reshape(len(q), -1)
+    return flat.amin(0), flat.amax(0)
