@@ -112,7 +112,8 @@ def evaluate_policy(
     """Roll ``policy`` out for ``n_episodes`` episodes (env seeds ``seed .. seed + n - 1``).
 
     Args:
-        policy: a :class:`geoprop_fk.policy.DiffusionPolicy` or the directory of a saved one.
+        policy: a :class:`geoprop_fk.policy.DiffusionPolicy` or the directory of a saved one (ours,
+            or a LeRobot ``geoprop_diffusion`` policy: lerobot-train's ``pretrained_model`` folder).
         env_kind: ``tabletop`` (joint-state policies) or ``metaworld`` (Cartesian policies).
         task: the env's task (``pick_place``; MetaWorld ``pick-place``).
         n_envs: parallel envs (subprocess workers when >= 2; capped at ``n_episodes``).
@@ -129,7 +130,8 @@ def evaluate_policy(
     """
     from tqdm import tqdm
 
-    from ..policy import DiffusionPolicy, stack_windows
+    from ..policy import stack_windows
+    from .lerobot_policy import load_policy
 
     t0 = time.perf_counter()
     if n_episodes < 1 or n_envs < 1:
@@ -140,7 +142,7 @@ def evaluate_policy(
     source = None
     if isinstance(policy, (str, Path)):
         source = str(policy)
-        policy = DiffusionPolicy.from_pretrained(policy)
+        policy = load_policy(policy)
     wanted_mode = STATE_MODE_OF_ENV[env_kind]
     if policy.config.state_mode != wanted_mode:
         raise GeoPropError(

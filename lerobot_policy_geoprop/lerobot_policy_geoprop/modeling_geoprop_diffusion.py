@@ -133,14 +133,17 @@ class GeopropDiffusionModel(DiffusionModel):
         """The UNet's condition (B, F).
 
         Args:
-            batch: ``observation.images`` (B, T, n_cams, 3, H, W) in [0, 1] (T >= To),
+            batch: ``observation.images.<camera>`` (B, T, 3, H, W) in [0, 1] (T >= To), else
+                ``observation.images`` (B, T, n_cams, 3, H, W) (LeRobot's stack of all cameras),
                 ``observation.state_window`` (B, Th, S) in dataset units (else
                 ``observation.state``), optional ``observation.state_valid`` (B, Th) bool.
             camera: a calibration of the recorded images to use instead of the trained one (drift).
         """
         cfg = self.config
-        cam_index = list(cfg.image_features).index(cfg.image_key)
-        images = batch[OBS_IMAGES][:, -cfg.n_obs_steps :, cam_index]
+        if cfg.image_key in batch:
+            images = batch[cfg.image_key][:, -cfg.n_obs_steps :]
+        else:  # LeRobot's stack of every camera (B, T, n_cams, 3, H, W)
+            images = batch[OBS_IMAGES][:, -cfg.n_obs_steps :, list(cfg.image_features).index(cfg.image_key)]
         nominal = (
             self.nominal_camera
             if camera is None
@@ -259,13 +262,13 @@ class GeopropDiffusionPolicy(DiffusionPolicy):
         """The whole chunk (B, horizon, action_dim), normalised, from an explicit window (no queues).
 
         Args:
-            batch: ``observation.images.<cam>`` (B, To.., 3, H, W) in [0, 1], ``observation.state``
+            batch: ``observation.images.<camera>`` (B, To.., 3, H, W) in [0, 1] (the policy's camera
+                only), ``observation.state``
                 (B, Th, S) in dataset units, optional ``observation.state_valid`` (B, Th) bool.
             noise: the initial sample (B, horizon, action_dim) (None: drawn).
             camera: a calibration of the recorded images to use instead of the trained one.
         """
         batch = self._windows(batch)
-        batch[OBS_IMAGES] = torch.stack([batch[key] for key in self.config.image_features], dim=-4)
         cond = self.diffusion.global_condition(batch, camera=camera)
         return self.diffusion.conditional_sample(cond.shape[0], global_cond=cond, noise=noise)
 

@@ -1,0 +1,196 @@
+"""``LeRobotPolicyBridge``: a ``geoprop_diffusion`` policy saved by LeRobot (``lerobot-train``'s
+``checkpoints/<step>/pretrained_model``, or ``save_pretrained`` of the plugin) behind the interface
+:func:`~geoprop_fk.evaluation.evaluate_policy` rolls out.
+
+One decision step: our env window (``img_<cam>`` (B, Th, H, W, 3) uint8, ``qpos`` (B, Th, J)
+radians, ``valid`` (B, Th)) -> LeRobot's batch (``observation.images.<cam>`` float (B, Th, 3, H, W)
+in [0, 1], ``observation.state`` (B, Th, S) in the dataset's units through the robot spec's name/unit
+map) -> the saved pre-processor -> the plugin's whole-chunk sampling -> the saved post-processor
+(un-normalised actions in dataset units) -> joint targets in radians (the same map, by the
+``action`` feature names). Needs ``lerobot`` and the ``lerobot_policy_geoprop`` plugin.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import torch
+
+from ..camera import Camera
+from ..exceptions import GeoPropError
+
+#: LeRobot's policy type of the plugin (``config.json`` ``type``).
+LEROBOT_POLICY_TYPE = "geoprop_diffusion"
+INSTALL_HINT = "pip install --no-deps -e ./lerobot_policy_geoprop --config-settings editable_mode=compat"
+
+
+def is_lerobot_policy(directory: str | Path) -> bool:
+    """A folder whose ``config.json`` is a LeRobot ``geoprop_diffusion`` config."""
+    path = Path(directory) / "config.json"
+    if not path.is_file():
+        return False
+    try:
+        return json.loads(path.read_text()).get("type") == LEROBOT_POLICY_TYPE
+    except (json.JSONDecodeError, AttributeError):
+        return False
+
+
+@dataclass(frozen=True)
+class BridgeConfig:
+    """The fields of our PolicyConfig that the evaluation reads."""
+
+    encoder: str
+    robot: str | None
+    camera: str
+    obs_horizon: int
+    action_horizon: int
+    n_action_steps: int
+    action_dim: int
+    image_size: tuple[int, int] | None
+    crop_size: tuple[int, int] | None
+    state_mode: str = "joint"
+
+
+class LeRobotPolicyBridge:
+    """A LeRobot ``GeopropDiffusionPolicy`` with its processors, as evaluate_policy's policy.
+
+    Args:
+        policy: the plugin's ``GeopropDiffusionPolicy``.
+        preprocessor, postprocessor: its LeRobot pipelines (saved beside it by lerobot-train).
+    """
+
+    def __init__(self, policy: Any, preprocessor: Any, postprocessor: Any) -> None:
+        from lerobot_policy_geoprop.state_map import joint_map
+
+        self.policy, self.preprocessor, self.postprocessor = policy, preprocessor, postprocessor
+        cfg = policy.config
+        if cfg.robot is None:
+            raise GeoPropError("the LeRobot policy names no robot spec (config.robot); the tabletop needs one")
+        self.state_map = joint_map(cfg.robot, cfg.state_names)
+        if cfg.action_names is None:
+            raise GeoPropError("the LeRobot policy stores no action names; cannot map its actions to joint targets")
+        self.action_map = joint_map(cfg.robot, cfg.action_names)
+
+        def wh(hw: Any) -> tuple[int, int] | None:
+            return None if hw is None else (int(hw[1]), int(hw[0]))
+
+        self.config = BridgeConfig(
+            encoder=cfg.encoder,
+            robot=str(cfg.robot),
+            camera=cfg.camera_name,
+            obs_horizon=cfg.n_obs_steps,
+            action_horizon=cfg.horizon,
+            n_action_steps=cfg.n_action_steps,
+            action_dim=len(self.action_map.joint_names),
+            image_size=wh(cfg.resize_shape),
+            crop_size=wh(cfg.crop_shape),
+        )
+        if len(cfg.action_names) != cfg.action_feature.shape[0]:
+            raise GeoPropError(
+                f"action names {cfg.action_names} do not match the action size {cfg.action_feature.shape}"
+            )
+
+    @classmethod
+    def from_pretrained(cls, directory: str | Path, device: str = "cpu") -> LeRobotPolicyBridge:
+        """Load the policy and the processors LeRobot saved in ``directory``."""
+        try:
+            from lerobot.policies.factory import make_pre_post_processors
+
+            from lerobot_policy_geoprop import GeopropDiffusionPolicy
+        except ImportError as err:
+            raise GeoPropError(
+                f"{directory} is a LeRobot policy; loading it needs lerobot and the plugin ({err}): {INSTALL_HINT}"
+            ) from err
+        from lerobot.configs.policies import PreTrainedConfig
+
+        config = PreTrainedConfig.from_pretrained(str(directory))
+        config.device = device
+        policy = GeopropDiffusionPolicy.from_pretrained(str(directory), config=config)
+        overrides = {"device_processor": {"device": device}}
+        pre, post = make_pre_post_processors(
+            policy.config, pretrained_path=str(directory), preprocessor_overrides=overrides
+        )
+        return cls(policy, pre, post)
+
+    # ------------------------------------------------------------------ what evaluate_policy reads
+    @property
+    def camera(self) -> Camera:
+        return self.policy.camera
+
+    @property
+    def encoder(self) -> Any:
+        return self.policy.encoder
+
+    @property
+    def image_key(self) -> str:
+        return f"img_{self.config.camera}"
+
+    @property
+    def observation_keys(self) -> list[str]:
+        return [self.image_key, "qpos"]
+
+    @property
+    def state_frames(self) -> int:
+        return int(self.policy.config.state_frames)
+
+    def new_history(self) -> Any:
+        from ..policy import ObservationHistory
+
+        return ObservationHistory(self.state_frames, self.observation_keys)
+
+    def eval(self) -> LeRobotPolicyBridge:
+        self.policy.eval()
+        return self
+
+    def lerobot_batch(self, batch: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
+        """Our window batch -> LeRobot's observation batch (images [0, 1] CHW, state in dataset units)."""
+        images = torch.as_tensor(batch[self.image_key])
+        if images.dtype != torch.uint8 or images.shape[-1] != 3:
+            raise GeoPropError(
+                f"{self.image_key} must be uint8 (B, T, H, W, 3), got {images.dtype} {tuple(images.shape)}"
+            )
+        qpos = torch.as_tensor(batch["qpos"], dtype=torch.float64)
+        state = self.state_map.from_robot(qpos).to(torch.float32)
+        return {
+            f"observation.images.{self.config.camera}": images.movedim(-1, -3).float() / 255.0,
+            "observation.state": state,
+        }
+
+    @torch.no_grad()
+    def predict_action(
+        self,
+        batch: dict[str, torch.Tensor],
+        camera: Camera | None = None,
+        generator: torch.Generator | None = None,
+        noise: torch.Tensor | None = None,
+    ) -> torch.Tensor:
+        """Joint targets (B, Ta, J) in radians for a batch of :meth:`new_history` windows."""
+        observation = self.preprocessor(self.lerobot_batch(batch))
+        if "valid" in batch:
+            observation["observation.state_valid"] = torch.as_tensor(batch["valid"]).to(
+                observation["observation.state"].device
+            )
+        if noise is None:
+            B = len(batch["qpos"])
+            noise = torch.randn(B, self.config.action_horizon, self.config.action_dim, generator=generator)
+        device = observation["observation.state"].device
+        chunk = self.policy.predict_window_chunk(observation, noise=noise.to(device), camera=camera)
+        actions = self.postprocessor(chunk)
+        return torch.as_tensor(self.action_map.to_robot(actions.double()), dtype=torch.float32)
+
+    def executed_actions(self, chunk: torch.Tensor) -> torch.Tensor:
+        """(B, n_action_steps, J): the chunk from the current step on (index To - 1)."""
+        start = self.config.obs_horizon - 1
+        return chunk[:, start : start + self.config.n_action_steps]
+
+
+def load_policy(directory: str | Path) -> Any:
+    """A saved policy directory -> our DiffusionPolicy, or the bridge for a LeRobot one."""
+    if is_lerobot_policy(directory):
+        return LeRobotPolicyBridge.from_pretrained(directory)
+    from ..policy import DiffusionPolicy
+
+    return DiffusionPolicy.from_pretrained(directory)
