@@ -1,0 +1,322 @@
+"""The LeRobot policy plugin ``lerobot_policy_geoprop`` (policy type ``geoprop_diffusion``): LeRobot's
+plugin discovery, training through ``lerobot-train``, save/load, name mapping, and rollouts of its
+checkpoints in our tabletop through ``evaluate_policy`` / ``geoprop-fk evaluate``.
+
+The dataset is simulator demos (2 tabletop episodes at 48 px) written as a LeRobotDataset by
+geoprop-fk's own writer; the hub is off and LeRobot's caches live under the test's temp dir.
+"""
+
+from __future__ import annotations
+
+import copy
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+import torch
+
+pytest.importorskip("lerobot")  # the plugin's tests need the LeRobot venv (scripts/setup.sh builds it)
+
+from lerobot.datasets.factory import resolve_delta_timestamps  # noqa: E402
+from lerobot.datasets.lerobot_dataset import LeRobotDataset, LeRobotDatasetMetadata  # noqa: E402
+from lerobot.policies.factory import make_policy, make_pre_post_processors  # noqa: E402
+
+from geoprop_fk.data.lerobot_format import video_backend, write_lerobot_dataset  # noqa: E402
+from geoprop_fk.data.lerobot_names import StateMappingError  # noqa: E402
+from geoprop_fk.data.store import EpisodeStore  # noqa: E402
+from lerobot_policy_geoprop import GeopropDiffusionConfig, GeopropDiffusionPolicy  # noqa: E402
+
+TASK, ROBOT, CAMERA, SIZE = "press_button", "panda", "front", (48, 48)
+REPO_ID = "local/geoprop_plugin_test"
+#: A policy small enough for a few CPU steps: LeRobot's UNet at 32-64, 44 px crops of 48 px images.
+TINY = {
+    "robot": ROBOT,
+    "camera": CAMERA,
+    "down_dims": (32, 64),
+    "horizon": 8,
+    "n_action_steps": 4,
+    "num_inference_steps": 2,
+    "noise_scheduler_type": "DDIM",  # deterministic given the initial noise (DDPM draws noise every step)
+    "crop_shape": (44, 44),
+    "d_model": 32,
+    "diffusion_step_embed_dim": 32,
+    "device": "cpu",
+    "push_to_hub": False,
+}
+TINY_CLI = [
+    f"--policy.robot={ROBOT}",
+    f"--policy.camera={CAMERA}",
+    "--policy.down_dims=[32, 64]",
+    "--policy.horizon=8",
+    "--policy.n_action_steps=4",
+    "--policy.num_inference_steps=2",
+    "--policy.noise_scheduler_type=DDIM",
+    "--policy.crop_shape=[44, 44]",
+    "--policy.d_model=32",
+    "--policy.diffusion_step_embed_dim=32",
+    "--policy.device=cpu",
+    "--policy.push_to_hub=false",
+]
+
+
+@pytest.fixture(scope="module")
+def lerobot_env(tmp_path_factory: pytest.TempPathFactory) -> dict[str, str]:
+    """Offline hub; LeRobot's and Hugging Face's caches under a temp dir (for this process and children)."""
+    home = tmp_path_factory.mktemp("hf")
+    env = {
+        "HF_HUB_OFFLINE": "1",
+        "HF_DATASETS_OFFLINE": "1",
+        "HF_LEROBOT_HOME": str(home / "lerobot"),
+        "HF_HOME": str(home / "hf"),
+    }
+    with pytest.MonkeyPatch.context() as mp:
+        for key, value in env.items():
+            mp.setenv(key, value)
+        yield {**os.environ, **env}
+
+
+@pytest.fixture(scope="module")
+def demos(tmp_path_factory: pytest.TempPathFactory, lerobot_env: dict[str, str]) -> dict[str, Path]:
+    """2 tabletop demos (zarr) and the same demos as a LeRobotDataset (geoprop-fk's writer)."""
+    from geoprop_fk.sim.collect import collect_demos
+
+    root = tmp_path_factory.mktemp("demos")
+    collect_demos("tabletop", TASK, 2, root / "demos.zarr", image_size=SIZE, robot=ROBOT, progress=False)
+    write_lerobot_dataset(root / "demos.zarr", root / "lerobot", repo_id=REPO_ID)
+    return {"zarr": root / "demos.zarr", "lerobot": root / "lerobot"}
+
+
+def tiny_config(**overrides: Any) -> GeopropDiffusionConfig:
+    return GeopropDiffusionConfig(**{**TINY, **overrides})
+
+
+def dataset_for(config: GeopropDiffusionConfig, root: Path) -> LeRobotDataset:
+    meta = LeRobotDatasetMetadata(REPO_ID, root=root)
+    delta = resolve_delta_timestamps(config, meta)
+    return LeRobotDataset(REPO_ID, root=root, delta_timestamps=delta, video_backend=video_backend())
+
+
+def first_batch(dataset: LeRobotDataset, n: int = 4) -> dict[str, Any]:
+    rows = [dataset[i] for i in np.linspace(0, len(dataset) - 1, n).astype(int)]
+    return torch.utils.data.default_collate(rows)
+
+
+@pytest.fixture(scope="module")
+def made(demos: dict[str, Path]) -> dict[str, Any]:
+    """A fresh policy from LeRobot's make_policy, its processors and a preprocessed batch of 4."""
+    config = tiny_config()
+    meta = LeRobotDatasetMetadata(REPO_ID, root=demos["lerobot"])
+    torch.manual_seed(0)
+    policy = make_policy(config, ds_meta=meta)
+    pre, post = make_pre_post_processors(config, dataset_stats=meta.stats)
+    dataset = dataset_for(config, demos["lerobot"])
+    return {"policy": policy, "pre": pre, "post": post, "batch": pre(first_batch(dataset)), "dataset": dataset}
+
+
+# ---------------------------------------------------------------- registration and configuration
+def test_lerobot_finds_the_plugin_through_its_own_discovery(tmp_path: Path, lerobot_env: dict[str, str]) -> None:
+    """A fresh interpreter (outside the repo) knows geoprop_diffusion only after LeRobot's
+    register_third_party_plugins, and LeRobot's factory resolves its policy and processors by name."""
+    code = (
+        "from lerobot.configs.policies import PreTrainedConfig as C\n"
+        "before = 'geoprop_diffusion' in C.get_known_choices()\n"
+        "from lerobot.utils.import_utils import register_third_party_plugins\n"
+        "register_third_party_plugins()\n"
+        "from lerobot.policies.factory import get_policy_class, _make_processors_from_policy_config\n"
+        "cls = get_policy_class('geoprop_diffusion')\n"
+        "print(before, cls.__module__ + '.' + cls.__name__)\n"
+    )
+    out = subprocess.run([sys.executable, "-c", code], cwd=tmp_path, env=lerobot_env, capture_output=True, text=True)
+    assert out.returncode == 0, out.stderr[-2000:]
+    assert out.stdout.split()[-2:] == [
+        "False",
+        "lerobot_policy_geoprop.modeling_geoprop_diffusion.GeopropDiffusionPolicy",
+    ]
+
+
+@pytest.mark.parametrize(
+    ("encoder", "extra"),
+    [("geoprop", {}), ("geoprop", {"history": 6, "history_stride": 2}), ("geoprop_film", {}), ("vanilla", {})],
+)
+def test_state_window_covers_the_look_ahead(encoder: str, extra: dict[str, int]) -> None:
+    config = tiny_config(encoder=encoder, n_obs_steps=2, **extra)
+    expected = 2 + ((extra.get("history", 4) - 1) * extra.get("history_stride", 1) if encoder == "geoprop" else 0)
+    assert config.state_frames == expected
+    assert config.observation_delta_indices == list(range(1 - expected, 1))
+    assert config.action_delta_indices == list(range(-1, -1 + config.horizon))  # LeRobot's, from To
+
+
+def test_config_refuses_unknown_encoders_and_pretrained_weights() -> None:
+    with pytest.raises(ValueError, match="unknown encoder 'resnet'; choose one of"):
+        tiny_config(encoder="resnet")
+    with pytest.raises(ValueError, match="pretrained_backbone_weights='IMAGENET1K_V1'"):
+        tiny_config(pretrained_backbone_weights="IMAGENET1K_V1")
+
+
+# ---------------------------------------------------------------- the policy
+def test_policy_takes_names_calibration_and_proprio_range_from_the_dataset(made: dict[str, Any], demos) -> None:
+    from geoprop_fk.camera import Camera
+
+    policy = made["policy"]
+    store = EpisodeStore(demos["zarr"])
+    assert policy.config.state_names == list(store.attrs["joint_names"])  # panda: names = joint names
+    recorded = Camera.from_dict(store.attrs["cameras"][CAMERA])  # from the dataset's meta/geoprop.json
+    assert torch.allclose(policy.camera.K, recorded.K) and torch.allclose(
+        policy.camera.T_cam_world, recorded.T_cam_world
+    )
+    # the proprio range is FK of every recorded frame (what the zarr training loop computes)
+    q = torch.as_tensor(store.array("qpos"), dtype=torch.float32)
+    flat = policy.encoder.robot.proprio(q).reshape(len(q), -1)
+    centre, half = (flat.amin(0) + flat.amax(0)) / 2, ((flat.amax(0) - flat.amin(0)) / 2).clamp_min(0.01)
+    assert torch.allclose(policy.encoder.proprio_centre.flatten(), centre, atol=1e-5)
+    assert torch.allclose(policy.encoder.proprio_half_range.flatten(), half, atol=1e-5)
+
+
+def test_loss_goes_down_on_a_fixed_batch(made: dict[str, Any]) -> None:
+    policy = made["policy"]
+    fresh = copy.deepcopy(policy).train()
+    optim = torch.optim.Adam(fresh.get_optim_params(), lr=1e-3)
+    losses = []
+    for _ in range(10):
+        torch.manual_seed(0)  # the same noise, timesteps and crops every step: only the weights change
+        loss, _ = fresh.forward(made["batch"])
+        optim.zero_grad()
+        loss.backward()
+        optim.step()
+        losses.append(loss.item())
+    assert np.isfinite(losses).all()
+    assert losses[-1] < 0.5 * losses[0], losses
+
+
+def test_save_and_load_give_identical_actions(made: dict[str, Any], tmp_path: Path) -> None:
+    policy = made["policy"].eval()
+    policy.save_pretrained(tmp_path / "saved")
+    assert {"config.json", "model.safetensors", "camera.json"} <= {p.name for p in (tmp_path / "saved").iterdir()}
+    loaded = GeopropDiffusionPolicy.from_pretrained(tmp_path / "saved")
+    assert loaded.config.state_names == policy.config.state_names
+    window = {k: v for k, v in made["batch"].items() if k.startswith("observation.")}
+    noise = torch.randn(
+        4, policy.config.horizon, policy.config.action_feature.shape[0], generator=torch.Generator().manual_seed(1)
+    )
+    a, b = policy.predict_window_chunk(window, noise=noise), loaded.predict_window_chunk(window, noise=noise)
+    assert torch.isfinite(a).all() and torch.equal(a, b)
+    # LeRobot's control loop (queues): the same observation stream gives the same actions
+    for p in (policy, loaded):
+        p.reset()
+    for t in range(6):
+        obs = {k: v[:1, -1] for k, v in window.items() if not k.endswith(("_is_pad", "_valid"))}
+        step_noise = noise[:1]
+        assert torch.equal(
+            policy.select_action(dict(obs), noise=step_noise), loaded.select_action(dict(obs), noise=step_noise)
+        ), t
+
+
+def test_unmappable_state_names_are_refused_listing_both_sides(demos: dict[str, Path]) -> None:
+    meta = LeRobotDatasetMetadata(REPO_ID, root=demos["lerobot"])
+    with pytest.raises(StateMappingError) as err:
+        make_policy(tiny_config(robot="so101"), ds_meta=meta)  # a panda dataset for the SO-101 spec
+    message = str(err.value)
+    assert "panda_joint1" in message and "shoulder_pan" in message
+
+
+def test_select_action_marks_the_copies_before_the_first_frame_invalid(made: dict[str, Any]) -> None:
+    """LeRobot's queues pad the first steps with copies; the plugin hands the encoder which are real."""
+    policy = made["policy"].eval()
+    seen: list[torch.Tensor] = []
+    original = policy.diffusion.global_condition
+
+    def spy(batch: dict[str, torch.Tensor], camera: Any = None) -> torch.Tensor:
+        seen.append(batch["observation.state_valid"].clone())
+        return original(batch, camera)
+
+    policy.diffusion.global_condition = spy  # type: ignore[method-assign]
+    try:
+        policy.reset()
+        window = made["batch"]
+        for _ in range(policy.config.n_action_steps + 1):  # two chunks
+            policy.select_action(
+                {k: v[:1, -1] for k, v in window.items() if k.startswith("observation.") and not k.endswith("_is_pad")}
+            )
+    finally:
+        del policy.diffusion.global_condition
+    th = policy.config.state_frames
+    assert [v[0].tolist() for v in seen] == [[False] * (th - 1) + [True], [False] * (th - 1 - 4) + [True] * 5]
+
+
+# ---------------------------------------------------------------- lerobot-train and evaluation
+@pytest.fixture(scope="module")
+def checkpoint(demos: dict[str, Path], lerobot_env: dict[str, str], tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """3 steps of ``lerobot-train --policy.type=geoprop_diffusion`` on the demos."""
+    out = tmp_path_factory.mktemp("train") / "run"
+    cmd = [str(Path(sys.executable).with_name("lerobot-train")), "--policy.type=geoprop_diffusion", *TINY_CLI]
+    cmd += [
+        f"--dataset.repo_id={REPO_ID}",
+        f"--dataset.root={demos['lerobot']}",
+        f"--dataset.video_backend={video_backend()}",
+    ]
+    cmd += ["--steps=3", "--batch_size=4", "--num_workers=0", "--save_freq=3", "--log_freq=1", "--eval_freq=0"]
+    cmd += ["--wandb.enable=false", f"--output_dir={out}"]
+    run = subprocess.run(cmd, env=lerobot_env, capture_output=True, text=True, timeout=600)
+    assert run.returncode == 0, run.stderr[-3000:]
+    assert "step:3 " in run.stdout + run.stderr
+    return out / "checkpoints" / "000003" / "pretrained_model"
+
+
+@pytest.mark.slow  # lerobot-train in a subprocess (~40 s on 2 cores)
+def test_lerobot_train_checkpoint_loads_and_gives_finite_actions(checkpoint: Path, made: dict[str, Any]) -> None:
+    assert json.loads((checkpoint / "config.json").read_text())["type"] == "geoprop_diffusion"
+    policy = GeopropDiffusionPolicy.from_pretrained(checkpoint)
+    pre, post = make_pre_post_processors(policy.config, pretrained_path=str(checkpoint))
+    assert policy.config.state_names == made["policy"].config.state_names
+    item = made["dataset"][10]
+    obs = {k: v[-1] for k, v in item.items() if k.startswith("observation.") and not k.endswith("_is_pad")}
+    policy.reset()
+    action = post(policy.select_action(pre(obs)))
+    assert action.shape == (1, 8) and torch.isfinite(action).all()
+    low, high = (
+        torch.as_tensor(policy_stats)
+        for policy_stats in (pre.steps[-1].stats["action"]["min"], pre.steps[-1].stats["action"]["max"])
+    )
+    assert ((action >= low - 1e-4) & (action <= high + 1e-4)).all()  # DDIM clips to [-1, 1]: within the data range
+
+
+@pytest.mark.slow  # rolls 2 short episodes out (env start-up dominates)
+def test_geoprop_fk_evaluate_rolls_the_lerobot_checkpoint_out(checkpoint: Path, tmp_path: Path, capsys) -> None:
+    from geoprop_fk.cli import main
+
+    out = tmp_path / "result.json"
+    argv = ["evaluate", "--policy", str(checkpoint), "--task", TASK, "--episodes", "2", "--envs", "1"]
+    argv += ["--max-steps", "6", "--quiet", "--out", str(out)]
+    assert main(argv) == 0
+    assert capsys.readouterr().out.startswith(f"{TASK}: ")
+    data = json.loads(out.read_text())
+    assert [(e["seed"], e["steps"]) for e in data["episodes"]] == [(10_000, 6), (10_001, 6)]
+    assert data["encoder"] == "geoprop"
+    assert np.isfinite(np.array([e["final_ee_pos"] for e in data["episodes"]])).all()
+
+
+def test_bridge_builds_the_batch_the_dataset_gives(made: dict[str, Any], demos: dict[str, Path]) -> None:
+    """Our zarr window through the bridge equals LeRobot's dataset item for the same frames: the
+    state exactly (radians -> dataset units), the images within the video codec's error."""
+    from geoprop_fk.evaluation.lerobot_policy import LeRobotPolicyBridge
+
+    bridge = LeRobotPolicyBridge(made["policy"], made["pre"], made["post"])
+    store, th, t = EpisodeStore(demos["zarr"]), made["policy"].config.state_frames, 20
+    rows = np.arange(t - th + 1, t + 1)
+    window = {
+        "img_front": torch.as_tensor(store.array("img_front")[rows])[None],
+        "qpos": torch.as_tensor(store.array("qpos")[rows])[None],
+    }
+    ours = bridge.lerobot_batch(window)
+    item = made["dataset"][t]
+    assert torch.allclose(ours["observation.state"][0], item["observation.state"], atol=1e-6)
+    image_error = (ours["observation.images.front"][0] - item["observation.images.front"]).abs().mean()
+    assert image_error < 0.03, image_error
+    # and back: joint targets in radians come out of the action map unchanged
+    q = torch.as_tensor(store.array("action")[rows], dtype=torch.float64)
+    assert torch.allclose(torch.as_tensor(bridge.action_map.to_robot(bridge.action_map.from_robot(q))), q)
