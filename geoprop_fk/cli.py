@@ -3,7 +3,7 @@
 - ``demo``: the main job on the built-in default - the MuJoCo tabletop with the Panda: render a
   frame, project the EE with the scene camera's calibration, write the grounding overlay PNG,
   and print FK poses and EE pixels for a few configurations with the example camera file.
-- ``collect``: scripted demonstrations into a zarr dataset (tabletop or MetaWorld).
+- ``collect``: scripted demonstrations into a zarr dataset or a LeRobotDataset (tabletop or MetaWorld).
 - ``overlay``: a PNG of a camera frame with the projected EE and the grounded feature cell.
 - ``inspect``: keys, episodes, steps, cameras of a dataset and joint values outside the limits.
 - ``calibrate``: intrinsics / hand-eye / board-pose calibration, and rendered test captures.
@@ -80,6 +80,8 @@ def _validate_collect(args: argparse.Namespace) -> None:
         raise GeoPropError(f"{out} already exists; pass --overwrite to replace it or --append to add episodes to it")
     if args.append and not out.exists():
         raise GeoPropError(f"--append: {out} does not exist (leave out --append to create it)")
+    if args.append and args.format != "zarr":
+        raise GeoPropError(f"--append works on zarr stores only, not --format {args.format}")
 
 
 def _validate_overlay(args: argparse.Namespace) -> None:
@@ -197,6 +199,7 @@ def _collect(args: argparse.Namespace) -> int:
         progress=not args.quiet,
         overwrite=args.overwrite,
         append=args.append,
+        out_format=args.format,
     )
     added = f"added {report.succeeded} demos to" if args.append else f"wrote {report.succeeded} demos to"
     print(
@@ -320,7 +323,7 @@ def _add_demo(sub: argparse._SubParsersAction) -> None:
 
 
 def _add_collect(sub: argparse._SubParsersAction) -> None:
-    col = sub.add_parser("collect", help="collect scripted demonstrations into a zarr dataset")
+    col = sub.add_parser("collect", help="collect scripted demonstrations into a zarr dataset or a LeRobotDataset")
     col.add_argument("--env", default="tabletop", choices=ENV_KINDS, help="environment kind (default: %(default)s)")
     col.add_argument(
         "--task",
@@ -328,7 +331,18 @@ def _add_collect(sub: argparse._SubParsersAction) -> None:
         help="tabletop: press_button, push_puck, pick_place; metaworld: e.g. pick-place (required, no default)",
     )
     col.add_argument("--n", type=int, default=25, help="successful demos to collect (default: %(default)s)")
-    col.add_argument("--out", required=True, help="dataset path <name>.zarr (required, no default)")
+    col.add_argument(
+        "--out",
+        required=True,
+        help="dataset path: <name>.zarr, or the LeRobotDataset folder with --format lerobot (required, no default)",
+    )
+    col.add_argument(
+        "--format",
+        default="zarr",
+        choices=("zarr", "lerobot"),
+        help="zarr store, or LeRobotDataset (videos; cameras and robot spec in meta/geoprop.json; needs "
+        "pip install -e '.[lerobot]') (default: %(default)s)",
+    )
     col.add_argument("--size", type=int, default=96, help="image size in pixels, square (default: %(default)s)")
     col.add_argument("--robot", default="panda", help="tabletop robot spec (default: %(default)s)")
     col.add_argument(

@@ -19,12 +19,13 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import torch
 from torch.utils.data import Dataset
 
-from .store import DatasetError, EpisodeStore
+from .store import DatasetError
 
 
 def normaliser_stats(x: np.ndarray) -> dict[str, np.ndarray]:
@@ -36,7 +37,9 @@ class DemoWindowDataset(Dataset):
     """Windows of ``obs_horizon`` observations and ``action_horizon`` actions.
 
     Args:
-        path: a dataset written by ``geoprop-fk collect`` (verified and limit-checked on open).
+        path: a dataset written by ``geoprop-fk collect`` (a zarr store, verified and limit-checked
+            on open), a local LeRobotDataset folder, or an already open source
+            (:func:`~geoprop_fk.data.lerobot_format.open_episode_source`).
         obs_horizon: To, observation frames per sample.
         action_horizon: Ta, actions per sample.
         obs_keys: data keys returned per observation frame (images are uint8 (To, H, W, 3)).
@@ -50,7 +53,7 @@ class DemoWindowDataset(Dataset):
 
     def __init__(
         self,
-        path: str | Path,
+        path: str | Path | Any,
         obs_horizon: int = 2,
         action_horizon: int = 16,
         obs_keys: Sequence[str] | None = None,
@@ -63,7 +66,9 @@ class DemoWindowDataset(Dataset):
                 f"horizons must be >= 1, got obs_horizon={obs_horizon}, action_horizon={action_horizon}, state_history={state_history}"
             )
         self.state_history = state_history
-        self.store = EpisodeStore(path)
+        from .lerobot_format import open_episode_source
+
+        self.store = open_episode_source(path)
         self.obs_horizon, self.action_horizon = obs_horizon, action_horizon
         self.obs_keys = list(obs_keys) if obs_keys is not None else [k for k in self.store.keys if k != action_key]
         self.action_key = action_key

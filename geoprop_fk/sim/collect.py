@@ -1,7 +1,10 @@
-"""Collect scripted demonstrations into a dataset (``geoprop-fk collect``)."""
+"""Collect scripted demonstrations into a dataset (``geoprop-fk collect``): a zarr store, or a
+LeRobotDataset (collected into a temporary zarr store, then converted)."""
 
 from __future__ import annotations
 
+import shutil
+import tempfile
 import warnings
 from dataclasses import dataclass
 from pathlib import Path
@@ -14,6 +17,9 @@ from ..data import DatasetError, EpisodeWriter
 from ..data.store import APPEND_COMPATIBLE_ATTRS
 from ..exceptions import GeoPropError
 from .task_names import ENV_KINDS
+
+#: Dataset formats ``collect_demos`` writes.
+OUT_FORMATS = ("zarr", "lerobot")
 
 
 @dataclass
@@ -116,6 +122,7 @@ def collect_demos(
     progress: bool = True,
     overwrite: bool = False,
     append: bool = False,
+    out_format: str = "zarr",
 ) -> CollectionReport:
     """Collect ``n`` successful expert demonstrations (failed ones are dropped and counted,
     and a new seed is tried, up to ``max_attempts`` = 2n by default).
@@ -123,7 +130,18 @@ def collect_demos(
     An existing dataset at ``out`` is refused unless ``overwrite`` (replaced atomically) or
     ``append`` (episodes added atomically to a compatible dataset; seeds already used by it,
     successful or failed, are skipped).
+
+    ``out_format="lerobot"`` writes a LeRobotDataset folder at ``out`` instead
+    (:func:`~geoprop_fk.data.lerobot_format.write_lerobot_dataset`: videos, the camera
+    calibrations and the robot spec in ``meta/geoprop.json``); the demos are collected into a
+    temporary zarr store first, which is removed once converted (``append`` is zarr-only).
     """
+    if out_format not in OUT_FORMATS:
+        raise GeoPropError(f"unknown dataset format {out_format!r}; choose one of {OUT_FORMATS}")
+    if out_format == "lerobot":
+        return _collect_lerobot(
+            kind, task, n, Path(out), image_size, seed, robot, max_attempts, progress, overwrite, append
+        )
     import time
 
     if n < 1:
@@ -206,3 +224,41 @@ def collect_demos(
     )
     path = writer.save()
     return CollectionReport(path, added, failed, steps, time.perf_counter() - t0, len(writer.episodes))
+
+
+def _collect_lerobot(
+    kind: str,
+    task: str,
+    n: int,
+    out: Path,
+    image_size: tuple[int, int],
+    seed: int,
+    robot: str,
+    max_attempts: int | None,
+    progress: bool,
+    overwrite: bool,
+    append: bool,
+) -> CollectionReport:
+    """``collect_demos`` into a temporary zarr store, then converted to a LeRobotDataset at ``out``."""
+    import time
+
+    from ..data.lerobot_format import require_lerobot, write_lerobot_dataset
+
+    if append:
+        raise GeoPropError("append works on zarr stores only; collect to zarr, or write a new LeRobotDataset")
+    if out.exists() and not overwrite:
+        raise DatasetError(f"{out} already exists; pass overwrite=True (--overwrite) to replace it")
+    require_lerobot()  # before collecting: name the install line, not a failure after minutes
+    t0 = time.perf_counter()
+    out.parent.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.zarr-", dir=out.parent))
+    try:
+        report = collect_demos(
+            kind, task, n, tmp / "demos.zarr", image_size, seed, robot, max_attempts, progress, out_format="zarr"
+        )
+        write_lerobot_dataset(report.path, out, overwrite=overwrite)
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+    return CollectionReport(
+        out, report.succeeded, report.failed, report.steps, time.perf_counter() - t0, report.total_episodes
+    )

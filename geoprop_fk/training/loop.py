@@ -31,6 +31,7 @@ from tqdm import tqdm
 
 from ..camera import Camera
 from ..data import DatasetError, DemoWindowDataset, EpisodeStore, normaliser_stats
+from ..data.lerobot_format import open_episode_source
 from ..exceptions import GeoPropError
 from ..policy import DiffusionPolicy, PolicyConfig
 from .config import TrainConfig
@@ -128,7 +129,8 @@ def proprio_stats(policy: DiffusionPolicy, dataset: DemoWindowDataset, rows: np.
 
 def build_policy(cfg: TrainConfig) -> tuple[DiffusionPolicy, DemoWindowDataset, DemoWindowDataset | None]:
     """The policy (normalisation set from the training episodes) and the train/val datasets."""
-    store = EpisodeStore(cfg.dataset)
+    # A zarr store or a local LeRobotDataset (a real one needs policy.robot; see open_episode_source).
+    store = open_episode_source(cfg.dataset, robot=cfg.policy.robot)
     pcfg = resolve_policy_config(cfg.policy, store)
     camera = Camera.from_dict(store.attrs["cameras"][pcfg.camera])
     policy = DiffusionPolicy(pcfg, camera)
@@ -144,7 +146,7 @@ def build_policy(cfg: TrainConfig) -> tuple[DiffusionPolicy, DemoWindowDataset, 
 
     def windows(episodes: list[int]) -> DemoWindowDataset:
         return DemoWindowDataset(
-            cfg.dataset,
+            store,  # opened (and its videos decoded) once for both splits
             obs_horizon=pcfg.obs_horizon,
             action_horizon=pcfg.action_horizon,
             obs_keys=policy.observation_keys,
