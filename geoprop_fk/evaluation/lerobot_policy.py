@@ -12,6 +12,8 @@ map) -> the saved pre-processor -> the plugin's whole-chunk sampling -> the save
 
 from __future__ import annotations
 
+import contextlib
+import io
 import json
 from dataclasses import dataclass
 from pathlib import Path
@@ -108,7 +110,8 @@ class LeRobotPolicyBridge:
 
         config = PreTrainedConfig.from_pretrained(str(directory))
         config.device = device
-        policy = GeopropDiffusionPolicy.from_pretrained(str(directory), config=config)
+        with contextlib.redirect_stdout(io.StringIO()):  # LeRobot prints "Loading weights from local directory"
+            policy = GeopropDiffusionPolicy.from_pretrained(str(directory), config=config)
         overrides = {"device_processor": {"device": device}}
         pre, post = make_pre_post_processors(
             policy.config, pretrained_path=str(directory), preprocessor_overrides=overrides
