@@ -161,3 +161,25 @@ def test_unmappable_state_names_are_refused(real_like: Path, zarr_demos: Path) -
     message = str(err.value)
     assert "panda_joint1" in message  # the dataset's names
     assert "shoulder_pan.pos" in message and "'shoulder_pan'" in message  # the spec's side
+
+
+def test_metaworld_store_round_trip(tmp_path: Path) -> None:
+    """EE-delta actions are written as they are; the 39-value observation vector becomes LeRobot's
+    observation.environment_state, apart from the joint state."""
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    from geoprop_fk.sim.collect import collect_demos
+
+    store = EpisodeStore(
+        collect_demos(
+            "metaworld", "button-press", 1, tmp_path / "mw.zarr", image_size=(SIZE, SIZE), progress=False
+        ).path
+    )
+    out = write_lerobot_dataset(store, tmp_path / "mw")
+    features = LeRobotDataset("local/mw", root=out).meta.features
+    assert features["action"]["names"] == [f"action_{i}" for i in range(4)]
+    assert features["observation.environment_state"]["shape"] == (39,)
+    source = open_episode_source(out)
+    assert source.keys == store.keys
+    for key in ("action", "qpos", "state", "ee_pos"):
+        np.testing.assert_allclose(source.array(key), store.array(key), rtol=1e-6, atol=1e-6)

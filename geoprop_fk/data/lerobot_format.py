@@ -11,6 +11,7 @@ Writing (:func:`write_lerobot_dataset`) goes through LeRobot's own
     action         (N, J) joint targets  -> action  float32, mapped like the state (tabletop);
                    other actions            written as they are, names action_0 ..
     <key>          (N, *shape) low-dim   -> observation.<key>  float32 (prod(shape),), flattened
+    state          MetaWorld's obs vector -> observation.environment_state (LeRobot's name)
 
 The task string is LeRobot's per-frame ``task``. Our metadata goes into ``meta/geoprop.json``
 (:data:`METADATA_FILE`): the store's attributes (env, task, robot, joint_names, ee_links,
@@ -41,6 +42,7 @@ METADATA_FILE = "meta/geoprop.json"
 METADATA_FORMAT = "geoprop-lerobot/1"
 STATE_FEATURE = "observation.state"
 ACTION_FEATURE = "action"
+ENV_STATE_FEATURE = "observation.environment_state"
 IMAGE_FEATURE_PREFIX = "observation.images."
 #: Video codec of written datasets (LeRobot's default, AV1; measured error in the round-trip test).
 DEFAULT_VCODEC = "libsvtav1"
@@ -178,11 +180,13 @@ def write_lerobot_dataset(
             else:
                 kind, names = "raw", [f"action_{i}" for i in range(int(np.prod(shape)))]
             features[feature] = {"dtype": "float32", "shape": (len(names),), "names": names}
-        else:
-            feature, kind = f"observation.{key}", "raw"
+        else:  # MetaWorld's full observation vector 'state' is LeRobot's environment state
+            feature, kind = ENV_STATE_FEATURE if key == "state" else f"observation.{key}", "raw"
             size = int(np.prod(shape))
             names = [key] if not shape else [f"{key}_{i}" for i in range(size)]
             features[feature] = {"dtype": "float32", "shape": (size,), "names": names}
+        if any(info["feature"] == feature for info in keys.values()):
+            raise DatasetError(f"{store.path}: key {key!r} would be written as {feature!r}, which another key uses")
         keys[key] = {"feature": feature, "shape": shape, "dtype": dtype, "kind": kind}
     if "action" not in keys:
         raise DatasetError(f"{store.path}: missing key 'data/action'; keys: {store.keys}")
