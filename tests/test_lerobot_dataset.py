@@ -116,7 +116,7 @@ def test_so101_collect_cli_writes_lerobot_units(tmp_path: Path) -> None:
     assert main([*argv, "--out", str(out), "--format", "lerobot", "--append"]) != 0  # zarr-only option
 
 
-@pytest.mark.slow  # ~20-30 s on the 2-core machine (policy build + 2 steps + save)
+@pytest.mark.slow  # 12-30 s on the shared 2-core machine (policy build + 2 steps + save)
 def test_training_steps_from_a_lerobot_dataset(lerobot_demos: Path, tmp_path: Path) -> None:
     cfg = TrainConfig(
         dataset=str(lerobot_demos),
@@ -183,3 +183,16 @@ def test_metaworld_store_round_trip(tmp_path: Path) -> None:
     assert source.keys == store.keys
     for key in ("action", "qpos", "state", "ee_pos"):
         np.testing.assert_allclose(source.array(key), store.array(key), rtol=1e-6, atol=1e-6)
+
+
+def test_missing_lerobot_names_the_install_line(
+    monkeypatch: pytest.MonkeyPatch, zarr_demos: Path, tmp_path: Path
+) -> None:
+    import sys
+
+    from geoprop_fk.exceptions import GeoPropError
+
+    monkeypatch.setitem(sys.modules, "lerobot.datasets.lerobot_dataset", None)  # import fails
+    with pytest.raises(GeoPropError, match=r"pip install -e '\.\[lerobot\]'"):
+        write_lerobot_dataset(zarr_demos, tmp_path / "never")
+    assert not (tmp_path / "never").exists()
