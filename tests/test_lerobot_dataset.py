@@ -91,6 +91,7 @@ def test_metadata_carries_cameras_and_robot_spec(zarr_demos: Path, lerobot_demos
     assert ds.meta.features["observation.state"]["names"] == list(spec.joint_names)
     assert {"observation.ee_pos", "observation.gripper", "observation.ee_quat_wxyz"} <= set(ds.meta.features)
     assert ds.meta.tasks.index.tolist() == ["press_button"]
+    assert sorted(p.name for p in lerobot_demos.iterdir()) == ["data", "meta", "videos"]  # no PNG leftovers
 
 
 def test_so101_collect_cli_writes_lerobot_units(tmp_path: Path) -> None:

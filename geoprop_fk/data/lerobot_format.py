@@ -221,6 +221,9 @@ def write_lerobot_dataset(
                 dataset.add_frame({**frame, "task": task})
             dataset.save_episode()
         dataset.finalize()
+        frames_dir = tmp / "images"  # LeRobot's temporary PNG folders, empty once the videos are encoded
+        if frames_dir.is_dir() and not any(p.is_file() for p in frames_dir.rglob("*")):
+            shutil.rmtree(frames_dir)
         metadata = {
             "format": METADATA_FORMAT,
             "source": str(store.path),
