@@ -151,6 +151,32 @@ def test_state_window_covers_the_look_ahead(encoder: str, extra: dict[str, int])
     assert config.action_delta_indices == list(range(-1, -1 + config.horizon))  # LeRobot's, from To
 
 
+def test_plugin_processors_are_lerobots_diffusion_pipelines_with_state_and_images_unscaled(
+    made: dict[str, Any],
+) -> None:
+    from lerobot.configs.types import NormalizationMode
+    from lerobot.policies.factory import _make_processors_from_policy_config
+
+    from lerobot_policy_geoprop import make_geoprop_diffusion_pre_post_processors
+
+    config, stats = made["policy"].config, made["dataset"].meta.stats
+    ours = make_geoprop_diffusion_pre_post_processors(config, dataset_stats=stats)
+    by_name = _make_processors_from_policy_config(config, dataset_stats=stats)  # the plugin naming rule
+    for a, b in zip(ours, by_name, strict=True):  # pre- and post-processor
+        assert [type(step) for step in a.steps] == [type(step) for step in b.steps]
+    assert [type(step) for step in ours[0].steps] == [type(step) for step in made["pre"].steps]  # LeRobot's factory
+    assert config.normalization_mapping["STATE"] is NormalizationMode.IDENTITY
+    raw = first_batch(made["dataset"])
+    out = ours[0](raw)
+    assert torch.equal(out["observation.state"], raw["observation.state"])  # dataset units, for the name map
+    assert torch.equal(out["observation.images.front"], raw["observation.images.front"])  # [0, 1]
+    low, high = (torch.as_tensor(stats["action"][k], dtype=torch.float32) for k in ("min", "max"))
+    moving = high - low > 1e-6  # LeRobot maps a constant dimension to -1
+    expected = 2 * (raw["action"] - low) / torch.where(moving, high - low, 1.0) - 1
+    assert torch.allclose(out["action"][..., moving], expected[..., moving], atol=1e-5)
+    assert (out["action"][..., ~moving] == -1).all()
+
+
 def test_config_refuses_unknown_encoders_and_pretrained_weights() -> None:
     with pytest.raises(ValueError, match="unknown encoder 'resnet'; choose one of"):
         tiny_config(encoder="resnet")
@@ -317,6 +343,71 @@ def test_bridge_builds_the_batch_the_dataset_gives(made: dict[str, Any], demos: 
     assert torch.allclose(ours["observation.state"][0], item["observation.state"], atol=1e-6)
     image_error = (ours["observation.images.front"][0] - item["observation.images.front"]).abs().mean()
     assert image_error < 0.03, image_error
+    # a drifted calibration moves GeoProp's actions; the trained calibration given explicitly does not
+    bridge.eval()
+    noise = torch.randn(
+        1, bridge.config.action_horizon, bridge.config.action_dim, generator=torch.Generator().manual_seed(0)
+    )
+    window["valid"] = torch.ones(1, th, dtype=torch.bool)
+    nominal = bridge.predict_action(window, noise=noise)
+    assert torch.equal(bridge.predict_action(window, camera=bridge.camera, noise=noise), nominal)
+    drifted = bridge.camera.perturbed(translation_m=(0.03, 0.0, 0.0))
+    assert not torch.allclose(bridge.predict_action(window, camera=drifted, noise=noise), nominal)
     # and back: joint targets in radians come out of the action map unchanged
     q = torch.as_tensor(store.array("action")[rows], dtype=torch.float64)
     assert torch.allclose(torch.as_tensor(bridge.action_map.to_robot(bridge.action_map.from_robot(q))), q)
+
+
+def test_so101_state_in_degrees_reaches_the_encoder_as_radians(
+    tmp_path: Path, demos: dict[str, Path], lerobot_env: dict[str, str]
+) -> None:
+    """An SO-101 dataset (LeRobot's units: degrees, gripper 0..100) with its columns in another
+    order than the spec's joints: the policy maps them by name, and the encoder sees radians."""
+    from geoprop_fk.camera import Camera
+    from geoprop_fk.data.lerobot_names import StateNameMap
+    from geoprop_fk.kinematics import RobotModel
+
+    limits = RobotModel.from_spec("so101").position_limits.double().numpy()  # (J, 2)
+    rng = np.random.default_rng(0)
+    n_frames = 12
+    q = limits[:, 0] + (limits[:, 1] - limits[:, 0]) * rng.uniform(0.2, 0.8, (2 * n_frames, len(limits)))
+    values, names = StateNameMap.from_spec("so101").from_robot(q)
+    order = [5, 2, 0, 4, 1, 3]  # the dataset's column order: not the spec's
+    names = [names[i] for i in order]
+    values = values[:, order].astype(np.float32)
+    image = {"dtype": "image", "shape": (48, 48, 3), "names": ["height", "width", "channels"]}
+    features = {
+        "observation.state": {"dtype": "float32", "shape": (6,), "names": names},
+        "action": {"dtype": "float32", "shape": (6,), "names": names},
+        "observation.images.front": image,
+    }
+    root = tmp_path / "so101"
+    dataset = LeRobotDataset.create(repo_id="local/so101", fps=10, features=features, root=root, use_videos=False)
+    for e in range(2):
+        for t in range(n_frames):
+            row = values[e * n_frames + t]
+            pixels = rng.integers(0, 256, (48, 48, 3), dtype=np.uint8)
+            dataset.add_frame(
+                {"observation.state": row, "action": row, "observation.images.front": pixels, "task": "t"}
+            )
+        dataset.save_episode()
+    dataset.finalize()
+    camera_file = Camera.from_dict(EpisodeStore(demos["zarr"]).attrs["cameras"][CAMERA]).save(tmp_path / "cam.json")
+    config = tiny_config(robot="so101", camera_file=str(camera_file))
+    meta = LeRobotDatasetMetadata("local/so101", root=root)
+    policy = make_policy(config, ds_meta=meta).eval()
+    assert policy.config.state_names == names
+    mapped = policy.diffusion.joint_angles(torch.as_tensor(values))
+    assert torch.allclose(mapped.double(), torch.as_tensor(q), atol=1e-5)
+
+    loaded = LeRobotDataset("local/so101", root=root, delta_timestamps=resolve_delta_timestamps(config, meta))
+    batch = policy._windows(torch.utils.data.default_collate([loaded[i] for i in (5, 17)]))
+    cond = policy.diffusion.global_condition(batch)
+    th, to = config.state_frames, config.n_obs_steps
+    images, _ = policy.diffusion.preprocess(
+        batch["observation.images.front"][:, -to:], policy.diffusion.nominal_camera, False
+    )
+    index = batch["index"][:, None] + torch.arange(1 - th, 1)  # the window's frames (inside each episode here)
+    q_window = torch.as_tensor(q, dtype=torch.float32)[index]
+    expected = policy.encoder(images, q=q_window, valid=batch["observation.state_valid"]).flat
+    assert torch.allclose(cond, expected, atol=1e-5)

@@ -1,5 +1,6 @@
 """Policy evaluation: rollouts over fixed seeds in parallel envs, success with Wilson intervals,
-test-time camera drift, videos (``geoprop-fk evaluate``).
+test-time camera drift, videos (``geoprop-fk evaluate``); policies saved by LeRobot's
+``lerobot-train`` with the ``geoprop_diffusion`` plugin roll out through ``LeRobotPolicyBridge``.
 
 Names are imported lazily, so ``geoprop_fk.evaluation.cli`` (and ``geoprop-fk --help``) does not
 import torch.
@@ -18,6 +19,9 @@ _NAMES = {
     "EpisodeResult": "result",
     "EvaluationResult": "result",
     "wilson_interval": "stats",
+    "LeRobotPolicyBridge": "lerobot_policy",
+    "is_lerobot_policy": "lerobot_policy",
+    "load_policy": "lerobot_policy",
 }
 
 __all__ = sorted(_NAMES)

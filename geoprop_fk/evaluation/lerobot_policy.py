@@ -17,12 +17,14 @@ import io
 import json
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
-import torch
-
-from ..camera import Camera
 from ..exceptions import GeoPropError
+
+if TYPE_CHECKING:
+    import torch
+
+    from ..camera import Camera
 
 #: LeRobot's policy type of the plugin (``config.json`` ``type``).
 LEROBOT_POLICY_TYPE = "geoprop_diffusion"
@@ -150,6 +152,8 @@ class LeRobotPolicyBridge:
 
     def lerobot_batch(self, batch: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
         """Our window batch -> LeRobot's observation batch (images [0, 1] CHW, state in dataset units)."""
+        import torch
+
         images = torch.as_tensor(batch[self.image_key])
         if images.dtype != torch.uint8 or images.shape[-1] != 3:
             raise GeoPropError(
@@ -162,7 +166,6 @@ class LeRobotPolicyBridge:
             "observation.state": state,
         }
 
-    @torch.no_grad()
     def predict_action(
         self,
         batch: dict[str, torch.Tensor],
@@ -171,6 +174,20 @@ class LeRobotPolicyBridge:
         noise: torch.Tensor | None = None,
     ) -> torch.Tensor:
         """Joint targets (B, Ta, J) in radians for a batch of :meth:`new_history` windows."""
+        import torch
+
+        with torch.no_grad():
+            return self._predict_action(batch, camera, generator, noise)
+
+    def _predict_action(
+        self,
+        batch: dict[str, torch.Tensor],
+        camera: Camera | None,
+        generator: torch.Generator | None,
+        noise: torch.Tensor | None,
+    ) -> torch.Tensor:
+        import torch
+
         observation = self.preprocessor(self.lerobot_batch(batch))
         if "valid" in batch:
             observation["observation.state_valid"] = torch.as_tensor(batch["valid"]).to(
