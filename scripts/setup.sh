@@ -5,7 +5,7 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 VENV=${GEOPROP_VENV:-.venv}
 PY=${PYTHON:-python3}
-EXTRAS=${GEOPROP_EXTRAS:-vision,sim,metaworld,policy,notebooks,bench,dev}
+EXTRAS=${GEOPROP_EXTRAS:-vision,sim,metaworld,policy,lerobot,notebooks,bench,dev}
 
 need_deb=()
 for pkg in libegl1 libegl-mesa0 libgl1-mesa-dri libopengl0 libosmesa6; do
@@ -20,10 +20,13 @@ fi
 
 [ -x "$VENV/bin/python" ] || { echo "[setup] creating $VENV"; "$PY" -m venv "$VENV"; }
 stamp="$VENV/.geoprop-installed"
-want=$(cat pyproject.toml constraints.txt | sha256sum | cut -d' ' -f1)-$EXTRAS
+want=$(cat pyproject.toml constraints.txt lerobot_policy_geoprop/pyproject.toml | sha256sum | cut -d' ' -f1)-$EXTRAS
+# With the lerobot extra, the LeRobot policy plugin (its own small distribution) comes along.
+plugin=()
+case ",$EXTRAS," in *,lerobot,*) plugin=(-e ./lerobot_policy_geoprop) ;; esac
 if [ "$(cat "$stamp" 2>/dev/null)" != "$want" ]; then
   echo "[setup] installing python packages (extras: $EXTRAS)"
   "$VENV/bin/python" -m pip install -q --upgrade pip
-  "$VENV/bin/python" -m pip install -q -c constraints.txt -e ".[$EXTRAS]"
+  "$VENV/bin/python" -m pip install -q -c constraints.txt -e ".[$EXTRAS]" "${plugin[@]}"
   echo "$want" > "$stamp"
 fi
