@@ -217,7 +217,10 @@ def _overlay(args: argparse.Namespace) -> int:
 
 def _inspect(args: argparse.Namespace) -> int:
     from .data import EpisodeStore
+    from .data.lerobot_format import is_lerobot_dataset
 
+    if is_lerobot_dataset(args.dataset):
+        return _inspect_lerobot(args)
     store = EpisodeStore(args.dataset, check_limits=False)  # integrity is verified; limits are counted below
     attrs = store.attrs
     print(
@@ -238,6 +241,37 @@ def _inspect(args: argparse.Namespace) -> int:
     outside, total, what = store.count_outside_limits(robot=robot, margin=0.0)
     far, _, _ = store.count_outside_limits(robot=robot, margin=args.margin)
     print(f"  joint values outside the limits: {outside} of {total}, more than {args.margin:g} outside: {far} ({what})")
+    return 0
+
+
+def _inspect_lerobot(args: argparse.Namespace) -> int:
+    """``inspect`` of a LeRobotDataset folder: its keys in geoprop-fk's names and robot units."""
+    from .data.lerobot_format import LeRobotEpisodeSource
+
+    source = LeRobotEpisodeSource(args.dataset)
+    attrs = source.attrs
+    print(
+        f"{source.path} (LeRobotDataset): env {attrs.get('env')}, task {attrs.get('task')}, robot "
+        f"{attrs.get('robot')}, {source.n_episodes} episodes, {source.n_steps} steps, image size {attrs.get('image_size')}"
+    )
+    for key in source.keys:
+        if key.startswith("img"):
+            print(f"  {key}: video")
+        else:
+            arr = source.array(key)
+            print(f"  {key}: shape {tuple(arr.shape)} {arr.dtype}")
+    print(f"  cameras: {sorted(attrs.get('cameras', {}))}")
+    robot = source.robot_model()
+    if robot is None or "qpos" not in source.keys:
+        print(f"  joint values outside the limits: not checked (robot {attrs.get('robot')!r} is not a spec in robots/)")
+        return 0
+    q = source.array("qpos")
+    outside = int(robot.outside_limits(q).sum())
+    far = int(robot.outside_limits(q, margin=args.margin).sum())
+    print(
+        f"  joint values outside the limits: {outside} of {q.size}, more than {args.margin:g} outside: {far} "
+        f"(qpos in radians against {robot.name}'s limits)"
+    )
     return 0
 
 
@@ -379,7 +413,7 @@ def _add_overlay(sub: argparse._SubParsersAction) -> None:
 
 def _add_inspect(sub: argparse._SubParsersAction) -> None:
     ins = sub.add_parser("inspect", help="verify a dataset; print keys, episodes, steps, cameras, joint-limit count")
-    ins.add_argument("dataset", help="dataset path (<name>.zarr)")
+    ins.add_argument("dataset", help="dataset path (<name>.zarr, or a LeRobotDataset folder)")
     ins.add_argument(
         "--margin",
         type=float,

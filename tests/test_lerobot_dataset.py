@@ -197,3 +197,36 @@ def test_missing_lerobot_names_the_install_line(
     with pytest.raises(GeoPropError, match=r"pip install -e '\.\[lerobot\]'"):
         write_lerobot_dataset(zarr_demos, tmp_path / "never")
     assert not (tmp_path / "never").exists()
+
+
+def test_train_config_cameras_open_a_dataset_without_metadata(
+    real_like: Path, zarr_demos: Path, tmp_path: Path
+) -> None:
+    """``TrainConfig.cameras`` + ``policy.robot`` tell the loop what a real LeRobotDataset holds."""
+    from geoprop_fk.training import build_policy
+
+    camera_file = tmp_path / "front.json"
+    Camera.from_dict(EpisodeStore(zarr_demos).attrs["cameras"]["front"]).save(camera_file)
+    cfg = TrainConfig(
+        dataset=str(real_like), out=str(tmp_path / "run"), policy=tiny_policy_config(robot="panda"), steps=1
+    )
+    with pytest.raises(DatasetError, match="camera calibration"):
+        build_policy(cfg)
+    policy, train_ds, _ = build_policy(TrainConfig(**{**cfg.__dict__, "cameras": {"front": str(camera_file)}}))
+    assert policy.camera.to_dict() == Camera.from_file(camera_file).to_dict()
+    assert len(train_ds) > 0
+
+
+def test_inspect_reads_a_lerobot_dataset(
+    lerobot_demos: Path, zarr_demos: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    from geoprop_fk.cli import main
+
+    assert main(["inspect", str(lerobot_demos)]) == 0
+    out = capsys.readouterr().out
+    assert "(LeRobotDataset)" in out and "robot panda" in out and "2 episodes" in out
+    assert "img_front: video" in out and "qpos: shape (" in out
+    # the same joint-limit count as the zarr store it was written from (qpos only: actions are not states)
+    robot = EpisodeStore(zarr_demos).robot_model()
+    outside = int(robot.outside_limits(EpisodeStore(zarr_demos).array("qpos")).sum())
+    assert f"joint values outside the limits: {outside} of" in out

@@ -22,7 +22,9 @@ class TrainConfig:
     """A training run.
 
     Attributes:
-        dataset: a zarr dataset written by ``geoprop-fk collect``.
+        dataset: a zarr store written by ``geoprop-fk collect`` or a local LeRobotDataset folder.
+        cameras: {camera name: camera file} for a LeRobotDataset recorded without geoprop-fk's
+            metadata (a real one); with ``policy.robot`` it tells the loop what the images are.
         out: output folder (checkpoints/, policy/, metrics.jsonl, loss.png, train_config.yaml).
         policy: the :class:`PolicyConfig` (``action_dim``, ``state_mode`` and ``robot`` are
             checked against / filled from the dataset).
@@ -45,7 +47,10 @@ class TrainConfig:
         progress: show a progress bar.
     """
 
-    dataset: str = "outputs/pick_place.zarr"  # zarr dataset written by geoprop-fk collect
+    dataset: str = "outputs/pick_place.zarr"  # zarr store written by geoprop-fk collect, or a local LeRobotDataset
+    cameras: dict[str, str] = field(
+        default_factory=dict
+    )  # camera name -> camera file, for a LeRobotDataset without geoprop-fk metadata
     out: str = "outputs/train"  # output folder: checkpoints/, policy/, metrics.jsonl, loss.png
     policy: PolicyConfig = field(
         default_factory=PolicyConfig

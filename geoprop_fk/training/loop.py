@@ -129,8 +129,8 @@ def proprio_stats(policy: DiffusionPolicy, dataset: DemoWindowDataset, rows: np.
 
 def build_policy(cfg: TrainConfig) -> tuple[DiffusionPolicy, DemoWindowDataset, DemoWindowDataset | None]:
     """The policy (normalisation set from the training episodes) and the train/val datasets."""
-    # A zarr store or a local LeRobotDataset (a real one needs policy.robot; see open_episode_source).
-    store = open_episode_source(cfg.dataset, robot=cfg.policy.robot)
+    # A zarr store or a local LeRobotDataset (a real one needs policy.robot and cameras; see open_episode_source).
+    store = open_episode_source(cfg.dataset, robot=cfg.policy.robot, cameras=cfg.cameras or None)
     pcfg = resolve_policy_config(cfg.policy, store)
     camera = Camera.from_dict(store.attrs["cameras"][pcfg.camera])
     policy = DiffusionPolicy(pcfg, camera)
