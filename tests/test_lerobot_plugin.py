@@ -4,6 +4,8 @@ checkpoints in our tabletop through ``evaluate_policy`` / ``geoprop-fk evaluate`
 
 The dataset is simulator demos (2 tabletop episodes at 48 px) written as a LeRobotDataset by
 geoprop-fk's own writer; the hub is off and LeRobot's caches live under the test's temp dir.
+Needs lerobot and the plugin installed (``pip install --no-deps -e ./lerobot_policy_geoprop
+--config-settings editable_mode=compat``).
 """
 
 from __future__ import annotations
@@ -19,17 +21,14 @@ from typing import Any
 import numpy as np
 import pytest
 import torch
+from lerobot.datasets.factory import resolve_delta_timestamps
+from lerobot.datasets.lerobot_dataset import LeRobotDataset, LeRobotDatasetMetadata
+from lerobot.policies.factory import make_policy, make_pre_post_processors
 
-pytest.importorskip("lerobot")  # the plugin's tests need the LeRobot venv (scripts/setup.sh builds it)
-
-from lerobot.datasets.factory import resolve_delta_timestamps  # noqa: E402
-from lerobot.datasets.lerobot_dataset import LeRobotDataset, LeRobotDatasetMetadata  # noqa: E402
-from lerobot.policies.factory import make_policy, make_pre_post_processors  # noqa: E402
-
-from geoprop_fk.data.lerobot_format import video_backend, write_lerobot_dataset  # noqa: E402
-from geoprop_fk.data.lerobot_names import StateMappingError  # noqa: E402
-from geoprop_fk.data.store import EpisodeStore  # noqa: E402
-from lerobot_policy_geoprop import GeopropDiffusionConfig, GeopropDiffusionPolicy  # noqa: E402
+from geoprop_fk.data.lerobot_format import video_backend, write_lerobot_dataset
+from geoprop_fk.data.lerobot_names import StateMappingError
+from geoprop_fk.data.store import EpisodeStore
+from lerobot_policy_geoprop import GeopropDiffusionConfig, GeopropDiffusionPolicy
 
 TASK, ROBOT, CAMERA, SIZE = "press_button", "panda", "front", (48, 48)
 REPO_ID = "local/geoprop_plugin_test"
