@@ -139,7 +139,7 @@ class LeRobotPolicyBridge:
 
     @property
     def state_frames(self) -> int:
-        return int(self.policy.config.state_frames)
+        return int(self.policy.diffusion.state_frames)
 
     def new_history(self) -> Any:
         from ..policy import ObservationHistory

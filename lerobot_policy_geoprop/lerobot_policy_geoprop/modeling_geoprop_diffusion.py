@@ -98,10 +98,12 @@ class GeopropDiffusionModel(DiffusionModel):
         self.encoder: StateVisionEncoder = build_encoder(
             config.encoder, config.robot, self.nominal_camera, **GeopropDP._encoder_options(ours)
         )
-        if self.encoder.state_frames_needed(config.n_obs_steps) != config.state_frames:
+        #: Th, the state frames per sample (the dataset's window: config.observation_delta_indices)
+        self.state_frames = self.encoder.state_frames_needed(config.n_obs_steps)
+        if self.state_frames != config.state_frames:
             raise ValueError(
-                f"encoder {config.encoder!r} reads {self.encoder.state_frames_needed(config.n_obs_steps)} state "
-                f"frames but config.state_frames is {config.state_frames}"
+                f"encoder {config.encoder!r} reads {self.state_frames} state frames but config.state_frames "
+                f"is {config.state_frames}"
             )
         names = config.state_names
         if names is None:
@@ -153,7 +155,7 @@ class GeopropDiffusionModel(DiffusionModel):
         kwargs: dict[str, Any] = {"camera": nominal if camera is not None else None, "intrinsics": K}
         if self.encoder.uses_state:
             window = batch.get(STATE_WINDOW, batch[OBS_STATE])
-            th = cfg.state_frames
+            th = self.state_frames
             if window.shape[1] < th:
                 raise ValueError(f"the state window has {window.shape[1]} frames, the encoder needs {th}")
             kwargs["q"] = self.joint_angles(window[:, -th:])
@@ -235,7 +237,7 @@ class GeopropDiffusionPolicy(DiffusionPolicy):
         """Clear the queues (call on env.reset()); the state queue holds ``state_frames`` frames."""
         super().reset()
         assert self._queues is not None
-        self._queues[OBS_STATE] = deque(maxlen=self.config.state_frames)
+        self._queues[OBS_STATE] = deque(maxlen=self.diffusion.state_frames)
         self._observed = 0
 
     @torch.no_grad()
@@ -243,7 +245,7 @@ class GeopropDiffusionPolicy(DiffusionPolicy):
         """The executed actions (B, n_action_steps, action_dim), normalised, from the queues."""
         assert self._queues is not None
         window = {k: torch.stack(list(self._queues[k]), dim=1) for k in batch if k in self._queues}
-        th = self.config.state_frames
+        th = self.diffusion.state_frames
         valid = torch.arange(th, device=window[OBS_STATE].device) >= th - min(self._observed, th)
         window[STATE_VALID] = valid.expand(window[OBS_STATE].shape[0], th)
         window = self._windows(window)
