@@ -4,8 +4,8 @@ checkpoints in our tabletop through ``evaluate_policy`` / ``geoprop-fk evaluate`
 
 The dataset is simulator demos (2 tabletop episodes at 48 px) written as a LeRobotDataset by
 geoprop-fk's own writer; the hub is off and LeRobot's caches live under the test's temp dir.
-Needs lerobot and the plugin installed (``pip install --no-deps -e ./lerobot_policy_geoprop
---config-settings editable_mode=compat``).
+Needs lerobot and the plugin installed (``pip install -e '.[lerobot]' -e ./lerobot_policy_geoprop``;
+scripts/setup.sh does it).
 """
 
 from __future__ import annotations

@@ -28,7 +28,7 @@ if TYPE_CHECKING:
 
 #: LeRobot's policy type of the plugin (``config.json`` ``type``).
 LEROBOT_POLICY_TYPE = "geoprop_diffusion"
-INSTALL_HINT = "pip install --no-deps -e ./lerobot_policy_geoprop --config-settings editable_mode=compat"
+INSTALL_HINT = "pip install -e '.[lerobot]' -e ./lerobot_policy_geoprop"
 
 
 def is_lerobot_policy(directory: str | Path) -> bool:
