@@ -3,6 +3,8 @@
 name: so101
 urdf: example-robot-data://so_arm_description/urdf/so101.urdf
 joint_names: [shoulder_pan, shoulder_lift, elbow_flex, wrist_flex, wrist_roll, gripper]
+# ready pose: jaw closed, tool pointing (10 degrees off) down at (0.21, 0, 0.11) above the workspace
+home: [0.0, -0.3, 0.1, 1.6, 0.0, 0.0]
 arms:
   - name: arm
     ee_link: gripper_frame_link
@@ -18,3 +20,13 @@ lerobot:
     - {joint: wrist_flex, name: wrist_flex.pos, unit: deg}
     - {joint: wrist_roll, name: wrist_roll.pos, unit: deg}
     - {joint: gripper, name: gripper.pos, unit: percent, range: [-0.174533, 1.74533]}
+# Where the SO-101 works in the tabletop simulator (geoprop_fk.sim.scene.TabletopLayout): with its
+# tool pointing down it reaches ~0.12-0.30 m from the base at table height (less higher up), and
+# its wrist cannot roll the jaw to the Panda's tool-down yaw (it holds 180 degrees); its blunt
+# closed jaws stop on the button housing, so it aims 2 cm below the cap's centre.
+tabletop:
+  workspace_x: [0.16, 0.28]
+  workspace_y: [-0.12, 0.12]
+  hover_height: 0.05
+  press_depth: 0.02
+  down_yaw_deg: 180.0

@@ -2,7 +2,9 @@
 
 Each expert reads privileged object positions from the simulator, chooses an EE waypoint, moves
 the EE towards it by at most ``max_step_m`` per control step with the gripper pointing down, and
-solves damped-least-squares IK (:func:`geoprop_fk.sim.ik.solve_ik`) for the joint targets.
+solves damped-least-squares IK (:func:`geoprop_fk.sim.ik.solve_ik`) for the joint targets. The
+tool-down orientation and the hover height above objects are the robot's
+(:class:`geoprop_fk.sim.scene.TabletopLayout`).
 """
 
 from __future__ import annotations
@@ -39,7 +41,8 @@ class Expert:
         delta = np.asarray(target) - ee
         dist = np.linalg.norm(delta)
         waypoint = ee + delta * min(1.0, self.max_step_m / max(dist, 1e-9))
-        q_t = solve_ik(env.robot, q, waypoint, DOWN)
+        down = DOWN if env.layout.down_yaw_deg == 0.0 else env.layout.tool_down()
+        q_t = solve_ik(env.robot, q, waypoint, down)
         g = self.gripper_value(env, open_)
         if g is not None:
             q_t[env.robot.joint_names.index(env.robot.grippers[0].joint)] = g
@@ -58,12 +61,12 @@ class Expert:
 class PressButtonExpert(Expert):
     def act(self, env: TabletopEnv) -> np.ndarray:
         button = env.task.object_positions(env.model, env.data)["button"]
-        above = button + [0, 0, 0.08]
+        above = button + [0, 0, env.layout.hover_height]
         if self.phase == 0:
             if self.near(env, above, 0.015):
                 self.phase = 1
             return self.move(env, above, open_=False)
-        return self.move(env, button + [0, 0, -0.01], open_=False)
+        return self.move(env, button + [0, 0, -env.layout.press_depth], open_=False)
 
 
 class PushPuckExpert(Expert):
@@ -77,7 +80,7 @@ class PushPuckExpert(Expert):
         direction = direction / max(dist, 1e-9)
         behind = np.r_[puck[:2] - 0.05 * direction, 0.015]
         if self.phase == 0:  # above the start of the push
-            goal = behind + [0, 0, 0.08]
+            goal = behind + [0, 0, env.layout.hover_height]
             if self.near(env, goal, 0.015):
                 self.phase = 1
             return self.move(env, goal, open_=False)
@@ -101,7 +104,7 @@ class PickPlaceExpert(Expert):
         cube, bowl = obj["cube"], obj["bowl"]
         self.timer += 1
         if self.phase == 0:  # above the cube, open
-            goal = cube + [0, 0, 0.08]
+            goal = cube + [0, 0, env.layout.hover_height]
             if self.near(env, goal, 0.012):
                 self.phase, self.timer = 1, 0
             return self.move(env, goal, open_=True)

@@ -7,6 +7,10 @@ robot bodies are gravity-compensated, mimic joints are tied by equality constrai
 ``home`` keyframe holds the spec's ready pose. Fixed cameras look at the workspace; their
 calibration comes from :meth:`Camera.from_mujoco`.
 
+Where a robot works on the table (:class:`TabletopLayout`: the region objects are placed in, the
+expert's hover height and tool-down yaw) is the Panda's unless the robot spec has a ``tabletop``
+section (robots/so101.yaml: the SO-101 reaches ~0.3 m with its tool pointing down).
+
 Collision groups: the robot does not collide with itself (contype 2 / conaffinity 1), while
 robot-world and world-world pairs do (world geoms: contype 1 / conaffinity 3).
 Works on mujoco 3.3.0 and newer (only MjSpec features 3.3.0 has are used).
@@ -14,12 +18,15 @@ Works on mujoco 3.3.0 and newer (only MjSpec features 3.3.0 has are used).
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
+from typing import Any
 
 import mujoco
 import numpy as np
+import yaml
 
 from ..camera import look_at
+from ..exceptions import RobotSpecError
 from ..kinematics import RobotModel
 from .marker_check import mujoco_camera_quat
 from .urdf_import import urdf_to_mujoco_xml
@@ -41,6 +48,57 @@ DEFAULT_CAMERAS = {
     "front": CameraSpec((1.2, 0.0, 0.95), (0.42, 0.0, 0.12), 55.0),
     "side": CameraSpec((0.55, -0.85, 0.75), (0.45, 0.0, 0.1), 60.0),
 }
+
+
+@dataclass(frozen=True)
+class TabletopLayout:
+    """Where a robot works on the table (world = robot base frame, metres).
+
+    Attributes:
+        workspace_x: (lo, hi) x range objects are placed in.
+        workspace_y: (lo, hi) y range objects are placed in.
+        hover_height: how far above an object the experts approach it.
+        press_depth: how far below the button cap's centre the press expert aims (deeper for
+            the SO-101, whose blunt jaws stop on the button housing).
+        down_yaw_deg: yaw about the world z axis of the experts' tool-down orientation
+            (0: TCP x along world x; the SO-101's wrist cannot roll to it and holds 180).
+    """
+
+    workspace_x: tuple[float, float] = (0.42, 0.62)
+    workspace_y: tuple[float, float] = (-0.18, 0.18)
+    hover_height: float = 0.08
+    press_depth: float = 0.01
+    down_yaw_deg: float = 0.0
+
+    def tool_down(self) -> np.ndarray:
+        """R_world_tcp (3, 3): TCP z axis pointing at the table, x axis at ``down_yaw_deg``."""
+        a = np.deg2rad(self.down_yaw_deg)
+        R_z = np.array([[np.cos(a), -np.sin(a), 0.0], [np.sin(a), np.cos(a), 0.0], [0.0, 0.0, 1.0]])
+        return R_z @ np.diag([1.0, -1.0, -1.0])
+
+
+def _layout_from_section(section: Any, where: str) -> TabletopLayout:
+    known = {f.name for f in fields(TabletopLayout)}
+    if not isinstance(section, dict) or set(section) - known:
+        raise RobotSpecError(f"{where}: tabletop must be a mapping with keys from {sorted(known)}, got {section!r}")
+    values: dict[str, Any] = {}
+    for key, value in section.items():
+        if key.startswith("workspace_"):
+            if not (isinstance(value, list) and len(value) == 2 and float(value[0]) < float(value[1])):
+                raise RobotSpecError(f"{where}: tabletop.{key} must be [lo, hi] with lo < hi, got {value!r}")
+            values[key] = (float(value[0]), float(value[1]))
+        else:
+            values[key] = float(value)
+    return TabletopLayout(**values)
+
+
+def tabletop_layout(robot: RobotModel) -> TabletopLayout:
+    """The robot spec's ``tabletop`` section as a :class:`TabletopLayout` (the Panda's without one)."""
+    source = getattr(getattr(robot, "spec", None), "source", None)
+    if source is None:
+        return TabletopLayout()
+    section = (yaml.safe_load(source.read_text()) or {}).get("tabletop")
+    return TabletopLayout() if section is None else _layout_from_section(section, str(source))
 
 
 @dataclass

@@ -5,7 +5,8 @@ Observation (dict): ``images`` {camera: uint8 (H, W, 3)}, ``qpos`` (J,) in the r
 joint order, ``gripper`` (A,) normalised opening (1 = open), ``ee_pos`` (A, 3), ``ee_quat_wxyz``
 (A, 4). Action: joint targets (J,) in the same order (gripper joints in their own units).
 ``info``: ``success``, ``cameras`` {name: Camera calibrated for the returned images}, and the
-objects' positions. Control at 20 Hz (25 physics steps of 2 ms).
+objects' positions. Control at 20 Hz (25 physics steps of 2 ms). Objects are placed in the
+robot's workspace (``layout``, from the spec's ``tabletop`` section; the Panda's by default).
 """
 
 from __future__ import annotations
@@ -20,7 +21,15 @@ import torch
 from ..camera import Camera
 from ..exceptions import GeoPropError
 from .render import fast_renderer
-from .scene import DEFAULT_CAMERAS, CameraSpec, add_home_keyframe, build_scene, scene_info
+from .scene import (
+    DEFAULT_CAMERAS,
+    CameraSpec,
+    TabletopLayout,
+    add_home_keyframe,
+    build_scene,
+    scene_info,
+    tabletop_layout,
+)
 from .tasks import Task, make_task
 
 
@@ -54,6 +63,8 @@ class TabletopEnv(gym.Env):
         self.task: Task = make_task(task)
         cameras = cameras or DEFAULT_CAMERAS
         spec, self.robot = build_scene(robot, cameras)
+        self.layout: TabletopLayout = tabletop_layout(self.robot)
+        self.task.workspace = (self.layout.workspace_x, self.layout.workspace_y)
         self.task.build(spec)
         compiled = spec.compile()
         add_home_keyframe(spec, compiled, self.robot)

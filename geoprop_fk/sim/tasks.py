@@ -9,7 +9,9 @@
 
 Fixed objects (button, target, bowl) are placed by moving their bodies in the compiled model;
 free objects by setting their free joint. All positions are in the world (= robot base) frame,
-table top at z = 0.
+table top at z = 0. Objects are placed in the task's ``workspace`` (x range, y range), the Panda's
+:data:`WORKSPACE_X` / :data:`WORKSPACE_Y` unless the environment sets the robot's own
+(:func:`geoprop_fk.sim.scene.tabletop_layout`).
 """
 
 from __future__ import annotations
@@ -23,6 +25,7 @@ from .scene import WORLD_CONAFFINITY, WORLD_CONTYPE
 
 WORKSPACE_X = (0.42, 0.62)
 WORKSPACE_Y = (-0.18, 0.18)
+Workspace = tuple[tuple[float, float], tuple[float, float]]  # ((x_lo, x_hi), (y_lo, y_hi))
 
 
 def _geom(
@@ -59,23 +62,22 @@ def _set_free_pose(
 
 
 def _sample_pair(
-    rng: np.random.Generator, margins: tuple[float, float], distance: tuple[float, float]
+    rng: np.random.Generator,
+    workspace: Workspace,
+    margins: tuple[float, float],
+    distance: tuple[float, float],
 ) -> tuple[np.ndarray, np.ndarray]:
     """Two positions in the workspace ``distance[0]..distance[1]`` apart (best effort)."""
     for _ in range(100):
-        a, b = _sample_xy(rng, margins[0]), _sample_xy(rng, margins[1])
+        a, b = _sample_xy(rng, workspace, margins[0]), _sample_xy(rng, workspace, margins[1])
         if distance[0] <= np.linalg.norm(a - b) <= distance[1]:
             break
     return a, b
 
 
-def _sample_xy(rng: np.random.Generator, margin: float = 0.0) -> np.ndarray:
-    return np.array(
-        [
-            rng.uniform(WORKSPACE_X[0] + margin, WORKSPACE_X[1] - margin),
-            rng.uniform(WORKSPACE_Y[0] + margin, WORKSPACE_Y[1] - margin),
-        ]
-    )
+def _sample_xy(rng: np.random.Generator, workspace: Workspace, margin: float = 0.0) -> np.ndarray:
+    (x_lo, x_hi), (y_lo, y_hi) = workspace
+    return np.array([rng.uniform(x_lo + margin, x_hi - margin), rng.uniform(y_lo + margin, y_hi - margin)])
 
 
 @dataclass
@@ -84,6 +86,7 @@ class Task:
 
     name: str = "task"
     max_steps: int = 150
+    workspace: Workspace = (WORKSPACE_X, WORKSPACE_Y)
 
     def build(self, spec: mujoco.MjSpec) -> None:
         raise NotImplementedError
@@ -124,7 +127,7 @@ class PressButton(Task):
         g.mass = 0.02
 
     def reset(self, model: mujoco.MjModel, data: mujoco.MjData, rng: np.random.Generator) -> None:
-        model.body("button_base").pos[:2] = _sample_xy(rng, 0.02)
+        model.body("button_base").pos[:2] = _sample_xy(rng, self.workspace, 0.02)
 
     def success(self, model: mujoco.MjModel, data: mujoco.MjData) -> bool:
         return bool(data.qpos[model.joint("button_press").qposadr[0]] < -0.008)
@@ -155,7 +158,7 @@ class PushPuck(Task):
         )
 
     def reset(self, model: mujoco.MjModel, data: mujoco.MjData, rng: np.random.Generator) -> None:
-        puck, target = _sample_pair(rng, (0.03, 0.03), (0.08, 0.16))
+        puck, target = _sample_pair(rng, self.workspace, (0.03, 0.03), (0.08, 0.16))
         _set_free_pose(model, data, "puck", puck, 0.0105)
         model.body("target").pos[:2] = target
 
@@ -203,7 +206,7 @@ class PickPlace(Task):
             w.quat = [np.cos(a / 2), 0, 0, np.sin(a / 2)]
 
     def reset(self, model: mujoco.MjModel, data: mujoco.MjData, rng: np.random.Generator) -> None:
-        cube, bowl = _sample_pair(rng, (0.02, 0.06), (0.12, 0.25))
+        cube, bowl = _sample_pair(rng, self.workspace, (0.02, 0.06), (0.12, 0.25))
         _set_free_pose(model, data, "cube", cube, 0.015, rng.uniform(-0.4, 0.4))
         model.body("bowl").pos[:2] = bowl
 
