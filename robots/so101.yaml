@@ -22,11 +22,11 @@ lerobot:
     - {joint: gripper, name: gripper.pos, unit: percent, range: [-0.174533, 1.74533]}
 # Where the SO-101 works in the tabletop simulator (geoprop_fk.sim.scene.TabletopLayout): with its
 # tool pointing down it reaches ~0.12-0.30 m from the base at table height (less higher up), and
-# its wrist cannot roll the jaw to the Panda's tool-down yaw (it holds 180 degrees); its blunt
-# closed jaws stop on the button housing, so it aims 2 cm below the cap's centre.
+# its wrist cannot roll the jaw to the Panda's tool-down yaw (it holds 180 degrees); its closed
+# moving jaw reaches past the fixed jaw's tip and lands on the button housing: it presses open.
 tabletop:
   workspace_x: [0.16, 0.28]
   workspace_y: [-0.12, 0.12]
   hover_height: 0.05
-  press_depth: 0.02
+  press_open: true
   down_yaw_deg: 180.0

@@ -65,8 +65,8 @@ class PressButtonExpert(Expert):
         if self.phase == 0:
             if self.near(env, above, 0.015):
                 self.phase = 1
-            return self.move(env, above, open_=False)
-        return self.move(env, button + [0, 0, -env.layout.press_depth], open_=False)
+            return self.move(env, above, open_=env.layout.press_open)
+        return self.move(env, button + [0, 0, -0.01], open_=env.layout.press_open)
 
 
 class PushPuckExpert(Expert):

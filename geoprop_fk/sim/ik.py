@@ -84,11 +84,21 @@ def solve_ik(
             err.append(weight * orientation_error(T[:3, :3], R_des))
         return torch.cat(err)
 
+    lo, hi = limits[idx, 0], limits[idx, 1]
     for _ in range(iters):
         qa = q[idx]
         e = residual(qa)
         J = -torch.autograd.functional.jacobian(residual, qa, vectorize=True)  # d(EE)/dq
-        step = _priority_step(J, e, damping) if position_priority else _damped_pinv_step(J, e, damping)
+        if position_priority:
+            step = _priority_step(J, e, damping)
+            # A joint at a limit that the step pushes further out cannot help: solve without it,
+            # or the clipping undoes part of the position step (and the rotation task keeps
+            # pushing the joint out, leaving the position off for good).
+            pinned = ((qa <= lo) & (step < 0)) | ((qa >= hi) & (step > 0))
+            if pinned.any():
+                step = _priority_step(J * (~pinned).to(J.dtype), e, damping)
+        else:
+            step = _damped_pinv_step(J, e, damping)
         q[idx] = qa + step
         q = torch.minimum(torch.maximum(q, limits[:, 0]), limits[:, 1])
     return q.numpy()

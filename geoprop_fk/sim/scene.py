@@ -58,8 +58,8 @@ class TabletopLayout:
         workspace_x: (lo, hi) x range objects are placed in.
         workspace_y: (lo, hi) y range objects are placed in.
         hover_height: how far above an object the experts approach it.
-        press_depth: how far below the button cap's centre the press expert aims (deeper for
-            the SO-101, whose blunt jaws stop on the button housing).
+        press_open: press the button with the gripper open (the SO-101: its closed moving jaw
+            reaches past the fixed jaw's tip and lands on the button housing beside the cap).
         down_yaw_deg: yaw about the world z axis of the experts' tool-down orientation
             (0: TCP x along world x; the SO-101's wrist cannot roll to it and holds 180).
     """
@@ -67,7 +67,7 @@ class TabletopLayout:
     workspace_x: tuple[float, float] = (0.42, 0.62)
     workspace_y: tuple[float, float] = (-0.18, 0.18)
     hover_height: float = 0.08
-    press_depth: float = 0.01
+    press_open: bool = False
     down_yaw_deg: float = 0.0
 
     def tool_down(self) -> np.ndarray:
@@ -87,6 +87,10 @@ def _layout_from_section(section: Any, where: str) -> TabletopLayout:
             if not (isinstance(value, list) and len(value) == 2 and float(value[0]) < float(value[1])):
                 raise RobotSpecError(f"{where}: tabletop.{key} must be [lo, hi] with lo < hi, got {value!r}")
             values[key] = (float(value[0]), float(value[1]))
+        elif key == "press_open":
+            if not isinstance(value, bool):
+                raise RobotSpecError(f"{where}: tabletop.press_open must be true or false, got {value!r}")
+            values[key] = value
         else:
             values[key] = float(value)
     return TabletopLayout(**values)
