@@ -13,8 +13,8 @@ demo: setup
 	$(PY) -m geoprop_fk.cli demo
 
 lint: setup
-	$(PY) -m ruff check geoprop_fk tests benchmarks examples
-	$(PY) -m ruff format --check geoprop_fk tests benchmarks examples
+	$(PY) -m ruff check geoprop_fk tests benchmarks examples lerobot_policy_geoprop
+	$(PY) -m ruff format --check geoprop_fk tests benchmarks examples lerobot_policy_geoprop
 
 test: lint
 	$(PY) -m pytest -q -ra $(PYTEST_ARGS)
