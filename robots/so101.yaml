@@ -30,3 +30,6 @@ tabletop:
   hover_height: 0.05
   press_open: true
   down_yaw_deg: 180.0
+  cameras:  # the Panda's framing (front: facing the robot across the table; side: from its right)
+    front: {eye: [0.66, 0.0, 0.46], target: [0.2, 0.0, 0.05], fovy_deg: 55.0}
+    side: {eye: [0.26, -0.48, 0.36], target: [0.21, 0.0, 0.06], fovy_deg: 60.0}

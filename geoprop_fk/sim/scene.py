@@ -27,7 +27,7 @@ import yaml
 
 from ..camera import look_at
 from ..exceptions import RobotSpecError
-from ..kinematics import RobotModel
+from ..kinematics import RobotModel, load_spec
 from .marker_check import mujoco_camera_quat
 from .urdf_import import urdf_to_mujoco_xml
 
@@ -62,6 +62,8 @@ class TabletopLayout:
             reaches past the fixed jaw's tip and lands on the button housing beside the cap).
         down_yaw_deg: yaw about the world z axis of the experts' tool-down orientation
             (0: TCP x along world x; the SO-101's wrist cannot roll to it and holds 180).
+        cameras: the scene's cameras by name (None: :data:`DEFAULT_CAMERAS`, which frame the
+            Panda's workspace).
     """
 
     workspace_x: tuple[float, float] = (0.42, 0.62)
@@ -69,12 +71,32 @@ class TabletopLayout:
     hover_height: float = 0.08
     press_open: bool = False
     down_yaw_deg: float = 0.0
+    cameras: dict[str, CameraSpec] | None = None
+
+    @property
+    def camera_specs(self) -> dict[str, CameraSpec]:
+        """The layout's cameras, or :data:`DEFAULT_CAMERAS` (a copy)."""
+        return dict(self.cameras if self.cameras is not None else DEFAULT_CAMERAS)
 
     def tool_down(self) -> np.ndarray:
         """R_world_tcp (3, 3): TCP z axis pointing at the table, x axis at ``down_yaw_deg``."""
         a = np.deg2rad(self.down_yaw_deg)
         R_z = np.array([[np.cos(a), -np.sin(a), 0.0], [np.sin(a), np.cos(a), 0.0], [0.0, 0.0, 1.0]])
         return R_z @ np.diag([1.0, -1.0, -1.0])
+
+
+def _vector(value: Any, n: int, what: str) -> tuple[float, ...]:
+    if not (isinstance(value, list) and len(value) == n and all(isinstance(v, (int, float)) for v in value)):
+        raise RobotSpecError(f"{what} must be a list of {n} numbers, got {value!r}")
+    return tuple(float(v) for v in value)
+
+
+def _camera_from_section(name: str, section: Any, where: str) -> CameraSpec:
+    what = f"{where}: tabletop.cameras.{name}"
+    if not isinstance(section, dict) or not {"eye", "target"} <= set(section) <= {"eye", "target", "fovy_deg"}:
+        raise RobotSpecError(f"{what} must be {{eye: [x, y, z], target: [x, y, z], fovy_deg: deg}}, got {section!r}")
+    eye, target = _vector(section["eye"], 3, f"{what}.eye"), _vector(section["target"], 3, f"{what}.target")
+    return CameraSpec(eye, target, float(section.get("fovy_deg", 50.0)))  # type: ignore[arg-type]
 
 
 def _layout_from_section(section: Any, where: str) -> TabletopLayout:
@@ -84,25 +106,39 @@ def _layout_from_section(section: Any, where: str) -> TabletopLayout:
     values: dict[str, Any] = {}
     for key, value in section.items():
         if key.startswith("workspace_"):
-            if not (isinstance(value, list) and len(value) == 2 and float(value[0]) < float(value[1])):
+            lo, hi = _vector(value, 2, f"{where}: tabletop.{key}")
+            if not lo < hi:
                 raise RobotSpecError(f"{where}: tabletop.{key} must be [lo, hi] with lo < hi, got {value!r}")
-            values[key] = (float(value[0]), float(value[1]))
+            values[key] = (lo, hi)
         elif key == "press_open":
             if not isinstance(value, bool):
                 raise RobotSpecError(f"{where}: tabletop.press_open must be true or false, got {value!r}")
             values[key] = value
+        elif key == "cameras":
+            if not isinstance(value, dict) or not value:
+                raise RobotSpecError(f"{where}: tabletop.cameras must map camera names to cameras, got {value!r}")
+            values[key] = {str(n): _camera_from_section(str(n), c, where) for n, c in value.items()}
         else:
             values[key] = float(value)
     return TabletopLayout(**values)
 
 
-def tabletop_layout(robot: RobotModel) -> TabletopLayout:
-    """The robot spec's ``tabletop`` section as a :class:`TabletopLayout` (the Panda's without one)."""
-    source = getattr(getattr(robot, "spec", None), "source", None)
+def tabletop_layout(robot: str | RobotModel) -> TabletopLayout:
+    """The robot spec's ``tabletop`` section (spec name, path or RobotModel) as a
+    :class:`TabletopLayout`; the Panda's layout without one."""
+    if isinstance(robot, RobotModel):
+        source = getattr(getattr(robot, "spec", None), "source", None)
+    else:
+        source = load_spec(robot).source
     if source is None:
         return TabletopLayout()
     section = (yaml.safe_load(source.read_text()) or {}).get("tabletop")
     return TabletopLayout() if section is None else _layout_from_section(section, str(source))
+
+
+def tabletop_cameras(robot: str | RobotModel) -> dict[str, CameraSpec]:
+    """The cameras the tabletop scene of ``robot`` has by default (its layout's)."""
+    return tabletop_layout(robot).camera_specs
 
 
 @dataclass

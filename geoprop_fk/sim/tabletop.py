@@ -22,7 +22,6 @@ from ..camera import Camera
 from ..exceptions import GeoPropError
 from .render import fast_renderer
 from .scene import (
-    DEFAULT_CAMERAS,
     CameraSpec,
     TabletopLayout,
     add_home_keyframe,
@@ -40,7 +39,8 @@ class TabletopEnv(gym.Env):
         robot: robot spec name (panda by default; so101 and ur5 load and render too).
         task: ``press_button``, ``push_puck`` or ``pick_place``.
         image_size: (W, H) of the observation images.
-        cameras: camera specs by name (default: ``front`` and ``side``).
+        cameras: camera specs by name (default: the robot's layout's ``front`` and ``side``,
+            :data:`~geoprop_fk.sim.scene.DEFAULT_CAMERAS` unless its spec has its own).
         render_images: False skips rendering (fast expert rollouts; ``images`` is empty).
         action_limit_margin: :meth:`step` refuses joint targets further than this outside the
             joint limits (rad or m) with a JointInputError that counts them.
@@ -61,9 +61,9 @@ class TabletopEnv(gym.Env):
     ) -> None:
         super().__init__()
         self.task: Task = make_task(task)
-        cameras = cameras or DEFAULT_CAMERAS
+        self.layout: TabletopLayout = tabletop_layout(robot)
+        cameras = cameras or self.layout.camera_specs
         spec, self.robot = build_scene(robot, cameras)
-        self.layout: TabletopLayout = tabletop_layout(self.robot)
         self.task.workspace = (self.layout.workspace_x, self.layout.workspace_y)
         self.task.build(spec)
         compiled = spec.compile()
