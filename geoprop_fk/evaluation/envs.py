@@ -60,16 +60,17 @@ class EvaluationEnv(gym.Env):
 
             torch.set_num_threads(torch_threads)
         if kind == "tabletop":
-            from ..sim.scene import DEFAULT_CAMERAS
+            from ..sim.scene import tabletop_cameras
             from ..sim.tabletop import TabletopEnv
 
-            if camera_name not in DEFAULT_CAMERAS:
-                raise GeoPropError(f"the tabletop has no camera {camera_name!r}; cameras: {sorted(DEFAULT_CAMERAS)}")
+            cameras = tabletop_cameras(robot)  # the robot's scene cameras (the SO-101 has its own)
+            if camera_name not in cameras:
+                raise GeoPropError(f"the tabletop has no camera {camera_name!r}; cameras: {sorted(cameras)}")
             self.env: Any = TabletopEnv(
                 robot,
                 task,
                 image_size=image_size,
-                cameras={camera_name: DEFAULT_CAMERAS[camera_name]},
+                cameras={camera_name: cameras[camera_name]},
                 max_steps=max_steps,
             )
         elif kind == "metaworld":
