@@ -215,7 +215,24 @@ def test_loss_goes_down_on_a_fixed_batch(made: dict[str, Any]) -> None:
         optim.step()
         losses.append(loss.item())
     assert np.isfinite(losses).all()
-    assert losses[-1] < 0.5 * losses[0], losses
+    assert losses[-1] < 0.75 * losses[0] and all(a > b for a, b in zip(losses[:-1], losses[1:], strict=True)), losses
+
+
+def test_relative_actions_are_offsets_from_the_newest_state(made: dict[str, Any]) -> None:
+    """Joint-target datasets train on offsets from s_t (None resolves to on: the action names are
+    the state names); the offsets span about [-1, 1] and invert exactly to the actions."""
+    policy, batch = made["policy"], made["batch"]
+    assert policy.config.relative_actions is True
+    state_t = batch["observation.state"][:, -1]
+    targets = policy.relative.to_offsets(batch["action"], state_t)
+    assert targets.abs().max() <= 1 + 1e-5  # the scale is the largest offset in the dataset
+    moving = policy.relative.action_max > policy.relative.action_min
+    assert targets[..., moving].abs().max() > 0.2  # scaled up from a few percent of the joint range
+    assert (targets[..., moving] - batch["action"][..., moving]).abs().max() > 0.1  # not the absolute targets
+    back = policy.relative.from_offsets(targets, state_t)
+    assert torch.allclose(back, batch["action"], atol=1e-5)  # recorded actions lie within the joint limits
+    far = policy.relative.from_offsets(torch.full_like(targets, 1e4), state_t)
+    assert torch.allclose(far, policy.relative.limit_high.expand_as(far))  # clamped to the joint limits
 
 
 def test_save_and_load_give_identical_actions(made: dict[str, Any], tmp_path: Path) -> None:
@@ -303,11 +320,8 @@ def test_lerobot_train_checkpoint_loads_and_gives_finite_actions(checkpoint: Pat
     policy.reset()
     action = post(policy.select_action(pre(obs)))
     assert action.shape == (1, 8) and torch.isfinite(action).all()
-    low, high = (
-        torch.as_tensor(policy_stats)
-        for policy_stats in (pre.steps[-1].stats["action"]["min"], pre.steps[-1].stats["action"]["max"])
-    )
-    assert ((action >= low - 1e-4) & (action <= high + 1e-4)).all()  # DDIM clips to [-1, 1]: within the data range
+    limits = policy.encoder.robot.position_limits  # panda: the dataset's units are radians
+    assert ((action >= limits[:, 0] - 1e-5) & (action <= limits[:, 1] + 1e-5)).all()  # relative: clamped
 
 
 @pytest.mark.slow  # rolls 2 short episodes out (env start-up dominates)

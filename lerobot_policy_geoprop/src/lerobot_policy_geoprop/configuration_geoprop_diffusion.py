@@ -47,6 +47,12 @@ class GeopropDiffusionConfig(DiffusionConfig):
         state_hidden: hidden width of the Vanilla state MLP (None: d_model).
         state_names, action_names: the dataset's ``observation.state`` / ``action`` feature
             names; filled from the dataset when the policy is made and saved with it.
+        relative_actions: predict the action chunk as offsets from the newest state s_t (as
+            geoprop-fk's own Diffusion Policy does for joint targets: a demo moves the joints by a
+            few percent of their range per step, which absolute targets leave almost nothing of in
+            the normalised loss), clamped to the joint limits. Needs action names = state names.
+            None: on exactly when they are equal (joint-target datasets). The processors still
+            min-max the absolute actions as LeRobot does; the offsets live inside the model.
     """
 
     encoder: str = "geoprop"
@@ -61,6 +67,7 @@ class GeopropDiffusionConfig(DiffusionConfig):
     state_hidden: int | None = None
     state_names: list[str] | None = None
     action_names: list[str] | None = None
+    relative_actions: bool | None = None
 
     normalization_mapping: dict[str, NormalizationMode] = field(
         default_factory=lambda: {

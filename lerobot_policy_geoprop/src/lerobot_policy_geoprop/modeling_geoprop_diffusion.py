@@ -194,13 +194,25 @@ class GeopropDiffusionPolicy(DiffusionPolicy):
         if dataset_meta is not None:
             _fill_names(config, dataset_meta)
             config.robot = config.robot or dataset_robot(dataset_meta)
+        if config.relative_actions is None:
+            config.relative_actions = config.state_names is not None and config.state_names == config.action_names
+        if config.relative_actions and (config.state_names is None or config.state_names != config.action_names):
+            raise ValueError(
+                f"relative_actions needs the action names to equal the state names, got actions "
+                f"{config.action_names} and states {config.state_names}"
+            )
         camera = _policy_camera(config, dataset_meta)
         self._queues: dict[str, deque] | None = None
         self._observed = 0
         self.diffusion = GeopropDiffusionModel(config, camera)
-        if dataset_meta is not None and self.diffusion.encoder.uses_state:
-            low, high = proprio_range(self.diffusion, dataset_meta)
-            self.diffusion.encoder.set_state_normalisation(low, high)
+        self.relative = RelativeActions(config, self.diffusion)
+        if dataset_meta is not None:
+            columns = dataset_columns(dataset_meta)
+            if self.diffusion.encoder.uses_state:
+                low, high = proprio_range(self.diffusion, columns[OBS_STATE])
+                self.diffusion.encoder.set_state_normalisation(low, high)
+            if config.relative_actions:
+                self.relative.fit(columns, dataset_stats if dataset_stats is not None else dataset_meta.stats)
         self.reset()
 
     @property
@@ -230,7 +242,10 @@ class GeopropDiffusionPolicy(DiffusionPolicy):
         return batch
 
     def forward(self, batch: dict[str, Tensor]) -> tuple[Tensor, None]:
-        return super().forward(self._windows(batch))
+        batch = self._windows(batch)
+        if self.config.relative_actions:
+            batch[ACTION] = self.relative.to_offsets(batch[ACTION], batch[OBS_STATE][:, -1])
+        return super().forward(batch)
 
     # ------------------------------------------------------------------ inference
     def reset(self) -> None:
@@ -249,7 +264,8 @@ class GeopropDiffusionPolicy(DiffusionPolicy):
         valid = torch.arange(th, device=window[OBS_STATE].device) >= th - min(self._observed, th)
         window[STATE_VALID] = valid.expand(window[OBS_STATE].shape[0], th)
         window = self._windows(window)
-        return self.diffusion.generate_actions(window, noise=noise)
+        actions = self.diffusion.generate_actions(window, noise=noise)
+        return self._absolute(actions, window)
 
     @torch.no_grad()
     def select_action(self, batch: dict[str, Tensor], noise: Tensor | None = None) -> Tensor:
@@ -272,7 +288,14 @@ class GeopropDiffusionPolicy(DiffusionPolicy):
         """
         batch = self._windows(batch)
         cond = self.diffusion.global_condition(batch, camera=camera)
-        return self.diffusion.conditional_sample(cond.shape[0], global_cond=cond, noise=noise)
+        chunk = self.diffusion.conditional_sample(cond.shape[0], global_cond=cond, noise=noise)
+        return self._absolute(chunk, batch)
+
+    def _absolute(self, actions: Tensor, batch: dict[str, Tensor]) -> Tensor:
+        """Model output (B, T, A) -> normalised absolute actions (what the post-processor takes)."""
+        if not self.config.relative_actions:
+            return actions
+        return self.relative.from_offsets(actions, batch[OBS_STATE][:, -1])
 
     # ------------------------------------------------------------------ save / load
     def _save_pretrained(self, save_directory: Path) -> None:
@@ -325,15 +348,85 @@ def _policy_camera(config: GeopropDiffusionConfig, meta: Any) -> Camera:
     return camera
 
 
-def proprio_range(model: GeopropDiffusionModel, meta: Any) -> tuple[Tensor, Tensor]:
-    """Min/max (A*8,) of the proprio vector (EE pose + gripper) over every frame of the dataset."""
+def dataset_columns(meta: Any) -> dict[str, np.ndarray]:
+    """``observation.state``, ``action`` (N, *) float32 and ``episode_index`` (N,) of every frame."""
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
-    dataset = LeRobotDataset(meta.repo_id, root=meta.root)
-    states = np.asarray(dataset.hf_dataset.with_format("numpy", columns=[OBS_STATE])[OBS_STATE], dtype=np.float32)
-    q = model.joint_angles(torch.from_numpy(states))
+    keys = [k for k in (OBS_STATE, ACTION, "episode_index") if k in meta.features]
+    table = LeRobotDataset(meta.repo_id, root=meta.root).hf_dataset.with_format("numpy", columns=keys)
+    return {k: np.asarray(table[k]) for k in keys}
+
+
+def proprio_range(model: GeopropDiffusionModel, states: np.ndarray) -> tuple[Tensor, Tensor]:
+    """Min/max (A*8,) of the proprio vector (EE pose + gripper) over the dataset's states (N, S)."""
+    q = model.joint_angles(torch.from_numpy(np.asarray(states, dtype=np.float32)))
     robot = model.encoder.robot
     assert robot is not None
     with torch.no_grad():
         flat = robot.proprio(q.to(robot.position_limits.device)).reshape(len(q), -1)
     return flat.amin(0), flat.amax(0)
+
+
+class RelativeActions(torch.nn.Module):
+    """Action chunks as offsets from the newest state, inside LeRobot's min-max action space.
+
+    With n(x) = 2 (x - min) / (max - min) - 1 the processor's normalisation (dataset action
+    statistics), the model's target is (n(a) - n(s_t)) / scale: the offset of each action from the
+    newest state in normalised units, divided by the largest such offset in the dataset (per
+    dimension) so that it spans about [-1, 1]. Dimensions whose actions never change keep their
+    absolute value. Sampled offsets are added back and clamped to the joint limits.
+    """
+
+    def __init__(self, config: GeopropDiffusionConfig, model: GeopropDiffusionModel) -> None:
+        super().__init__()
+        A = config.action_feature.shape[0]
+        self.config = config
+        self.register_buffer("action_min", torch.zeros(A))
+        self.register_buffer("action_max", torch.ones(A))
+        self.register_buffer("offset_scale", torch.ones(A))
+        self.register_buffer("limit_low", torch.full((A,), -torch.inf))
+        self.register_buffer("limit_high", torch.full((A,), torch.inf))
+        self.model = [model]  # not a submodule: the weights stay where DiffusionPolicy keeps them
+
+    def _normalised(self, x: Tensor) -> Tensor:
+        span = self.action_max - self.action_min
+        moving = span > 0
+        n = 2 * (x - self.action_min) / torch.where(moving, span, 1.0) - 1
+        return torch.where(moving, n, torch.zeros_like(n))  # constant dimensions: no reference
+
+    def fit(self, columns: dict[str, np.ndarray], stats: dict[str, Any]) -> None:
+        """Set the statistics from the dataset's frames and LeRobot's action statistics."""
+        low = torch.as_tensor(np.asarray(stats[ACTION]["min"], dtype=np.float32)).reshape(-1)
+        high = torch.as_tensor(np.asarray(stats[ACTION]["max"], dtype=np.float32)).reshape(-1)
+        with torch.no_grad():
+            self.action_min.copy_(low)
+            self.action_max.copy_(high)
+            state = self._normalised(torch.from_numpy(columns[OBS_STATE].astype(np.float32)))
+            action = self._normalised(torch.from_numpy(columns[ACTION].astype(np.float32)))
+            episode = torch.from_numpy(columns["episode_index"].astype(np.int64))
+            frames = torch.arange(len(episode))
+            first = torch.searchsorted(episode, episode, side="left")  # frames are stored by episode
+            last = torch.searchsorted(episode, episode, side="right") - 1
+            largest = torch.zeros_like(self.offset_scale)
+            for k in self.config.action_delta_indices:  # LeRobot pads past an episode's ends by clamping
+                rows = torch.minimum(torch.maximum(frames + k, first), last)
+                largest = torch.maximum(largest, (action[rows] - state).abs().amax(0))
+            # constant dimensions keep their absolute value (LeRobot normalises them to -1): scale 1
+            self.offset_scale.copy_(torch.where(high > low, largest.clamp_min(1e-3), 1.0))
+            robot = self.model[0].encoder.robot
+            state_map = self.model[0].state_map
+            if robot is not None and state_map is not None and len(robot.joint_names) == len(low):
+                limits = robot.position_limits.detach().double().cpu()  # (J, 2) radians
+                ends = torch.as_tensor(state_map.from_robot(limits.T)).float()  # (2, A) dataset units
+                ends = 2 * (ends - low) / torch.where(high > low, high - low, 1.0) - 1
+                self.limit_low.copy_(ends.amin(0))
+                self.limit_high.copy_(ends.amax(0))
+
+    def to_offsets(self, actions: Tensor, state: Tensor) -> Tensor:
+        """Normalised absolute actions (B, T, A), newest state (B, S) in dataset units -> targets."""
+        return (actions - self._normalised(state)[:, None]) / self.offset_scale
+
+    def from_offsets(self, offsets: Tensor, state: Tensor) -> Tensor:
+        """Model outputs (B, T, A) -> normalised absolute actions, clamped to the joint limits."""
+        actions = offsets * self.offset_scale + self._normalised(state)[:, None]
+        return torch.clamp(actions, self.limit_low, self.limit_high)
