@@ -171,3 +171,107 @@ def test_missing_gl_backend_is_a_clear_error() -> None:
     assert "CLEAR:" in out.stdout and "libegl1" in out.stdout and "MUJOCO_GL" in out.stdout, (
         out.stdout + out.stderr[-1000:]
     )
+
+
+# ---------------------------------------------------------------- SO-101 in the tabletop
+def test_so101_press_button_expert_succeeds_in_its_own_workspace() -> None:
+    """The spec's tabletop layout puts the button where the SO-101 reaches with its tool down."""
+    env = TabletopEnv("so101", "press_button", render_images=False)
+    (x_lo, x_hi), (y_lo, y_hi) = env.task.workspace
+    assert (x_lo, x_hi, y_lo, y_hi) == (*env.layout.workspace_x, *env.layout.workspace_y)
+    seeds = range(8)
+    outcomes = []
+    for seed in seeds:
+        success, _ = run_expert_episode(env, seed)
+        button = env.task.object_positions(env.model, env.data)["button"]
+        assert x_lo <= button[0] <= x_hi and y_lo <= button[1] <= y_hi
+        outcomes.append(success)
+    assert all(outcomes), dict(zip(seeds, outcomes, strict=True))
+
+
+def _workspace_image_fraction(camera, layout) -> float:
+    """Fraction of the image the layout's workspace rectangle (table top) covers (shoelace area)."""
+    (x0, x1), (y0, y1) = layout.workspace_x, layout.workspace_y
+    corners = torch.tensor([[x0, y0, 0.0], [x1, y0, 0.0], [x1, y1, 0.0], [x0, y1, 0.0]], dtype=torch.float64)
+    uv, _, visible = camera.project(corners)
+    assert visible.all()
+    u, v = uv[:, 0].numpy(), uv[:, 1].numpy()
+    return 0.5 * abs(u @ np.roll(v, 1) - v @ np.roll(u, 1)) / (camera.width * camera.height)
+
+
+def test_panda_layout_is_the_default_and_so101_cameras_frame_its_workspace() -> None:
+    from geoprop_fk.sim.scene import DEFAULT_CAMERAS, TabletopLayout, tabletop_cameras, tabletop_layout
+    from geoprop_fk.sim.tasks import WORKSPACE_X, WORKSPACE_Y
+
+    assert tabletop_layout("panda") == TabletopLayout() and tabletop_cameras("panda") == DEFAULT_CAMERAS
+    assert (TabletopLayout().workspace_x, TabletopLayout().workspace_y) == (WORKSPACE_X, WORKSPACE_Y)
+    so101, panda = tabletop_layout("so101"), TabletopLayout()
+    assert set(so101.camera_specs) == set(DEFAULT_CAMERAS)
+    envs = {
+        "so101": TabletopEnv("so101", "press_button", image_size=(64, 64), render_images=False),
+        "so101 in the Panda's cameras": TabletopEnv(
+            "so101", "press_button", image_size=(64, 64), render_images=False, cameras=DEFAULT_CAMERAS
+        ),
+        "panda": TabletopEnv("panda", "press_button", image_size=(64, 64), render_images=False),
+    }
+    for name in DEFAULT_CAMERAS:
+        own = _workspace_image_fraction(envs["so101"].camera(name), so101)
+        default = _workspace_image_fraction(envs["so101 in the Panda's cameras"].camera(name), so101)
+        reference = _workspace_image_fraction(envs["panda"].camera(name), panda)
+        # the SO-101's smaller workspace fills its images at least as the Panda's fills the defaults
+        assert own >= reference and own > 3 * default, (name, own, reference, default)
+
+
+def test_tool_down_is_a_rotation_pointing_at_the_table() -> None:
+    from geoprop_fk.sim.scene import TabletopLayout
+
+    for yaw in (0.0, 90.0, 180.0):
+        R = TabletopLayout(down_yaw_deg=yaw).tool_down()
+        assert np.allclose(R.T @ R, np.eye(3)) and np.isclose(np.linalg.det(R), 1.0)
+        assert np.allclose(R[:, 2], [0, 0, -1])  # TCP z axis at the table
+        assert np.isclose(np.degrees(np.arctan2(R[1, 0], R[0, 0])) % 360, yaw % 360)
+
+
+def test_tabletop_section_errors_name_the_bad_value(tmp_path) -> None:
+    from geoprop_fk.exceptions import RobotSpecError
+    from geoprop_fk.kinematics import load_spec
+    from geoprop_fk.sim.scene import tabletop_layout
+
+    text = load_spec("so101").source.read_text().split("tabletop:")[0]
+    urdf = str(load_spec("so101").description_path)
+    text = text.replace("example-robot-data://so_arm_description/urdf/so101.urdf", urdf)
+    cases = {
+        "  workspace_x: [0.3, 0.2]\n": r"tabletop.workspace_x must be \[lo, hi\] with lo < hi, got \[0.3, 0.2\]",
+        "  press_open: 1\n": "tabletop.press_open must be true or false, got 1",
+        "  reach: 0.3\n": r"tabletop must be a mapping with keys from \[.*'workspace_x'.*\], got \{'reach': 0.3\}",
+        "  cameras:\n    front: {eye: [1, 0], target: [0, 0, 0]}\n": r"tabletop.cameras.front.eye must be a list of 3",
+    }
+    for i, (section, message) in enumerate(cases.items()):
+        path = tmp_path / f"robot{i}.yaml"
+        path.write_text(text + "tabletop:\n" + section)
+        with pytest.raises(RobotSpecError, match=message):
+            tabletop_layout(str(path))
+
+
+def test_position_priority_ik_reaches_positions_a_weighted_step_gives_up() -> None:
+    """5-DoF SO-101: with the rotation only in the position task's null space the tool reaches
+    the target position exactly where the tool-down rotation cannot be held; the weighted
+    stacked step trades position for rotation."""
+    from geoprop_fk.kinematics import RobotModel
+    from geoprop_fk.sim.ik import solve_ik
+    from geoprop_fk.sim.scene import TabletopLayout
+
+    robot = RobotModel.from_spec("so101", dtype=torch.float64)
+    down = TabletopLayout(down_yaw_deg=180.0).tool_down()
+    q0 = robot.home().double().numpy()
+    errors = {}
+    for priority in (True, False):
+        worst = 0.0
+        for target in ([0.2, 0.0, 0.12], [0.3, 0.1, 0.1], [0.18, -0.1, 0.14]):  # tool-down out of reach
+            q = q0.copy()
+            for _ in range(20):
+                q = solve_ik(robot, q, np.array(target), down, position_priority=priority)
+            ee = robot(torch.as_tensor(q)).position.numpy()[0]
+            worst = max(worst, float(np.linalg.norm(ee - target)))
+        errors[priority] = worst
+    assert errors[True] < 1e-3 < errors[False], errors

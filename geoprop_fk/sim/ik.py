@@ -29,8 +29,9 @@ def _priority_step(J: torch.Tensor, e: torch.Tensor, damping: float) -> torch.Te
     """Position (rows 0-2) first, rotation (rows 3-5) in the position task's null space -> (n,)."""
     J_pos, J_rot, e_pos, e_rot = J[:3], J[3:], e[:3], e[3:]
     dq_pos = _damped_pinv_step(J_pos, e_pos, damping)
-    J_pos_pinv = J_pos.T @ torch.linalg.inv(J_pos @ J_pos.T + damping**2 * torch.eye(3, dtype=J.dtype))
-    null = torch.eye(J.shape[1], dtype=J.dtype) - J_pos_pinv @ J_pos  # (n, n)
+    # An exact projector (undamped pseudo-inverse): a damped one leaks the rotation step into the
+    # position, and where the rotation cannot be held the two settle on a compromise again.
+    null = torch.eye(J.shape[1], dtype=J.dtype) - torch.linalg.pinv(J_pos, rtol=1e-6) @ J_pos  # (n, n)
     return dq_pos + null @ _damped_pinv_step(J_rot @ null, e_rot - J_rot @ dq_pos, damping)
 
 
