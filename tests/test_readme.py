@@ -28,7 +28,7 @@ README = REPO / "README.md"
 SETUP_LINES = ("make demo", "make test")
 
 #: Prefixes of the command lines that are executed.
-COMMAND_PREFIXES = (".venv/bin/geoprop-fk", "geoprop-fk")
+COMMAND_PREFIXES = (".venv/bin/geoprop-fk", "geoprop-fk", ".venv/bin/lerobot-train")
 
 #: Linked into the command folder (read only); ``calib/`` is copied because commands write there.
 LINKED_INPUTS = (".venv", "robots")
@@ -88,7 +88,7 @@ def _strip_comment(command: str) -> str:
 
 
 def _env() -> dict[str, str]:
-    env = dict(os.environ, HF_HUB_OFFLINE="1", MUJOCO_GL="egl")
+    env = dict(os.environ, HF_HUB_OFFLINE="1", HF_DATASETS_OFFLINE="1", MUJOCO_GL="egl", WANDB_MODE="disabled")
     env["PATH"] = f"{Path(sys.executable).parent}{os.pathsep}{env.get('PATH', '')}"
     return env
 
