@@ -29,6 +29,7 @@ tabletop:
   workspace_y: [-0.12, 0.12]
   hover_height: 0.05
   press_open: true
+  push_height: 0.008  # the jaw tip rides over the puck at the Panda's 0.015
   down_yaw_deg: 180.0
   cameras:  # the Panda's framing (front: facing the robot across the table; side: from its right)
     front: {eye: [0.66, 0.0, 0.46], target: [0.2, 0.0, 0.05], fovy_deg: 55.0}

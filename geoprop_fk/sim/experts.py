@@ -78,7 +78,7 @@ class PushPuckExpert(Expert):
         direction = target[:2] - puck[:2]
         dist = np.linalg.norm(direction)
         direction = direction / max(dist, 1e-9)
-        behind = np.r_[puck[:2] - 0.05 * direction, 0.015]
+        behind = np.r_[puck[:2] - 0.05 * direction, env.layout.push_height]
         if self.phase == 0:  # above the start of the push
             goal = behind + [0, 0, env.layout.hover_height]
             if self.near(env, goal, 0.015):
@@ -94,7 +94,7 @@ class PushPuckExpert(Expert):
         lateral = to_puck - direction * (to_puck @ direction)
         if np.linalg.norm(lateral) > 0.02 or to_puck @ direction < 0:
             self.phase = 0
-        push_goal = np.r_[target[:2] - 0.02 * direction, 0.015]
+        push_goal = np.r_[target[:2] - 0.02 * direction, env.layout.push_height]
         return self.move(env, push_goal + np.r_[lateral * 0.5, 0], open_=False)
 
 

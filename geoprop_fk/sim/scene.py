@@ -58,6 +58,8 @@ class TabletopLayout:
         workspace_x: (lo, hi) x range objects are placed in.
         workspace_y: (lo, hi) y range objects are placed in.
         hover_height: how far above an object the experts approach it.
+        push_height: TCP height while pushing the puck (lower for the SO-101, whose narrow jaw
+            tip otherwise rides over the 2 cm puck).
         press_open: press the button with the gripper open (the SO-101: its closed moving jaw
             reaches past the fixed jaw's tip and lands on the button housing beside the cap).
         down_yaw_deg: yaw about the world z axis of the experts' tool-down orientation
@@ -69,6 +71,7 @@ class TabletopLayout:
     workspace_x: tuple[float, float] = (0.42, 0.62)
     workspace_y: tuple[float, float] = (-0.18, 0.18)
     hover_height: float = 0.08
+    push_height: float = 0.015
     press_open: bool = False
     down_yaw_deg: float = 0.0
     cameras: dict[str, CameraSpec] | None = None
