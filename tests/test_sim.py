@@ -174,18 +174,18 @@ def test_missing_gl_backend_is_a_clear_error() -> None:
 
 
 # ---------------------------------------------------------------- SO-101 in the tabletop
-def test_so101_press_button_expert_succeeds_in_its_own_workspace() -> None:
-    """The spec's tabletop layout puts the button where the SO-101 reaches with its tool down."""
-    env = TabletopEnv("so101", "press_button", render_images=False)
+@pytest.mark.parametrize(("task", "seeds"), [("press_button", range(8)), ("push_puck", range(4))])
+def test_so101_expert_succeeds_in_its_own_workspace(task: str, seeds: range) -> None:
+    """The spec's tabletop layout puts the objects where the SO-101 reaches with its tool down."""
+    env = TabletopEnv("so101", task, render_images=False)
     (x_lo, x_hi), (y_lo, y_hi) = env.task.workspace
     assert (x_lo, x_hi, y_lo, y_hi) == (*env.layout.workspace_x, *env.layout.workspace_y)
-    seeds = range(8)
     outcomes = []
     for seed in seeds:
-        success, _ = run_expert_episode(env, seed)
-        button = env.task.object_positions(env.model, env.data)["button"]
-        assert x_lo <= button[0] <= x_hi and y_lo <= button[1] <= y_hi
-        outcomes.append(success)
+        env.reset(seed=seed)
+        for xy in env.task.object_positions(env.model, env.data).values():
+            assert x_lo <= xy[0] <= x_hi and y_lo <= xy[1] <= y_hi
+        outcomes.append(run_expert_episode(env, seed)[0])
     assert all(outcomes), dict(zip(seeds, outcomes, strict=True))
 
 
