@@ -12,13 +12,15 @@
 #                                  [--episodes E] [--max-steps M] [--envs K]
 # Defaults are the quick setting (~10-15 min on 2 CPU cores). VENV (default .venv) is the venv
 # with lerobot, geoprop-fk and the plugin installed. The hub stays off; LeRobot's caches go to
-# DIR/hf unless HF_LEROBOT_HOME / HF_HOME are set.
+# DIR/hf unless HF_LEROBOT_HOME / HF_HOME are set. torch runs 1 thread per process unless
+# OMP_NUM_THREADS says otherwise: on a shared 2-core machine 2 threads oversubscribed measured
+# 0.25-11 s per training step, 1 thread a steady 0.4 s (the data loader takes the other core).
 set -euo pipefail
 
 OUT=outputs/so101_lerobot
 DEMOS=20
 SIZE=64
-STEPS=1500
+STEPS=800
 BATCH=32
 EPISODES=20
 MAX_STEPS=""
@@ -55,7 +57,7 @@ mkdir -p "$OUT"
 OUT=$(cd "$OUT" && pwd)
 export HF_HUB_OFFLINE=1 HF_DATASETS_OFFLINE=1
 export HF_LEROBOT_HOME=${HF_LEROBOT_HOME:-$OUT/hf/lerobot} HF_HOME=${HF_HOME:-$OUT/hf/home}
-export MUJOCO_GL=${MUJOCO_GL:-egl}
+export MUJOCO_GL=${MUJOCO_GL:-egl} OMP_NUM_THREADS=${OMP_NUM_THREADS:-1}
 REPO_ID=local/so101_press_button
 CROP=$((SIZE - SIZE / 8))
 CKPT="$OUT/train/checkpoints/last/pretrained_model"
@@ -84,9 +86,9 @@ VIDEO_BACKEND=$("$PY" -c 'from geoprop_fk.data.lerobot_format import video_backe
 run train "$VENV/bin/lerobot-train" --policy.type=geoprop_diffusion --policy.robot=so101 --policy.camera=front \
   "--policy.crop_shape=[$CROP, $CROP]" "--policy.down_dims=[64, 128, 256]" --policy.horizon=16 \
   --policy.n_action_steps=8 --policy.noise_scheduler_type=DDIM --policy.num_inference_steps=10 \
-  --policy.optimizer_lr=1e-3 --policy.device=cpu --policy.push_to_hub=false \
+  --policy.optimizer_lr=1e-3 --policy.scheduler_warmup_steps=50 --policy.device=cpu --policy.push_to_hub=false \
   --dataset.repo_id="$REPO_ID" --dataset.root="$OUT/demos" --dataset.video_backend="$VIDEO_BACKEND" \
-  --steps="$STEPS" --batch_size="$BATCH" --num_workers=0 --save_freq="$STEPS" --log_freq=50 --eval_freq=0 \
+  --steps="$STEPS" --batch_size="$BATCH" --num_workers=1 --save_freq="$STEPS" --log_freq=50 --eval_freq=0 \
   --seed=0 --wandb.enable=false --output_dir="$OUT/train"
 
 # The reference: the trained checkpoint's config and processors, fresh weights (LeRobot's make_policy).
