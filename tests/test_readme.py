@@ -27,6 +27,10 @@ README = REPO / "README.md"
 #: ``make demo``'s main job is run below as ``geoprop-fk demo``.
 SETUP_LINES = ("make demo", "make test")
 
+#: README lines that another test runs (at a tiny size): the SO-101 LeRobot script takes ~15 min
+#: at its default size; tests/test_so101_lerobot.py runs it end to end.
+COVERED_ELSEWHERE = ("bash examples/so101_lerobot.sh",)
+
 #: Prefixes of the command lines that are executed.
 COMMAND_PREFIXES = (".venv/bin/geoprop-fk", "geoprop-fk", ".venv/bin/lerobot-train")
 
@@ -141,7 +145,9 @@ def test_readme_python_blocks_run() -> None:
 def test_readme_commands_run(tmp_path: Path) -> None:
     commands = [c for b in readme_blocks(README.read_text(), "bash") for c in shell_commands(b)]
     unknown = [
-        (n, c) for n, c in commands if not c.startswith(COMMAND_PREFIXES) and _strip_comment(c) not in SETUP_LINES
+        (n, c)
+        for n, c in commands
+        if not c.startswith(COMMAND_PREFIXES) and _strip_comment(c) not in SETUP_LINES + COVERED_ELSEWHERE
     ]
     assert not unknown, f"README bash lines this test neither runs nor lists as set-up: {unknown}"
     runnable = [(n, c) for n, c in commands if c.startswith(COMMAND_PREFIXES)]
