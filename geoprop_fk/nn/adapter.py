@@ -70,7 +70,7 @@ class GeoPropAdapter(StateVisionEncoder):
         history_stride: control steps between the frames of the fit (paper: 1).
         film_hidden: hidden width of each level's FiLM MLP.
         backbone, backbone_width, backbone_norm, d_model, image_size, num_arms, backbone_weights,
-        ee_links: see :class:`StateVisionEncoder`.
+        ee_links, spatial_softmax_keypoints: see :class:`StateVisionEncoder`.
     """
 
     def __init__(
@@ -91,6 +91,7 @@ class GeoPropAdapter(StateVisionEncoder):
         num_arms: int | None = None,
         backbone_weights: str | Path | None = None,
         ee_links: list[str] | None = None,
+        spatial_softmax_keypoints: int | None = None,
     ) -> None:
         if variant not in VARIANTS:
             raise ValueError(f"unknown GeoProp variant {variant!r}; choose one of {sorted(VARIANTS)}")
@@ -105,6 +106,7 @@ class GeoPropAdapter(StateVisionEncoder):
             num_arms=num_arms,
             backbone_weights=backbone_weights,
             ee_links=ee_links,
+            spatial_softmax_keypoints=spatial_softmax_keypoints,
         )
         self.variant = variant
         self.parts = VARIANTS[variant]

@@ -21,6 +21,7 @@ from torch import nn
 
 from ..camera.grid import FeatureGrid
 from ..exceptions import GeoPropError
+from .pooling import GlobalAveragePool, SpatialSoftmax
 
 RESNETS = ("resnet18", "resnet34")
 VIT_DEFAULT_LAYERS = (2, 5, 8, 11)
@@ -58,6 +59,23 @@ class Backbone(nn.Module):
     channels: tuple[int, ...]
     sampling_level: int
     pooled_dim: int
+    pool: nn.Module
+
+    def set_global_pool(self, spatial_softmax_keypoints: int | None) -> None:
+        """Pool the last level by its mean (None) or into K spatial-softmax keypoints (2K
+        values; Diffusion Policy's choice, see :mod:`.pooling`)."""
+        if spatial_softmax_keypoints is None:
+            self.pool, self.pooled_dim = GlobalAveragePool(), self.channels[-1]
+            return
+        if isinstance(spatial_softmax_keypoints, bool) or not (
+            isinstance(spatial_softmax_keypoints, int) and spatial_softmax_keypoints > 0
+        ):
+            raise GeoPropError(
+                f"spatial_softmax_keypoints must be a positive integer or None (average pool), "
+                f"got {spatial_softmax_keypoints!r}"
+            )
+        self.pool = SpatialSoftmax(self.channels[-1], spatial_softmax_keypoints)
+        self.pooled_dim = 2 * spatial_softmax_keypoints
 
     def grids(self, width: int, height: int) -> list[FeatureGrid]:
         """Feature grid of every level for an input image size."""
@@ -142,7 +160,7 @@ class ResNetBackbone(Backbone):
         self.channels = channels
         self.strides = (4, 8, 16, 32)
         self.sampling_level = 2
-        self.pooled_dim = channels[-1]
+        self.set_global_pool(None)
 
     def grids(self, width: int, height: int) -> list[FeatureGrid]:
         return [FeatureGrid.resnet(s, width, height) for s in self.strides]
@@ -156,7 +174,7 @@ class ResNetBackbone(Backbone):
         for stage in self.stages:
             x = stage(x)
             levels.append(x)
-        return levels, x.mean(dim=(-2, -1))
+        return levels, self.pool(x)
 
 
 class ViTBackbone(Backbone):
@@ -190,7 +208,7 @@ class ViTBackbone(Backbone):
         dim = int(self.vit.embed_dim)
         self.channels = (dim,) * len(self.layers)
         self.sampling_level = len(self.layers) - 1
-        self.pooled_dim = dim
+        self.set_global_pool(None)
 
     def grids(self, width: int, height: int) -> list[FeatureGrid]:
         if (width, height) != self.image_size:
@@ -206,7 +224,7 @@ class ViTBackbone(Backbone):
         levels = self.vit.forward_intermediates(
             images, indices=list(self.layers), output_fmt="NCHW", intermediates_only=True
         )
-        return list(levels), levels[-1].mean(dim=(-2, -1))
+        return list(levels), self.pool(levels[-1])
 
 
 def build_backbone(
@@ -215,12 +233,20 @@ def build_backbone(
     weights_path: str | Path | None = None,
     width: int = 64,
     norm: str = "batch",
+    spatial_softmax_keypoints: int | None = None,
 ) -> Backbone:
-    """``resnet18``/``resnet34`` (``width``, ``norm``) or any timm ViT name (e.g. ``vit_base_patch16_224``)."""
+    """``resnet18``/``resnet34`` (``width``, ``norm``) or any timm ViT name (e.g. ``vit_base_patch16_224``);
+    the last level is pooled by its mean, or into ``spatial_softmax_keypoints`` keypoints."""
+    backbone: Backbone
     if name in RESNETS:
-        return ResNetBackbone(name, weights_path, width=width, norm=norm)
-    if name.startswith(("vit_", "deit_")):
+        backbone = ResNetBackbone(name, weights_path, width=width, norm=norm)
+    elif name.startswith(("vit_", "deit_")):
         if width != 64 or norm != "batch":
             raise GeoPropError(f"backbone_width/backbone_norm apply to ResNets only, not to {name!r}")
-        return ViTBackbone(name, image_size, weights_path=weights_path)
-    raise GeoPropError(f"unknown backbone {name!r}; use one of {RESNETS} or a timm ViT such as 'vit_base_patch16_224'")
+        backbone = ViTBackbone(name, image_size, weights_path=weights_path)
+    else:
+        raise GeoPropError(
+            f"unknown backbone {name!r}; use one of {RESNETS} or a timm ViT such as 'vit_base_patch16_224'"
+        )
+    backbone.set_global_pool(spatial_softmax_keypoints)
+    return backbone

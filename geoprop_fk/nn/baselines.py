@@ -60,6 +60,7 @@ class VanillaEncoder(StateVisionEncoder):
         num_arms: int | None = None,
         backbone_weights: str | Path | None = None,
         ee_links: list[str] | None = None,
+        spatial_softmax_keypoints: int | None = None,
     ) -> None:
         """``state_hidden``: hidden width of the state MLP (default ``d_model``; larger values make
         the parameter-matched control of the study). Other arguments: :class:`StateVisionEncoder`."""
@@ -74,6 +75,7 @@ class VanillaEncoder(StateVisionEncoder):
             num_arms=num_arms,
             backbone_weights=backbone_weights,
             ee_links=ee_links,
+            spatial_softmax_keypoints=spatial_softmax_keypoints,
         )
         d, h = self.d_model, state_hidden or self.d_model
         self.state_mlp = nn.Sequential(nn.Linear(PROPRIO_DIM * self.num_arms, h), nn.ReLU(), nn.Linear(h, d))
@@ -106,6 +108,7 @@ class RawStateEncoder(StateVisionEncoder):
         num_arms: int | None = None,
         backbone_weights: str | Path | None = None,
         ee_links: list[str] | None = None,
+        spatial_softmax_keypoints: int | None = None,
     ) -> None:
         super().__init__(
             urdf,
@@ -118,6 +121,7 @@ class RawStateEncoder(StateVisionEncoder):
             num_arms=num_arms,
             backbone_weights=backbone_weights,
             ee_links=ee_links,
+            spatial_softmax_keypoints=spatial_softmax_keypoints,
         )
         if PROPRIO_DIM * self.num_arms > self.d_model:
             raise ValueError(f"d_model={self.d_model} is smaller than the raw state ({PROPRIO_DIM * self.num_arms})")
@@ -156,6 +160,7 @@ class HeatmapEncoder(StateVisionEncoder):
         num_arms: int | None = None,
         backbone_weights: str | Path | None = None,
         ee_links: list[str] | None = None,
+        spatial_softmax_keypoints: int | None = None,
     ) -> None:
         """``sigma_px``: Gaussian width (default 4% of the shorter image side)."""
         super().__init__(
@@ -169,6 +174,7 @@ class HeatmapEncoder(StateVisionEncoder):
             num_arms=num_arms,
             backbone_weights=backbone_weights,
             ee_links=ee_links,
+            spatial_softmax_keypoints=spatial_softmax_keypoints,
         )
         w, h = self.image_size
         self.sigma_px = float(sigma_px) if sigma_px is not None else 0.04 * min(w, h)
@@ -221,6 +227,7 @@ class RCPEEncoder(StateVisionEncoder):
         num_arms: int | None = None,
         backbone_weights: str | Path | None = None,
         ee_links: list[str] | None = None,
+        spatial_softmax_keypoints: int | None = None,
     ) -> None:
         """``n_freqs``: sinusoidal frequencies per offset coordinate."""
         super().__init__(
@@ -234,6 +241,7 @@ class RCPEEncoder(StateVisionEncoder):
             num_arms=num_arms,
             backbone_weights=backbone_weights,
             ee_links=ee_links,
+            spatial_softmax_keypoints=spatial_softmax_keypoints,
         )
         self.n_freqs = n_freqs
         self.fusion = LevelFusion(self.backbone.channels, self.d_model)

@@ -111,6 +111,8 @@ class StateVisionEncoder(nn.Module):
         image_size: (W, H) of the images; defaults to the camera's size (else 224 x 224).
         num_arms: arms for Cartesian state without a robot model.
         backbone_weights: optional local state-dict file for the backbone.
+        spatial_softmax_keypoints: pool the last backbone level into this many spatial-softmax
+            keypoints for the global token (Diffusion Policy's pooling); None: its mean.
         ee_links: EE links when ``urdf`` is a URDF path or XML.
     """
 
@@ -132,6 +134,7 @@ class StateVisionEncoder(nn.Module):
         num_arms: int | None = None,
         backbone_weights: str | Path | None = None,
         ee_links: list[str] | None = None,
+        spatial_softmax_keypoints: int | None = None,
     ) -> None:
         super().__init__()
         self.robot: RobotModel | None = None
@@ -149,7 +152,12 @@ class StateVisionEncoder(nn.Module):
         self.camera: Camera | None = self._checked_camera(cam) if cam is not None else None
         self.d_model = d_model
         self.backbone: Backbone = build_backbone(
-            backbone, self.image_size, backbone_weights, width=backbone_width, norm=backbone_norm
+            backbone,
+            self.image_size,
+            backbone_weights,
+            width=backbone_width,
+            norm=backbone_norm,
+            spatial_softmax_keypoints=spatial_softmax_keypoints,
         )
         if self.extra_input_channels():
             self.backbone.expand_input_channels(self.extra_input_channels())

@@ -33,6 +33,9 @@ class PolicyConfig:
         crop_size: (W, H) of the random crop in training / centre crop at inference (DP's
             augmentation; None: no crop). Each crop shifts its camera's principal point.
         backbone, backbone_width, backbone_norm, d_model: the encoder's backbone and token width.
+        spatial_softmax_keypoints: the global token pools the last backbone level into this many
+            spatial-softmax keypoints, as Diffusion Policy's ResNet does (it keeps *where* things
+            are, e.g. the button); None: the mean over positions.
         history, lookahead_steps, history_stride: GeoProp's look-ahead fit.
         state_hidden: the Vanilla state MLP's hidden width (parameter-matched control).
         obs_horizon: To; action_horizon: Ta (the predicted chunk); n_action_steps: actions executed
@@ -63,6 +66,7 @@ class PolicyConfig:
     backbone_width: int = 16  # ResNet stem width: 64 = standard, 16 = 16-32-64-128
     backbone_norm: str = "group"  # batch | group (GroupNorm, DP's obs_encoder_group_norm)
     d_model: int = 64  # token width D
+    spatial_softmax_keypoints: int | None = 32  # global token: spatial-softmax keypoints (None: average pool)
     history: int = 4  # frames in GeoProp's quadratic look-ahead fit
     lookahead_steps: int = 1  # control steps from the newest frame to the look-ahead point
     history_stride: int = 1  # control steps between the frames of the look-ahead fit
@@ -163,6 +167,8 @@ class PolicyConfig:
         values = dict(data)
         # configs written before relative actions existed trained on absolute joint targets
         values.setdefault("relative_actions", False)
+        # ... and before the spatial-softmax global pool existed pooled by the mean
+        values.setdefault("spatial_softmax_keypoints", None)
         for key in ("image_size", "crop_size", "down_dims"):
             if values.get(key) is not None:
                 values[key] = tuple(values[key])

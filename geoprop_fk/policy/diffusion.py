@@ -172,7 +172,11 @@ class DiffusionPolicy(nn.Module):
         from ..nn import ENCODERS
         from ..nn.backbones import RESNETS
 
-        options: dict[str, Any] = {"backbone": config.backbone, "d_model": config.d_model}
+        options: dict[str, Any] = {
+            "backbone": config.backbone,
+            "d_model": config.d_model,
+            "spatial_softmax_keypoints": config.spatial_softmax_keypoints,
+        }
         if config.backbone in RESNETS:  # width and norm are ResNet settings (ViTs keep their own)
             options.update(backbone_width=config.backbone_width, backbone_norm=config.backbone_norm)
         cls = ENCODERS[config.encoder][0]
