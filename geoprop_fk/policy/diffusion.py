@@ -352,8 +352,10 @@ class DiffusionPolicy(nn.Module):
         else:
             x = torch.randn(shape, generator=generator).to(cond.device)
         self.sampler.set_timesteps(self.config.num_inference_steps)
-        for t in self.sampler.timesteps:
-            eps = self.unet(x, t.to(cond.device), cond)
+        # the conditioning of every step at once (one matmul per block, not one per block and step)
+        film = self.unet.film_terms(self.sampler.timesteps, cond)
+        for k, t in enumerate(self.sampler.timesteps):
+            eps = self.unet(x, None, None, film=[f[k] for f in film])
             x = self.sampler.step(eps, t, x, generator=generator).prev_sample
         actions = self.unnormalise_actions(x)
         if not self.config.uses_relative_actions:

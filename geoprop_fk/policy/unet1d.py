@@ -59,9 +59,11 @@ class ConditionalResidualBlock1D(nn.Module):
         self.cond_encoder = nn.Sequential(nn.Mish(), nn.Linear(cond_dim, 2 * c_out if predict_scale else c_out))
         self.residual_conv = nn.Conv1d(c_in, c_out, 1) if c_in != c_out else nn.Identity()
 
-    def forward(self, x: torch.Tensor, cond: torch.Tensor) -> torch.Tensor:
+    def forward(self, x: torch.Tensor, cond: torch.Tensor | None, film: torch.Tensor | None = None) -> torch.Tensor:
+        """``x`` (B, C_in, T); ``cond`` (B, cond_dim), or ``film`` = ``cond_encoder(cond)`` (B, C or
+        2C) computed beforehand (:meth:`ConditionalUnet1D.film_terms`)."""
         out = self.blocks[0](x)
-        film = self.cond_encoder(cond)[..., None]  # (B, C or 2C, 1)
+        film = (self.cond_encoder(cond) if film is None else film)[..., None]  # (B, C or 2C, 1)
         if self.predict_scale:
             scale, bias = film.chunk(2, dim=1)
             out = scale * out + bias
@@ -131,20 +133,56 @@ class ConditionalUnet1D(nn.Module):
             Conv1dBlock(down_dims[0], down_dims[0], kernel_size, n_groups), nn.Conv1d(down_dims[0], input_dim, 1)
         )
 
-    def forward(self, sample: torch.Tensor, timestep: torch.Tensor | int, global_cond: torch.Tensor) -> torch.Tensor:
+    def _blocks(self) -> list[ConditionalResidualBlock1D]:
+        """The conditioned blocks in the order :meth:`forward` runs them."""
+        down = [b for res1, res2, _ in self.down_modules for b in (res1, res2)]
+        up = [b for res1, res2, _ in self.up_modules for b in (res1, res2)]
+        return [*down, *self.mid_modules, *up]
+
+    def film_terms(self, timesteps: torch.Tensor, global_cond: torch.Tensor) -> list[torch.Tensor]:
+        """Every block's FiLM terms for several diffusion steps at once: ``timesteps`` (S,),
+        ``global_cond`` (B, G) -> per block (S, B, C or 2C).
+
+        A sampler calls the UNet S times with the same observation; computing the conditioning
+        of all S steps in one batched call per block (instead of S calls) saves most of the small
+        matmuls of batch-1 inference. ``forward(..., film=[f[k] for f in terms])`` then equals
+        ``forward(..., timesteps[k], global_cond)``.
+        """
+        S, B = timesteps.shape[0], global_cond.shape[0]
+        step_emb = self.diffusion_step_encoder(timesteps.to(global_cond.device))  # (S, dsed)
+        cond = torch.cat(
+            (step_emb[:, None].expand(S, B, -1), global_cond[None].expand(S, B, -1).to(step_emb.dtype)), -1
+        ).reshape(S * B, -1)
+        return [block.cond_encoder(cond).view(S, B, -1) for block in self._blocks()]
+
+    def forward(
+        self,
+        sample: torch.Tensor,
+        timestep: torch.Tensor | int | None,
+        global_cond: torch.Tensor | None,
+        film: Sequence[torch.Tensor] | None = None,
+    ) -> torch.Tensor:
+        """``film``: the blocks' FiLM terms for this step (see :meth:`film_terms`), used instead
+        of ``timestep`` and ``global_cond`` (which may then be None)."""
         x = sample.transpose(1, 2)
-        if not torch.is_tensor(timestep):
-            timestep = torch.tensor([timestep], device=sample.device)
-        timestep = timestep.expand(sample.shape[0])
-        cond = torch.cat((self.diffusion_step_encoder(timestep), global_cond), -1)
+        cond = None
+        if film is None:
+            if not torch.is_tensor(timestep):
+                timestep = torch.tensor([timestep], device=sample.device)
+            timestep = timestep.expand(sample.shape[0])
+            cond = torch.cat((self.diffusion_step_encoder(timestep), global_cond), -1)
+        n_blocks = 4 * len(self.down_modules)  # 2 per down level, 2 per up level (one fewer), 2 in the middle
+        if film is not None and len(film) != n_blocks:
+            raise ValueError(f"film must hold one term per conditioned block ({n_blocks}), got {len(film)}")
+        terms = iter(film if film is not None else [None] * n_blocks)
         skips = []
         for res1, res2, down in self.down_modules:
-            x = res2(res1(x, cond), cond)
+            x = res2(res1(x, cond, next(terms)), cond, next(terms))
             skips.append(x)
             x = down(x)
         for block in self.mid_modules:
-            x = block(x, cond)
+            x = block(x, cond, next(terms))
         for res1, res2, up in self.up_modules:
             x = torch.cat((x, skips.pop()), 1)
-            x = up(res2(res1(x, cond), cond))
+            x = up(res2(res1(x, cond, next(terms)), cond, next(terms)))
         return self.final_conv(x).transpose(1, 2)
