@@ -1,0 +1,462 @@
+"""The paper's study in miniature: GeoProp against its baselines, a learning curve, the ablation.
+
+    .venv/bin/python benchmarks/study.py                    # the CPU miniature -> RESULTS.md
+    .venv/bin/python benchmarks/study.py --max-minutes 170  # as much as fits, then stop cleanly
+    .venv/bin/python benchmarks/study.py --report           # assemble RESULTS.md from the files
+    .venv/bin/python benchmarks/study.py --quick            # CI: tiny, a few minutes
+    .venv/bin/python benchmarks/study.py --paper            # the paper's protocol (GPU)
+    ... --tables main ablation --tasks sweep-into push-wall
+
+Every cell (table, task, variant) is a resumable unit under ``outputs/study/<scale>/<task>/
+<run>/``: the demonstrations are collected once per task (``<task>/demos.zarr``), training
+resumes from its checkpoint, and ``result.json`` is written atomically only when the cell is
+complete. A rerun skips complete cells and continues incomplete ones; a cell whose saved
+settings differ from the current ones is refused (never mixed into a table). The learning curve
+trains one run per variant to 4x its base and evaluates a snapshot of the policy after 1x, 2x and
+4x (``result_1x.json`` ...), so its 1x and 2x points sit mid-schedule of a 4x cosine run (not
+a run trained to 1x from scratch). Cell order: the main table's core tasks, the curve, the
+ablation, then the main table's extra tasks (``benchmarks/study_plan.py``).
+
+Evaluation seeds: episodes use env seeds 10,000 .. 10,000 + n - 1; demonstrations use seeds
+0 .. 2n - 1 at most (``collect_demos(seed=0)``): disjoint, and checked per cell against the
+seeds the dataset records.
+
+Sizing the CPU miniature (2-core machine, OMP_NUM_THREADS=1; figures in RESULTS.md's settings):
+see :data:`SIZING` - measured samples/s x steps = minutes per cell x cells per table.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import shutil
+import subprocess
+import sys
+import tempfile
+import time
+from dataclasses import replace
+from pathlib import Path
+from typing import Any
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from study_plan import (  # noqa: E402
+    EVAL_SEED_START,
+    SCALES,
+    TABLES,
+    Cell,
+    Scale,
+    StudyError,
+    plan,
+    resolve_out,
+    run_settings,
+    run_total,
+    snapshot_at,
+    unique_results,
+)
+
+REPO = Path(__file__).resolve().parents[1]
+
+#: How the miniature was sized (measured here; see RESULTS.md's settings section).
+SIZING = """\
+measured (benchmarks/study_pilot.py, sweep-into, 96 px images / 84 px crops, batch 64):
+  GeoProp at OMP_NUM_THREADS=1: see RESULTS.md (pending)
+"""
+
+
+# ---------------------------------------------------------------------------- small helpers
+def atomic_write_json(path: Path, data: dict[str, Any]) -> None:
+    """Write JSON via a temporary file in the same folder and ``os.replace``."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "w") as f:
+            json.dump(data, f, indent=2, sort_keys=True)
+            f.write("\n")
+        os.replace(tmp, path)
+    finally:
+        if os.path.exists(tmp):
+            os.remove(tmp)
+
+
+def read_json(path: Path) -> dict[str, Any] | None:
+    try:
+        return json.loads(path.read_text())
+    except (FileNotFoundError, json.JSONDecodeError):
+        return None
+
+
+def git_commit() -> dict[str, Any]:
+    def git(*args: str) -> str:
+        try:
+            return subprocess.run(["git", *args], cwd=REPO, capture_output=True, text=True, timeout=20).stdout.strip()
+        except (OSError, subprocess.SubprocessError):
+            return ""
+
+    return {"commit": git("rev-parse", "HEAD") or None, "dirty": bool(git("status", "--porcelain", "-uno"))}
+
+
+def load_average() -> list[float]:
+    try:
+        return [round(x, 2) for x in os.getloadavg()]
+    except OSError:
+        return []
+
+
+def settings_diff(saved: Any, current: Any, prefix: str = "") -> list[str]:
+    """Dotted keys whose values differ, with both values."""
+    if isinstance(saved, dict) and isinstance(current, dict):
+        out = []
+        for key in sorted(set(saved) | set(current)):
+            out += settings_diff(saved.get(key), current.get(key), f"{prefix}{key}.")
+        return out
+    return [] if saved == current else [f"{prefix[:-1]}: saved {saved!r}, now {current!r}"]
+
+
+# ---------------------------------------------------------------------------- demos
+def ensure_demos(scale: Scale, out: Path, task: str, env: str) -> Path:
+    """``<out>/<task>/demos.zarr``: reused when complete and matching, collected otherwise."""
+    from geoprop_fk.data import DatasetError, EpisodeStore
+    from geoprop_fk.sim.collect import collect_demos
+
+    path = out / task / "demos.zarr"
+    size = [scale.image_size, scale.image_size]
+    if path.exists():
+        try:
+            store = EpisodeStore(path)
+            attrs = store.attrs
+            if attrs.get("task") != task or list(attrs.get("image_size", [])) != size:
+                raise StudyError(
+                    f"{path} holds {attrs.get('task')!r} demos at {attrs.get('image_size')} px, this scale wants "
+                    f"{task!r} at {size}: use another --out or remove it"
+                )
+            if store.n_episodes >= scale.demos:
+                return path
+            print(f"study: {path} has {store.n_episodes} of {scale.demos} demos; collecting again", flush=True)
+        except DatasetError as err:
+            print(f"study: {path} is not usable ({err}); collecting again", flush=True)
+    t0 = time.perf_counter()
+    report = collect_demos(
+        env,
+        task,
+        scale.demos,
+        path,
+        image_size=(scale.image_size, scale.image_size),
+        seed=0,
+        progress=False,
+        overwrite=True,
+    )
+    if report.succeeded < scale.demos:
+        raise StudyError(f"the {task} expert gave {report.succeeded} of {scale.demos} demos ({report.failed} failed)")
+    print(
+        f"study: {task}: {report.succeeded} demos ({report.steps} steps) in {time.perf_counter() - t0:.0f} s",
+        flush=True,
+    )
+    return path
+
+
+def demo_seeds(path: Path) -> set[int]:
+    from geoprop_fk.data import EpisodeStore
+
+    store = EpisodeStore(path)
+    return set(store.used_seeds()) | {int(s) for s in store.attrs.get("failed_seeds", [])}
+
+
+# ---------------------------------------------------------------------------- training
+def train_config(scale: Scale, cell: Cell, out: Path, dataset: Path, settings: dict[str, Any]) -> Any:
+    """The run's :class:`TrainConfig` (its full schedule; ``stop_after_steps`` set by the caller)."""
+    from geoprop_fk.policy import PolicyConfig
+    from geoprop_fk.training import TrainConfig
+
+    total = run_total(scale, cell)
+    steps = total if scale.steps > 0 else 0
+    return TrainConfig(
+        dataset=str(dataset),
+        out=str(out / cell.run / "train"),
+        policy=PolicyConfig.from_dict(settings["policy"]),
+        steps=steps,
+        epochs=total if steps == 0 else 1,
+        batch_size=scale.batch_size,
+        lr=scale.lr,
+        precision=scale.precision,
+        seed=cell.seed,
+        val_every=max(1, (steps or 10**9) // 4),
+        checkpoint_every=max(1, min(250, (steps or 10**9) // 4)),
+        log_every=max(1, min(25, steps or 25)),
+        progress=False,
+    )
+
+
+def steps_of(scale: Scale, cfg: Any, amount: int) -> int:
+    """Optimiser steps of ``amount`` steps or epochs (epochs: the dataset's windows per epoch)."""
+    if scale.steps > 0:
+        return amount
+    from geoprop_fk.training import build_policy
+    from geoprop_fk.training.loop import epoch_batches
+
+    _, train_ds, _ = build_policy(cfg)
+    return amount * len(epoch_batches(len(train_ds), cfg.batch_size, 1, 0, cfg.seed, 0))
+
+
+def checkpoint_step(cfg: Any) -> int | None:
+    if not cfg.checkpoint_path.is_file():
+        return None
+    import torch
+
+    return int(torch.load(cfg.checkpoint_path, map_location="cpu", weights_only=False)["step"])
+
+
+def train_to(cfg: Any, stop: int, run_dir: Path) -> None:
+    """Train (resuming) until ``stop`` steps are done; one line per session in sessions.jsonl."""
+    from geoprop_fk.training import train
+
+    done = checkpoint_step(cfg)
+    if done is not None and done > stop:
+        raise StudyError(f"{cfg.checkpoint_path} is at step {done}, past this cell's {stop}; its snapshot is gone")
+    if done == stop and (cfg.policy_dir / "config.json").is_file():
+        return
+    start = done or 0
+    result = train(replace(cfg, resume=done is not None, stop_after_steps=stop))
+    with (run_dir / "sessions.jsonl").open("a") as f:
+        f.write(
+            json.dumps(
+                {
+                    "from_step": start,
+                    "to_step": result.steps,
+                    "seconds": result.seconds,
+                    "samples": (result.steps - start) * cfg.batch_size,
+                    "samples_per_s": result.samples_per_s,
+                    "load_avg": load_average(),
+                    "time_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+                }
+            )
+            + "\n"
+        )
+
+
+def train_time(run_dir: Path, up_to: int) -> tuple[float, float, int]:
+    """(seconds, samples/s, steps) of the sessions that trained steps <= ``up_to``."""
+    path = run_dir / "sessions.jsonl"
+    rows = [json.loads(line) for line in path.read_text().splitlines() if line.strip()] if path.is_file() else []
+    rows = [r for r in rows if r["to_step"] <= up_to and r["to_step"] > r["from_step"]]
+    seconds = sum(r["seconds"] for r in rows)
+    samples = sum(r["samples"] for r in rows)
+    return seconds, samples / seconds if seconds > 0 else float("nan"), max((r["to_step"] for r in rows), default=0)
+
+
+def snapshot(policy_dir: Path, target: Path) -> None:
+    """Copy the saved policy to ``target`` atomically (the curve's per-multiple policy)."""
+    tmp = Path(tempfile.mkdtemp(prefix=f".{target.name}.", dir=target.parent))
+    try:
+        shutil.copytree(policy_dir, tmp, dirs_exist_ok=True)
+        if target.exists():
+            shutil.rmtree(target)
+        os.replace(tmp, target)
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+
+
+# ---------------------------------------------------------------------------- one cell
+def check_settings(run_dir: Path, settings: dict[str, Any], cell: Cell) -> None:
+    """Refuse a run whose saved settings differ; save them on its first start."""
+    saved = read_json(run_dir / "settings.json")
+    if saved is None:
+        atomic_write_json(run_dir / "settings.json", settings)
+        return
+    diff = settings_diff(saved, settings)
+    if diff:
+        raise StudyError(
+            f"{cell.key}: {run_dir} was started with other settings ({'; '.join(diff)}); refusing to mix it in. "
+            "Use the settings it was made with, another --out, or remove the folder to start it again"
+        )
+
+
+def run_cell(scale: Scale, cell: Cell, out: Path, n_envs: int, command: str) -> dict[str, Any]:
+    """Train (resuming), evaluate and write the cell's result file; returns the result."""
+    from geoprop_fk.evaluation import evaluate_policy
+
+    run_dir = out / cell.run
+    run_dir.mkdir(parents=True, exist_ok=True)
+    settings = run_settings(scale, cell)
+    check_settings(run_dir, settings, cell)
+    dataset = ensure_demos(scale, out, cell.task, cell.env)
+    cfg = train_config(scale, cell, out, dataset, settings)
+    stop = steps_of(scale, cfg, snapshot_at(scale, cell))
+    policy_dir = cfg.policy_dir
+    if cell.multiple is not None:
+        policy_dir = run_dir / "snapshots" / f"policy_{cell.multiple}x"
+        if not (policy_dir / "config.json").is_file():
+            train_to(cfg, stop, run_dir)
+            snapshot(cfg.policy_dir, policy_dir)
+    else:
+        train_to(cfg, stop, run_dir)
+    train_s, samples_per_s, _ = train_time(run_dir, stop)
+    n = scale.episodes
+    overlap = set(range(EVAL_SEED_START, EVAL_SEED_START + n)) & demo_seeds(dataset)
+    if overlap:
+        raise StudyError(f"{cell.key}: evaluation seeds {sorted(overlap)} were used by demonstrations in {dataset}")
+    res = evaluate_policy(
+        policy_dir,
+        cell.env,
+        cell.task,
+        n,
+        seed=EVAL_SEED_START,
+        n_envs=n_envs,
+        max_steps=scale.max_episode_steps,
+        progress=False,
+    )
+    res.to_json(run_dir / cell.result_name.replace("result", "eval"))
+    lo, hi = res.interval()
+    result = {
+        "cell": cell.key,
+        "scale": scale.name,
+        "table": cell.table,
+        "task": cell.task,
+        "variant": cell.variant,
+        "encoder": cell.encoder,
+        "backbone": cell.backbone,
+        "seed": cell.seed,
+        "multiple": cell.multiple,
+        "success": res.successes,
+        "n": res.n_episodes,
+        "success_rate": res.success_rate,
+        "interval": [lo, hi],
+        "train_wall_s": train_s,
+        "eval_wall_s": res.wall_s,
+        "steps": stop,
+        "samples_per_s": samples_per_s,
+        "eval_seeds": [EVAL_SEED_START, EVAL_SEED_START + n - 1],
+        "settings": settings,
+        "git": git_commit(),
+        "load_avg": load_average(),
+        "command": command,
+        "finished_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+    }
+    atomic_write_json(run_dir / cell.result_name, result)
+    return result
+
+
+def result_status(scale: Scale, cell: Cell, out: Path) -> tuple[str, dict[str, Any] | None, str]:
+    """("done" | "missing" | "refused", result, why) of a planned cell from its files."""
+    result = read_json(out / cell.result_path)
+    if result is None:
+        return "missing", None, ""
+    diff = settings_diff(result.get("settings"), run_settings(scale, cell))
+    if diff:
+        return "refused", result, "; ".join(diff)
+    return "done", result, ""
+
+
+# ---------------------------------------------------------------------------- the study
+def run_study(
+    scale: Scale,
+    cells: list[Cell],
+    out: Path,
+    max_minutes: float | None,
+    n_envs: int,
+    command: str,
+) -> dict[str, list[str]]:
+    """Run every incomplete cell in order (skipping complete ones); returns {done, refused, left}."""
+    t0 = time.perf_counter()
+    todo = unique_results(cells)
+    outcome: dict[str, list[str]] = {"done": [], "refused": [], "left": [], "skipped": []}
+    for i, cell in enumerate(todo, 1):
+        tag = f"[{i}/{len(todo)}] {cell.key}"
+        elapsed = (time.perf_counter() - t0) / 60
+        if max_minutes is not None and elapsed >= max_minutes:
+            outcome["left"] += [c.key for c in todo[i - 1 :] if result_status(scale, c, out)[0] != "done"]
+            print(f"study: {elapsed:.1f} of {max_minutes:g} minutes used; stopping before {cell.key}", flush=True)
+            break
+        status, result, why = result_status(scale, cell, out)
+        if status == "done":
+            outcome["skipped"].append(cell.key)
+            print(f"{tag}: complete ({cell.result_path}), skipped", flush=True)
+            continue
+        if status == "refused":
+            outcome["refused"].append(cell.key)
+            print(f"{tag}: REFUSED: {cell.result_path} was made with other settings ({why})", flush=True)
+            continue
+        try:
+            result = run_cell(scale, cell, out, n_envs, command)
+        except StudyError as err:
+            outcome["refused"].append(cell.key)
+            print(f"{tag}: REFUSED: {err}", flush=True)
+            continue
+        lo, hi = result["interval"]
+        outcome["done"].append(cell.key)
+        print(
+            f"{tag}: {result['success']}/{result['n']} = {100 * result['success_rate']:.0f}% "
+            f"[{100 * lo:.0f}, {100 * hi:.0f}]; {result['steps']} steps, train {result['train_wall_s'] / 60:.1f} min "
+            f"({result['samples_per_s']:.1f} samples/s), eval {result['eval_wall_s'] / 60:.1f} min; "
+            f"elapsed {(time.perf_counter() - t0) / 60:.1f} min, load {result['load_avg']}",
+            flush=True,
+        )
+    return outcome
+
+
+def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    size = parser.add_mutually_exclusive_group()
+    size.add_argument("--quick", action="store_true", help="tiny CI scale (a few minutes)")
+    size.add_argument("--paper", action="store_true", help="the paper's protocol (GPU)")
+    parser.add_argument("--tables", nargs="+", choices=TABLES, help="tables to run (default: all)")
+    parser.add_argument("--tasks", nargs="+", help="task list of every selected table (default: the scale's)")
+    parser.add_argument("--out", help="output folder (default outputs/study/<scale>)")
+    parser.add_argument("--report-path", help="report file (default: RESULTS.md; quick/paper: in --out)")
+    parser.add_argument("--report", action="store_true", help="only assemble the report from the result files")
+    parser.add_argument("--max-minutes", type=float, help="stop after the cell that uses up this budget")
+    parser.add_argument("--n-envs", type=int, help="parallel evaluation envs (default: the scale's)")
+    parser.add_argument("--steps", type=int, help="override the scale's training steps (a different setting)")
+    parser.add_argument("--episodes", type=int, help="override the evaluation episodes (a different setting)")
+    parser.add_argument("--list", action="store_true", help="print the planned cells and exit")
+    return parser.parse_args(argv)
+
+
+def scale_from_args(args: argparse.Namespace) -> Scale:
+    scale = SCALES["quick" if args.quick else "paper" if args.paper else "mini"]
+    if args.steps is not None:
+        scale = replace(scale, steps=args.steps)
+    if args.episodes is not None:
+        scale = replace(scale, episodes=args.episodes)
+    return scale
+
+
+def report_path(scale: Scale, out: Path, given: str | None) -> Path:
+    if given:
+        return Path(given)
+    return REPO / "RESULTS.md" if scale.name == "mini" else out / f"RESULTS_{scale.name}.md"
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = parse_args(argv)
+    scale = scale_from_args(args)
+    out = resolve_out(scale, args.out)
+    tables = tuple(args.tables) if args.tables else None
+    cells = plan(scale, tables, tuple(args.tasks) if args.tasks else None)
+    command = "benchmarks/study.py " + " ".join(sys.argv[1:] if argv is None else argv)
+    if args.list:
+        for cell in cells:
+            print(cell.key, "->", cell.result_path)
+        return 0
+    outcome: dict[str, list[str]] = {"refused": []}
+    if not args.report:
+        print(f"study: {scale.name} scale, {len(unique_results(cells))} runs/snapshots -> {out}", flush=True)
+        outcome = run_study(scale, cells, out, args.max_minutes, args.n_envs or scale.n_envs, command)
+    from study_report import write_report
+
+    path = write_report(
+        scale,
+        cells,
+        out,
+        report_path(scale, out, args.report_path),
+        command,
+        result_status,
+        SIZING if scale.name == "mini" else "",
+    )
+    print(f"study: report {path}", flush=True)
+    return 2 if outcome.get("refused") else 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
