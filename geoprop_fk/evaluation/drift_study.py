@@ -1,0 +1,303 @@
+"""The drift-robustness study (the paper's calibration-drift figure): sweep test-time extrinsic
+drifts for one policy into a tidy table, find where GeoProp falls below the baselines, and draw
+the two-panel figure and the qualitative overlay.
+
+Drifts are along / about the camera's own OpenCV axes (:mod:`geoprop_fk.camera.drift`):
+translation along x (right), y (down), z (depth, the optical axis); rotation roll (about z),
+pitch (about x), yaw (about y). Magnitudes are in cm and degrees; the rendered images stay the
+same, only the policy's calibration moves (:class:`~geoprop_fk.evaluation.drift.DriftSetting`).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ..camera import FeatureGrid
+from ..exceptions import GeoPropError
+from .drift import DriftSetting
+
+#: The paper's sweep: translation per camera axis (cm) and rotation per axis (degrees).
+TRANSLATIONS_CM = (0.0, 0.5, 1.0, 1.5, 2.5, 5.0)
+ROTATIONS_DEG = (0.0, 0.5, 1.0, 1.5, 3.0)
+#: Axis name -> index into (dx, dy, dz) / (roll, pitch, yaw).
+TRANSLATION_AXES = {"x": 0, "y": 1, "z (depth)": 2}
+ROTATION_AXES = {"roll": 0, "pitch": 1, "yaw": 2}
+KINDS = {"translation": ("cm", TRANSLATION_AXES), "rotation": ("deg", ROTATION_AXES)}
+#: Columns of the table :func:`sweep_drifts` returns.
+COLUMNS = ("policy", "kind", "axis", "magnitude", "unit", "successes", "episodes", "success", "lo", "hi", "wall_s")
+
+
+@dataclass(frozen=True)
+class DriftPoint:
+    """One point of the sweep: a single-axis drift of ``magnitude`` (cm or degrees)."""
+
+    kind: str  # "translation" | "rotation"
+    axis: str  # a key of TRANSLATION_AXES / ROTATION_AXES
+    magnitude: float
+
+    def __post_init__(self) -> None:
+        if self.kind not in KINDS:
+            raise GeoPropError(f"drift kind must be one of {sorted(KINDS)}, got {self.kind!r}")
+        axes = KINDS[self.kind][1]
+        if self.axis not in axes:
+            raise GeoPropError(f"{self.kind} axis must be one of {list(axes)}, got {self.axis!r}")
+        if not (math.isfinite(self.magnitude) and self.magnitude >= 0):
+            raise GeoPropError(f"drift magnitude must be finite and >= 0, got {self.magnitude}")
+
+    @property
+    def unit(self) -> str:
+        return KINDS[self.kind][0]
+
+    def setting(self) -> DriftSetting:
+        """The :class:`DriftSetting` of this point (metres and degrees)."""
+        vector = [0.0, 0.0, 0.0]
+        vector[KINDS[self.kind][1][self.axis]] = (
+            self.magnitude / 100.0 if self.kind == "translation" else self.magnitude
+        )
+        if self.kind == "translation":
+            return DriftSetting(translation_m=tuple(vector))  # type: ignore[arg-type]
+        return DriftSetting(rotation_deg=tuple(vector))  # type: ignore[arg-type]
+
+
+def drift_grid(
+    translations_cm: Sequence[float] = TRANSLATIONS_CM,
+    rotations_deg: Sequence[float] = ROTATIONS_DEG,
+    translation_axes: Sequence[str] = tuple(TRANSLATION_AXES),
+    rotation_axes: Sequence[str] = tuple(ROTATION_AXES),
+) -> list[DriftPoint]:
+    """Every (kind, axis, magnitude) of the sweep (zero drift once per axis; evaluated once)."""
+    return [DriftPoint("translation", a, float(m)) for a in translation_axes for m in translations_cm] + [
+        DriftPoint("rotation", a, float(m)) for a in rotation_axes for m in rotations_deg
+    ]
+
+
+def _setting_key(setting: DriftSetting) -> tuple[float, ...]:
+    t, r = setting.translation_m, setting.rotation_deg
+    return (*np.round(np.asarray(t, dtype=float), 12), *np.round(np.asarray(r, dtype=float), 12))
+
+
+def sweep_drifts(
+    policy: Any,
+    env_kind: str,
+    task: str,
+    points: Sequence[DriftPoint],
+    n_episodes: int,
+    label: str = "GeoProp",
+    evaluate: Callable[..., Any] | None = None,
+    **evaluate_kwargs: Any,
+) -> Any:
+    """Evaluate ``policy`` at every drift point -> a pandas DataFrame with :data:`COLUMNS`.
+
+    Identical drifts (every axis's zero) are evaluated once and share their row values. Every
+    point uses the same evaluation seeds, so differences are the drift's, not the episodes'.
+
+    Args:
+        policy: a DiffusionPolicy or a saved policy directory.
+        points: from :func:`drift_grid` (or a few, e.g. for a baseline).
+        label: the ``policy`` column (e.g. "GeoProp", "Vanilla").
+        evaluate: the evaluation function (default :func:`geoprop_fk.evaluation.evaluate_policy`).
+        evaluate_kwargs: passed on (``seed``, ``n_envs``, ``max_steps``, ``progress``, ...).
+
+    Returns:
+        DataFrame, one row per point: success rate and its 95% Wilson interval (lo, hi).
+    """
+    import pandas as pd
+
+    if evaluate is None:
+        from .rollout import evaluate_policy as evaluate
+    if n_episodes < 1:
+        raise GeoPropError(f"n_episodes must be >= 1, got {n_episodes}")
+    if isinstance(policy, (str, Path)):
+        from .lerobot_policy import load_policy
+
+        policy = load_policy(policy)
+    cache: dict[tuple[float, ...], Any] = {}
+    rows = []
+    for point in points:
+        setting = point.setting()
+        key = _setting_key(setting)
+        if key not in cache:
+            cache[key] = evaluate(policy, env_kind, task, n_episodes, drift=setting, **evaluate_kwargs)
+        res = cache[key]
+        lo, hi = res.interval()
+        rows.append(
+            {
+                "policy": label,
+                "kind": point.kind,
+                "axis": point.axis,
+                "magnitude": point.magnitude,
+                "unit": point.unit,
+                "successes": res.successes,
+                "episodes": res.n_episodes,
+                "success": res.success_rate,
+                "lo": lo,
+                "hi": hi,
+                "wall_s": res.wall_s,
+            }
+        )
+    return pd.DataFrame(rows, columns=list(COLUMNS))
+
+
+def nominal_success(table: Any, policy: str) -> float:
+    """The success rate of ``policy`` at zero drift in ``table``."""
+    rows = table[(table["policy"] == policy) & (table["magnitude"] == 0.0)]
+    if rows.empty:
+        raise GeoPropError(
+            f"no zero-drift row for policy {policy!r}; policies in the table: {sorted(set(table['policy']))}"
+        )
+    return float(rows["success"].iloc[0])
+
+
+def first_drift_below(table: Any, reference: float, policy: str = "GeoProp") -> Any:
+    """Per (kind, axis): the smallest magnitude where ``policy``'s success is below ``reference``
+    (e.g. the better baseline's rate), NaN where it never is -> DataFrame (kind, axis,
+    magnitude, unit)."""
+    import pandas as pd
+
+    rows = []
+    ours = table[table["policy"] == policy]
+    if ours.empty:
+        raise GeoPropError(f"no rows for policy {policy!r} in the table")
+    for (kind, axis), group in ours.groupby(["kind", "axis"], sort=False):
+        group = group.sort_values("magnitude")
+        below = group[group["success"] < reference]
+        rows.append(
+            {
+                "kind": kind,
+                "axis": axis,
+                "magnitude": float(below["magnitude"].iloc[0]) if not below.empty else float("nan"),
+                "unit": group["unit"].iloc[0],
+            }
+        )
+    return pd.DataFrame(rows, columns=["kind", "axis", "magnitude", "unit"])
+
+
+def describe_crossings(crossings: Any, reference: float, reference_label: str = "the better baseline") -> str:
+    """One sentence per kind naming the drift at which the policy falls below the reference."""
+    lines = []
+    for kind, group in crossings.groupby("kind", sort=False):
+        hit = group.dropna(subset=["magnitude"])
+        unit = group["unit"].iloc[0]
+        if hit.empty:
+            lines.append(
+                f"{kind}: does not fall below {reference_label} ({100 * reference:.0f}%) at any swept drift in this run"
+            )
+            continue
+        parts = ", ".join(f"{r.axis} at {r.magnitude:g} {unit}" for r in hit.itertuples())
+        never = [r.axis for r in group.itertuples() if math.isnan(r.magnitude)]
+        tail = f"; {', '.join(never)} never" if never else ""
+        first = hit["magnitude"].min()
+        lines.append(
+            f"{kind}: first below {reference_label} ({100 * reference:.0f}%) at {first:g} {unit} ({parts}{tail})"
+        )
+    return "\n".join(lines)
+
+
+def plot_drift_curves(
+    table: Any,
+    baselines: Mapping[str, tuple[float, float, float]],
+    title: str = "",
+    path: str | Path | None = None,
+    policy: str = "GeoProp",
+) -> Any:
+    """The two-panel figure: success vs translation (per axis) and vs rotation (per axis) for
+    ``policy``, 95% intervals shaded; ``baselines`` {label: (rate, lo, hi)} as dashed horizontal
+    lines with their interval as a light band. Saved as PNG when ``path`` is given.
+
+    Returns:
+        the matplotlib Figure.
+    """
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, 2, figsize=(11, 4.2), sharey=True)
+    styles = ["--", "-.", ":"]
+    for ax, kind in zip(axes, KINDS, strict=True):
+        rows = table[(table["policy"] == policy) & (table["kind"] == kind)]
+        for axis, group in rows.groupby("axis", sort=False):
+            group = group.sort_values("magnitude")
+            (line,) = ax.plot(group["magnitude"], 100 * group["success"], "o-", label=f"{policy} {axis}")
+            ax.fill_between(
+                group["magnitude"], 100 * group["lo"], 100 * group["hi"], color=line.get_color(), alpha=0.15
+            )
+        for i, (label, (rate, lo, hi)) in enumerate(baselines.items()):
+            colour = f"C{7 + i % 3}"
+            ax.axhline(100 * rate, color=colour, ls=styles[i % len(styles)], lw=1.5, label=label)
+            ax.axhspan(100 * lo, 100 * hi, color=colour, alpha=0.07)
+        unit = KINDS[kind][0]
+        ax.set_xlabel(f"{kind} drift ({unit})")
+        ax.set_title(f"{kind} drift")
+        ax.set_ylim(-3, 103)
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=8, loc="lower left")
+    axes[0].set_ylabel("success (%), 95% Wilson interval shaded")
+    if title:
+        fig.suptitle(title)
+    fig.tight_layout()
+    if path is not None:
+        path = Path(path)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        fig.savefig(path, dpi=120)
+    return fig
+
+
+# ---------------------------------------------------------------------------- qualitative overlay
+NOMINAL_DOT, DRIFTED_DOT = (230, 20, 20), (30, 60, 240)  # red, blue
+NOMINAL_CELL, DRIFTED_CELL, BOTH_CELLS = (255, 140, 0), (0, 220, 230), (150, 40, 200)  # orange, cyan, purple
+
+
+def _cell_mask(grid: FeatureGrid, uv_px: np.ndarray, shape: tuple[int, int], scale: int) -> np.ndarray:
+    """Bool (H*scale, W*scale) of the aligned cell of pixel ``uv_px`` (2,) on the upscaled image."""
+    import torch
+
+    cell = grid.aligned_cell(torch.as_tensor(np.asarray(uv_px, dtype=np.float64)))
+    cu, cv = grid.to_pixels(cell.double()).tolist()
+    half = grid.stride / 2.0
+    mask = np.zeros((shape[0] * scale, shape[1] * scale), dtype=bool)
+    x0, x1 = int(round((cu - half + 0.5) * scale)), int(round((cu + half + 0.5) * scale))
+    y0, y1 = int(round((cv - half + 0.5) * scale)), int(round((cv + half + 0.5) * scale))
+    mask[max(y0, 0) : max(y1, 0), max(x0, 0) : max(x1, 0)] = True
+    return mask
+
+
+def draw_drift_comparison(
+    image_rgb: np.ndarray,
+    uv_nominal: np.ndarray,
+    uv_drifted: np.ndarray,
+    grid: FeatureGrid,
+    scale: int = 1,
+    alpha: float = 0.45,
+) -> np.ndarray:
+    """The paper's qualitative drift figure on one frame: EE projected with the calibrated camera
+    (red dot) and with the drifted one (blue dot); their grounding cells on ``grid`` (orange and
+    cyan, translucent; where they overlap, purple).
+
+    Args:
+        image_rgb: uint8 (H, W, 3); uv_nominal / uv_drifted: (2,) pixels of that image.
+        scale: nearest upscale applied first, so small images stay legible.
+
+    Returns:
+        uint8 (H*scale, W*scale, 3).
+    """
+    import cv2
+
+    image = np.asarray(image_rgb)
+    if image.dtype != np.uint8 or image.ndim != 3 or image.shape[2] != 3:
+        raise GeoPropError(f"image must be uint8 (H, W, 3), got {image.dtype} {image.shape}")
+    H, W = image.shape[:2]
+    out = np.repeat(np.repeat(image, scale, 0), scale, 1).astype(np.float64)
+    a = _cell_mask(grid, uv_nominal, (H, W), scale)
+    b = _cell_mask(grid, uv_drifted, (H, W), scale)
+    for mask, colour in ((a & ~b, NOMINAL_CELL), (b & ~a, DRIFTED_CELL), (a & b, BOTH_CELLS)):
+        out[mask] = (1 - alpha) * out[mask] + alpha * np.asarray(colour, dtype=np.float64)
+    out = np.ascontiguousarray(out.round().astype(np.uint8))
+    for uv, colour in ((uv_nominal, NOMINAL_DOT), (uv_drifted, DRIFTED_DOT)):
+        u, v = np.asarray(uv, dtype=np.float64)
+        centre = (int(round((u + 0.5) * scale - 0.5)), int(round((v + 0.5) * scale - 0.5)))
+        cv2.circle(out, centre, max(2, scale), colour, -1)
+    return out

@@ -1,0 +1,150 @@
+"""The drift study's sweep table, crossing, figure and qualitative overlay (a fake evaluator
+whose success falls with the drift stands in for rollouts)."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from geoprop_fk.camera import Camera, FeatureGrid
+from geoprop_fk.evaluation import DriftSetting, EpisodeResult, EvaluationResult, wilson_interval
+from geoprop_fk.evaluation.drift_study import (
+    BOTH_CELLS,
+    DRIFTED_CELL,
+    DRIFTED_DOT,
+    NOMINAL_CELL,
+    NOMINAL_DOT,
+    ROTATIONS_DEG,
+    TRANSLATIONS_CM,
+    DriftPoint,
+    describe_crossings,
+    draw_drift_comparison,
+    drift_grid,
+    first_drift_below,
+    nominal_success,
+    plot_drift_curves,
+    sweep_drifts,
+)
+from geoprop_fk.exceptions import GeoPropError
+
+N_EPISODES = 20
+
+
+def fake_rate(drift: DriftSetting) -> float:
+    """Success falls linearly with the drift: 10 points per cm (depth axis twice as fast), 20 per degree."""
+    t = np.abs(np.asarray(drift.translation_m)) * 100.0
+    r = np.abs(np.asarray(drift.rotation_deg))
+    return max(0.0, 0.8 - 0.1 * (t[0] + t[1] + 2 * t[2]) - 0.2 * r.sum())
+
+
+class FakeEvaluate:
+    def __init__(self) -> None:
+        self.calls: list[DriftSetting] = []
+
+    def __call__(
+        self, policy: object, env_kind: str, task: str, n: int, drift: DriftSetting, **_: object
+    ) -> EvaluationResult:
+        self.calls.append(drift)
+        k = round(fake_rate(drift) * n)
+        episodes = [EpisodeResult(seed=i, success=i < k, steps=10) for i in range(n)]
+        return EvaluationResult(env_kind, task, "geoprop", episodes, 1, 1.0, 10, drift=drift.to_dict())
+
+
+def test_drift_points_are_single_axis_drifts_in_metres_and_degrees() -> None:
+    from geoprop_fk.assets import CALIB_DIR
+
+    camera = Camera.from_file(CALIB_DIR / "panda_front.json")
+    points = drift_grid()
+    assert len(points) == 3 * len(TRANSLATIONS_CM) + 3 * len(ROTATIONS_DEG)
+    for point in points:
+        moved = point.setting().cameras(camera)[0]
+        vector = [0.0, 0.0, 0.0]
+        if point.kind == "translation":
+            vector[["x", "y", "z (depth)"].index(point.axis)] = point.magnitude / 100.0
+            expected = camera.perturbed(translation_m=vector)
+            shift_m = float(np.linalg.norm(moved.position_world.numpy() - camera.position_world.numpy()))
+            assert math.isclose(shift_m, point.magnitude / 100.0, abs_tol=1e-9)
+        else:
+            vector[["roll", "pitch", "yaw"].index(point.axis)] = point.magnitude
+            expected = camera.perturbed(rotation_deg=vector)
+        assert moved.allclose(expected, atol=1e-12)
+    z = DriftPoint("translation", "z (depth)", 1.0).setting().cameras(camera)[0]  # depth = along the optical axis
+    R_world_cam = camera.T_cam_world.numpy()[:3, :3].T
+    np.testing.assert_allclose(
+        z.position_world.numpy() - camera.position_world.numpy(), 0.01 * R_world_cam[:, 2], atol=1e-9
+    )
+    with pytest.raises(GeoPropError, match="axis must be one of"):
+        DriftPoint("rotation", "x", 1.0)
+    with pytest.raises(GeoPropError, match="magnitude"):
+        DriftPoint("translation", "x", -1.0)
+
+
+def test_sweep_table_evaluates_shared_zero_once_with_wilson_intervals() -> None:
+    evaluate = FakeEvaluate()
+    points = drift_grid()
+    table = sweep_drifts(object(), "tabletop", "press_button", points, N_EPISODES, evaluate=evaluate, progress=False)
+    assert len(table) == len(points)
+    assert len(evaluate.calls) == len(points) - 5  # the six axes share one zero-drift evaluation
+    zero = table[table["magnitude"] == 0.0]
+    assert len(zero) == 6 and zero["success"].nunique() == 1
+    for row in table.itertuples():
+        assert (row.lo, row.hi) == pytest.approx(wilson_interval(row.successes, row.episodes))
+        assert row.lo <= row.success <= row.hi
+        assert row.unit == ("cm" if row.kind == "translation" else "deg")
+    assert nominal_success(table, "GeoProp") == pytest.approx(0.8)
+    with pytest.raises(GeoPropError, match="no zero-drift row"):
+        nominal_success(table, "Vanilla")
+
+
+def test_first_drift_below_is_computed_from_the_table() -> None:
+    table = sweep_drifts(object(), "tabletop", "press_button", drift_grid(), N_EPISODES, evaluate=FakeEvaluate())
+    reference = 0.55
+    crossings = first_drift_below(table, reference)
+    assert len(crossings) == 6
+    for row in crossings.itertuples():
+        point_rates = [
+            (m, fake_rate(DriftPoint(row.kind, row.axis, m).setting()))
+            for m in (TRANSLATIONS_CM if row.kind == "translation" else ROTATIONS_DEG)
+        ]
+        expected = next((m for m, rate in point_rates if round(rate * N_EPISODES) / N_EPISODES < reference), math.nan)
+        assert (math.isnan(row.magnitude) and math.isnan(expected)) or row.magnitude == expected
+    depth = crossings[crossings["axis"] == "z (depth)"]["magnitude"].item()
+    x = crossings[crossings["axis"] == "x"]["magnitude"].item()
+    assert depth < x  # the fake hurts depth most: the crossing says so
+    text = describe_crossings(crossings, reference)
+    assert "translation: first below" in text and "rotation: first below" in text
+    never = describe_crossings(first_drift_below(table, 0.0), 0.0)
+    assert never.count("does not fall below") == 2
+
+
+def test_drift_figure_is_written(tmp_path: Path) -> None:
+    table = sweep_drifts(object(), "tabletop", "press_button", drift_grid(), 4, evaluate=FakeEvaluate())
+    fig = plot_drift_curves(table, {"Vanilla": (0.5, 0.3, 0.7), "No-Proprio": (0.4, 0.2, 0.6)}, "t", tmp_path / "d.png")
+    assert (tmp_path / "d.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert [len(ax.get_lines()) for ax in fig.axes] == [3 + 2, 3 + 2]  # three axes + two dashed baselines per panel
+
+
+def _pixels_of(image: np.ndarray, colour: tuple[int, int, int], tol: int = 40) -> int:
+    return int((np.abs(image.astype(int) - np.asarray(colour)).max(-1) < tol).sum())
+
+
+def test_qualitative_overlay_colours_cells_and_dots() -> None:
+    grid = FeatureGrid.resnet(16, 64, 64)  # 4 x 4 cells of 16 px
+    image = np.full((64, 64, 3), 255, dtype=np.uint8)
+    same = draw_drift_comparison(image, np.array([20.0, 20.0]), np.array([22.0, 18.0]), grid, alpha=1.0)
+    assert _pixels_of(same, BOTH_CELLS, 5) > 150 and _pixels_of(same, NOMINAL_CELL, 5) == 0
+    assert _pixels_of(same, DRIFTED_CELL, 5) == 0
+    apart = draw_drift_comparison(image, np.array([20.0, 20.0]), np.array([50.0, 40.0]), grid, scale=2, alpha=1.0)
+    assert apart.shape == (128, 128, 3)
+    assert _pixels_of(apart, NOMINAL_CELL, 5) > 500 and _pixels_of(apart, DRIFTED_CELL, 5) > 500
+    assert _pixels_of(apart, BOTH_CELLS, 5) == 0
+    cell = grid.aligned_cell(torch.tensor([20.0, 20.0])).tolist()
+    assert cell == [1, 1]  # the orange cell is centred on pixel 16
+    assert tuple(apart[2 * 16, 2 * 16]) == NOMINAL_CELL  # a cell pixel away from the dots
+    assert tuple(apart[2 * 20, 2 * 20]) == NOMINAL_DOT and tuple(apart[2 * 40, 2 * 50]) == DRIFTED_DOT
+    with pytest.raises(GeoPropError, match="uint8"):
+        draw_drift_comparison(image.astype(float), np.zeros(2), np.zeros(2), grid)
