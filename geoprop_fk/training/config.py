@@ -8,6 +8,7 @@ linear warm-up, batch 64, 100 epochs, EMA of the weights (diffusers' EMAModel, p
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -45,6 +46,12 @@ class TrainConfig:
         stop_after_steps: stop (with a checkpoint) once this many steps are done in total,
             without changing the schedule - a run cut into pieces that ``resume`` continues.
         progress: show a progress bar.
+        extrinsic_drift_cm_deg: train-time extrinsic augmentation ``(translation_cm, rotation_deg)``:
+            every training sample's EE is projected with its own randomly drifted camera (translation
+            of norm uniform in [0, translation_cm] in a random direction, rotation of angle uniform in
+            [0, rotation_deg] about a random axis, in the camera frame); the images are unchanged,
+            as in the test-time drift protocol. None (default): no augmentation. Encoders that do
+            not project (Vanilla, No-Proprio) are unaffected.
     """
 
     dataset: str = "outputs/pick_place.zarr"  # zarr store written by geoprop-fk collect, or a local LeRobotDataset
@@ -75,6 +82,7 @@ class TrainConfig:
     resume: bool = False  # continue from out/checkpoints/last.pt
     stop_after_steps: int = 0  # stop with a checkpoint after this many steps in total (0: never); resume continues
     progress: bool = True  # show a progress bar
+    extrinsic_drift_cm_deg: tuple[float, float] | None = None  # random camera drifts while training (cm, deg)
 
     def __post_init__(self) -> None:
         if self.precision not in PRECISIONS:
@@ -88,6 +96,14 @@ class TrainConfig:
             raise GeoPropError(f"warmup_ratio must be in [0, 1), got {self.warmup_ratio}")
         if self.lr <= 0:
             raise GeoPropError(f"lr must be > 0, got {self.lr}")
+        if self.extrinsic_drift_cm_deg is not None:
+            drift = tuple(float(v) for v in self.extrinsic_drift_cm_deg)
+            if len(drift) != 2 or not all(math.isfinite(v) and v >= 0 for v in drift):
+                raise GeoPropError(
+                    "extrinsic_drift_cm_deg must be (translation_cm, rotation_deg), both finite and >= 0, "
+                    f"got {self.extrinsic_drift_cm_deg!r}"
+                )
+            self.extrinsic_drift_cm_deg = drift  # type: ignore[assignment]
         for name in ("val_episodes", "stop_after_steps", "steps", "num_workers"):
             if getattr(self, name) < 0:
                 raise GeoPropError(f"{name} must be >= 0, got {getattr(self, name)}")

@@ -5,6 +5,11 @@
   permutation per epoch, split across processes; the crops and the diffusion noise of a step come
   from a generator seeded by (seed, process, step). So a resumed run repeats exactly what the
   uninterrupted one would have done.
+- Extrinsic augmentation (``extrinsic_drift_cm_deg``): each training sample's EE is projected
+  with its own randomly drifted camera (seeded by (seed, process, step) too); the images stay.
+  The encoder takes one camera per call, so a drift of sample b is applied as the equivalent
+  rigid motion of the positions it projects: projecting r with camera_b equals projecting
+  ``T_world_cam @ T_camb_world @ r`` with the nominal camera (state MLPs still read the true state).
 - Optimisation: AdamW, cosine schedule with linear warm-up (diffusers' ``get_scheduler``), EMA
   of the weights (diffusers' ``EMAModel``), bf16 autocast on request.
 - Outputs in ``out/``: ``checkpoints/last.pt`` (weights, EMA, optimiser, scheduler, step, the
@@ -20,7 +25,8 @@ import os
 import shutil
 import tempfile
 import time
-from collections.abc import Iterator
+from collections.abc import Iterator, Sequence
+from contextlib import contextmanager
 from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
@@ -30,6 +36,8 @@ import torch
 from tqdm import tqdm
 
 from ..camera import Camera
+from ..camera.drift import ExtrinsicDrift
+from ..camera.transforms import rotation_about_axis
 from ..data import DatasetError, DemoWindowDataset, EpisodeStore, normaliser_stats
 from ..data.lerobot_format import open_episode_source
 from ..exceptions import GeoPropError
@@ -181,6 +189,62 @@ def epoch_batches(n: int, batch_size: int, world: int, rank: int, seed: int, epo
 def step_generator(seed: int, rank: int, step: int) -> torch.Generator:
     """The generator of one step's crops and noise (no state to save: resume is exact)."""
     return torch.Generator().manual_seed((seed * 7919 + rank) * 1_000_033 + step)
+
+
+def random_extrinsic_drifts(
+    n: int, max_translation_m: float, max_rotation_deg: float, rng: np.random.Generator
+) -> list[ExtrinsicDrift]:
+    """``n`` camera-frame drifts: translation norm uniform in [0, max_translation_m] along a
+    uniformly random direction, rotation angle uniform in [0, max_rotation_deg] about a uniformly
+    random axis."""
+    drifts = []
+    for _ in range(n):
+        t_dir, r_axis = rng.normal(size=3), rng.normal(size=3)
+        t = rng.uniform(0.0, max_translation_m) * t_dir / np.linalg.norm(t_dir)
+        R = rotation_about_axis(r_axis / np.linalg.norm(r_axis), math.radians(rng.uniform(0.0, max_rotation_deg)))
+        drifts.append(ExtrinsicDrift(R, t, "camera"))
+    return drifts
+
+
+def drift_position_transforms(camera: Camera, drifts: Sequence[ExtrinsicDrift]) -> torch.Tensor:
+    """(n, 4, 4) world-frame motions M_b with ``drift_b.apply(camera).project(r) ==
+    camera.project(M_b @ r)``: M_b = T_world_cam @ T_camb_world."""
+    T_cam_world = camera.T_cam_world.detach().double()
+    T_world_cam = torch.linalg.inv(T_cam_world)
+    return torch.stack([T_world_cam @ d.apply(camera).T_cam_world.detach().double() for d in drifts])
+
+
+@contextmanager
+def extrinsic_drift_augmentation(
+    policy: DiffusionPolicy, drift_cm_deg: tuple[float, float] | None, rng: np.random.Generator
+) -> Iterator[None]:
+    """Within the block, the encoder projects every sample's EE with its own random drift of
+    ``drift_cm_deg`` = (max translation cm, max rotation deg) of its camera (no-op for None or
+    for encoders that do not project)."""
+    encoder = policy.encoder
+    if drift_cm_deg is None or not encoder.uses_camera or max(drift_cm_deg) <= 0:
+        yield
+        return
+    original = encoder.project
+    max_t_m, max_r_deg = drift_cm_deg[0] / 100.0, drift_cm_deg[1]
+
+    def project(inputs: Any, positions: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        B = positions.shape[0]  # positions (B, ..., 3)
+        M = drift_position_transforms(inputs.camera, random_extrinsic_drifts(B, max_t_m, max_r_deg, rng))
+        M = M.to(positions).view(B, *([1] * (positions.dim() - 2)), 4, 4)
+        moved = (M[..., :3, :3] @ positions[..., None])[..., 0] + M[..., :3, 3]
+        return original(inputs, moved)
+
+    encoder.project = project  # type: ignore[method-assign]
+    try:
+        yield
+    finally:
+        del encoder.project  # back to the class's method
+
+
+def drift_rng(seed: int, rank: int, step: int) -> np.random.Generator:
+    """The generator of one step's extrinsic drifts (no state to save: resume is exact)."""
+    return np.random.default_rng([seed, rank, step, 0xD21F7])
 
 
 # ---------------------------------------------------------------------------- files
@@ -432,7 +496,10 @@ def train(cfg: TrainConfig) -> TrainResult:
         epoch, offset = divmod(step, steps_per_epoch)
         batches = epoch_batches(len(train_ds), cfg.batch_size, world, rank, cfg.seed, epoch)[offset:]
         for batch in _batches(train_ds, batches, cfg.num_workers):
-            with autocast():
+            with (
+                autocast(),
+                extrinsic_drift_augmentation(unwrapped, cfg.extrinsic_drift_cm_deg, drift_rng(cfg.seed, rank, step)),
+            ):
                 loss = model(batch, step_generator(cfg.seed, rank, step))
             accelerator.backward(loss)
             optimizer.step()
