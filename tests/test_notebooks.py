@@ -19,6 +19,7 @@ def test_notebook_executes(name: str, tmp_path: Path, monkeypatch: pytest.Monkey
     monkeypatch.setenv("GEOPROP_CALIB_DIR", str(tmp_path))  # do not write into the repo's calib/
     monkeypatch.setenv("GEOPROP_NOTEBOOK_OUT", str(tmp_path / "out"))  # figures and files, not into outputs/
     monkeypatch.setenv("MPLBACKEND", "module://matplotlib_inline.backend_inline")
+    monkeypatch.setenv("GEOPROP_DRIFT_MODE", "quick")  # the drift notebook trains its own tiny policies
     nb = nbformat.read(NOTEBOOKS / name, as_version=4)
     NotebookClient(nb, timeout=600, kernel_name="python3", resources={"metadata": {"path": str(NOTEBOOKS)}}).execute()
     errors = [o for c in nb.cells if c.cell_type == "code" for o in c.get("outputs", []) if o.output_type == "error"]
@@ -27,6 +28,8 @@ def test_notebook_executes(name: str, tmp_path: Path, monkeypatch: pytest.Monkey
         assert (tmp_path / "sim_calib_camera.json").is_file()
     if name == "quickstart.ipynb":
         check_quickstart_outputs(tmp_path / "out")
+    if name == "drift_robustness.ipynb":
+        check_drift_outputs(tmp_path / "out")
     assert os.environ["GEOPROP_CALIB_DIR"] == str(tmp_path)
 
 
@@ -51,3 +54,55 @@ def check_quickstart_outputs(out: Path) -> None:
     limits = RobotModel.from_spec("panda").joint_limits.numpy()
     assert actions.shape == (10, len(limits)) and np.isfinite(actions).all()
     assert ((actions >= limits[:, 0] - 1e-6) & (actions <= limits[:, 1] + 1e-6)).all()
+
+
+def check_drift_outputs(out: Path) -> None:
+    """The drift notebook wrote its figures, a full sweep with Wilson intervals, baselines that
+    did not move under drift, a crossing that follows from the table, and a recovery whose
+    re-estimated camera is far closer to the true one than the drifted calibration."""
+    import json
+    import math
+
+    import pandas as pd
+
+    from geoprop_fk.evaluation import wilson_interval
+    from geoprop_fk.evaluation.drift_study import (
+        ROTATION_AXES,
+        ROTATIONS_DEG,
+        TRANSLATION_AXES,
+        TRANSLATIONS_CM,
+        first_drift_below,
+    )
+
+    summary = json.loads((out / "drift_summary.json").read_text())
+    assert summary["mode"] == "quick" and summary["tasks"] == ["press_button"]
+    for png in ("drift_press_button.png", "drift_qualitative.png", "drift_augmentation.png", "drift_recovery.png"):
+        assert (out / png).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n", png
+    sweep = pd.read_csv(out / "drift_sweep.csv")
+    ours = sweep[sweep["policy"] == "GeoProp"]
+    expected = {("translation", a, m) for a in TRANSLATION_AXES for m in TRANSLATIONS_CM}
+    expected |= {("rotation", a, m) for a in ROTATION_AXES for m in ROTATIONS_DEG}
+    assert set(zip(ours["kind"], ours["axis"], ours["magnitude"], strict=True)) == expected and len(ours) == len(
+        expected
+    )
+    assert (sweep["episodes"] == summary["episodes_per_point"]).all()
+    for row in sweep.itertuples():
+        assert (row.lo, row.hi) == pytest.approx(wilson_interval(row.successes, row.episodes))
+    for label in ("Vanilla", "No-Proprio"):
+        rows = sweep[sweep["policy"] == label]
+        assert len(rows) == 2 and rows["magnitude"].nunique() == 2 and rows["successes"].nunique() == 1, label
+    reference = max(rate for rate, _, _ in summary["baselines"]["press_button"].values())
+    recomputed = first_drift_below(ours, reference).to_dict(orient="records")
+    reported = summary["crossings"]["press_button"]
+    assert len(reported) == len(recomputed) == 6
+    for a, b in zip(reported, recomputed, strict=True):
+        assert (a["kind"], a["axis"]) == (b["kind"], b["axis"])
+        assert (a["magnitude"] is None or math.isnan(a["magnitude"])) == math.isnan(b["magnitude"])
+        assert a["magnitude"] is None or math.isnan(b["magnitude"]) or a["magnitude"] == b["magnitude"]
+    assert all(min(v) > 0 for v in summary["pixel_shift_224"].values())
+    recovery = summary["recovery"]
+    drift_mm = 1000 * math.dist(recovery["drift"]["translation_m"], (0, 0, 0))
+    drifted_mm, drifted_deg = recovery["drifted"]["pose_error_mm_deg"]
+    recovered_mm, recovered_deg = recovery["recovered"]["pose_error_mm_deg"]
+    assert drifted_mm > 0.5 * drift_mm and drifted_deg > 1.0  # the camera's centre moves with the rotation too
+    assert recovered_mm < 2.0 and recovered_deg < 0.1
