@@ -48,6 +48,7 @@ from study_plan import (  # noqa: E402
     Cell,
     Scale,
     StudyError,
+    episode_cap,
     plan,
     resolve_out,
     run_settings,
@@ -247,6 +248,7 @@ def train_time(run_dir: Path, up_to: int) -> tuple[float, float, int]:
 
 def snapshot(policy_dir: Path, target: Path) -> None:
     """Copy the saved policy to ``target`` atomically (the curve's per-multiple policy)."""
+    target.parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(prefix=f".{target.name}.", dir=target.parent))
     try:
         shutil.copytree(policy_dir, tmp, dirs_exist_ok=True)
@@ -274,6 +276,8 @@ def check_settings(run_dir: Path, settings: dict[str, Any], cell: Cell) -> None:
 
 def run_cell(scale: Scale, cell: Cell, out: Path, n_envs: int, command: str) -> dict[str, Any]:
     """Train (resuming), evaluate and write the cell's result file; returns the result."""
+    import torch
+
     from geoprop_fk.evaluation import evaluate_policy
 
     run_dir = out / cell.run
@@ -303,7 +307,7 @@ def run_cell(scale: Scale, cell: Cell, out: Path, n_envs: int, command: str) -> 
         n,
         seed=EVAL_SEED_START,
         n_envs=n_envs,
-        max_steps=scale.max_episode_steps,
+        max_steps=episode_cap(scale, cell),
         progress=False,
     )
     res.to_json(run_dir / cell.result_name.replace("result", "eval"))
@@ -330,6 +334,7 @@ def run_cell(scale: Scale, cell: Cell, out: Path, n_envs: int, command: str) -> 
         "settings": settings,
         "git": git_commit(),
         "load_avg": load_average(),
+        "torch_threads": torch.get_num_threads(),
         "command": command,
         "finished_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
     }
@@ -361,12 +366,18 @@ def run_study(
     t0 = time.perf_counter()
     todo = unique_results(cells)
     outcome: dict[str, list[str]] = {"done": [], "refused": [], "left": [], "skipped": []}
+    durations: list[float] = []  # minutes of the cells run in this session
     for i, cell in enumerate(todo, 1):
         tag = f"[{i}/{len(todo)}] {cell.key}"
         elapsed = (time.perf_counter() - t0) / 60
-        if max_minutes is not None and elapsed >= max_minutes:
+        expected = sum(durations) / len(durations) if durations else 0.0
+        if max_minutes is not None and (elapsed >= max_minutes or elapsed + expected > max_minutes):
             outcome["left"] += [c.key for c in todo[i - 1 :] if result_status(scale, c, out)[0] != "done"]
-            print(f"study: {elapsed:.1f} of {max_minutes:g} minutes used; stopping before {cell.key}", flush=True)
+            print(
+                f"study: {elapsed:.1f} of {max_minutes:g} minutes used (a cell takes ~{expected:.0f}); "
+                f"stopping before {cell.key}; {len(outcome['left'])} cells left",
+                flush=True,
+            )
             break
         status, result, why = result_status(scale, cell, out)
         if status == "done":
@@ -377,12 +388,14 @@ def run_study(
             outcome["refused"].append(cell.key)
             print(f"{tag}: REFUSED: {cell.result_path} was made with other settings ({why})", flush=True)
             continue
+        started = time.perf_counter()
         try:
             result = run_cell(scale, cell, out, n_envs, command)
         except StudyError as err:
             outcome["refused"].append(cell.key)
             print(f"{tag}: REFUSED: {err}", flush=True)
             continue
+        durations.append((time.perf_counter() - started) / 60)
         lo, hi = result["interval"]
         outcome["done"].append(cell.key)
         print(
@@ -405,7 +418,11 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser.add_argument("--out", help="output folder (default outputs/study/<scale>)")
     parser.add_argument("--report-path", help="report file (default: RESULTS.md; quick/paper: in --out)")
     parser.add_argument("--report", action="store_true", help="only assemble the report from the result files")
-    parser.add_argument("--max-minutes", type=float, help="stop after the cell that uses up this budget")
+    parser.add_argument(
+        "--max-minutes",
+        type=float,
+        help="time budget: no cell starts once it is used, or when the mean cell of this session would overrun it",
+    )
     parser.add_argument("--n-envs", type=int, help="parallel evaluation envs (default: the scale's)")
     parser.add_argument("--steps", type=int, help="override the scale's training steps (a different setting)")
     parser.add_argument("--episodes", type=int, help="override the evaluation episodes (a different setting)")

@@ -30,6 +30,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--steps", type=int, default=100, help="training steps to time")
     parser.add_argument("--episodes", type=int, default=0, help="evaluation episodes to time (0: none)")
     parser.add_argument("--n-envs", type=int, default=2)
+    parser.add_argument("--precision", choices=["fp32", "bf16"], help="override the scale's precision")
     parser.add_argument("--out", help="scratch folder (default: a temporary one; demos are reused from it)")
     args = parser.parse_args(argv)
     import torch
@@ -38,10 +39,12 @@ def main(argv: list[str] | None = None) -> int:
     from geoprop_fk.training import train
 
     scale = replace(sp.SCALES[args.scale], steps=args.steps)
+    if args.precision:
+        scale = replace(scale, precision=args.precision)
     out = Path(args.out or tempfile.mkdtemp(prefix="study_pilot_"))
     print(
         f"pilot: {scale.name} settings, {args.task}, {args.steps} steps, OMP_NUM_THREADS="
-        f"{os.environ.get('OMP_NUM_THREADS')}, torch threads {torch.get_num_threads()}, out {out}",
+        f"{os.environ.get('OMP_NUM_THREADS')}, {scale.precision}, torch threads {torch.get_num_threads()}, out {out}",
         flush=True,
     )
     for variant in args.variants:

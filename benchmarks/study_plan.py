@@ -78,7 +78,8 @@ class Scale:
     curve_tasks: tuple[str, ...]
     ablation_tasks: tuple[str, ...]
     curve_multiples: tuple[int, ...] = (1, 2, 4)
-    max_episode_steps: int | None = None  # None: the task's own limit
+    max_episode_steps: int | None = None  # MetaWorld episode cap in evaluation (None: the task's 500)
+    tabletop_max_steps: int | None = None  # tabletop episode cap (None: the task's own limit)
     n_envs: int = 2
     paper_preset: bool = False
     tabletop_camera: str = "front"
@@ -116,6 +117,7 @@ QUICK = Scale(
     curve_tasks=("sweep-into",),
     ablation_tasks=("sweep-into",),
     max_episode_steps=12,
+    tabletop_max_steps=12,
     n_envs=1,
     default_tables=("main",),
     notes="machinery check only: a few steps, numbers mean nothing",
@@ -146,6 +148,9 @@ MINI = Scale(
     main_extra_tasks=("push", "basketball", "hand-insert", "pick-place", "button-press"),
     curve_tasks=("sweep-into",),
     ablation_tasks=("sweep-into",),
+    # the MetaWorld experts finish in 46-117 steps (sweep-into 46-64, pick-place-wall 74-117):
+    # 200 is 1.7x the longest, and a failing episode costs 200 steps instead of 500
+    max_episode_steps=200,
 )
 
 PAPER = Scale(
@@ -383,6 +388,11 @@ def matched_state_hidden(scale: Scale, task: str, backbone: str) -> dict[str, in
     return {"state_hidden": hidden, "params": params, "geoprop_params": geoprop, "vanilla_params": p1}
 
 
+def episode_cap(scale: Scale, cell: Cell) -> int | None:
+    """The evaluation episode limit of the cell's env (None: the task's own)."""
+    return scale.tabletop_max_steps if cell.env == "tabletop" else scale.max_episode_steps
+
+
 def run_settings(scale: Scale, cell: Cell) -> dict[str, Any]:
     """Every setting the cell's run depends on, JSON-ready (paths excluded)."""
     state_hidden = None
@@ -406,7 +416,7 @@ def run_settings(scale: Scale, cell: Cell) -> dict[str, Any]:
         "eval": {
             "episodes": scale.episodes,
             "seed_start": EVAL_SEED_START,
-            "max_steps": scale.max_episode_steps,
+            "max_steps": episode_cap(scale, cell),
         },
     }
 

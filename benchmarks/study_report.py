@@ -194,7 +194,8 @@ def settings_lines(scale: Scale, cells: list[Any]) -> list[str]:
         f"- evaluation: {scale.episodes} episodes per training seed x {len(scale.seeds)} seed(s) "
         f"({', '.join(map(str, scale.seeds))}), env seeds {EVAL_SEED_START}..{EVAL_SEED_START + scale.episodes - 1} "
         "(no demonstration used them: checked against each dataset's recorded seeds), "
-        f"episode limit {scale.max_episode_steps or 'the task default (MetaWorld 500 steps)'}; 95% Wilson intervals",
+        f"episode limit: MetaWorld {scale.max_episode_steps or 'the task default (500)'} steps, tabletop "
+        f"{scale.tabletop_max_steps or 'the task default (press_button 120)'}; 95% Wilson intervals",
     ]
     return lines
 
