@@ -132,8 +132,12 @@ def ensure_demos(scale: Scale, out: Path, task: str, env: str) -> Path:
                     f"{path} holds {attrs.get('task')!r} demos at {attrs.get('image_size')} px, this scale wants "
                     f"{task!r} at {size}: use another --out or remove it"
                 )
-            if store.n_episodes >= scale.demos:
+            if store.n_episodes == scale.demos:
                 return path
+            if store.n_episodes > scale.demos:
+                raise StudyError(
+                    f"{path} holds {store.n_episodes} demos, this scale trains on {scale.demos}: use another --out"
+                )
             print(f"study: {path} has {store.n_episodes} of {scale.demos} demos; collecting again", flush=True)
         except DatasetError as err:
             print(f"study: {path} is not usable ({err}); collecting again", flush=True)

@@ -58,7 +58,16 @@ def main(argv: list[str] | None = None) -> int:
             f"{res.samples_per_s:.1f} samples/s ({res.seconds / res.steps:.2f} s/step)"
         )
         if args.episodes:
-            ev = evaluate_policy(cfg.policy_dir, cell.env, cell.task, args.episodes, n_envs=args.n_envs, progress=False)
+            ev = evaluate_policy(
+                cfg.policy_dir,
+                cell.env,
+                cell.task,
+                args.episodes,
+                seed=sp.EVAL_SEED_START,
+                n_envs=args.n_envs,
+                max_steps=sp.episode_cap(scale, cell),
+                progress=False,
+            )
             steps = sum(e.steps for e in ev.episodes)
             line += (
                 f"; eval {args.episodes} episodes ({steps} env steps, {ev.successes} successes) in {ev.wall_s:.0f} s "

@@ -241,6 +241,19 @@ def write_report(
             name = f"study_{table}" + (f"_{backbone}" if len(scale.backbones) > 1 else "")
             lines += [f"## {titles[table]} ({backbone})", ""]
             lines += table_lines(entries, table, backbone, tasks, variants, paper=table == "main")
+            done = {k: e for k, e in entries.items() if k[0] == table and k[1] == backbone}
+            if done:
+                runs: dict[tuple, float] = {}  # a curve run's training counts once (its latest snapshot)
+                for k, e in done.items():
+                    runs[k[2:4]] = max(runs.get(k[2:4], 0.0), e["train_s"])
+                train_h = sum(runs.values()) / 3600
+                eval_h = sum(e["eval_s"] for e in done.values()) / 3600
+                lines += [
+                    "",
+                    f"Wall time of this table's {len(done)} finished entries: training {train_h:.2f} h + "
+                    f"evaluation {eval_h:.2f} h = {train_h + eval_h:.2f} h (a run shared with another table "
+                    "counts in both).",
+                ]
             png = bar_chart(entries, table, backbone, png_dir / f"{name}.png", f"{titles[table]} ({scale.name})")
             if png is not None:
                 try:
