@@ -21,8 +21,9 @@ Evaluation seeds: episodes use env seeds 10,000 .. 10,000 + n - 1; demonstration
 0 .. 2n - 1 at most (``collect_demos(seed=0)``): disjoint, and checked per cell against the
 seeds the dataset records.
 
-Sizing the CPU miniature (2-core machine, OMP_NUM_THREADS=1; figures in RESULTS.md's settings):
-see :data:`SIZING` - measured samples/s x steps = minutes per cell x cells per table.
+Sizing the CPU miniature (2-core machine; also in RESULTS.md's settings): :data:`SIZING` -
+measured samples/s x steps = minutes per cell x cells per table. Run it with
+OMP_NUM_THREADS=2 (training used both cores at 69 samples/s vs 49 with one thread).
 """
 
 from __future__ import annotations
@@ -61,8 +62,22 @@ REPO = Path(__file__).resolve().parents[1]
 
 #: How the miniature was sized (measured here; see RESULTS.md's settings section).
 SIZING = """\
-measured (benchmarks/study_pilot.py, sweep-into, 96 px images / 84 px crops, batch 64):
-  GeoProp at OMP_NUM_THREADS=1: see RESULTS.md (pending)
+Measured 2026-12-14 with benchmarks/study_pilot.py (sweep-into, the miniature's settings: 96 px
+images, 84 px crops, ResNet-18 at width 16 (16-32-64-128, GroupNorm), tokens 64, UNet 64-128-256,
+batch 64, DDIM 10), 100 training steps; the machine was shared (load average in brackets):
+  GeoProp fp32, OMP_NUM_THREADS=1: 48.8 samples/s (1.31 s/step) [load 2.1]; 44.2 [4.1]
+  Vanilla fp32, OMP_NUM_THREADS=1: 49.3 samples/s [2.4]
+  GeoProp fp32, OMP_NUM_THREADS=2: 69.1 samples/s (0.93 s/step) [2.1]
+  GeoProp bf16, OMP_NUM_THREADS=2: 14.1 samples/s [2.5]  -> fp32
+  evaluation, 2 envs, MetaWorld cap 200 steps, failing episodes: 5.4 s/episode [2.1]
+    (5.8 [2.4]; 13.9 [4.1]) -> 50 episodes ~ 4.5 min
+Per cell at OMP_NUM_THREADS=2: 1000 steps x 64 / 69 samples/s = 15.5 min + 4.5 min eval = 20 min.
+  main, core (5 tasks x 3 variants = 15 cells): 15 x 20 min = 5.0 h (<= 5 h); the extra tasks
+    (push, basketball, hand-insert, pick-place, button-press) only as later sessions allow
+  curve (sweep-into, 3 runs to 4 x 400 = 1600 steps, 3 snapshots each):
+    3 x (1600 x 64 / 69 / 60 = 24.7 min + 3 x 4.5 min) = 115 min (<= 2 h)
+  ablation (sweep-into; GeoProp shared with the main table, 7 new cells): 7 x 20 min = 2.3 h (<= 3 h)
+Faster on an idle machine (the figures above had another training job beside them).
 """
 
 

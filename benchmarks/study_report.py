@@ -17,6 +17,7 @@ from study_plan import EVAL_SEED_START, Scale, policy_config
 
 from geoprop_fk.evaluation.stats import wilson_interval
 
+RUN_FLAG = {"quick": " --quick", "paper": " --paper"}
 PAPER_CSV = Path(__file__).resolve().parent / "paper_metaworld_per_task.csv"
 #: Our variant -> the paper CSV's column suffix.
 PAPER_COLUMN = {"geoprop": "geoprop", "vanilla": "vanilla", "no_proprio": "no_proprio"}
@@ -158,11 +159,12 @@ def table_lines(
             eval_s += e["eval_s"]
             rates.append(e["samples_per_s"])
         rate = f"{sum(rates) / len(rates):.1f}" if rates else "-"
+        minutes = [f"{train_s / 60:.1f}", f"{eval_s / 60:.1f}"] if rates else ["-", "-"]
         lines.append(
             "| "
             + " | ".join(
                 [name, *cells, ",".join(map(str, sorted(ns))) or "-", ",".join(map(str, sorted(steps))) or "-"]
-                + [f"{train_s / 60:.1f}", f"{eval_s / 60:.1f}", rate]
+                + [*minutes, rate]
             )
             + " |"
         )
@@ -214,6 +216,10 @@ def write_report(
     entries, missing, refused = collect(scale, cells, out, status)
     repo_report = (Path(__file__).resolve().parents[1] / "RESULTS.md").resolve()
     png_dir = Path(__file__).resolve().parent / "results" if path.resolve() == repo_report else path.parent
+    try:
+        png_dir_text = f"{png_dir.resolve().relative_to(Path(__file__).resolve().parents[1])}/"
+    except ValueError:
+        png_dir_text = f"{png_dir}/"
     lines = [
         f"# Study results ({scale.name} scale)",
         "",
@@ -222,6 +228,10 @@ def write_report(
         f"`benchmarks/study.py {'--' + scale.name + ' ' if scale.name != 'mini' else ''}--report"
         + (f" --out {out}" if Path(out) != Path("outputs/study") / scale.name else "")
         + "`.",
+        "",
+        "Run the study (resumable; every rerun continues it): "
+        f"`OMP_NUM_THREADS=2 .venv/bin/python benchmarks/study.py{RUN_FLAG.get(scale.name, '')} [--max-minutes M]`. "
+        f"Bar charts (95% intervals as error bars): `{png_dir_text}study_<table>.png`, written once a table has results.",
         "",
         "Success % [95% Wilson interval]; the paper's number (DP, its backbone) after the slash for MetaWorld "
         "tasks. Wall times are summed over the row's cells (train: sessions that reached the cell's step).",
