@@ -9,8 +9,12 @@
 
 Every cell (table, task, variant) is a resumable unit under ``outputs/study/<scale>/<task>/
 <run>/``: the demonstrations are collected once per task (``<task>/demos.zarr``), training
-resumes from its checkpoint, and ``result.json`` is written atomically only when the cell is
-complete. A rerun skips complete cells and continues incomplete ones; a cell whose saved
+resumes from its checkpoint, and ``result.json`` (with the per-episode ``eval.json``) is written
+atomically only when the cell is complete. The miniature's result files go to
+``benchmarks/results/study/mini/<task>/<run>/``, which git tracks: commit them and a fresh
+checkout (a later session) continues the study, while the checkpoints under ``outputs/`` are
+only a cache (a half-trained cell lost with them starts again). A rerun skips complete cells
+and continues incomplete ones; a cell whose saved
 settings differ from the current ones is refused (never mixed into a table). The learning curve
 trains one run per variant to 4x its base and evaluates a snapshot of the policy after 1x, 2x and
 4x (``result_1x.json`` ...), so its 1x and 2x points sit mid-schedule of a 4x cosine run (not
@@ -52,6 +56,7 @@ from study_plan import (  # noqa: E402
     episode_cap,
     plan,
     resolve_out,
+    resolve_results,
     run_settings,
     run_total,
     snapshot_at,
@@ -293,8 +298,9 @@ def check_settings(run_dir: Path, settings: dict[str, Any], cell: Cell) -> None:
         )
 
 
-def run_cell(scale: Scale, cell: Cell, out: Path, n_envs: int, command: str) -> dict[str, Any]:
-    """Train (resuming), evaluate and write the cell's result file; returns the result."""
+def run_cell(scale: Scale, cell: Cell, out: Path, results: Path, n_envs: int, command: str) -> dict[str, Any]:
+    """Train (resuming) under ``out``, evaluate, and write the cell's result file and per-episode
+    evaluation under ``results``; returns the result."""
     import torch
 
     from geoprop_fk.evaluation import evaluate_policy
@@ -329,7 +335,9 @@ def run_cell(scale: Scale, cell: Cell, out: Path, n_envs: int, command: str) -> 
         max_steps=episode_cap(scale, cell),
         progress=False,
     )
-    res.to_json(run_dir / cell.result_name.replace("result", "eval"))
+    result_dir = results / cell.run
+    result_dir.mkdir(parents=True, exist_ok=True)
+    res.to_json(result_dir / cell.result_name.replace("result", "eval"))
     lo, hi = res.interval()
     result = {
         "cell": cell.key,
@@ -357,13 +365,13 @@ def run_cell(scale: Scale, cell: Cell, out: Path, n_envs: int, command: str) -> 
         "command": command,
         "finished_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
     }
-    atomic_write_json(run_dir / cell.result_name, result)
+    atomic_write_json(result_dir / cell.result_name, result)
     return result
 
 
-def result_status(scale: Scale, cell: Cell, out: Path) -> tuple[str, dict[str, Any] | None, str]:
-    """("done" | "missing" | "refused", result, why) of a planned cell from its files."""
-    result = read_json(out / cell.result_path)
+def result_status(scale: Scale, cell: Cell, results: Path) -> tuple[str, dict[str, Any] | None, str]:
+    """("done" | "missing" | "refused", result, why) of a planned cell from its result file."""
+    result = read_json(results / cell.result_path)
     if result is None:
         return "missing", None, ""
     diff = settings_diff(result.get("settings"), run_settings(scale, cell))
@@ -377,11 +385,13 @@ def run_study(
     scale: Scale,
     cells: list[Cell],
     out: Path,
+    results: Path,
     max_minutes: float | None,
     n_envs: int,
     command: str,
 ) -> dict[str, list[str]]:
-    """Run every incomplete cell in order (skipping complete ones); returns {done, refused, left}."""
+    """Run every incomplete cell in order (skipping those with a result file under ``results``);
+    returns {done, refused, left}."""
     t0 = time.perf_counter()
     todo = unique_results(cells)
     outcome: dict[str, list[str]] = {"done": [], "refused": [], "left": [], "skipped": []}
@@ -391,14 +401,14 @@ def run_study(
         elapsed = (time.perf_counter() - t0) / 60
         expected = sum(durations) / len(durations) if durations else 0.0
         if max_minutes is not None and (elapsed >= max_minutes or elapsed + expected > max_minutes):
-            outcome["left"] += [c.key for c in todo[i - 1 :] if result_status(scale, c, out)[0] != "done"]
+            outcome["left"] += [c.key for c in todo[i - 1 :] if result_status(scale, c, results)[0] != "done"]
             print(
                 f"study: {elapsed:.1f} of {max_minutes:g} minutes used (a cell takes ~{expected:.0f}); "
                 f"stopping before {cell.key}; {len(outcome['left'])} cells left",
                 flush=True,
             )
             break
-        status, result, why = result_status(scale, cell, out)
+        status, result, why = result_status(scale, cell, results)
         if status == "done":
             outcome["skipped"].append(cell.key)
             print(f"{tag}: complete ({cell.result_path}), skipped", flush=True)
@@ -409,7 +419,7 @@ def run_study(
             continue
         started = time.perf_counter()
         try:
-            result = run_cell(scale, cell, out, n_envs, command)
+            result = run_cell(scale, cell, out, results, n_envs, command)
         except StudyError as err:
             outcome["refused"].append(cell.key)
             print(f"{tag}: REFUSED: {err}", flush=True)
@@ -434,7 +444,11 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     size.add_argument("--paper", action="store_true", help="the paper's protocol (GPU)")
     parser.add_argument("--tables", nargs="+", choices=TABLES, help="tables to run (default: all)")
     parser.add_argument("--tasks", nargs="+", help="task list of every selected table (default: the scale's)")
-    parser.add_argument("--out", help="output folder (default outputs/study/<scale>)")
+    parser.add_argument("--out", help="demos, checkpoints and policies (default outputs/study/<scale>)")
+    parser.add_argument(
+        "--results",
+        help="result files (default: benchmarks/results/study/mini for the miniature, tracked by git; --out otherwise)",
+    )
     parser.add_argument("--report-path", help="report file (default: RESULTS.md; quick/paper: in --out)")
     parser.add_argument("--report", action="store_true", help="only assemble the report from the result files")
     parser.add_argument(
@@ -468,6 +482,7 @@ def main(argv: list[str] | None = None) -> int:
     args = parse_args(argv)
     scale = scale_from_args(args)
     out = resolve_out(scale, args.out)
+    results = resolve_results(scale, args.results, out)
     tables = tuple(args.tables) if args.tables else None
     cells = plan(scale, tables, tuple(args.tasks) if args.tasks else None)
     command = "benchmarks/study.py " + " ".join(sys.argv[1:] if argv is None else argv)
@@ -477,14 +492,17 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     outcome: dict[str, list[str]] = {"refused": []}
     if not args.report:
-        print(f"study: {scale.name} scale, {len(unique_results(cells))} runs/snapshots -> {out}", flush=True)
-        outcome = run_study(scale, cells, out, args.max_minutes, args.n_envs or scale.n_envs, command)
+        print(
+            f"study: {scale.name} scale, {len(unique_results(cells))} runs/snapshots -> {out} (results: {results})",
+            flush=True,
+        )
+        outcome = run_study(scale, cells, out, results, args.max_minutes, args.n_envs or scale.n_envs, command)
     from study_report import write_report
 
     path = write_report(
         scale,
         cells,
-        out,
+        results,
         report_path(scale, out, args.report_path),
         command,
         result_status,

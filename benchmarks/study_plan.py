@@ -423,4 +423,16 @@ def run_settings(scale: Scale, cell: Cell) -> dict[str, Any]:
 
 
 def resolve_out(scale: Scale, out: str | Path | None) -> Path:
+    """Where the demonstrations, checkpoints and policies go (large, not tracked by git)."""
     return Path(out) if out is not None else Path("outputs") / "study" / scale.name
+
+
+def resolve_results(scale: Scale, results: str | Path | None, out: Path) -> Path:
+    """Where the result files go: tracked in the repository for the CPU miniature
+    (``benchmarks/results/study/mini``, so the finished cells survive a fresh checkout and a
+    later session continues the study), next to the outputs for the other scales."""
+    if results is not None:
+        return Path(results)
+    if scale.name == "mini" and out == resolve_out(scale, None):
+        return Path(__file__).resolve().parent / "results" / "study" / scale.name
+    return out

@@ -72,13 +72,14 @@ def _fmt_pct(entry: dict[str, Any]) -> str:
 
 
 def collect(
-    scale: Scale, cells: list[Any], out: Path, status: Callable[..., tuple[str, Any, str]]
+    scale: Scale, cells: list[Any], results: Path, status: Callable[..., tuple[str, Any, str]]
 ) -> tuple[dict[tuple, dict[str, Any]], list[str], list[str]]:
-    """({(table, backbone, task, variant, multiple): pooled entry}, missing keys, refused lines)."""
+    """({(table, backbone, task, variant, multiple): pooled entry}, missing keys, refused lines)
+    from the result files under ``results``."""
     groups: dict[tuple, list[dict[str, Any]]] = {}
     missing, refused = [], []
     for cell in cells:
-        state, result, why = status(scale, cell, out)
+        state, result, why = status(scale, cell, results)
         key = (cell.table, cell.backbone, cell.task, cell.variant, cell.multiple)
         groups.setdefault(key, [])
         if state == "done":
@@ -205,7 +206,7 @@ def settings_lines(scale: Scale, cells: list[Any]) -> list[str]:
 def write_report(
     scale: Scale,
     cells: list[Any],
-    out: Path,
+    results: Path,
     path: Path,
     command: str,
     status: Callable[..., tuple[str, Any, str]],
@@ -213,20 +214,26 @@ def write_report(
 ) -> Path:
     """Write the markdown report and one PNG per table (benchmarks/results/ for the repo's
     RESULTS.md, next to the report otherwise); returns the report path."""
-    entries, missing, refused = collect(scale, cells, out, status)
-    repo_report = (Path(__file__).resolve().parents[1] / "RESULTS.md").resolve()
-    png_dir = Path(__file__).resolve().parent / "results" if path.resolve() == repo_report else path.parent
-    try:
-        png_dir_text = f"{png_dir.resolve().relative_to(Path(__file__).resolve().parents[1])}/"
-    except ValueError:
-        png_dir_text = f"{png_dir}/"
+    entries, missing, refused = collect(scale, cells, results, status)
+    repo = Path(__file__).resolve().parents[1]
+    png_dir = repo / "benchmarks" / "results" if path.resolve() == (repo / "RESULTS.md").resolve() else path.parent
+
+    def shown_path(p: Path) -> str:
+        try:
+            return str(Path(p).resolve().relative_to(repo))
+        except ValueError:
+            return str(p)
+
+    png_dir_text = shown_path(png_dir) + "/"
+    results_text = shown_path(results)
+    default_results = scale.name == "mini" and results_text == "benchmarks/results/study/mini"
     lines = [
         f"# Study results ({scale.name} scale)",
         "",
         f"Written by `benchmarks/study.py` on {time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())} from the result "
-        f"files under `{out}`; do not edit by hand. Last command: `{command}`. Reassemble with "
+        f"files under `{results_text}`; do not edit by hand. Last command: `{command}`. Reassemble with "
         f"`benchmarks/study.py {'--' + scale.name + ' ' if scale.name != 'mini' else ''}--report"
-        + (f" --out {out}" if Path(out) != Path("outputs/study") / scale.name else "")
+        + ("" if default_results else f" --results {results_text}")
         + "`.",
         "",
         "Run the study (resumable; every rerun continues it): "

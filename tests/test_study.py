@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import re
+import shutil
 import sys
 from dataclasses import replace
 from pathlib import Path
@@ -145,7 +146,7 @@ def test_result_with_other_settings_is_refused_not_reported(tmp_path: Path) -> N
     fake_result(scale, cells[0], tmp_path, 1, 2, eval__episodes=99)
     state, _, why = study.result_status(scale, cells[0], tmp_path)
     assert state == "refused" and "eval.episodes: saved 99, now 2" in why
-    out = study.run_study(scale, cells[:1], tmp_path, None, 1, "cmd")
+    out = study.run_study(scale, cells[:1], tmp_path / "outputs", tmp_path, None, 1, "cmd")
     assert out["refused"] == [cells[0].key] and out["done"] == []
     report = tmp_path / "R.md"
     study_report.write_report(scale, cells, tmp_path, report, "cmd", study.result_status)
@@ -168,10 +169,12 @@ def test_rerun_skips_complete_cells_and_max_minutes_stops(tmp_path: Path, monkey
         raise AssertionError("a complete cell was run again")
 
     monkeypatch.setattr(study, "run_cell", no_training)
-    out = study.run_study(scale, cells, tmp_path, None, 1, "cmd")
+    out = study.run_study(scale, cells, tmp_path / "outputs", tmp_path, None, 1, "cmd")
     assert out["skipped"] == [c.key for c in cells] and not out["done"]
     (tmp_path / cells[2].result_path).unlink()
-    out = study.run_study(scale, cells, tmp_path, 0.0, 1, "cmd")  # no budget: stop before the first cell
+    out = study.run_study(
+        scale, cells, tmp_path / "outputs", tmp_path, 0.0, 1, "cmd"
+    )  # no budget: stop before the first cell
     assert out["left"] == [cells[2].key] and not out["done"]
 
 
@@ -182,6 +185,18 @@ def test_atomic_json_leaves_no_temporary_files(tmp_path: Path) -> None:
     assert [p.name for p in (tmp_path / "a").iterdir()] == ["r.json"]
 
 
+def test_miniature_results_are_tracked_and_other_scales_keep_them_with_the_outputs(tmp_path: Path) -> None:
+    mini_out = sp.resolve_out(sp.SCALES["mini"], None)
+    tracked = sp.resolve_results(sp.SCALES["mini"], None, mini_out)
+    assert tracked == Path(study.REPO) / "benchmarks" / "results" / "study" / "mini"
+    assert tracked.relative_to(study.REPO).parts[0] == "benchmarks"  # inside the repository, not under outputs/
+    assert not any(part == "outputs" for part in tracked.relative_to(study.REPO).parts)
+    # a miniature run elsewhere (--out) keeps its results there, so it never mixes into the tracked files
+    assert sp.resolve_results(sp.SCALES["mini"], None, tmp_path) == tmp_path
+    assert sp.resolve_results(sp.QUICK, None, tmp_path) == tmp_path
+    assert sp.resolve_results(sp.QUICK, tmp_path / "r", tmp_path) == tmp_path / "r"
+
+
 # ---------------------------------------------------------------------------- end to end
 @pytest.mark.slow
 def test_quick_study_end_to_end_resumes_skips_and_refuses(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
@@ -189,6 +204,7 @@ def test_quick_study_end_to_end_resumes_skips_and_refuses(tmp_path: Path, capsys
 
     scale = sp.QUICK
     out = tmp_path / "study"
+    results = tmp_path / "results"  # as the miniature's tracked folder: apart from the outputs
     cells = sp.plan(scale, ("main", "curve"))
     # an interrupted cell: its run trained half way and checkpointed, no result
     first = cells[0]
@@ -198,20 +214,20 @@ def test_quick_study_end_to_end_resumes_skips_and_refuses(tmp_path: Path, capsys
     cfg = study.train_config(scale, first, out, dataset, settings)
     train(replace(cfg, stop_after_steps=scale.steps // 2))
     assert study.checkpoint_step(cfg) == scale.steps // 2
-    assert not (out / first.result_path).exists()
+    assert not (results / first.result_path).exists()
 
-    args = ["--quick", "--tables", "main", "curve", "--out", str(out)]
+    args = ["--quick", "--tables", "main", "curve", "--out", str(out), "--results", str(results)]
     assert study.main(args) == 0
     log = capsys.readouterr().out
     for cell in cells:
-        assert (out / cell.result_path).is_file(), cell.key
+        assert (results / cell.result_path).is_file() and not (out / cell.result_path).exists(), cell.key
     sessions = [json.loads(x) for x in (out / first.run / "sessions.jsonl").read_text().splitlines()]
     assert [(s["from_step"], s["to_step"]) for s in sessions] == [(scale.steps // 2, scale.steps)]  # resumed
     curve_sessions = (out / "sweep-into" / "geoprop-curve" / "sessions.jsonl").read_text().splitlines()
     assert [json.loads(s)["to_step"] for s in curve_sessions] == [scale.curve_base * m for m in (1, 2, 4)]
     report = (out / "RESULTS_quick.md").read_text()
     for cell in cells:
-        result = json.loads((out / cell.result_path).read_text())
+        result = json.loads((results / cell.result_path).read_text())
         assert result["settings"] == sp.run_settings(scale, cell) and result["git"]["commit"]
         assert result["eval_seeds"] == [sp.EVAL_SEED_START, sp.EVAL_SEED_START + scale.episodes - 1]
         lo, hi = result["interval"]
@@ -223,6 +239,11 @@ def test_quick_study_end_to_end_resumes_skips_and_refuses(tmp_path: Path, capsys
     log = capsys.readouterr().out
     assert log.count("skipped") == len(cells)
     assert len((out / first.run / "sessions.jsonl").read_text().splitlines()) == 1
+
+    # a fresh checkout: the outputs (demos, checkpoints) are gone, the result files are enough
+    shutil.rmtree(out)
+    assert study.main(args) == 0
+    assert capsys.readouterr().out.count("skipped") == len(cells) and not (out / first.task / "demos.zarr").exists()
 
     # a changed setting is refused, never mixed into the table
     assert study.main([*args, "--episodes", "3"]) == 2
