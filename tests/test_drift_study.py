@@ -100,6 +100,118 @@ def test_sweep_table_evaluates_shared_zero_once_with_wilson_intervals() -> None:
         nominal_success(table, "Vanilla")
 
 
+def test_sweep_with_results_dir_resumes_and_refuses_other_policies(tmp_path: Path) -> None:
+    points = drift_grid()
+    first = FakeEvaluate()
+    table = sweep_drifts(
+        object(),
+        "tabletop",
+        "press_button",
+        points,
+        8,
+        evaluate=first,
+        results_dir=tmp_path,
+        fingerprint="abc",
+        seed=10000,
+        max_steps=50,
+    )
+    files = sorted(tmp_path.glob("drift_*.json"))
+    assert len(files) == len(first.calls) == len(points) - 5  # one file per distinct drift, zero once
+    assert (tmp_path / "drift_t0_0_50mm_r0_0_0mdeg.json").is_file()  # 5 cm along depth
+    # a rerun (a later session) evaluates nothing and gives the same table
+    again = FakeEvaluate()
+    same = sweep_drifts(
+        object(),
+        "tabletop",
+        "press_button",
+        points,
+        8,
+        evaluate=again,
+        results_dir=tmp_path,
+        fingerprint="abc",
+        seed=10000,
+        max_steps=50,
+        progress=False,
+    )
+    assert again.calls == [] and same.drop(columns="wall_s").equals(table.drop(columns="wall_s"))
+    # an interrupted sweep: only the missing point is evaluated
+    (tmp_path / "drift_t0_0_50mm_r0_0_0mdeg.json").unlink()
+    partial = FakeEvaluate()
+    sweep_drifts(
+        object(),
+        "tabletop",
+        "press_button",
+        points,
+        8,
+        evaluate=partial,
+        results_dir=tmp_path,
+        fingerprint="abc",
+        seed=10000,
+        max_steps=50,
+    )
+    assert [d.to_dict() for d in partial.calls] == [DriftPoint("translation", "z (depth)", 5.0).setting().to_dict()]
+    # another policy, episode count or seed is refused, naming the file and the difference
+    for changed, match in [
+        ({"fingerprint": "xyz"}, "policy: saved 'abc', now 'xyz'"),
+        ({"seed": 7}, "seed: saved 10000, now 7"),
+    ]:
+        kwargs = {"fingerprint": "abc", "seed": 10000, "max_steps": 50, **changed}
+        with pytest.raises(GeoPropError, match=match):
+            sweep_drifts(
+                object(), "tabletop", "press_button", points, 8, evaluate=FakeEvaluate(), results_dir=tmp_path, **kwargs
+            )
+    with pytest.raises(GeoPropError, match="n_episodes: saved 8, now 9"):
+        sweep_drifts(
+            object(),
+            "tabletop",
+            "press_button",
+            points,
+            9,
+            evaluate=FakeEvaluate(),
+            results_dir=tmp_path,
+            fingerprint="abc",
+            seed=10000,
+            max_steps=50,
+        )
+    files[0].write_text("{not json")
+    with pytest.raises(GeoPropError, match="not a drift-sweep result"):
+        sweep_drifts(
+            object(),
+            "tabletop",
+            "press_button",
+            points,
+            8,
+            evaluate=FakeEvaluate(),
+            results_dir=tmp_path,
+            fingerprint="abc",
+            seed=10000,
+            max_steps=50,
+        )
+    with pytest.raises(GeoPropError, match="JSON values"):
+        sweep_drifts(
+            object(),
+            "tabletop",
+            "press_button",
+            points,
+            8,
+            evaluate=FakeEvaluate(),
+            results_dir=tmp_path / "b",
+            fingerprint="abc",
+            camera=object(),
+        )
+
+
+def test_policy_fingerprint_names_the_weights() -> None:
+    from geoprop_fk.evaluation.drift_study import policy_fingerprint
+
+    a, b = torch.nn.Linear(3, 2), torch.nn.Linear(3, 2)
+    b.load_state_dict(a.state_dict())
+    assert policy_fingerprint(a) == policy_fingerprint(b) and len(policy_fingerprint(a)) == 16
+    with torch.no_grad():
+        b.bias[0] += 1e-6
+    assert policy_fingerprint(a) != policy_fingerprint(b)
+
+
 def test_first_drift_below_is_computed_from_the_table() -> None:
     table = sweep_drifts(object(), "tabletop", "press_button", drift_grid(), N_EPISODES, evaluate=FakeEvaluate())
     reference = 0.55

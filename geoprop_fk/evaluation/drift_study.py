@@ -82,6 +82,68 @@ def _setting_key(setting: DriftSetting) -> tuple[float, ...]:
     return (*np.round(np.asarray(t, dtype=float), 12), *np.round(np.asarray(r, dtype=float), 12))
 
 
+def policy_fingerprint(policy: Any) -> str:
+    """SHA-256 (hex, 16 characters) of a policy's weights and config: names the exact policy a
+    saved drift result belongs to (a retrained policy gets another one unless it is bit-identical)."""
+    import hashlib
+    import json
+
+    digest = hashlib.sha256()
+    config = getattr(policy, "config", None)
+    if config is not None and hasattr(config, "to_dict"):
+        digest.update(json.dumps(config.to_dict(), sort_keys=True, default=str).encode())
+    for name, tensor in sorted(policy.state_dict().items()):
+        digest.update(name.encode())
+        digest.update(tensor.detach().cpu().contiguous().numpy().tobytes())
+    return digest.hexdigest()[:16]
+
+
+def point_file_name(setting: DriftSetting) -> str:
+    """``drift_t<dx>_<dy>_<dz>mm_r<roll>_<pitch>_<yaw>mdeg.json`` (integers: mm and millidegrees)."""
+    t = [round(1000 * float(v)) for v in np.asarray(setting.translation_m, dtype=float).reshape(-1)[:3]]
+    r = [round(1000 * float(v)) for v in np.asarray(setting.rotation_deg, dtype=float).reshape(-1)[:3]]
+    return f"drift_t{'_'.join(map(str, t))}mm_r{'_'.join(map(str, r))}mdeg.json"
+
+
+def _load_point(path: Path, request: dict[str, Any]) -> Any | None:
+    """A saved point's EvaluationResult, None if absent; refuses one made for another request."""
+    import json
+
+    from .result import EvaluationResult
+
+    if not path.is_file():
+        return None
+    try:
+        saved = json.loads(path.read_text())
+        result = EvaluationResult.from_dict(saved["result"])
+    except (ValueError, KeyError, GeoPropError) as err:
+        raise GeoPropError(
+            f"{path} is not a drift-sweep result ({err}); remove it to evaluate the point again"
+        ) from err
+    diff = [
+        f"{k}: saved {saved['request'].get(k)!r}, now {v!r}" for k, v in request.items() if saved["request"].get(k) != v
+    ]
+    if diff:
+        raise GeoPropError(
+            f"{path} was made for another policy or setting ({'; '.join(diff)}); refusing to mix it in. "
+            "Use another results_dir, or remove the file to evaluate the point again"
+        )
+    return result
+
+
+def _save_point(path: Path, request: dict[str, Any], result: Any) -> None:
+    import json
+    import os
+    import tempfile
+
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    with os.fdopen(fd, "w") as f:
+        json.dump({"request": request, "result": result.to_dict()}, f, indent=2)
+        f.write("\n")
+    os.replace(tmp, path)
+
+
 def sweep_drifts(
     policy: Any,
     env_kind: str,
@@ -90,6 +152,8 @@ def sweep_drifts(
     n_episodes: int,
     label: str = "GeoProp",
     evaluate: Callable[..., Any] | None = None,
+    results_dir: str | Path | None = None,
+    fingerprint: str | None = None,
     **evaluate_kwargs: Any,
 ) -> Any:
     """Evaluate ``policy`` at every drift point -> a pandas DataFrame with :data:`COLUMNS`.
@@ -97,11 +161,20 @@ def sweep_drifts(
     Identical drifts (every axis's zero) are evaluated once and share their row values. Every
     point uses the same evaluation seeds, so differences are the drift's, not the episodes'.
 
+    With ``results_dir`` the sweep is resumable: each distinct drift's evaluation is written
+    atomically to ``results_dir/<point_file_name>`` as soon as it finishes, with what it was
+    made for (the policy's fingerprint, env, task, episodes, evaluation arguments), and a later
+    call reuses it instead of evaluating again. A saved point made for another policy or setting
+    is refused (:class:`GeoPropError`), never mixed in.
+
     Args:
         policy: a DiffusionPolicy or a saved policy directory.
         points: from :func:`drift_grid` (or a few, e.g. for a baseline).
         label: the ``policy`` column (e.g. "GeoProp", "Vanilla").
         evaluate: the evaluation function (default :func:`geoprop_fk.evaluation.evaluate_policy`).
+        results_dir: folder of the per-point result files (None: nothing saved).
+        fingerprint: what identifies the policy in the saved files (default
+            :func:`policy_fingerprint` of ``policy``).
         evaluate_kwargs: passed on (``seed``, ``n_envs``, ``max_steps``, ``progress``, ...).
 
     Returns:
@@ -117,13 +190,37 @@ def sweep_drifts(
         from .lerobot_policy import load_policy
 
         policy = load_policy(policy)
+    request: dict[str, Any] = {}
+    if results_dir is not None:
+        request = {
+            "label": label,
+            "policy": fingerprint if fingerprint is not None else policy_fingerprint(policy),
+            "env": env_kind,
+            "task": task,
+            "n_episodes": n_episodes,
+            **{k: v for k, v in sorted(evaluate_kwargs.items()) if k != "progress"},
+        }
+        import json
+
+        try:
+            json.dumps(request)
+        except TypeError as err:
+            raise GeoPropError(
+                f"with results_dir, the evaluation arguments must be JSON values (they are saved with each point): {err}"
+            ) from err
     cache: dict[tuple[float, ...], Any] = {}
     rows = []
     for point in points:
         setting = point.setting()
         key = _setting_key(setting)
         if key not in cache:
-            cache[key] = evaluate(policy, env_kind, task, n_episodes, drift=setting, **evaluate_kwargs)
+            path = Path(results_dir) / point_file_name(setting) if results_dir is not None else None
+            saved = _load_point(path, request) if path is not None else None
+            if saved is None:
+                saved = evaluate(policy, env_kind, task, n_episodes, drift=setting, **evaluate_kwargs)
+                if path is not None:
+                    _save_point(path, request, saved)
+            cache[key] = saved
         res = cache[key]
         lo, hi = res.interval()
         rows.append(
