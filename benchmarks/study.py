@@ -303,7 +303,8 @@ def run_cell(scale: Scale, cell: Cell, out: Path, results: Path, n_envs: int, co
     evaluation under ``results``; returns the result."""
     import torch
 
-    from geoprop_fk.evaluation import evaluate_policy
+    from geoprop_fk.evaluation import evaluate_policy, load_policy
+    from geoprop_fk.evaluation.drift_study import policy_fingerprint
 
     run_dir = out / cell.run
     run_dir.mkdir(parents=True, exist_ok=True)
@@ -338,6 +339,7 @@ def run_cell(scale: Scale, cell: Cell, out: Path, results: Path, n_envs: int, co
     result_dir = results / cell.run
     result_dir.mkdir(parents=True, exist_ok=True)
     res.to_json(result_dir / cell.result_name.replace("result", "eval"))
+    fingerprint = policy_fingerprint(load_policy(policy_dir))
     lo, hi = res.interval()
     result = {
         "cell": cell.key,
@@ -357,6 +359,7 @@ def run_cell(scale: Scale, cell: Cell, out: Path, results: Path, n_envs: int, co
         "eval_wall_s": res.wall_s,
         "steps": stop,
         "samples_per_s": samples_per_s,
+        "policy_fingerprint": fingerprint,
         "eval_seeds": [EVAL_SEED_START, EVAL_SEED_START + n - 1],
         "settings": settings,
         "git": git_commit(),
@@ -367,6 +370,32 @@ def run_cell(scale: Scale, cell: Cell, out: Path, results: Path, n_envs: int, co
     }
     atomic_write_json(result_dir / cell.result_name, result)
     return result
+
+
+def regenerate_policies(scale: Scale, cells: list[Cell], out: Path, results: Path) -> dict[str, str]:
+    """Train (resuming) the saved policy of every planned cell that is not a curve snapshot, and
+    evaluate nothing: the policies under ``out`` are a cache, so a fresh checkout rebuilds them
+    from the same data, seed and settings (for the drift notebook's full mode). Returns
+    {cell: "identical" | "differs" | "no fingerprint"}: the rebuilt policy's fingerprint against
+    the one its result file was evaluated with (CPU training repeats bit for bit when the thread
+    count and the library versions are the same)."""
+    from geoprop_fk.evaluation import load_policy
+    from geoprop_fk.evaluation.drift_study import policy_fingerprint
+
+    outcome: dict[str, str] = {}
+    for cell in unique_results([c for c in cells if c.multiple is None]):
+        run_dir = out / cell.run
+        run_dir.mkdir(parents=True, exist_ok=True)
+        settings = run_settings(scale, cell)
+        check_settings(run_dir, settings, cell)
+        dataset = ensure_demos(scale, out, cell.task, cell.env)
+        cfg = train_config(scale, cell, out, dataset, settings)
+        train_to(cfg, steps_of(scale, cfg, snapshot_at(scale, cell)), run_dir)
+        fingerprint = policy_fingerprint(load_policy(cfg.policy_dir))
+        saved = (read_json(results / cell.result_path) or {}).get("policy_fingerprint")
+        outcome[cell.key] = "no fingerprint" if saved is None else "identical" if saved == fingerprint else "differs"
+        print(f"study: policy {cfg.policy_dir}: {fingerprint} ({outcome[cell.key]} to {cell.result_path})", flush=True)
+    return outcome
 
 
 def result_status(scale: Scale, cell: Cell, results: Path) -> tuple[str, dict[str, Any] | None, str]:
@@ -460,6 +489,11 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser.add_argument("--steps", type=int, help="override the scale's training steps (a different setting)")
     parser.add_argument("--episodes", type=int, help="override the evaluation episodes (a different setting)")
     parser.add_argument("--list", action="store_true", help="print the planned cells and exit")
+    parser.add_argument(
+        "--policies",
+        action="store_true",
+        help="only (re)train the planned cells' policies under --out, evaluating nothing (a fresh checkout's cache)",
+    )
     return parser.parse_args(argv)
 
 
@@ -491,6 +525,9 @@ def main(argv: list[str] | None = None) -> int:
             print(cell.key, "->", cell.result_path)
         return 0
     outcome: dict[str, list[str]] = {"refused": []}
+    if args.policies:
+        same = regenerate_policies(scale, cells, out, results)
+        return 0 if all(v != "differs" for v in same.values()) else 3
     if not args.report:
         print(
             f"study: {scale.name} scale, {len(unique_results(cells))} runs/snapshots -> {out} (results: {results})",

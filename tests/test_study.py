@@ -244,6 +244,13 @@ def test_quick_study_end_to_end_resumes_skips_and_refuses(tmp_path: Path, capsys
     shutil.rmtree(out)
     assert study.main(args) == 0
     assert capsys.readouterr().out.count("skipped") == len(cells) and not (out / first.task / "demos.zarr").exists()
+    # ... and --policies rebuilds the evaluated policies bit for bit (for the drift notebook), evaluating nothing
+    assert study.main([*args, "--policies"]) == 0
+    log = capsys.readouterr().out
+    rebuilt = [c for c in sp.unique_results(cells) if c.multiple is None]
+    assert log.count("(identical to ") == len(rebuilt) > 0, log
+    assert all((out / c.run / "train" / "policy" / "config.json").is_file() for c in rebuilt)
+    assert not any((out / c.run / "eval.json").exists() for c in rebuilt)
 
     # a changed setting is refused, never mixed into the table
     assert study.main([*args, "--episodes", "3"]) == 2
