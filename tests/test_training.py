@@ -354,62 +354,61 @@ def test_paper_presets_build_with_resnet18_and_vit_b() -> None:
 
 
 # ---------------------------------------------------------------------------- train-time extrinsic drift
-def test_drift_position_transforms_equal_projecting_with_the_drifted_camera() -> None:
-    from geoprop_fk.assets import CALIB_DIR
-    from geoprop_fk.camera import Camera
-    from geoprop_fk.training.loop import drift_position_transforms, random_extrinsic_drifts
+def test_random_extrinsic_drifts_stay_within_their_magnitudes() -> None:
+    from geoprop_fk.training.loop import random_extrinsic_drifts
 
-    camera = Camera.from_file(CALIB_DIR / "panda_front.json")
-    rng = np.random.default_rng(0)
-    drifts = random_extrinsic_drifts(5, 0.05, 3.0, rng)
+    drifts = random_extrinsic_drifts(5, 0.05, 3.0, np.random.default_rng(0))
     assert all(d.translation_norm_m <= 0.05 + 1e-12 and d.rotation_angle_deg <= 3.0 + 1e-9 for d in drifts)
     assert len({round(d.translation_norm_m, 9) for d in drifts}) == 5  # random magnitudes, not one
-    M = drift_position_transforms(camera, drifts)  # (5, 4, 4)
-    points = rng.uniform([0.3, -0.2, 0.0], [0.7, 0.2, 0.3], size=(7, 3))  # the Panda's workspace, in view
-    for d, M_b in zip(drifts, M.numpy(), strict=True):
-        uv_drifted, depth_drifted, _ = d.apply(camera).project(points)
-        moved = points @ M_b[:3, :3].T + M_b[:3, 3]
-        uv, depth, _ = camera.project(moved)
-        np.testing.assert_allclose(uv, uv_drifted, atol=1e-6)
-        np.testing.assert_allclose(depth, depth_drifted, atol=1e-9)
 
 
-def test_extrinsic_augmentation_projects_each_sample_with_its_own_drift(dataset: Path, tmp_path: Path) -> None:
-    from geoprop_fk.training.loop import extrinsic_drift_augmentation, random_extrinsic_drifts
+def test_per_sample_extrinsics_project_each_sample_with_its_own_camera(dataset: Path, tmp_path: Path) -> None:
+    from geoprop_fk.exceptions import CameraError
+    from geoprop_fk.training.loop import extrinsic_drift_batch, random_extrinsic_drifts
 
     policy, train_ds, _ = build_policy(train_config(dataset, tmp_path))
     policy.eval()
     batch = torch.utils.data.default_collate([train_ds[i] for i in (0, 4, 9, 13)])
     images, kwargs = policy.encoder_inputs(batch, train=False)
     nominal = policy.encoder(images, **kwargs).uv_px  # (B, To, A, 2)
-    with extrinsic_drift_augmentation(policy, (0.0, 0.0), np.random.default_rng(3)):
-        assert torch.equal(policy.encoder(images, **kwargs).uv_px, nominal)  # zero drift: a no-op
-    with extrinsic_drift_augmentation(policy, (5.0, 3.0), np.random.default_rng(3)):
-        drifted = policy.encoder(images, **kwargs).uv_px
-    assert "project" not in vars(policy.encoder)  # the encoder is itself again after the block
-    assert torch.equal(policy.encoder(images, **kwargs).uv_px, nominal)
-    drifts = random_extrinsic_drifts(len(images), 0.05, 3.0, np.random.default_rng(3))  # the same draws
+    B = len(images)
+    same = policy.nominal_camera.T_cam_world.expand(B, 4, 4)
+    torch.testing.assert_close(policy.encoder(images, **kwargs, extrinsics=same).uv_px, nominal, atol=1e-4, rtol=0)
+    assert extrinsic_drift_batch(policy, batch, (0.0, 0.0), np.random.default_rng(3)) is batch  # zero drift: a no-op
+    drifted_batch = extrinsic_drift_batch(policy, batch, (5.0, 3.0), np.random.default_rng(3))
+    assert "T_cam_world" not in batch and drifted_batch["T_cam_world"].shape == (B, 4, 4)
+    images_d, kwargs_d = policy.encoder_inputs(drifted_batch, train=False)
+    drifted = policy.encoder(images_d, **kwargs_d).uv_px
+    drifts = random_extrinsic_drifts(B, 0.05, 3.0, np.random.default_rng(3))  # the same draws
     for b, drift in enumerate(drifts):
         one = {k: (v[b : b + 1] if torch.is_tensor(v) else v) for k, v in kwargs.items()}
         alone = policy.encoder(images[b : b + 1], **{**one, "camera": drift.apply(policy.nominal_camera)}).uv_px
         torch.testing.assert_close(drifted[b : b + 1], alone, atol=1e-3, rtol=0)
     shift = (drifted - nominal).norm(dim=-1).amax(dim=(1, 2))
-    assert (shift > 0.05).all() and shift.unique().numel() == len(images)  # every sample its own drift
+    assert (shift > 0.05).all() and shift.unique().numel() == B  # every sample its own drift
+    # bad extrinsics are refused by name, before anything is projected
+    with pytest.raises(CameraError, match=r"shape \(B=4, 4, 4\), got \(4, 3, 4\)"):
+        policy.encoder(images, **kwargs, extrinsics=same[:, :3])
+    scaled = same.clone()
+    scaled[1, :3, :3] *= 1.1
+    with pytest.raises(CameraError, match=r"samples \[1\] are not rigid"):
+        policy.encoder(images, **kwargs, extrinsics=scaled)
 
 
 @pytest.mark.parametrize("encoder", ["geoprop", "vanilla"])
 def test_extrinsic_augmentation_changes_the_loss_of_projecting_encoders_only(
     encoder: str, dataset: Path, tmp_path: Path
 ) -> None:
-    from geoprop_fk.training.loop import drift_rng, extrinsic_drift_augmentation
+    from geoprop_fk.training.loop import drift_rng, extrinsic_drift_batch
 
     torch.manual_seed(0)
     policy, train_ds, _ = build_policy(train_config(dataset, tmp_path, policy=tiny_policy_config(encoder=encoder)))
     batch = torch.utils.data.default_collate([train_ds[i] for i in range(0, len(train_ds), max(1, len(train_ds) // 8))])
 
     def loss(drift: tuple[float, float] | None, step: int = 0) -> float:
-        with torch.no_grad(), extrinsic_drift_augmentation(policy, drift, drift_rng(0, 0, step)):
-            return float(policy.compute_loss(batch, torch.Generator().manual_seed(7)))
+        with torch.no_grad():
+            augmented = extrinsic_drift_batch(policy, batch, drift, drift_rng(0, 0, step))
+            return float(policy.compute_loss(augmented, torch.Generator().manual_seed(7)))
 
     plain, drifted = loss(None), loss((5.0, 3.0))
     assert loss((5.0, 3.0)) == drifted  # seeded by (seed, process, step): a resumed run repeats it
@@ -424,16 +423,18 @@ def test_train_passes_the_extrinsic_drift_option_to_every_step(
 ) -> None:
     import geoprop_fk.training.loop as loop
 
-    seen: list[tuple[float, float] | None] = []
-    real = loop.extrinsic_drift_augmentation
+    seen: list[tuple[tuple[float, float] | None, tuple[int, ...]]] = []
+    real = loop.extrinsic_drift_batch
 
-    def spy(policy: DiffusionPolicy, drift: tuple[float, float] | None, rng: np.random.Generator):  # noqa: ANN202
-        seen.append(drift)
-        return real(policy, drift, rng)
+    def spy(policy: DiffusionPolicy, batch: dict, drift: tuple[float, float] | None, rng: np.random.Generator) -> dict:
+        out = real(policy, batch, drift, rng)
+        seen.append((drift, tuple(out["T_cam_world"].shape)))
+        return out
 
-    monkeypatch.setattr(loop, "extrinsic_drift_augmentation", spy)
+    monkeypatch.setattr(loop, "extrinsic_drift_batch", spy)
     result = train(train_config(dataset, tmp_path, steps=2, val_episodes=0, extrinsic_drift_cm_deg=(2.5, 1.5)))
-    assert result.finished and seen == [(2.5, 1.5), (2.5, 1.5)]
+    batch_size = train_config(dataset, tmp_path).batch_size
+    assert result.finished and seen == [((2.5, 1.5), (batch_size, 4, 4))] * 2
     assert "extrinsic_drift_cm_deg" in (tmp_path / "train_config.yaml").read_text()
     with pytest.raises(GeoPropError, match="extrinsic_drift_cm_deg"):
         train_config(dataset, tmp_path, extrinsic_drift_cm_deg=(-1.0, 0.0))

@@ -19,6 +19,11 @@ Inputs of ``forward`` (one interface for all encoders):
   crops (the crop offset moves the principal point). Pixels are mapped from the camera's K with
   ``uv' = K_b K^-1 [u, v, 1]`` (exact for any distortion, which acts before K) and visibility is
   recomputed for the image size.
+- ``extrinsics``: optional per-sample ``T_cam_world`` (B, 4, 4) of the images, replacing the
+  camera's extrinsics sample by sample (its intrinsics and distortion stay), e.g. random drifts
+  while training or data from several camera placements. Applied as the rigid motion of the
+  projected positions ``T_world_cam @ T_cam_world_b`` (projecting ``r`` with camera_b equals
+  projecting that motion of ``r`` with the call's camera); state MLPs still read the true state.
 
 The proprio vector that state MLPs (Vanilla, FiLM) read is normalised to about [-1, 1] with
 :meth:`StateVisionEncoder.set_state_normalisation` (dataset min/max; identity until set).
@@ -78,6 +83,8 @@ class EncoderInputs:
         valid: (B, Th) bool or None.
         camera: the camera of this call.
         intrinsics: per-sample K (B, 3, 3) or None.
+        extrinsic_motions: per-sample world-frame motions (B, 4, 4) ``T_world_cam @ T_cam_world_b``
+            applied to the positions before projecting, or None (see ``extrinsics`` above).
     """
 
     positions: torch.Tensor | None
@@ -85,6 +92,7 @@ class EncoderInputs:
     valid: torch.Tensor | None
     camera: Camera | None
     intrinsics: torch.Tensor | None
+    extrinsic_motions: torch.Tensor | None = None
 
 
 def _full_precision(x: torch.Tensor) -> torch.autocast:
@@ -348,11 +356,40 @@ class StateVisionEncoder(nn.Module):
             raise CameraError(f"intrinsics must be finite per-sample K of shape (B={B}, 3, 3), got {tuple(K.shape)}")
         return K
 
+    def _extrinsic_motions(self, extrinsics: torch.Tensor | None, B: int, camera: Camera | None) -> torch.Tensor | None:
+        """Per-sample T_cam_world (B, 4, 4) -> the world motions T_world_cam @ T_cam_world_b (float64)."""
+        if extrinsics is None or not self.uses_camera:  # encoders without a camera ignore it, as the camera
+            return None
+        if camera is None:
+            raise GeoPropError(f"{type(self).__name__} has no camera to apply the extrinsics to")
+        T = torch.as_tensor(extrinsics).detach().to(torch.float64)
+        if T.shape != (B, 4, 4) or not bool(torch.isfinite(T).all()):
+            raise CameraError(
+                f"extrinsics must be finite per-sample T_cam_world of shape (B={B}, 4, 4), got {tuple(T.shape)}"
+            )
+        R = T[:, :3, :3]
+        eye = torch.eye(3, dtype=T.dtype).expand_as(R)
+        bottom = torch.tensor([0.0, 0.0, 0.0, 1.0], dtype=T.dtype)
+        rigid = (R @ R.transpose(1, 2) - eye).abs().amax(dim=(1, 2)) < 1e-6
+        rigid &= torch.linalg.det(R) > 0
+        rigid &= (T[:, 3] - bottom).abs().amax(dim=1) < 1e-9
+        if not bool(rigid.all()):
+            bad = torch.nonzero(~rigid).flatten().tolist()
+            raise CameraError(
+                f"extrinsics of samples {bad} are not rigid transforms (R orthonormal with det +1, last row 0 0 0 1)"
+            )
+        T_world_cam = torch.linalg.inv(camera.T_cam_world.detach().to(torch.float64))
+        return T_world_cam @ T
+
     def project(self, inputs: EncoderInputs, positions: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """World positions (B, ..., 3) -> (uv_px (B, ..., 2), visible (B, ...)) with this call's
-        camera (and per-sample intrinsics)."""
+        camera (and per-sample intrinsics and extrinsics)."""
         if inputs.camera is None:
             raise GeoPropError(f"{type(self).__name__} has no camera")
+        if inputs.extrinsic_motions is not None:  # camera_b's view of r = the call's camera's view of M_b r
+            M = inputs.extrinsic_motions.to(positions)
+            M = M.view(M.shape[0], *([1] * (positions.dim() - 2)), 4, 4)
+            positions = (M[..., :3, :3] @ positions[..., None])[..., 0] + M[..., :3, 3]
         with _full_precision(positions):  # projection in full precision under autocast (sub-pixel)
             uv, depth, visible = inputs.camera.project(positions)
         if inputs.intrinsics is not None:
@@ -377,6 +414,7 @@ class StateVisionEncoder(nn.Module):
         valid: torch.Tensor | None = None,
         camera: Camera | str | Path | None = None,
         intrinsics: torch.Tensor | None = None,
+        extrinsics: torch.Tensor | None = None,
     ) -> EncoderOutput:
         """Encode a batch (see the module docstring for the inputs).
 
@@ -389,7 +427,12 @@ class StateVisionEncoder(nn.Module):
         if self.uses_state:
             positions, proprio_n = self._state(B, To, q, ee_positions, proprio, gripper, valid)
         inputs = EncoderInputs(
-            positions, proprio_n, valid, cam if self.uses_camera else None, self._intrinsics(intrinsics, B, cam)
+            positions,
+            proprio_n,
+            valid,
+            cam if self.uses_camera else None,
+            self._intrinsics(intrinsics, B, cam),
+            self._extrinsic_motions(extrinsics, B, cam),
         )
         out = self.encode(frames, B, To, inputs)
         if out.visible is not None and out.visible.numel() and not bool(out.visible.any()):

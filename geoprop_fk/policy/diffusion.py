@@ -47,6 +47,9 @@ CONFIG_FILE, WEIGHTS_FILE, CAMERA_FILE, ROBOT_FILE, STATS_FILE = (
 )
 #: Action dimensions whose dataset range is below twice this are centred, not scaled up.
 _MIN_ACTION_HALF_RANGE = 1e-4
+#: Optional batch entry: per-sample camera extrinsics T_cam_world (B, 4, 4) of the images,
+#: passed to the encoder's ``extrinsics`` (the training loop's extrinsic-drift augmentation).
+EXTRINSICS_KEY = "T_cam_world"
 
 
 def image_key(camera: str) -> str:
@@ -255,7 +258,8 @@ class DiffusionPolicy(nn.Module):
         """A batch of windows -> (images (B, To, 3, h, w), keyword arguments of the encoder).
 
         ``camera``: a calibration of the recorded images to use instead of the trained one (a
-        drifted camera at evaluation time; the rendered images stay the same).
+        drifted camera at evaluation time; the rendered images stay the same). A batch entry
+        ``T_cam_world`` (B, 4, 4) gives each sample its own extrinsics (:data:`EXTRINSICS_KEY`).
         """
         cfg = self.config
         key = self.image_key
@@ -281,6 +285,8 @@ class DiffusionPolicy(nn.Module):
             return x[:, -th:].to(device=device, dtype=torch.float32)
 
         kwargs: dict[str, Any] = {"camera": nominal if camera is not None else None, "intrinsics": K}
+        if EXTRINSICS_KEY in batch:  # per-sample T_cam_world (B, 4, 4), e.g. train-time extrinsic drifts
+            kwargs["extrinsics"] = torch.as_tensor(batch[EXTRINSICS_KEY]).to(device)
         if "valid" in batch:
             kwargs["valid"] = torch.as_tensor(batch["valid"])[:, -th:].to(device)
         if self.encoder.uses_state:

@@ -7,9 +7,8 @@
   uninterrupted one would have done.
 - Extrinsic augmentation (``extrinsic_drift_cm_deg``): each training sample's EE is projected
   with its own randomly drifted camera (seeded by (seed, process, step) too); the images stay.
-  The encoder takes one camera per call, so a drift of sample b is applied as the equivalent
-  rigid motion of the positions it projects: projecting r with camera_b equals projecting
-  ``T_world_cam @ T_camb_world @ r`` with the nominal camera (state MLPs still read the true state).
+  The drifted extrinsics go in as the batch's per-sample ``T_cam_world`` (B, 4, 4), which the
+  policy hands to the encoder's ``extrinsics`` (state MLPs still read the true state).
 - Optimisation: AdamW, cosine schedule with linear warm-up (diffusers' ``get_scheduler``), EMA
   of the weights (diffusers' ``EMAModel``), bf16 autocast on request.
 - Outputs in ``out/``: ``checkpoints/last.pt`` (weights, EMA, optimiser, scheduler, step, the
@@ -25,8 +24,7 @@ import os
 import shutil
 import tempfile
 import time
-from collections.abc import Iterator, Sequence
-from contextlib import contextmanager
+from collections.abc import Iterator
 from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
@@ -42,6 +40,7 @@ from ..data import DatasetError, DemoWindowDataset, EpisodeStore, normaliser_sta
 from ..data.lerobot_format import open_episode_source
 from ..exceptions import GeoPropError
 from ..policy import DiffusionPolicy, PolicyConfig
+from ..policy.diffusion import EXTRINSICS_KEY
 from .config import TrainConfig
 
 
@@ -206,40 +205,17 @@ def random_extrinsic_drifts(
     return drifts
 
 
-def drift_position_transforms(camera: Camera, drifts: Sequence[ExtrinsicDrift]) -> torch.Tensor:
-    """(n, 4, 4) world-frame motions M_b with ``drift_b.apply(camera).project(r) ==
-    camera.project(M_b @ r)``: M_b = T_world_cam @ T_camb_world."""
-    T_cam_world = camera.T_cam_world.detach().double()
-    T_world_cam = torch.linalg.inv(T_cam_world)
-    return torch.stack([T_world_cam @ d.apply(camera).T_cam_world.detach().double() for d in drifts])
-
-
-@contextmanager
-def extrinsic_drift_augmentation(
-    policy: DiffusionPolicy, drift_cm_deg: tuple[float, float] | None, rng: np.random.Generator
-) -> Iterator[None]:
-    """Within the block, the encoder projects every sample's EE with its own random drift of
-    ``drift_cm_deg`` = (max translation cm, max rotation deg) of its camera (no-op for None or
-    for encoders that do not project)."""
-    encoder = policy.encoder
-    if drift_cm_deg is None or not encoder.uses_camera or max(drift_cm_deg) <= 0:
-        yield
-        return
-    original = encoder.project
-    max_t_m, max_r_deg = drift_cm_deg[0] / 100.0, drift_cm_deg[1]
-
-    def project(inputs: Any, positions: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        B = positions.shape[0]  # positions (B, ..., 3)
-        M = drift_position_transforms(inputs.camera, random_extrinsic_drifts(B, max_t_m, max_r_deg, rng))
-        M = M.to(positions).view(B, *([1] * (positions.dim() - 2)), 4, 4)
-        moved = (M[..., :3, :3] @ positions[..., None])[..., 0] + M[..., :3, 3]
-        return original(inputs, moved)
-
-    encoder.project = project  # type: ignore[method-assign]
-    try:
-        yield
-    finally:
-        del encoder.project  # back to the class's method
+def extrinsic_drift_batch(
+    policy: DiffusionPolicy, batch: dict[str, Any], drift_cm_deg: tuple[float, float] | None, rng: np.random.Generator
+) -> dict[str, Any]:
+    """``batch`` with per-sample extrinsics ``T_cam_world`` (B, 4, 4): the policy's camera under
+    its own random drift of ``drift_cm_deg`` = (max translation cm, max rotation deg) for every
+    sample (the batch itself for None, zero drift, or encoders that do not project)."""
+    if drift_cm_deg is None or not policy.encoder.uses_camera or max(drift_cm_deg) <= 0:
+        return batch
+    camera = policy.nominal_camera
+    drifts = random_extrinsic_drifts(len(batch["action"]), drift_cm_deg[0] / 100.0, drift_cm_deg[1], rng)
+    return {**batch, EXTRINSICS_KEY: torch.stack([d.apply(camera).T_cam_world.detach().double() for d in drifts])}
 
 
 def drift_rng(seed: int, rank: int, step: int) -> np.random.Generator:
@@ -496,10 +472,8 @@ def train(cfg: TrainConfig) -> TrainResult:
         epoch, offset = divmod(step, steps_per_epoch)
         batches = epoch_batches(len(train_ds), cfg.batch_size, world, rank, cfg.seed, epoch)[offset:]
         for batch in _batches(train_ds, batches, cfg.num_workers):
-            with (
-                autocast(),
-                extrinsic_drift_augmentation(unwrapped, cfg.extrinsic_drift_cm_deg, drift_rng(cfg.seed, rank, step)),
-            ):
+            batch = extrinsic_drift_batch(unwrapped, batch, cfg.extrinsic_drift_cm_deg, drift_rng(cfg.seed, rank, step))
+            with autocast():
                 loss = model(batch, step_generator(cfg.seed, rank, step))
             accelerator.backward(loss)
             optimizer.step()
