@@ -298,6 +298,17 @@ def check_settings(run_dir: Path, settings: dict[str, Any], cell: Cell) -> None:
         )
 
 
+def prepare_run(scale: Scale, cell: Cell, out: Path) -> tuple[Path, dict[str, Any], Path, Any]:
+    """(run folder, settings, dataset, training config) of a cell: refuses a run folder started
+    with other settings, collects the task's demonstrations if they are missing."""
+    run_dir = out / cell.run
+    run_dir.mkdir(parents=True, exist_ok=True)
+    settings = run_settings(scale, cell)
+    check_settings(run_dir, settings, cell)
+    dataset = ensure_demos(scale, out, cell.task, cell.env)
+    return run_dir, settings, dataset, train_config(scale, cell, out, dataset, settings)
+
+
 def run_cell(scale: Scale, cell: Cell, out: Path, results: Path, n_envs: int, command: str) -> dict[str, Any]:
     """Train (resuming) under ``out``, evaluate, and write the cell's result file and per-episode
     evaluation under ``results``; returns the result."""
@@ -306,12 +317,7 @@ def run_cell(scale: Scale, cell: Cell, out: Path, results: Path, n_envs: int, co
     from geoprop_fk.evaluation import evaluate_policy, load_policy
     from geoprop_fk.evaluation.drift_study import policy_fingerprint
 
-    run_dir = out / cell.run
-    run_dir.mkdir(parents=True, exist_ok=True)
-    settings = run_settings(scale, cell)
-    check_settings(run_dir, settings, cell)
-    dataset = ensure_demos(scale, out, cell.task, cell.env)
-    cfg = train_config(scale, cell, out, dataset, settings)
+    run_dir, settings, dataset, cfg = prepare_run(scale, cell, out)
     stop = steps_of(scale, cfg, snapshot_at(scale, cell))
     policy_dir = cfg.policy_dir
     if cell.multiple is not None:
@@ -384,12 +390,7 @@ def regenerate_policies(scale: Scale, cells: list[Cell], out: Path, results: Pat
 
     outcome: dict[str, str] = {}
     for cell in unique_results([c for c in cells if c.multiple is None]):
-        run_dir = out / cell.run
-        run_dir.mkdir(parents=True, exist_ok=True)
-        settings = run_settings(scale, cell)
-        check_settings(run_dir, settings, cell)
-        dataset = ensure_demos(scale, out, cell.task, cell.env)
-        cfg = train_config(scale, cell, out, dataset, settings)
+        run_dir, _, _, cfg = prepare_run(scale, cell, out)
         train_to(cfg, steps_of(scale, cfg, snapshot_at(scale, cell)), run_dir)
         fingerprint = policy_fingerprint(load_policy(cfg.policy_dir))
         saved = (read_json(results / cell.result_path) or {}).get("policy_fingerprint")

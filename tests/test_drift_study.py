@@ -102,103 +102,39 @@ def test_sweep_table_evaluates_shared_zero_once_with_wilson_intervals() -> None:
 
 def test_sweep_with_results_dir_resumes_and_refuses_other_policies(tmp_path: Path) -> None:
     points = drift_grid()
+
+    def sweep(evaluate: FakeEvaluate, n: int = 8, results_dir: Path = tmp_path, **changed: object) -> object:
+        kwargs = {"fingerprint": "abc", "seed": 10000, "max_steps": 50, **changed}
+        return sweep_drifts(
+            object(), "tabletop", "press_button", points, n, evaluate=evaluate, results_dir=results_dir, **kwargs
+        )
+
     first = FakeEvaluate()
-    table = sweep_drifts(
-        object(),
-        "tabletop",
-        "press_button",
-        points,
-        8,
-        evaluate=first,
-        results_dir=tmp_path,
-        fingerprint="abc",
-        seed=10000,
-        max_steps=50,
-    )
+    table = sweep(first)
     files = sorted(tmp_path.glob("drift_*.json"))
     assert len(files) == len(first.calls) == len(points) - 5  # one file per distinct drift, zero once
     assert (tmp_path / "drift_t0_0_50mm_r0_0_0mdeg.json").is_file()  # 5 cm along depth
     # a rerun (a later session) evaluates nothing and gives the same table
     again = FakeEvaluate()
-    same = sweep_drifts(
-        object(),
-        "tabletop",
-        "press_button",
-        points,
-        8,
-        evaluate=again,
-        results_dir=tmp_path,
-        fingerprint="abc",
-        seed=10000,
-        max_steps=50,
-        progress=False,
-    )
+    same = sweep(again, progress=False)
     assert again.calls == [] and same.drop(columns="wall_s").equals(table.drop(columns="wall_s"))
     # an interrupted sweep: only the missing point is evaluated
     (tmp_path / "drift_t0_0_50mm_r0_0_0mdeg.json").unlink()
     partial = FakeEvaluate()
-    sweep_drifts(
-        object(),
-        "tabletop",
-        "press_button",
-        points,
-        8,
-        evaluate=partial,
-        results_dir=tmp_path,
-        fingerprint="abc",
-        seed=10000,
-        max_steps=50,
-    )
+    sweep(partial)
     assert [d.to_dict() for d in partial.calls] == [DriftPoint("translation", "z (depth)", 5.0).setting().to_dict()]
-    # another policy, episode count or seed is refused, naming the file and the difference
-    for changed, match in [
-        ({"fingerprint": "xyz"}, "policy: saved 'abc', now 'xyz'"),
-        ({"seed": 7}, "seed: saved 10000, now 7"),
-    ]:
-        kwargs = {"fingerprint": "abc", "seed": 10000, "max_steps": 50, **changed}
-        with pytest.raises(GeoPropError, match=match):
-            sweep_drifts(
-                object(), "tabletop", "press_button", points, 8, evaluate=FakeEvaluate(), results_dir=tmp_path, **kwargs
-            )
+    # another policy, seed or episode count is refused, naming the file and the difference
+    with pytest.raises(GeoPropError, match="policy: saved 'abc', now 'xyz'"):
+        sweep(FakeEvaluate(), fingerprint="xyz")
+    with pytest.raises(GeoPropError, match="seed: saved 10000, now 7"):
+        sweep(FakeEvaluate(), seed=7)
     with pytest.raises(GeoPropError, match="n_episodes: saved 8, now 9"):
-        sweep_drifts(
-            object(),
-            "tabletop",
-            "press_button",
-            points,
-            9,
-            evaluate=FakeEvaluate(),
-            results_dir=tmp_path,
-            fingerprint="abc",
-            seed=10000,
-            max_steps=50,
-        )
+        sweep(FakeEvaluate(), n=9)
     files[0].write_text("{not json")
     with pytest.raises(GeoPropError, match="not a drift-sweep result"):
-        sweep_drifts(
-            object(),
-            "tabletop",
-            "press_button",
-            points,
-            8,
-            evaluate=FakeEvaluate(),
-            results_dir=tmp_path,
-            fingerprint="abc",
-            seed=10000,
-            max_steps=50,
-        )
+        sweep(FakeEvaluate())
     with pytest.raises(GeoPropError, match="JSON values"):
-        sweep_drifts(
-            object(),
-            "tabletop",
-            "press_button",
-            points,
-            8,
-            evaluate=FakeEvaluate(),
-            results_dir=tmp_path / "b",
-            fingerprint="abc",
-            camera=object(),
-        )
+        sweep(FakeEvaluate(), results_dir=tmp_path / "b", camera=object())
 
 
 def test_policy_fingerprint_names_the_weights() -> None:
