@@ -374,6 +374,9 @@ def test_per_sample_extrinsics_project_each_sample_with_its_own_camera(dataset: 
     B = len(images)
     same = policy.nominal_camera.T_cam_world.expand(B, 4, 4)
     torch.testing.assert_close(policy.encoder(images, **kwargs, extrinsics=same).uv_px, nominal, atol=1e-4, rtol=0)
+    with torch.autocast("cpu", dtype=torch.bfloat16):  # the motion runs in full precision under autocast too
+        uv_bf16 = policy.encoder(images, **kwargs, extrinsics=same).uv_px
+    torch.testing.assert_close(uv_bf16.float(), nominal, atol=1e-3, rtol=0)
     assert extrinsic_drift_batch(policy, batch, (0.0, 0.0), np.random.default_rng(3)) is batch  # zero drift: a no-op
     drifted_batch = extrinsic_drift_batch(policy, batch, (5.0, 3.0), np.random.default_rng(3))
     assert "T_cam_world" not in batch and drifted_batch["T_cam_world"].shape == (B, 4, 4)

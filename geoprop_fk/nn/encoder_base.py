@@ -357,12 +357,14 @@ class StateVisionEncoder(nn.Module):
         return K
 
     def _extrinsic_motions(self, extrinsics: torch.Tensor | None, B: int, camera: Camera | None) -> torch.Tensor | None:
-        """Per-sample T_cam_world (B, 4, 4) -> the world motions T_world_cam @ T_cam_world_b (float64)."""
+        """Per-sample T_cam_world (B, 4, 4) -> the world motions T_world_cam @ T_cam_world_b (float64,
+        on the CPU like the camera; :meth:`project` moves them to the positions). The extrinsics are
+        data here: no gradient flows into them (a Camera's own T_cam_world stays differentiable)."""
         if extrinsics is None or not self.uses_camera:  # encoders without a camera ignore it, as the camera
             return None
         if camera is None:
             raise GeoPropError(f"{type(self).__name__} has no camera to apply the extrinsics to")
-        T = torch.as_tensor(extrinsics).detach().to(torch.float64)
+        T = torch.as_tensor(extrinsics).detach().to(device="cpu", dtype=torch.float64)
         if T.shape != (B, 4, 4) or not bool(torch.isfinite(T).all()):
             raise CameraError(
                 f"extrinsics must be finite per-sample T_cam_world of shape (B={B}, 4, 4), got {tuple(T.shape)}"
@@ -386,20 +388,20 @@ class StateVisionEncoder(nn.Module):
         camera (and per-sample intrinsics and extrinsics)."""
         if inputs.camera is None:
             raise GeoPropError(f"{type(self).__name__} has no camera")
-        if inputs.extrinsic_motions is not None:  # camera_b's view of r = the call's camera's view of M_b r
-            M = inputs.extrinsic_motions.to(positions)
-            M = M.view(M.shape[0], *([1] * (positions.dim() - 2)), 4, 4)
-            positions = (M[..., :3, :3] @ positions[..., None])[..., 0] + M[..., :3, 3]
-        with _full_precision(positions):  # projection in full precision under autocast (sub-pixel)
+        with _full_precision(positions):  # motion and projection in full precision under autocast (sub-pixel)
+            if inputs.extrinsic_motions is not None:  # camera_b's view of r = the call's camera's view of M_b r
+                M = inputs.extrinsic_motions.to(positions)
+                M = M.view(M.shape[0], *([1] * (positions.dim() - 2)), 4, 4)
+                positions = (M[..., :3, :3] @ positions[..., None])[..., 0] + M[..., :3, 3]
             uv, depth, visible = inputs.camera.project(positions)
-        if inputs.intrinsics is not None:
-            K = inputs.camera.K.to(uv)
-            M = inputs.intrinsics.to(uv) @ torch.linalg.inv(K)  # (B, 3, 3): camera pixels -> sample pixels
-            M = M.view(M.shape[0], *([1] * (uv.dim() - 2)), 3, 3)
-            uv = (M[..., :2, :2] @ uv[..., None])[..., 0] + M[..., :2, 2]
-            W, H = self.image_size
-            inside = (uv >= -0.5).all(-1) & (uv[..., 0] <= W - 0.5) & (uv[..., 1] <= H - 0.5)
-            visible = (depth > MIN_DEPTH) & inside
+            if inputs.intrinsics is not None:
+                K = inputs.camera.K.to(uv)
+                M = inputs.intrinsics.to(uv) @ torch.linalg.inv(K)  # (B, 3, 3): camera pixels -> sample pixels
+                M = M.view(M.shape[0], *([1] * (uv.dim() - 2)), 3, 3)
+                uv = (M[..., :2, :2] @ uv[..., None])[..., 0] + M[..., :2, 2]
+                W, H = self.image_size
+                inside = (uv >= -0.5).all(-1) & (uv[..., 0] <= W - 0.5) & (uv[..., 1] <= H - 0.5)
+                visible = (depth > MIN_DEPTH) & inside
         return uv, visible
 
     # ------------------------------------------------------------------ forward
