@@ -130,6 +130,36 @@ def test_sweep_with_results_dir_resumes_and_refuses_other_policies(tmp_path: Pat
         sweep(FakeEvaluate(), seed=7)
     with pytest.raises(GeoPropError, match="n_episodes: saved 8, now 9"):
         sweep(FakeEvaluate(), n=9)
+    with pytest.raises(GeoPropError, match=r"max_steps: saved 50, now '\(absent\)'"):  # left out: the default
+        sweep_drifts(
+            object(),
+            "tabletop",
+            "press_button",
+            points,
+            8,
+            evaluate=FakeEvaluate(),
+            results_dir=tmp_path,
+            fingerprint="abc",
+            seed=10000,
+        )
+    # tuples are saved as lists and still match; a sub-millimetre drift sharing a rounded file name is refused
+    tuples = tmp_path / "tuples"
+    sweep(FakeEvaluate(), results_dir=tuples, image_size=(64, 64))
+    again = FakeEvaluate()
+    sweep(again, results_dir=tuples, image_size=(64, 64))
+    assert again.calls == []
+    near = [DriftPoint("translation", "x", 0.5), DriftPoint("translation", "x", 0.50004)]
+    with pytest.raises(GeoPropError, match="drift: saved"):
+        sweep_drifts(
+            object(),
+            "tabletop",
+            "press_button",
+            near,
+            8,
+            evaluate=FakeEvaluate(),
+            results_dir=tmp_path / "n",
+            fingerprint="abc",
+        )
     files[0].write_text("{not json")
     with pytest.raises(GeoPropError, match="not a drift-sweep result"):
         sweep(FakeEvaluate())

@@ -88,13 +88,15 @@ def policy_fingerprint(policy: Any) -> str:
     import hashlib
     import json
 
+    import torch
+
     digest = hashlib.sha256()
     config = getattr(policy, "config", None)
     if config is not None and hasattr(config, "to_dict"):
         digest.update(json.dumps(config.to_dict(), sort_keys=True, default=str).encode())
     for name, tensor in sorted(policy.state_dict().items()):
         digest.update(name.encode())
-        digest.update(tensor.detach().cpu().contiguous().numpy().tobytes())
+        digest.update(tensor.detach().cpu().contiguous().view(torch.uint8).numpy().tobytes())  # any dtype
     return digest.hexdigest()[:16]
 
 
@@ -116,12 +118,16 @@ def _load_point(path: Path, request: dict[str, Any]) -> Any | None:
     try:
         saved = json.loads(path.read_text())
         result = EvaluationResult.from_dict(saved["result"])
-    except (ValueError, KeyError, GeoPropError) as err:
+        saved_request = dict(saved["request"])
+    except (ValueError, KeyError, TypeError, GeoPropError) as err:
         raise GeoPropError(
             f"{path} is not a drift-sweep result ({err}); remove it to evaluate the point again"
         ) from err
+    now = json.loads(json.dumps(request))  # as it would be saved (tuples -> lists)
     diff = [
-        f"{k}: saved {saved['request'].get(k)!r}, now {v!r}" for k, v in request.items() if saved["request"].get(k) != v
+        f"{k}: saved {saved_request.get(k, '(absent)')!r}, now {now.get(k, '(absent)')!r}"
+        for k in sorted(set(saved_request) | set(now))
+        if saved_request.get(k) != now.get(k)
     ]
     if diff:
         raise GeoPropError(
@@ -215,11 +221,12 @@ def sweep_drifts(
         key = _setting_key(setting)
         if key not in cache:
             path = Path(results_dir) / point_file_name(setting) if results_dir is not None else None
-            saved = _load_point(path, request) if path is not None else None
+            point_request = {**request, "drift": setting.to_dict()}  # two drifts sharing a rounded name differ here
+            saved = _load_point(path, point_request) if path is not None else None
             if saved is None:
                 saved = evaluate(policy, env_kind, task, n_episodes, drift=setting, **evaluate_kwargs)
                 if path is not None:
-                    _save_point(path, request, saved)
+                    _save_point(path, point_request, saved)
             cache[key] = saved
         res = cache[key]
         lo, hi = res.interval()
