@@ -507,10 +507,14 @@ def scale_from_args(args: argparse.Namespace) -> Scale:
     return scale
 
 
-def report_path(scale: Scale, out: Path, given: str | None) -> Path:
+def report_path(scale: Scale, out: Path, results: Path, given: str | None) -> Path:
+    """The repository's RESULTS.md for the miniature's tracked results; next to the outputs
+    otherwise (a miniature run with its own --out or --results never overwrites RESULTS.md)."""
     if given:
         return Path(given)
-    return REPO / "RESULTS.md" if scale.name == "mini" else out / f"RESULTS_{scale.name}.md"
+    if scale.name == "mini" and results == resolve_results(scale, None, resolve_out(scale, None)):
+        return REPO / "RESULTS.md"
+    return out / f"RESULTS_{scale.name}.md"
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -541,10 +545,11 @@ def main(argv: list[str] | None = None) -> int:
         scale,
         cells,
         results,
-        report_path(scale, out, args.report_path),
+        report_path(scale, out, results, args.report_path),
         command,
         result_status,
         SIZING if scale.name == "mini" else "",
+        out=out,
     )
     print(f"study: report {path}", flush=True)
     return 2 if outcome.get("refused") else 0

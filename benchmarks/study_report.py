@@ -211,6 +211,7 @@ def write_report(
     command: str,
     status: Callable[..., tuple[str, Any, str]],
     sizing: str = "",
+    out: Path | None = None,
 ) -> Path:
     """Write the markdown report and one PNG per table (benchmarks/results/ for the repo's
     RESULTS.md, next to the report otherwise); returns the report path."""
@@ -227,12 +228,14 @@ def write_report(
     png_dir_text = shown_path(png_dir) + "/"
     results_text = shown_path(results)
     default_results = scale.name == "mini" and results_text == "benchmarks/results/study/mini"
+    out_flag = f" --out {out}" if out is not None and Path(out) != Path("outputs/study") / scale.name else ""
     lines = [
         f"# Study results ({scale.name} scale)",
         "",
         f"Written by `benchmarks/study.py` on {time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())} from the result "
         f"files under `{results_text}`; do not edit by hand. Last command: `{command}`. Reassemble with "
         f"`benchmarks/study.py {'--' + scale.name + ' ' if scale.name != 'mini' else ''}--report"
+        + out_flag
         + ("" if default_results else f" --results {results_text}")
         + "`.",
         "",

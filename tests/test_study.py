@@ -189,7 +189,6 @@ def test_miniature_results_are_tracked_and_other_scales_keep_them_with_the_outpu
     mini_out = sp.resolve_out(sp.SCALES["mini"], None)
     tracked = sp.resolve_results(sp.SCALES["mini"], None, mini_out)
     assert tracked == Path(study.REPO) / "benchmarks" / "results" / "study" / "mini"
-    assert tracked.relative_to(study.REPO).parts[0] == "benchmarks"  # inside the repository, not under outputs/
     assert not any(part == "outputs" for part in tracked.relative_to(study.REPO).parts)
     # a miniature run elsewhere (--out) keeps its results there, so it never mixes into the tracked files
     assert sp.resolve_results(sp.SCALES["mini"], None, tmp_path) == tmp_path
