@@ -10,7 +10,11 @@ same, only the policy's calibration moves (:class:`~geoprop_fk.evaluation.drift.
 
 from __future__ import annotations
 
+import hashlib
+import json
 import math
+import os
+import tempfile
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -85,9 +89,6 @@ def _setting_key(setting: DriftSetting) -> tuple[float, ...]:
 def policy_fingerprint(policy: Any) -> str:
     """SHA-256 (hex, 16 characters) of a policy's weights and config: names the exact policy a
     saved drift result belongs to (a retrained policy gets another one unless it is bit-identical)."""
-    import hashlib
-    import json
-
     import torch
 
     digest = hashlib.sha256()
@@ -109,8 +110,6 @@ def point_file_name(setting: DriftSetting) -> str:
 
 def _load_point(path: Path, request: dict[str, Any]) -> Any | None:
     """A saved point's EvaluationResult, None if absent; refuses one made for another request."""
-    import json
-
     from .result import EvaluationResult
 
     if not path.is_file():
@@ -138,10 +137,6 @@ def _load_point(path: Path, request: dict[str, Any]) -> Any | None:
 
 
 def _save_point(path: Path, request: dict[str, Any], result: Any) -> None:
-    import json
-    import os
-    import tempfile
-
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
     with os.fdopen(fd, "w") as f:
@@ -206,8 +201,6 @@ def sweep_drifts(
             "n_episodes": n_episodes,
             **{k: v for k, v in sorted(evaluate_kwargs.items()) if k != "progress"},
         }
-        import json
-
         try:
             json.dumps(request)
         except TypeError as err:

@@ -286,7 +286,7 @@ class DiffusionPolicy(nn.Module):
 
         kwargs: dict[str, Any] = {"camera": nominal if camera is not None else None, "intrinsics": K}
         if EXTRINSICS_KEY in batch:  # per-sample T_cam_world (B, 4, 4), e.g. train-time extrinsic drifts
-            kwargs["extrinsics"] = torch.as_tensor(batch[EXTRINSICS_KEY]).to(device)
+            kwargs["extrinsics"] = torch.as_tensor(batch[EXTRINSICS_KEY])  # the encoder keeps them beside the camera
         if "valid" in batch:
             kwargs["valid"] = torch.as_tensor(batch["valid"])[:, -th:].to(device)
         if self.encoder.uses_state:
