@@ -13,8 +13,6 @@ from __future__ import annotations
 import hashlib
 import json
 import math
-import os
-import tempfile
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -137,12 +135,9 @@ def _load_point(path: Path, request: dict[str, Any]) -> Any | None:
 
 
 def _save_point(path: Path, request: dict[str, Any], result: Any) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    with os.fdopen(fd, "w") as f:
-        json.dump({"request": request, "result": result.to_dict()}, f, indent=2)
-        f.write("\n")
-    os.replace(tmp, path)
+    from .result import write_json_atomic
+
+    write_json_atomic(path, {"request": request, "result": result.to_dict()})
 
 
 def sweep_drifts(
