@@ -26,7 +26,10 @@ from .exceptions import GeoPropError
 class MainJobSettings:
     """What the main job collects, trains and evaluates."""
 
-    task: str = "press_button"
+    #: the quick setting's button is placed in a 6 x 10 cm area (``press_button_narrow``): at
+    #: 64 px and 800 steps on 20 demos a policy did not learn where a button anywhere in the
+    #: 16 x 32 cm of ``press_button`` is (BENCHMARKS.md, runs 1-11); the full setting uses that.
+    task: str = "press_button_narrow"
     robot: str = "panda"
     demos: int = 20
     image_size: int = 64
@@ -42,7 +45,9 @@ class MainJobSettings:
 
 
 QUICK = MainJobSettings()
-FULL = MainJobSettings(demos=50, image_size=96, crop=84, train_steps=6000, batch_size=64, episodes=50, lr=1e-4)
+FULL = MainJobSettings(
+    task="press_button", demos=50, image_size=96, crop=84, train_steps=6000, batch_size=64, episodes=50, lr=1e-4
+)
 
 
 @dataclass
