@@ -162,20 +162,16 @@ def write_overlay(
 
 
 def _demo(args: argparse.Namespace) -> int:
-    from dataclasses import replace
-
-    from .main_job import FULL, QUICK
-
-    settings = replace(FULL if args.full else QUICK, robot=args.robot, seed=args.seed)
-    if args.task is not None:
-        settings = replace(settings, task=args.task)
     _print_fk(args.robot, args.camera, args.n, args.seed)
-    path = write_overlay("tabletop", settings.task, Path(args.out), args.size, args.seed, args.robot, steps=args.steps)
+    path = write_overlay("tabletop", args.task, Path(args.out), args.size, args.seed, args.robot, steps=args.steps)
     print(f"wrote {path}")
     if args.no_policy:
         return 0
-    from .main_job import run_main_job
+    from dataclasses import replace
 
+    from .main_job import FULL, QUICK, run_main_job
+
+    settings = replace(FULL if args.full else QUICK, task=args.task, robot=args.robot, seed=args.seed)
     overrides = {
         "demos": args.demos,
         "train_steps": args.train_steps,
@@ -287,8 +283,8 @@ def _add_demo(sub: argparse._SubParsersAction) -> None:
     demo.add_argument("--robot", default="panda", help="robot spec name or path (default: %(default)s)")
     demo.add_argument(
         "--task",
-        default=None,
-        help=f"tabletop task: press_button_narrow, press_button, push_puck, pick_place (default: {QUICK.task}; --full: {FULL.task})",
+        default="press_button",
+        help="tabletop task: press_button, push_puck, pick_place (default: %(default)s)",
     )
     demo.add_argument(
         "--camera",

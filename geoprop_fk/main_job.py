@@ -26,10 +26,7 @@ from .exceptions import GeoPropError
 class MainJobSettings:
     """What the main job collects, trains and evaluates."""
 
-    #: the quick setting's button is placed in a 6 x 10 cm area (``press_button_narrow``): at
-    #: 64 px and 800 steps on 20 demos a policy did not learn where a button anywhere in the
-    #: 16 x 32 cm of ``press_button`` is (BENCHMARKS.md, runs 1-11); the full setting uses that.
-    task: str = "press_button_narrow"
+    task: str = "press_button"
     robot: str = "panda"
     demos: int = 20
     image_size: int = 64
@@ -45,9 +42,7 @@ class MainJobSettings:
 
 
 QUICK = MainJobSettings()
-FULL = MainJobSettings(
-    task="press_button", demos=50, image_size=96, crop=84, train_steps=6000, batch_size=64, episodes=50, lr=1e-4
-)
+FULL = MainJobSettings(demos=50, image_size=96, crop=84, train_steps=6000, batch_size=64, episodes=50, lr=1e-4)
 
 
 @dataclass

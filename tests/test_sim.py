@@ -80,39 +80,11 @@ def test_projected_ee_matches_the_rendered_ee_marker() -> None:
     assert tabletop_ee_pixel_error(96, seed=4) <= 1.0
 
 
-@pytest.mark.parametrize("task", ["press_button", "press_button_narrow", "push_puck", "pick_place"])
+@pytest.mark.parametrize("task", ["press_button", "push_puck", "pick_place"])
 def test_expert_succeeds(task: str) -> None:
     env = TabletopEnv("panda", task, render_images=False)
     results = [run_expert_episode(env, seed)[0] for seed in (11, 12, 13)]
     assert all(results), results
-
-
-def test_press_button_placement_areas() -> None:
-    """press_button places the button anywhere in the workspace 2 cm from its edges (as before the
-    narrow variant existed: the same seeds give the same places); press_button_narrow in the 6 x 10
-    cm about the workspace centre, and covers most of that area."""
-    from geoprop_fk.sim.tasks import WORKSPACE_X, WORKSPACE_Y
-
-    def centres(task: str) -> np.ndarray:
-        env = TabletopEnv("panda", task, render_images=False)
-        try:
-            out = []
-            for seed in range(40):
-                env.reset(seed=seed)
-                out.append(env.model.body("button_base").pos[:2].copy())
-            return np.array(out)
-        finally:
-            env.close()
-
-    full, narrow = centres("press_button"), centres("press_button_narrow")
-    # seeds 0-2 as placed before press_button_narrow was added (so existing datasets keep their seeds)
-    before = [[0.54191387, -0.07366825], [0.52189146, 0.14414838], [0.48185794, -0.06448283]]
-    np.testing.assert_allclose(full[:3], before, atol=1e-8)
-    assert np.all(full[:, 0] >= WORKSPACE_X[0] + 0.02) and np.all(full[:, 0] <= WORKSPACE_X[1] - 0.02)
-    assert np.all(np.abs(full[:, 1]) <= WORKSPACE_Y[1] - 0.02) and np.ptp(full[:, 1]) > 0.2
-    cx = sum(WORKSPACE_X) / 2
-    assert np.all(np.abs(narrow[:, 0] - cx) <= 0.03 + 1e-12) and np.all(np.abs(narrow[:, 1]) <= 0.05 + 1e-12)
-    assert np.ptp(narrow[:, 0]) > 0.04 and np.ptp(narrow[:, 1]) > 0.07
 
 
 # ---------------------------------------------------------------- MetaWorld

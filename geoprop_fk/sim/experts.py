@@ -131,12 +131,7 @@ class PickPlaceExpert(Expert):
         return self.move(env, np.r_[bowl[:2], 0.12], open_=True)
 
 
-EXPERTS = {
-    "press_button": PressButtonExpert,
-    "press_button_narrow": PressButtonExpert,
-    "push_puck": PushPuckExpert,
-    "pick_place": PickPlaceExpert,
-}
+EXPERTS = {"press_button": PressButtonExpert, "push_puck": PushPuckExpert, "pick_place": PickPlaceExpert}
 
 
 def make_expert(task: str) -> Expert:

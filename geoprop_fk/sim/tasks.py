@@ -2,9 +2,6 @@
 
 - ``press_button``: press a 3 cm button (a spring-loaded cap on a slide joint) at a random
   place; success when the cap is pushed down 8 mm.
-- ``press_button_narrow``: the same button, its centre placed in a 6 x 10 cm (x by y) area about
-  the workspace's centre instead of anywhere in it (the main job's quick setting, which trains
-  for minutes on 20 demonstrations at 64 px; see BENCHMARKS.md).
 - ``push_puck``: push a 4 cm puck onto a 6 cm target disc; success when the puck's centre is
   within 2.5 cm of the target's.
 - ``pick_place``: pick a 3 cm cube and put it into a bowl; success when the cube rests inside
@@ -106,22 +103,8 @@ class Task:
 
 
 class PressButton(Task):
-    """Press the button; ``placement_extent`` (x, y) in metres limits where its centre is placed to
-    an area of that size about the workspace's centre (None: anywhere in the workspace, 2 cm from
-    its edges)."""
-
-    def __init__(self, name: str = "press_button", placement_extent: tuple[float, float] | None = None) -> None:
-        super().__init__(name, 120)
-        self.placement_extent = placement_extent
-
-    def placement_area(self) -> Workspace:
-        """((x_lo, x_hi), (y_lo, y_hi)) of the button centres this task places."""
-        (x_lo, x_hi), (y_lo, y_hi) = self.workspace
-        margin = 0.02
-        if self.placement_extent is None:
-            return (x_lo + margin, x_hi - margin), (y_lo + margin, y_hi - margin)
-        (cx, cy), (ex, ey) = ((x_lo + x_hi) / 2, (y_lo + y_hi) / 2), self.placement_extent
-        return (cx - ex / 2, cx + ex / 2), (cy - ey / 2, cy + ey / 2)
+    def __init__(self) -> None:
+        super().__init__("press_button", 120)
 
     def build(self, spec: mujoco.MjSpec) -> None:
         base = spec.worldbody.add_body()
@@ -144,7 +127,7 @@ class PressButton(Task):
         g.mass = 0.02
 
     def reset(self, model: mujoco.MjModel, data: mujoco.MjData, rng: np.random.Generator) -> None:
-        model.body("button_base").pos[:2] = _sample_xy(rng, self.placement_area())
+        model.body("button_base").pos[:2] = _sample_xy(rng, self.workspace, 0.02)
 
     def success(self, model: mujoco.MjModel, data: mujoco.MjData) -> bool:
         return bool(data.qpos[model.joint("button_press").qposadr[0]] < -0.008)
@@ -235,19 +218,7 @@ class PickPlace(Task):
         return {"cube": data.body("cube").xpos.copy(), "bowl": data.body("bowl").xpos.copy()}
 
 
-class PressButtonNarrow(PressButton):
-    """``press_button`` with the button's centre in a 6 x 10 cm area about the workspace centre."""
-
-    def __init__(self) -> None:
-        super().__init__("press_button_narrow", placement_extent=(0.06, 0.10))
-
-
-TASKS: dict[str, type[Task]] = {
-    "press_button": PressButton,
-    "press_button_narrow": PressButtonNarrow,
-    "push_puck": PushPuck,
-    "pick_place": PickPlace,
-}
+TASKS: dict[str, type[Task]] = {"press_button": PressButton, "push_puck": PushPuck, "pick_place": PickPlace}
 
 
 def make_task(name: str) -> Task:
