@@ -16,6 +16,11 @@ to Vanilla), because the 2-core machine is shared and noisy.
 3. Control-step latency: ``predict_action`` at batch 1 (eval, no_grad; preprocessing, encoder
    and DDIM sampling) with 10 and 100 DDIM steps, GeoProp vs Vanilla, and where the time goes
    (encoder vs one UNet call).
+4. What the latency target would take (``--sections unet``): GeoProp's ``predict_action`` at
+   batch 1 with 10 DDIM steps for the CPU setting's UNet (64-128-256, kernel 5) and smaller
+   ones, each eager and with the UNet traced and frozen for inference (``torch.jit.trace`` +
+   ``torch.jit.freeze`` + ``torch.jit.optimize_for_inference``); the frozen actions are checked
+   against the eager ones from the same noise.
 
 Batches are synthetic but in the dataset's format (uint8 HWC images at the recorded size, qpos
 (B, Th, 8) near the Panda's home pose so the EE is in view, valid, action (B, Ta, 8)), so data
@@ -270,7 +275,7 @@ def main() -> None:
     parser.add_argument(
         "--sections",
         nargs="+",
-        choices=("throughput", "variants", "latency"),
+        choices=("throughput", "variants", "latency", "unet"),
         default=["throughput", "variants", "latency"],
         help="which parts to run (default: all)",
     )
@@ -292,6 +297,8 @@ def main() -> None:
         variants_section(args, repeats, quick)
     if "latency" in args.sections:
         latency_section(quick)
+    if "unet" in args.sections:
+        unet_section(11 if quick else 21)
     print(f"\ntotal {time.perf_counter() - t_start:.0f} s")
 
 
@@ -334,6 +341,97 @@ def latency_section(quick: bool) -> None:
     print_table(["DDIM steps", "Vanilla ms", "GeoProp ms", "GeoProp overhead"], rows)
     print("\nWhere the time goes (batch 1, ms): encoder incl. preprocessing, one UNet call, one DDIM update")
     print_table(["encoder", "encoder ms", "UNet ms/call", "DDIM step ms"], parts)
+
+
+# ---------------------------------------------------------------------------- 4. UNet size and freezing
+class FrozenUnet(torch.nn.Module):
+    """The policy's UNet traced at batch 1 and frozen for inference, called as ``predict_action``
+    calls the UNet (``unet(x, None, None, film=...)``; ``film_terms`` stays the eager one's)."""
+
+    def __init__(self, unet: torch.nn.Module, x: torch.Tensor, film: list[torch.Tensor]) -> None:
+        super().__init__()
+
+        class Call(torch.nn.Module):
+            def __init__(self, inner: torch.nn.Module) -> None:
+                super().__init__()
+                self.inner = inner
+
+            def forward(self, x: torch.Tensor, film: list[torch.Tensor]) -> torch.Tensor:
+                return self.inner(x, None, None, film=film)
+
+        self.eager = unet
+        with torch.no_grad():
+            traced = torch.jit.trace(Call(unet).eval(), (x, film), check_trace=False)
+            self.frozen = torch.jit.optimize_for_inference(torch.jit.freeze(traced))
+
+    def film_terms(self, timesteps: torch.Tensor, cond: torch.Tensor) -> list[torch.Tensor]:
+        return self.eager.film_terms(timesteps, cond)
+
+    def forward(self, x: torch.Tensor, t: Any, cond: Any, film: list[torch.Tensor]) -> torch.Tensor:
+        return self.frozen(x, film)
+
+
+def unet_variants(repeats: int) -> list[list[str]]:
+    shapes = [((64, 128, 256), 5), ((64, 128, 256), 3), ((32, 64, 128), 5), ((64, 128), 5)]
+    policies: dict[str, tuple[DiffusionPolicy, Batch]] = {}
+    params: dict[str, float] = {}
+    for down_dims, kernel in shapes:
+        name = f"{'-'.join(map(str, down_dims))} k{kernel}"
+        config = PolicyConfig(encoder="geoprop", action_dim=8, robot="panda", down_dims=down_dims, kernel_size=kernel)
+        eager = build_policy(config, 96).eval()
+        frozen = build_policy(config, 96).eval()  # same seed: the same weights
+        batch = synthetic_batch(eager, 1, 96)
+        with torch.no_grad():
+            cond = frozen.condition(batch, train=False)
+            frozen.sampler.set_timesteps(config.num_inference_steps)
+            film = frozen.unet.film_terms(frozen.sampler.timesteps, cond)
+            x = torch.zeros(1, config.action_horizon, config.action_dim)
+            frozen.unet = FrozenUnet(frozen.unet, x, [f[0] for f in film])
+        policies[name], policies[name + " frozen"] = (eager, batch), (frozen, batch)
+        params[name] = sum(p.numel() for p in eager.unet.parameters()) / 1e6
+    noise = torch.randn(1, 16, 8, generator=torch.Generator().manual_seed(0))
+    diffs = {}  # one UNet call on a random sample: the actions of an untrained policy saturate
+    with torch.no_grad():
+        for name in params:
+            (eager, batch), frozen = policies[name], policies[name + " frozen"][0]
+            cond = eager.condition(batch, train=False)
+            eager.sampler.set_timesteps(eager.config.num_inference_steps)
+            film = [f[3] for f in eager.unet.film_terms(eager.sampler.timesteps, cond)]
+            eps = eager.unet(noise, None, None, film=film)
+            diffs[name] = float((frozen.unet(noise, None, None, film=film) - eps).abs().max() / eps.abs().max())
+        fns = {name: (lambda p=p, b=b: p.predict_action(b, noise=noise)) for name, (p, b) in policies.items()}
+        res = interleaved_median_seconds(fns, repeats, warmup=2)
+    base = res["64-128-256 k5"]
+    rows = []
+    for name, seconds in res.items():
+        shape = name.removesuffix(" frozen")
+        rows.append(
+            [
+                shape,
+                "frozen" if name.endswith("frozen") else "eager",
+                f"{params[shape]:.2f}M",
+                f"{seconds * 1e3:.1f}",
+                f"{base / seconds:.2f}x",
+                f"{diffs[shape]:.1e}" if name.endswith("frozen") else "-",
+            ]
+        )
+    return rows
+
+
+def unet_section(repeats: int) -> None:
+    rows = unet_variants(repeats)
+    print("\n4. GeoProp predict_action at batch 1, 10 DDIM steps, by UNet (down dims, kernel), ms (median)")
+    print_table(
+        [
+            "UNet",
+            "run",
+            "UNet params",
+            "ms",
+            "speed vs CPU setting eager",
+            "max |frozen - eager| UNet output / max |eager|",
+        ],
+        rows,
+    )
 
 
 if __name__ == "__main__":
