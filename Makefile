@@ -17,7 +17,7 @@ lint: setup
 	$(PY) -m ruff format --check geoprop_fk tests benchmarks examples lerobot_policy_geoprop
 
 test: lint
-	$(PY) -m pytest -q -ra $(PYTEST_ARGS)
+	$(PY) -m pytest -q -ra --durations=30 $(PYTEST_ARGS)
 
 bench: setup
 	for b in fk projection adapter sim calibration policy evaluation training_setup; do $(PY) benchmarks/$$b.py || exit 1; done
