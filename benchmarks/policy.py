@@ -19,8 +19,8 @@ to Vanilla), because the 2-core machine is shared and noisy.
 4. What the latency target would take (``--sections unet``): GeoProp's ``predict_action`` at
    batch 1 with 10 DDIM steps for the CPU setting's UNet (64-128-256, kernel 5) and smaller
    ones, each eager and with the UNet traced and frozen for inference (``torch.jit.trace`` +
-   ``torch.jit.freeze`` + ``torch.jit.optimize_for_inference``); the frozen actions are checked
-   against the eager ones from the same noise.
+   ``torch.jit.freeze`` + ``torch.jit.optimize_for_inference``); the frozen UNet's output is
+   checked against the eager one's on the same input.
 
 Batches are synthetic but in the dataset's format (uint8 HWC images at the recorded size, qpos
 (B, Th, 8) near the Panda's home pose so the EE is in view, valid, action (B, Ta, 8)), so data
@@ -344,24 +344,26 @@ def latency_section(quick: bool) -> None:
 
 
 # ---------------------------------------------------------------------------- 4. UNet size and freezing
+class UnetCall(torch.nn.Module):
+    """``unet(x, film)`` as ``predict_action`` calls it, with tensors only (what a trace takes)."""
+
+    def __init__(self, unet: torch.nn.Module) -> None:
+        super().__init__()
+        self.unet = unet
+
+    def forward(self, x: torch.Tensor, film: list[torch.Tensor]) -> torch.Tensor:
+        return self.unet(x, None, None, film=film)
+
+
 class FrozenUnet(torch.nn.Module):
     """The policy's UNet traced at batch 1 and frozen for inference, called as ``predict_action``
     calls the UNet (``unet(x, None, None, film=...)``; ``film_terms`` stays the eager one's)."""
 
     def __init__(self, unet: torch.nn.Module, x: torch.Tensor, film: list[torch.Tensor]) -> None:
         super().__init__()
-
-        class Call(torch.nn.Module):
-            def __init__(self, inner: torch.nn.Module) -> None:
-                super().__init__()
-                self.inner = inner
-
-            def forward(self, x: torch.Tensor, film: list[torch.Tensor]) -> torch.Tensor:
-                return self.inner(x, None, None, film=film)
-
         self.eager = unet
         with torch.no_grad():
-            traced = torch.jit.trace(Call(unet).eval(), (x, film), check_trace=False)
+            traced = torch.jit.trace(UnetCall(unet).eval(), (x, film), check_trace=False)
             self.frozen = torch.jit.optimize_for_inference(torch.jit.freeze(traced))
 
     def film_terms(self, timesteps: torch.Tensor, cond: torch.Tensor) -> list[torch.Tensor]:
