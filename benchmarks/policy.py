@@ -375,33 +375,30 @@ class FrozenUnet(torch.nn.Module):
 
 def unet_variants(repeats: int) -> list[list[str]]:
     shapes = [((64, 128, 256), 5), ((64, 128, 256), 3), ((32, 64, 128), 5), ((64, 128), 5)]
-    policies: dict[str, tuple[DiffusionPolicy, Batch]] = {}
+    fns: dict[str, Callable[[], object]] = {}  # predict_action of each UNet, eager and frozen
     params: dict[str, float] = {}
+    diffs: dict[str, float] = {}  # max |frozen - eager| UNet output / max |eager|
     for down_dims, kernel in shapes:
         name = f"{'-'.join(map(str, down_dims))} k{kernel}"
         config = PolicyConfig(encoder="geoprop", action_dim=8, robot="panda", down_dims=down_dims, kernel_size=kernel)
         eager = build_policy(config, 96).eval()
         frozen = build_policy(config, 96).eval()  # same seed: the same weights
         batch = synthetic_batch(eager, 1, 96)
+        shape = (1, config.action_horizon, config.action_dim)
+        noise = torch.randn(shape, generator=torch.Generator().manual_seed(0))
         with torch.no_grad():
-            cond = frozen.condition(batch, train=False)
-            frozen.sampler.set_timesteps(config.num_inference_steps)
-            film = frozen.unet.film_terms(frozen.sampler.timesteps, cond)
-            x = torch.zeros(1, config.action_horizon, config.action_dim)
-            frozen.unet = FrozenUnet(frozen.unet, x, [f[0] for f in film])
-        policies[name], policies[name + " frozen"] = (eager, batch), (frozen, batch)
-        params[name] = sum(p.numel() for p in eager.unet.parameters()) / 1e6
-    noise = torch.randn(1, 16, 8, generator=torch.Generator().manual_seed(0))
-    diffs = {}  # one UNet call on a random sample: the actions of an untrained policy saturate
-    with torch.no_grad():
-        for name in params:
-            (eager, batch), frozen = policies[name], policies[name + " frozen"][0]
             cond = eager.condition(batch, train=False)
-            eager.sampler.set_timesteps(eager.config.num_inference_steps)
-            film = [f[3] for f in eager.unet.film_terms(eager.sampler.timesteps, cond)]
-            eps = eager.unet(noise, None, None, film=film)
-            diffs[name] = float((frozen.unet(noise, None, None, film=film) - eps).abs().max() / eps.abs().max())
-        fns = {name: (lambda p=p, b=b: p.predict_action(b, noise=noise)) for name, (p, b) in policies.items()}
+            eager.sampler.set_timesteps(config.num_inference_steps)
+            film = eager.unet.film_terms(eager.sampler.timesteps, cond)
+            frozen.unet = FrozenUnet(frozen.unet, torch.zeros(shape), [f[0] for f in film])
+            # one UNet call on a random sample at another step (an untrained policy's actions saturate)
+            step = [f[3] for f in film]
+            eps = eager.unet(noise, None, None, film=step)
+            diffs[name] = float((frozen.unet(noise, None, None, film=step) - eps).abs().max() / eps.abs().max())
+        for label, policy in ((name, eager), (name + " frozen", frozen)):
+            fns[label] = lambda p=policy, b=batch, n=noise: p.predict_action(b, noise=n)
+        params[name] = sum(p.numel() for p in eager.unet.parameters()) / 1e6
+    with torch.no_grad():
         res = interleaved_median_seconds(fns, repeats, warmup=2)
     base = res["64-128-256 k5"]
     rows = []
