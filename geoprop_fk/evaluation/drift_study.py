@@ -23,6 +23,7 @@ import numpy as np
 from ..camera import FeatureGrid
 from ..exceptions import GeoPropError
 from .drift import DriftSetting
+from .result import write_json_atomic
 
 #: The paper's sweep: translation per camera axis (cm) and rotation per axis (degrees).
 TRANSLATIONS_CM = (0.0, 0.5, 1.0, 1.5, 2.5, 5.0)
@@ -135,8 +136,6 @@ def _load_point(path: Path, request: dict[str, Any]) -> Any | None:
 
 
 def _save_point(path: Path, request: dict[str, Any], result: Any) -> None:
-    from .result import write_json_atomic
-
     write_json_atomic(path, {"request": request, "result": result.to_dict()})
 
 
