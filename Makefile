@@ -3,6 +3,8 @@
 PY := .venv/bin/python
 export HF_HUB_OFFLINE := 1
 export MUJOCO_GL ?= egl
+# pytest-xdist workers: one per core (`make test TEST_WORKERS=0` runs in one process).
+TEST_WORKERS ?= auto
 
 .PHONY: setup demo test lint bench
 
@@ -17,7 +19,7 @@ lint: setup
 	$(PY) -m ruff format --check geoprop_fk tests benchmarks examples lerobot_policy_geoprop
 
 test: lint
-	$(PY) -m pytest -q -ra --durations=30 $(PYTEST_ARGS)
+	$(PY) -m pytest -q -ra -n $(TEST_WORKERS) --dist worksteal --durations=30 $(PYTEST_ARGS)
 
 bench: setup
 	for b in fk projection adapter sim calibration policy evaluation training_setup; do $(PY) benchmarks/$$b.py || exit 1; done
