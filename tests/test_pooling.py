@@ -1,4 +1,5 @@
-"""Global pooling of the last backbone level: the spatial-softmax keypoints say where things are."""
+"""Global pooling of a backbone level (the last by default): the spatial-softmax keypoints say where
+things are."""
 
 from __future__ import annotations
 
@@ -74,3 +75,44 @@ def test_every_encoder_takes_the_option_and_policies_default_to_keypoints() -> N
     legacy = PolicyConfig().to_dict()
     del legacy["spatial_softmax_keypoints"]  # a config.json written before the field existed
     assert PolicyConfig.from_dict(legacy).spatial_softmax_keypoints is None
+
+
+@pytest.mark.parametrize("level", [0, 1, -2])
+def test_the_global_pool_reads_the_level_it_is_given(level: int) -> None:
+    torch.manual_seed(0)
+    kp = build_backbone(
+        "resnet18", (56, 56), width=16, norm="group", spatial_softmax_keypoints=8, global_pool_level=level
+    )
+    assert kp.pool.keypoints.in_channels == kp.channels[level] and kp.pooled_dim == 16
+    images = torch.rand(2, 3, 56, 56)
+    levels, pooled = kp(images)
+    torch.testing.assert_close(pooled, kp.pool(levels[level]))
+    avg = build_backbone("resnet18", (56, 56), width=16, norm="group", global_pool_level=level)
+    levels, pooled = avg(images)
+    assert avg.pooled_dim == avg.channels[level]
+    torch.testing.assert_close(pooled, levels[level].mean(dim=(-2, -1)))
+
+
+@pytest.mark.parametrize("bad", [4, -5, 1.0, True, "0"])
+def test_bad_pool_levels_are_refused_by_name(bad: object) -> None:
+    with pytest.raises(GeoPropError, match=r"global pool level must be an integer index .* 4 levels .* got"):
+        build_backbone("resnet18", (64, 64), width=16, global_pool_level=bad)  # type: ignore[arg-type]
+
+
+def test_policies_pass_the_pool_level_to_every_encoder_and_save_it(tmp_path) -> None:
+    from geoprop_fk.camera import Camera
+
+    cam = Camera.from_file("calib/panda_front.json").resized(64, 64)
+    for name in ("geoprop", "no_proprio", "vanilla", "vanilla_raw", "heatmap", "rc_pe"):
+        enc = build_encoder(name, "panda", cam, backbone_width=16, backbone_norm="group", global_pool_level=0)
+        assert enc.backbone.pool_level == 0 and enc.global_proj.in_features == 16, name
+    assert PolicyConfig().global_pool_level == -1
+    legacy = PolicyConfig().to_dict()
+    del legacy["global_pool_level"]  # a config.json written before the field existed pooled the last level
+    assert PolicyConfig.from_dict(legacy).global_pool_level == -1
+    from geoprop_fk.policy import DiffusionPolicy
+
+    policy = DiffusionPolicy(PolicyConfig(global_pool_level=0, crop_size=None, robot="panda", action_dim=7), cam)
+    assert policy.encoder.backbone.pool_level == 0
+    loaded = DiffusionPolicy.from_pretrained(policy.save_pretrained(tmp_path / "policy"))
+    assert loaded.config.global_pool_level == 0 and loaded.encoder.backbone.pool_level == 0

@@ -70,7 +70,7 @@ class GeoPropAdapter(StateVisionEncoder):
         history_stride: control steps between the frames of the fit (paper: 1).
         film_hidden: hidden width of each level's FiLM MLP.
         backbone, backbone_width, backbone_norm, d_model, image_size, num_arms, backbone_weights,
-        ee_links, spatial_softmax_keypoints: see :class:`StateVisionEncoder`.
+        ee_links, spatial_softmax_keypoints, global_pool_level: see :class:`StateVisionEncoder`.
     """
 
     def __init__(
@@ -92,6 +92,7 @@ class GeoPropAdapter(StateVisionEncoder):
         backbone_weights: str | Path | None = None,
         ee_links: list[str] | None = None,
         spatial_softmax_keypoints: int | None = None,
+        global_pool_level: int = -1,
     ) -> None:
         if variant not in VARIANTS:
             raise ValueError(f"unknown GeoProp variant {variant!r}; choose one of {sorted(VARIANTS)}")
@@ -107,6 +108,7 @@ class GeoPropAdapter(StateVisionEncoder):
             backbone_weights=backbone_weights,
             ee_links=ee_links,
             spatial_softmax_keypoints=spatial_softmax_keypoints,
+            global_pool_level=global_pool_level,
         )
         self.variant = variant
         self.parts = VARIANTS[variant]

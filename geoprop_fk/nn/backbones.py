@@ -60,12 +60,23 @@ class Backbone(nn.Module):
     sampling_level: int
     pooled_dim: int
     pool: nn.Module
+    #: index of the level the global pool reads (-1: the last)
+    pool_level: int = -1
 
-    def set_global_pool(self, spatial_softmax_keypoints: int | None) -> None:
-        """Pool the last level by its mean (None) or into K spatial-softmax keypoints (2K
-        values; Diffusion Policy's choice, see :mod:`.pooling`)."""
+    def set_global_pool(self, spatial_softmax_keypoints: int | None, level: int = -1) -> None:
+        """Pool level ``level`` (an index into :attr:`channels`; -1: the last) by its mean (None)
+        or into K spatial-softmax keypoints (2K values; Diffusion Policy's choice, see
+        :mod:`.pooling`). A finer level gives the keypoints a finer grid: at 56 px a ResNet's
+        last level is 2x2 cells, its first 14x14."""
+        n = len(self.channels)
+        if isinstance(level, bool) or not isinstance(level, int) or not -n <= level < n:
+            raise GeoPropError(
+                f"global pool level must be an integer index into the backbone's {n} levels "
+                f"(-{n}..{n - 1}; -1: the last), got {level!r}"
+            )
+        self.pool_level = level
         if spatial_softmax_keypoints is None:
-            self.pool, self.pooled_dim = GlobalAveragePool(), self.channels[-1]
+            self.pool, self.pooled_dim = GlobalAveragePool(), self.channels[level]
             return
         if isinstance(spatial_softmax_keypoints, bool) or not (
             isinstance(spatial_softmax_keypoints, int) and spatial_softmax_keypoints > 0
@@ -74,7 +85,7 @@ class Backbone(nn.Module):
                 f"spatial_softmax_keypoints must be a positive integer or None (average pool), "
                 f"got {spatial_softmax_keypoints!r}"
             )
-        self.pool = SpatialSoftmax(self.channels[-1], spatial_softmax_keypoints)
+        self.pool = SpatialSoftmax(self.channels[level], spatial_softmax_keypoints)
         self.pooled_dim = 2 * spatial_softmax_keypoints
 
     def grids(self, width: int, height: int) -> list[FeatureGrid]:
@@ -174,7 +185,7 @@ class ResNetBackbone(Backbone):
         for stage in self.stages:
             x = stage(x)
             levels.append(x)
-        return levels, self.pool(x)
+        return levels, self.pool(levels[self.pool_level])
 
 
 class ViTBackbone(Backbone):
@@ -224,7 +235,7 @@ class ViTBackbone(Backbone):
         levels = self.vit.forward_intermediates(
             images, indices=list(self.layers), output_fmt="NCHW", intermediates_only=True
         )
-        return list(levels), self.pool(levels[-1])
+        return list(levels), self.pool(levels[self.pool_level])
 
 
 def build_backbone(
@@ -234,9 +245,11 @@ def build_backbone(
     width: int = 64,
     norm: str = "batch",
     spatial_softmax_keypoints: int | None = None,
+    global_pool_level: int = -1,
 ) -> Backbone:
     """``resnet18``/``resnet34`` (``width``, ``norm``) or any timm ViT name (e.g. ``vit_base_patch16_224``);
-    the last level is pooled by its mean, or into ``spatial_softmax_keypoints`` keypoints."""
+    level ``global_pool_level`` (-1: the last) is pooled by its mean, or into
+    ``spatial_softmax_keypoints`` keypoints."""
     backbone: Backbone
     if name in RESNETS:
         backbone = ResNetBackbone(name, weights_path, width=width, norm=norm)
@@ -248,5 +261,5 @@ def build_backbone(
         raise GeoPropError(
             f"unknown backbone {name!r}; use one of {RESNETS} or a timm ViT such as 'vit_base_patch16_224'"
         )
-    backbone.set_global_pool(spatial_softmax_keypoints)
+    backbone.set_global_pool(spatial_softmax_keypoints, global_pool_level)
     return backbone

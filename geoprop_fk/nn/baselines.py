@@ -61,6 +61,7 @@ class VanillaEncoder(StateVisionEncoder):
         backbone_weights: str | Path | None = None,
         ee_links: list[str] | None = None,
         spatial_softmax_keypoints: int | None = None,
+        global_pool_level: int = -1,
     ) -> None:
         """``state_hidden``: hidden width of the state MLP (default ``d_model``; larger values make
         the parameter-matched control of the study). Other arguments: :class:`StateVisionEncoder`."""
@@ -76,6 +77,7 @@ class VanillaEncoder(StateVisionEncoder):
             backbone_weights=backbone_weights,
             ee_links=ee_links,
             spatial_softmax_keypoints=spatial_softmax_keypoints,
+            global_pool_level=global_pool_level,
         )
         d, h = self.d_model, state_hidden or self.d_model
         self.state_mlp = nn.Sequential(nn.Linear(PROPRIO_DIM * self.num_arms, h), nn.ReLU(), nn.Linear(h, d))
@@ -109,6 +111,7 @@ class RawStateEncoder(StateVisionEncoder):
         backbone_weights: str | Path | None = None,
         ee_links: list[str] | None = None,
         spatial_softmax_keypoints: int | None = None,
+        global_pool_level: int = -1,
     ) -> None:
         super().__init__(
             urdf,
@@ -122,6 +125,7 @@ class RawStateEncoder(StateVisionEncoder):
             backbone_weights=backbone_weights,
             ee_links=ee_links,
             spatial_softmax_keypoints=spatial_softmax_keypoints,
+            global_pool_level=global_pool_level,
         )
         if PROPRIO_DIM * self.num_arms > self.d_model:
             raise ValueError(f"d_model={self.d_model} is smaller than the raw state ({PROPRIO_DIM * self.num_arms})")
@@ -161,6 +165,7 @@ class HeatmapEncoder(StateVisionEncoder):
         backbone_weights: str | Path | None = None,
         ee_links: list[str] | None = None,
         spatial_softmax_keypoints: int | None = None,
+        global_pool_level: int = -1,
     ) -> None:
         """``sigma_px``: Gaussian width (default 4% of the shorter image side)."""
         super().__init__(
@@ -175,6 +180,7 @@ class HeatmapEncoder(StateVisionEncoder):
             backbone_weights=backbone_weights,
             ee_links=ee_links,
             spatial_softmax_keypoints=spatial_softmax_keypoints,
+            global_pool_level=global_pool_level,
         )
         w, h = self.image_size
         self.sigma_px = float(sigma_px) if sigma_px is not None else 0.04 * min(w, h)
@@ -228,6 +234,7 @@ class RCPEEncoder(StateVisionEncoder):
         backbone_weights: str | Path | None = None,
         ee_links: list[str] | None = None,
         spatial_softmax_keypoints: int | None = None,
+        global_pool_level: int = -1,
     ) -> None:
         """``n_freqs``: sinusoidal frequencies per offset coordinate."""
         super().__init__(
@@ -242,6 +249,7 @@ class RCPEEncoder(StateVisionEncoder):
             backbone_weights=backbone_weights,
             ee_links=ee_links,
             spatial_softmax_keypoints=spatial_softmax_keypoints,
+            global_pool_level=global_pool_level,
         )
         self.n_freqs = n_freqs
         self.fusion = LevelFusion(self.backbone.channels, self.d_model)

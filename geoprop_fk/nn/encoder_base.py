@@ -119,8 +119,10 @@ class StateVisionEncoder(nn.Module):
         image_size: (W, H) of the images; defaults to the camera's size (else 224 x 224).
         num_arms: arms for Cartesian state without a robot model.
         backbone_weights: optional local state-dict file for the backbone.
-        spatial_softmax_keypoints: pool the last backbone level into this many spatial-softmax
+        spatial_softmax_keypoints: pool a backbone level into this many spatial-softmax
             keypoints for the global token (Diffusion Policy's pooling); None: its mean.
+        global_pool_level: the backbone level the global token pools (an index into its levels;
+            -1, the default: the last, as Diffusion Policy; 0: a ResNet's stride-4 level).
         ee_links: EE links when ``urdf`` is a URDF path or XML.
     """
 
@@ -143,6 +145,7 @@ class StateVisionEncoder(nn.Module):
         backbone_weights: str | Path | None = None,
         ee_links: list[str] | None = None,
         spatial_softmax_keypoints: int | None = None,
+        global_pool_level: int = -1,
     ) -> None:
         super().__init__()
         self.robot: RobotModel | None = None
@@ -166,6 +169,7 @@ class StateVisionEncoder(nn.Module):
             width=backbone_width,
             norm=backbone_norm,
             spatial_softmax_keypoints=spatial_softmax_keypoints,
+            global_pool_level=global_pool_level,
         )
         if self.extra_input_channels():
             self.backbone.expand_input_channels(self.extra_input_channels())

@@ -36,6 +36,9 @@ class PolicyConfig:
         spatial_softmax_keypoints: the global token pools the last backbone level into this many
             spatial-softmax keypoints, as Diffusion Policy's ResNet does (it keeps *where* things
             are, e.g. the button); None: the mean over positions.
+        global_pool_level: the backbone level the global token pools (-1: the last, as Diffusion
+            Policy; 0: a ResNet's stride-4 level, 14x14 cells for 56 px crops where the last is
+            2x2).
         history, lookahead_steps, history_stride: GeoProp's look-ahead fit.
         state_hidden: the Vanilla state MLP's hidden width (parameter-matched control).
         obs_horizon: To; action_horizon: Ta (the predicted chunk); n_action_steps: actions executed
@@ -67,6 +70,7 @@ class PolicyConfig:
     backbone_norm: str = "group"  # batch | group (GroupNorm, DP's obs_encoder_group_norm)
     d_model: int = 64  # token width D
     spatial_softmax_keypoints: int | None = 32  # global token: spatial-softmax keypoints (None: average pool)
+    global_pool_level: int = -1  # backbone level the global token pools (-1: the last)
     history: int = 4  # frames in GeoProp's quadratic look-ahead fit
     lookahead_steps: int = 1  # control steps from the newest frame to the look-ahead point
     history_stride: int = 1  # control steps between the frames of the look-ahead fit

@@ -179,6 +179,7 @@ class DiffusionPolicy(nn.Module):
             "backbone": config.backbone,
             "d_model": config.d_model,
             "spatial_softmax_keypoints": config.spatial_softmax_keypoints,
+            "global_pool_level": config.global_pool_level,
         }
         if config.backbone in RESNETS:  # width and norm are ResNet settings (ViTs keep their own)
             options.update(backbone_width=config.backbone_width, backbone_norm=config.backbone_norm)

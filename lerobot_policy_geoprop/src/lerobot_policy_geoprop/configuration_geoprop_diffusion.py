@@ -42,6 +42,8 @@ class GeopropDiffusionConfig(DiffusionConfig):
             there); one of the two is required.
         backbone_width: ResNet stem width (64 = standard ResNet, 16 = the CPU miniature).
         d_model: token width of the encoder.
+        global_pool_level: the backbone level that LeRobot's ``spatial_softmax_num_keypoints``
+            pool (-1: the last, as LeRobot's Diffusion Policy; 0: the stride-4 level).
         history, lookahead_steps, history_stride: GeoProp's look-ahead fit (frames, steps ahead,
             steps between fitted frames).
         state_hidden: hidden width of the Vanilla state MLP (None: d_model).
@@ -61,6 +63,7 @@ class GeopropDiffusionConfig(DiffusionConfig):
     camera_file: str | None = None
     backbone_width: int = 16
     d_model: int = 64
+    global_pool_level: int = -1
     history: int = 4
     lookahead_steps: int = 1
     history_stride: int = 1

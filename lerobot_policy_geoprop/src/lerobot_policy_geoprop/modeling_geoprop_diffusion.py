@@ -69,6 +69,7 @@ def _geoprop_policy_config(config: GeopropDiffusionConfig) -> PolicyConfig:
         backbone_norm="group" if config.use_group_norm else "batch",
         d_model=config.d_model,
         spatial_softmax_keypoints=config.spatial_softmax_num_keypoints,  # LeRobot's own field (32)
+        global_pool_level=config.global_pool_level,
         history=config.history,
         lookahead_steps=config.lookahead_steps,
         history_stride=config.history_stride,
