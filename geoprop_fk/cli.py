@@ -179,6 +179,7 @@ def _demo(args: argparse.Namespace) -> int:
         "image_size": args.policy_size,
         "crop": args.policy_crop,
         "batch_size": args.batch_size,
+        "global_pool_level": args.global_pool_level,
     }
     settings = replace(settings, **{k: v for k, v in overrides.items() if v is not None})
     run_main_job(settings, args.out_dir, n_envs=args.envs, progress=not args.quiet)
@@ -332,6 +333,13 @@ def _add_demo(sub: argparse._SubParsersAction) -> None:
         type=int,
         default=None,
         help=f"training batch (default: {QUICK.batch_size}; --full: {FULL.batch_size})",
+    )
+    demo.add_argument(
+        "--global-pool-level",
+        type=int,
+        default=None,
+        help="backbone level the global token's keypoints pool, 0 (stride 4) to -1 (the last) "
+        f"(default: {QUICK.global_pool_level})",
     )
     demo.add_argument(
         "--episodes",

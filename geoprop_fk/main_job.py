@@ -38,6 +38,8 @@ class MainJobSettings:
     lr: float = 1e-3
     episodes: int = 20
     encoder: str = "geoprop"
+    #: backbone level of the global token's keypoints (-1: the last; see PolicyConfig)
+    global_pool_level: int = -1
     seed: int = 0
 
 
@@ -97,6 +99,7 @@ def train_config(settings: MainJobSettings, dataset: Path, out: Path, progress: 
         encoder=settings.encoder,
         camera="front",
         crop_size=(settings.crop, settings.crop),
+        global_pool_level=settings.global_pool_level,
         action_horizon=16,
         n_action_steps=8,
     )
@@ -134,6 +137,7 @@ def run_main_job(
     from .evaluation import evaluate_policy
     from .policy import DiffusionPolicy
     from .training import build_policy, train
+    from .training.loop import config_dict, resume_mismatches
 
     if settings.crop > settings.image_size:
         raise GeoPropError(f"crop {settings.crop} is larger than the image size {settings.image_size}")
@@ -146,8 +150,12 @@ def run_main_job(
         import torch
 
         ckpt = torch.load(cfg.checkpoint_path, map_location="cpu", weights_only=False)
-        finished = ckpt["step"] >= ckpt["total_steps"] == settings.train_steps and done.is_file()
-        cfg = replace(cfg, resume=not finished and ckpt["total_steps"] == settings.train_steps)
+        changed = resume_mismatches(ckpt["train_config"], config_dict(cfg))
+        if changed:  # another setting's run: train afresh rather than reuse or resume it
+            print(f"main job: {cfg.checkpoint_path} is from other settings ({'; '.join(changed)}); training afresh")
+        same = not changed and ckpt["total_steps"] == settings.train_steps
+        finished = same and ckpt["step"] >= ckpt["total_steps"] and done.is_file()
+        cfg = replace(cfg, resume=same and not finished)
     else:
         finished = False
     if finished:
