@@ -125,6 +125,22 @@ def load_average() -> list[float]:
         return []
 
 
+def with_policy_defaults(saved: Any) -> Any:
+    """Saved run settings with their policy config read back through ``PolicyConfig.from_dict``, so
+    a field added to PolicyConfig after the run (whose default, or legacy value there, is what the
+    run did) fills in instead of making every earlier result look as if made with other settings."""
+    from geoprop_fk.exceptions import GeoPropError
+    from geoprop_fk.policy import PolicyConfig
+
+    if not (isinstance(saved, dict) and isinstance(saved.get("policy"), dict)):
+        return saved
+    try:
+        policy = PolicyConfig.from_dict(saved["policy"]).to_dict()
+    except (GeoPropError, TypeError):  # unknown or bad keys: compare as saved, the diff names them
+        return saved
+    return {**saved, "policy": policy}
+
+
 def settings_diff(saved: Any, current: Any, prefix: str = "") -> list[str]:
     """Dotted keys whose values differ, with both values."""
     if isinstance(saved, dict) and isinstance(current, dict):
@@ -290,7 +306,7 @@ def check_settings(run_dir: Path, settings: dict[str, Any], cell: Cell) -> None:
     if saved is None:
         atomic_write_json(run_dir / "settings.json", settings)
         return
-    diff = settings_diff(saved, settings)
+    diff = settings_diff(with_policy_defaults(saved), settings)
     if diff:
         raise StudyError(
             f"{cell.key}: {run_dir} was started with other settings ({'; '.join(diff)}); refusing to mix it in. "
@@ -404,7 +420,7 @@ def result_status(scale: Scale, cell: Cell, results: Path) -> tuple[str, dict[st
     result = read_json(results / cell.result_path)
     if result is None:
         return "missing", None, ""
-    diff = settings_diff(result.get("settings"), run_settings(scale, cell))
+    diff = settings_diff(with_policy_defaults(result.get("settings")), run_settings(scale, cell))
     if diff:
         return "refused", result, "; ".join(diff)
     return "done", result, ""

@@ -159,6 +159,27 @@ def test_result_with_other_settings_is_refused_not_reported(tmp_path: Path) -> N
         study.check_settings(run_dir, sp.run_settings(scale, cells[1]), cells[1])
 
 
+def test_results_from_before_a_new_policy_field_still_count(tmp_path: Path) -> None:
+    """A field added to PolicyConfig after a cell ran (its default is what the run did) fills in;
+    the same field saved with another value is still refused."""
+    import json
+
+    scale = sp.QUICK
+    cells = sp.plan(scale, ("main",), ("sweep-into",))
+    fake_result(scale, cells[0], tmp_path, 1, 2)
+    path = tmp_path / cells[0].result_path
+    result = json.loads(path.read_text())
+    del result["settings"]["policy"]["global_pool_level"]  # written before the field existed
+    study.atomic_write_json(path, result)
+    assert study.result_status(scale, cells[0], tmp_path)[0] == "done"
+    run_dir = tmp_path / cells[0].run
+    study.atomic_write_json(run_dir / "settings.json", result["settings"])
+    study.check_settings(run_dir, sp.run_settings(scale, cells[0]), cells[0])  # no StudyError
+    fake_result(scale, cells[0], tmp_path, 1, 2, policy__global_pool_level=0)
+    state, _, why = study.result_status(scale, cells[0], tmp_path)
+    assert state == "refused" and "policy.global_pool_level: saved 0, now -1" in why
+
+
 def test_rerun_skips_complete_cells_and_max_minutes_stops(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     scale = sp.QUICK
     cells = sp.plan(scale, ("main",))
