@@ -281,6 +281,46 @@ def test_select_action_keeps_the_queues(dataset: Path, tmp_path: Path) -> None:
     assert calls[1][0].sum() == min(5, policy.state_frames)
 
 
+def test_evaluation_env_observations_reach_the_policy_as_the_recorded_frames(dataset: Path, tmp_path: Path) -> None:
+    """Replaying a demonstration's actions in the evaluation env from its seed gives the
+    recorded frames, and the policy's chunk from the env's observation history equals its
+    chunk from the dataset window of the same step (same noise): training and closed-loop
+    evaluation feed the policy the same inputs."""
+    from geoprop_fk.data import DemoWindowDataset, EpisodeStore
+    from geoprop_fk.evaluation.envs import EvaluationEnv
+    from geoprop_fk.policy import stack_windows
+
+    policy, _, _ = build_policy(train_config(dataset, tmp_path))
+    policy.eval()
+    store = EpisodeStore(dataset)
+    episode, seed = store.episode_slices()[1], int(store.episode_seeds[1])
+    windows = DemoWindowDataset(
+        dataset,
+        obs_horizon=policy.config.obs_horizon,
+        action_horizon=policy.config.action_horizon,
+        obs_keys=policy.observation_keys,
+        state_history=policy.state_history,
+    )
+    recorded = {k: store.array(k) for k in [*policy.observation_keys, "action"]}
+    env = EvaluationEnv("tabletop", "press_button", (SIZE, SIZE), "front", policy.observation_keys)
+    history = policy.new_history()
+    shape = (1, policy.config.action_horizon, policy.config.action_dim)
+    try:
+        obs, _ = env.reset(seed=seed)
+        for k, t in enumerate(range(episode.start, episode.stop)):
+            for key in policy.observation_keys:
+                np.testing.assert_array_equal(obs[key], recorded[key][t], err_msg=f"{key} at step {k}")
+            history.push(obs)
+            if k <= policy.state_frames or k % 5 == 0 or t == episode.stop - 1:  # every padded window
+                noise = torch.randn(shape, generator=torch.Generator().manual_seed(k))
+                from_env = policy.predict_action(stack_windows([history.window()]), noise=noise)
+                from_dataset = policy.predict_action({n: v[None] for n, v in windows[t].items()}, noise=noise)
+                torch.testing.assert_close(from_env, from_dataset, rtol=0, atol=0, msg=f"chunk at step {k}")
+            obs, *_ = env.step(recorded["action"][t])
+    finally:
+        env.close()
+
+
 def test_cartesian_state_policy(dataset: Path, tmp_path: Path) -> None:
     """Cartesian mode (MetaWorld's): position, orientation and gripper from the recorded keys."""
     cfg = train_config(dataset, tmp_path, policy=tiny_policy_config(state_mode="cartesian"))
