@@ -13,10 +13,10 @@ import numpy as np
 import pytest
 import torch
 
-from geoprop_fk.data import DatasetError
+from geoprop_fk.data import DatasetError, DemoWindowDataset, EpisodeStore
 from geoprop_fk.exceptions import GeoPropError
 from geoprop_fk.nn import ENCODERS
-from geoprop_fk.policy import DiffusionPolicy, PolicyConfig
+from geoprop_fk.policy import DiffusionPolicy, PolicyConfig, stack_windows
 from geoprop_fk.training import TrainConfig, build_policy, train
 
 REPO = Path(__file__).resolve().parent.parent
@@ -286,9 +286,7 @@ def test_evaluation_env_observations_reach_the_policy_as_the_recorded_frames(dat
     recorded frames, and the policy's chunk from the env's observation history equals its
     chunk from the dataset window of the same step (same noise): training and closed-loop
     evaluation feed the policy the same inputs."""
-    from geoprop_fk.data import DemoWindowDataset, EpisodeStore
     from geoprop_fk.evaluation.envs import EvaluationEnv
-    from geoprop_fk.policy import stack_windows
 
     policy, _, _ = build_policy(train_config(dataset, tmp_path))
     policy.eval()
