@@ -299,7 +299,7 @@ def test_evaluation_env_observations_reach_the_policy_as_the_recorded_frames(dat
         obs_keys=policy.observation_keys,
         state_history=policy.state_history,
     )
-    recorded = {k: store.array(k) for k in [*policy.observation_keys, "action"]}
+    recorded = windows.data  # the episode store's arrays, read once by the dataset
     env = EvaluationEnv("tabletop", "press_button", (SIZE, SIZE), "front", policy.observation_keys)
     history = policy.new_history()
     shape = (1, policy.config.action_horizon, policy.config.action_dim)
