@@ -138,7 +138,8 @@ def test_two_processes_train_to_identical_weights(dataset: Path, tmp_path: Path)
         "result = train(cfg)\n"
         "state = PartialState()\n"
         "torch.save(result.policy.state_dict(), Path(sys.argv[2]) / f'weights_rank{state.process_index}.pt')\n"
-        "print('world', state.num_processes, 'rank', state.process_index, 'steps', result.steps)\n"
+        "summary = f'world {state.num_processes} rank {state.process_index} steps {result.steps}'\n"
+        "(Path(sys.argv[2]) / f'summary_rank{state.process_index}.txt').write_text(summary)\n"
     )
     env = {**os.environ, "PYTHONPATH": str(REPO), "OMP_NUM_THREADS": "1"}
     cmd = [sys.executable, "-m", "torch.distributed.run", "--nproc_per_node", "2", "--master_port", "29531"]
@@ -151,7 +152,9 @@ def test_two_processes_train_to_identical_weights(dataset: Path, tmp_path: Path)
         timeout=600,
     )
     assert out.returncode == 0, out.stderr[-3000:]
-    assert "world 2 rank 0 steps 3" in out.stdout and "world 2 rank 1 steps 3" in out.stdout
+    # each rank reports in its own file: the two ranks' prints to one stdout can interleave mid-line
+    for r in (0, 1):
+        assert (tmp_path / "run" / f"summary_rank{r}.txt").read_text() == f"world 2 rank {r} steps 3"
     # every rank saved its own weights next to the shared checkpoint
     ranks = [torch.load(tmp_path / "run" / f"weights_rank{r}.pt", weights_only=True) for r in (0, 1)]
     for key, value in ranks[0].items():
