@@ -15,8 +15,8 @@ demo: setup
 	$(PY) -m geoprop_fk.cli demo
 
 lint: setup
-	$(PY) -m ruff check geoprop_fk tests benchmarks examples lerobot_policy_geoprop
-	$(PY) -m ruff format --check geoprop_fk tests benchmarks examples lerobot_policy_geoprop
+	$(PY) -m ruff check geoprop_fk tests benchmarks examples lerobot_policy_geoprop notebooks
+	$(PY) -m ruff format --check geoprop_fk tests benchmarks examples lerobot_policy_geoprop notebooks
 
 test: lint
 	$(PY) -m pytest -q -ra -n $(TEST_WORKERS) --dist worksteal --durations=30 $(PYTEST_ARGS)
