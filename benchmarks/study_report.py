@@ -212,18 +212,30 @@ def write_report(
     status: Callable[..., tuple[str, Any, str]],
     sizing: str = "",
     out: Path | None = None,
+    drift_dir: Path | None = None,
 ) -> Path:
     """Write the markdown report and one PNG per table (benchmarks/results/ for the repo's
-    RESULTS.md, next to the report otherwise); returns the report path."""
+    RESULTS.md, next to the report otherwise); returns the report path. With ``drift_dir``
+    (default for the repo's RESULTS.md: benchmarks/results/drift/) the drift notebook's kept
+    full-mode results are added as a section."""
     entries, missing, refused = collect(scale, cells, results, status)
     repo = Path(__file__).resolve().parents[1]
-    png_dir = repo / "benchmarks" / "results" if path.resolve() == (repo / "RESULTS.md").resolve() else path.parent
+    repo_report = path.resolve() == (repo / "RESULTS.md").resolve()
+    png_dir = repo / "benchmarks" / "results" if repo_report else path.parent
+    if drift_dir is None and repo_report:
+        drift_dir = png_dir / "drift"
 
-    def shown_path(p: Path) -> str:
+    def relative(p: Path, base: Path) -> str:
         try:
-            return str(Path(p).resolve().relative_to(repo))
+            return str(Path(p).resolve().relative_to(base.resolve()))
         except ValueError:
             return str(p)
+
+    def shown_path(p: Path) -> str:  # in the report's text
+        return relative(p, repo)
+
+    def linked_path(p: Path) -> str:  # in a markdown link
+        return relative(p, path.parent)
 
     png_dir_text = shown_path(png_dir) + "/"
     results_text = shown_path(results)
@@ -276,11 +288,7 @@ def write_report(
                 ]
             png = bar_chart(entries, table, backbone, png_dir / f"{name}.png", f"{titles[table]} ({scale.name})")
             if png is not None:
-                try:
-                    shown = png.relative_to(path.parent.resolve())
-                except ValueError:
-                    shown = png
-                lines += ["", f"![{name}]({shown})"]
+                lines += ["", f"![{name}]({linked_path(png)})"]
             lines.append("")
     if any(c.variant == "vanilla_matched" for c in cells):
         from study_plan import matched_state_hidden
@@ -293,6 +301,10 @@ def write_report(
                 f"{m['geoprop_params']:,}; Vanilla at the default width {m['vanilla_params']:,}"
             )
         lines.append("")
+    if drift_dir is not None:
+        from drift_report import drift_lines
+
+        lines += drift_lines(drift_dir, linked_path)
     lines += ["## Settings", "", *settings_lines(scale, cells), ""]
     if sizing:
         lines += ["Sizing (measured):", "", "```", sizing.rstrip(), "```", ""]

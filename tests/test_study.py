@@ -217,6 +217,73 @@ def test_miniature_results_are_tracked_and_other_scales_keep_them_with_the_outpu
     assert sp.resolve_results(sp.QUICK, tmp_path / "r", tmp_path) == tmp_path / "r"
 
 
+class _FakeEvaluation:
+    """What sweep_drifts reads of an evaluation result."""
+
+    def __init__(self, successes: int, n: int) -> None:
+        self.successes, self.n_episodes, self.success_rate, self.wall_s = successes, n, successes / n, 1.0
+
+    def interval(self) -> tuple[float, float]:
+        return wilson_interval(self.successes, self.n_episodes)
+
+
+def test_drift_section_reports_the_notebooks_kept_full_mode_tables(tmp_path: Path) -> None:
+    """RESULTS.md's drift section, from files in the notebook's own formats (made by the library's
+    sweep and crossing functions with a stand-in evaluation whose success falls with depth drift)."""
+    import pandas as pd
+
+    from geoprop_fk.evaluation.drift_study import (
+        ROTATIONS_DEG,
+        TRANSLATIONS_CM,
+        drift_grid,
+        first_drift_below,
+        sweep_drifts,
+    )
+
+    def evaluate(policy, env, task, n, drift, **kw):  # noqa: ANN001, ANN003, ANN202
+        depth_cm = 100 * drift.to_dict()["translation_m"][2]
+        return _FakeEvaluation(round(20 - 4 * depth_cm), n)
+
+    drift_dir = tmp_path / "drift"
+    drift_dir.mkdir()
+    grid = drift_grid(TRANSLATIONS_CM, ROTATIONS_DEG)
+    geoprop = sweep_drifts(object(), "tabletop", "press_button", grid, 50, "GeoProp", evaluate=evaluate)
+    baseline = sweep_drifts(object(), "tabletop", "press_button", grid[:1], 50, "Vanilla", evaluate=evaluate)
+    baseline["successes"], baseline["success"] = 15, 0.3
+    sweep = pd.concat([geoprop, baseline])
+    sweep.insert(0, "task", "press_button")
+    sweep.to_csv(drift_dir / "drift_sweep.csv", index=False)
+    crossing = first_drift_below(sweep, 0.3)
+    summary = {
+        "mode": "full",
+        "tasks": ["press_button"],
+        "episodes_per_point": 50,
+        "baselines_unaffected": {"press_button/Vanilla": True},
+        "baselines": {"press_button": {"Vanilla": [0.3, 0.2, 0.4]}},
+        "crossings": {"press_button": crossing.to_dict(orient="records")},
+        "augmentation_drift_cm_deg": [2.5, 1.5],
+        "recovery": {},
+        "wall_s": 600.0,
+    }
+    (drift_dir / "drift_summary.json").write_text(json.dumps(summary, default=float))
+    scale = sp.MINI
+    cells = sp.plan(scale, ("main",), ("sweep-into",))
+    report = tmp_path / "R.md"
+    study_report.write_report(scale, cells, tmp_path, report, "cmd", study.result_status, drift_dir=drift_dir)
+    text = report.read_text()
+    assert "## Drift robustness" in text and "--tasks press_button" in text
+    assert "| z (depth) | 20/50 | 18/50 | 16/50 | 14/50 | 10/50 | 0/50 |" in text
+    assert "| pitch | 20/50 | 20/50 | 20/50 | 20/50 | 20/50 |" in text
+    # 14/50 = 28% at 1.5 cm is the first point below Vanilla's 30%; the other axes never fall below
+    assert "translation: z (depth) at 1.5 cm, x never, y never" in text
+    assert "rotation: roll never, pitch never, yaw never" in text
+    assert "Vanilla 30% [20, 40]. Their successes were the same at both points." in text
+    # a quick-mode summary is not the study's evidence: no section
+    (drift_dir / "drift_summary.json").write_text(json.dumps({**summary, "mode": "quick"}, default=float))
+    study_report.write_report(scale, cells, tmp_path, report, "cmd", study.result_status, drift_dir=drift_dir)
+    assert "## Drift robustness" not in report.read_text()
+
+
 # ---------------------------------------------------------------------------- end to end
 @pytest.mark.slow
 def test_quick_study_end_to_end_resumes_skips_and_refuses(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:

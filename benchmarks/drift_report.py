@@ -1,0 +1,158 @@
+"""The drift-robustness section of RESULTS.md, from what ``benchmarks/drift_notebook.py`` kept.
+
+Reads ``drift_sweep.csv``, ``drift_augmentation.csv`` and ``drift_summary.json`` (written by
+``notebooks/drift_robustness.ipynb`` in full mode and copied to ``benchmarks/results/drift/``)
+and returns markdown lines: per task, GeoProp's successes per drift point, the baselines, the
+drift at which GeoProp falls below them, the train-time augmentation and the recovery by
+re-calibration, with the notebook's figures.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+UNITS = {"translation": "cm", "rotation": "deg"}
+
+
+def _rows(path: Path) -> list[dict[str, Any]]:
+    if not path.is_file():
+        return []
+    with path.open(newline="") as f:
+        return [
+            {**r, "magnitude": float(r["magnitude"]), "successes": int(r["successes"]), "episodes": int(r["episodes"])}
+            for r in csv.DictReader(f)
+        ]
+
+
+def _pct(rate: float, lo: float, hi: float) -> str:
+    return f"{100 * rate:.0f}% [{100 * lo:.0f}, {100 * hi:.0f}]"
+
+
+def sweep_table(rows: list[dict[str, Any]], task: str, policy: str) -> list[str]:
+    """One markdown table per drift kind: successes/episodes of ``policy`` per axis and magnitude."""
+    lines: list[str] = []
+    ours = [r for r in rows if r["task"] == task and r["policy"] == policy]
+    for kind, unit in UNITS.items():
+        of_kind = [r for r in ours if r["kind"] == kind]
+        if not of_kind:
+            continue
+        magnitudes = sorted({r["magnitude"] for r in of_kind})
+        lines += [
+            "| " + kind + " | " + " | ".join(f"{m:g} {unit}" for m in magnitudes) + " |",
+            "|---|" + "---|" * len(magnitudes),
+        ]
+        for axis in dict.fromkeys(r["axis"] for r in of_kind):
+            by_m = {r["magnitude"]: r for r in of_kind if r["axis"] == axis}
+            cells = [f"{by_m[m]['successes']}/{by_m[m]['episodes']}" if m in by_m else "" for m in magnitudes]
+            lines.append(f"| {axis} | " + " | ".join(cells) + " |")
+        lines.append("")
+    return lines
+
+
+def crossing_lines(records: list[dict[str, Any]]) -> list[str]:
+    """'kind: axis at m unit, ...' from the summary's crossing records (NaN: never below)."""
+    lines = []
+    for kind, unit in UNITS.items():
+        of_kind = [r for r in records if r["kind"] == kind]
+        if not of_kind:
+            continue
+        hit = [r for r in of_kind if r["magnitude"] is not None and not math.isnan(r["magnitude"])]
+        never = [r["axis"] for r in of_kind if r not in hit]
+        parts = [f"{r['axis']} at {r['magnitude']:g} {unit}" for r in hit] + [f"{a} never" for a in never]
+        lines.append(f"  - {kind}: " + ", ".join(parts))
+    return lines
+
+
+def drift_lines(drift_dir: Path, shown: Callable[[Path], str]) -> list[str]:
+    """The RESULTS.md section (empty when the notebook's full mode has not been kept in ``drift_dir``)."""
+    summary_path = drift_dir / "drift_summary.json"
+    if not summary_path.is_file():
+        return []
+    summary = json.loads(summary_path.read_text())
+    if summary.get("mode") != "full":
+        return []
+    sweep, augmented = _rows(drift_dir / "drift_sweep.csv"), _rows(drift_dir / "drift_augmentation.csv")
+    episodes = summary["episodes_per_point"]
+    tasks = summary["tasks"]
+    lines = [
+        "## Drift robustness (`notebooks/drift_robustness.ipynb`, full mode)",
+        "",
+        f"Made by `OMP_NUM_THREADS=2 .venv/bin/python benchmarks/drift_notebook.py --tasks {' '.join(tasks)}` "
+        f"({summary['wall_s'] / 60:.0f} min, resumable per drift point); the executed notebook is "
+        f"`{shown(drift_dir / 'drift_robustness_full.ipynb')}`. The study's saved policies (main table, 1000 steps) and "
+        f"evaluation seeds, {episodes} episodes per point; only the calibration given to the policy drifts, the "
+        "rendered images do not. Axes are the camera's OpenCV axes (z = depth; roll about z, pitch about x, yaw "
+        "about y). GeoProp successes per drift point:",
+        "",
+    ]
+    for task in tasks:
+        lines += [f"### {task}", ""]
+        lines += sweep_table(sweep, task, "GeoProp")
+        baselines = summary["baselines"].get(task, {})
+        unaffected = all(v for k, v in summary["baselines_unaffected"].items() if k.startswith(f"{task}/"))
+        nominal = [r for r in sweep if r["task"] == task and r["policy"] == "GeoProp" and r["magnitude"] == 0.0]
+        if nominal:
+            n = nominal[0]
+            lines.append(f"- GeoProp at nominal: {n['successes']}/{n['episodes']}.")
+        lines.append(
+            "- Baselines at nominal (they do not use the camera; each also run at the largest depth drift): "
+            + "; ".join(f"{label} {_pct(*v)}" for label, v in baselines.items())
+            + (
+                ". Their successes were the same at both points."
+                if unaffected
+                else ". Their successes CHANGED with the drift."
+            )
+        )
+        reference = max((v[0] for v in baselines.values()), default=float("nan"))
+        lines.append(
+            f"- Smallest swept drift at which GeoProp's success is below the better baseline ({100 * reference:.0f}%):"
+        )
+        lines += crossing_lines(summary["crossings"].get(task, []))
+        aug = [r for r in augmented if r["task"] == task]
+        if aug:
+            pairs = [
+                (r, p)
+                for r in aug
+                for p in sweep
+                if p["task"] == task
+                and p["policy"] == "GeoProp"
+                and (p["kind"], p["axis"], p["magnitude"]) == (r["kind"], r["axis"], r["magnitude"])
+            ]
+            plain = sum(p["successes"] for _, p in pairs)
+            with_aug = sum(r["successes"] for r, _ in pairs)
+            total = sum(r["episodes"] for r, _ in pairs)
+            drift_cm, drift_deg = summary["augmentation_drift_cm_deg"]
+            lines.append(
+                f"- Trained with random drifts up to {drift_cm:g} cm and {drift_deg:g} deg, over the same {len(pairs)} "
+                f"points: {with_aug}/{total} successes, against {plain}/{total} without."
+            )
+        png = drift_dir / f"drift_{task}.png"
+        if png.is_file():
+            lines += ["", f"![drift {task}]({shown(png)})"]
+        lines.append("")
+    recovery = summary.get("recovery")
+    if recovery:
+        drift = recovery.get("drift", {})
+        lines += [
+            "### Recovery by hand-eye re-calibration (press_button)",
+            "",
+            f"The calibration is off by translation {drift.get('translation_m')} m and rotation "
+            f"{drift.get('rotation_deg')} deg; hand-eye calibration on rendered board views re-estimates it.",
+            "",
+            "| camera given to GeoProp | pose error (mm, deg) | success |",
+            "|---|---|---|",
+        ]
+        for name in ("nominal", "drifted", "recovered"):
+            r = recovery[name]
+            mm, deg = r["pose_error_mm_deg"]
+            lines.append(f"| {name} | {mm:.2f}, {deg:.3f} | {_pct(r['success'], r['lo'], r['hi'])} |")
+        lines.append("")
+    for name in ("drift_augmentation.png", "drift_recovery.png", "drift_qualitative.png"):
+        if (drift_dir / name).is_file():
+            lines += [f"![{name[:-4]}]({shown(drift_dir / name)})", ""]
+    return lines
