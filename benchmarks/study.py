@@ -402,15 +402,17 @@ def regenerate_policies(scale: Scale, cells: list[Cell], out: Path, results: Pat
     the one its result file was evaluated with (CPU training repeats bit for bit when the thread
     count and the library versions are the same)."""
     from geoprop_fk.evaluation import load_policy
-    from geoprop_fk.evaluation.drift_study import policy_fingerprint
+    from geoprop_fk.evaluation.drift_study import fingerprint_matches, policy_fingerprint
 
     outcome: dict[str, str] = {}
     for cell in unique_results([c for c in cells if c.multiple is None]):
         run_dir, _, _, cfg = prepare_run(scale, cell, out)
         train_to(cfg, steps_of(scale, cfg, snapshot_at(scale, cell)), run_dir)
-        fingerprint = policy_fingerprint(load_policy(cfg.policy_dir))
+        policy = load_policy(cfg.policy_dir)
+        fingerprint = policy_fingerprint(policy)
         saved = (read_json(results / cell.result_path) or {}).get("policy_fingerprint")
-        outcome[cell.key] = "no fingerprint" if saved is None else "identical" if saved == fingerprint else "differs"
+        same = fingerprint_matches(policy, saved)
+        outcome[cell.key] = "no fingerprint" if saved is None else "identical" if same else "differs"
         print(f"study: policy {cfg.policy_dir}: {fingerprint} ({outcome[cell.key]} to {cell.result_path})", flush=True)
     return outcome
 

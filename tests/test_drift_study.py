@@ -178,6 +178,35 @@ def test_policy_fingerprint_names_the_weights() -> None:
     assert policy_fingerprint(a) != policy_fingerprint(b)
 
 
+def test_a_fingerprint_saved_before_a_config_field_existed_still_names_the_policy() -> None:
+    """A result saved before PolicyConfig.global_pool_level existed hashed a config without it;
+    the same weights loaded now (the field at -1) still match it, a changed field does not."""
+    import hashlib
+    import json
+
+    from geoprop_fk.evaluation.drift_study import fingerprint_matches, policy_fingerprint
+    from geoprop_fk.policy import PolicyConfig
+
+    class Policy(torch.nn.Module):
+        def __init__(self, config: PolicyConfig) -> None:
+            super().__init__()
+            self.config, self.head = config, torch.nn.Linear(3, 2)
+
+    policy = Policy(PolicyConfig())
+    old_config = {k: v for k, v in policy.config.to_dict().items() if k != "global_pool_level"}
+    digest = hashlib.sha256(json.dumps(old_config, sort_keys=True, default=str).encode())
+    for name, tensor in sorted(policy.state_dict().items()):
+        digest.update(name.encode())
+        digest.update(tensor.detach().contiguous().view(torch.uint8).numpy().tobytes())
+    saved_before = digest.hexdigest()[:16]
+    assert policy_fingerprint(policy) != saved_before  # the config it hashes now has the field
+    assert fingerprint_matches(policy, saved_before) and fingerprint_matches(policy, policy_fingerprint(policy))
+    assert not fingerprint_matches(policy, None)
+    other = Policy(PolicyConfig(global_pool_level=0))
+    other.load_state_dict(policy.state_dict())
+    assert not fingerprint_matches(other, saved_before)  # pooling another level is another policy
+
+
 def test_first_drift_below_is_computed_from_the_table() -> None:
     table = sweep_drifts(object(), "tabletop", "press_button", drift_grid(), N_EPISODES, evaluate=FakeEvaluate())
     reference = 0.55
