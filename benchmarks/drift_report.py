@@ -115,9 +115,14 @@ def drift_lines(drift_dir: Path, shown: Callable[[Path], str]) -> list[str]:
         lines += crossing_lines(summary["crossings"].get(task, []))
         aug = [r for r in augmented if r["task"] == task]
         if aug:
+            drift_cm, drift_deg = summary["augmentation_drift_cm_deg"]
+            lines += ["", f"GeoProp trained with random drifts up to {drift_cm:g} cm and {drift_deg:g} deg:", ""]
+            lines += sweep_table(augmented, task, "GeoProp + drift aug")
+            # every axis's zero is one evaluation: count it once
+            distinct = [r for r in aug if r["magnitude"] != 0.0] + [r for r in aug if r["magnitude"] == 0.0][:1]
             pairs = [
                 (r, p)
-                for r in aug
+                for r in distinct
                 for p in sweep
                 if p["task"] == task
                 and p["policy"] == "GeoProp"
@@ -126,10 +131,9 @@ def drift_lines(drift_dir: Path, shown: Callable[[Path], str]) -> list[str]:
             plain = sum(p["successes"] for _, p in pairs)
             with_aug = sum(r["successes"] for r, _ in pairs)
             total = sum(r["episodes"] for r, _ in pairs)
-            drift_cm, drift_deg = summary["augmentation_drift_cm_deg"]
             lines.append(
-                f"- Trained with random drifts up to {drift_cm:g} cm and {drift_deg:g} deg, over the same {len(pairs)} "
-                f"points: {with_aug}/{total} successes, against {plain}/{total} without."
+                f"- Over these {len(pairs)} distinct drifts: {with_aug}/{total} successes with the augmentation, "
+                f"{plain}/{total} without."
             )
         png = drift_dir / f"drift_{task}.png"
         if png.is_file():

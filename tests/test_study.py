@@ -253,6 +253,18 @@ def test_drift_section_reports_the_notebooks_kept_full_mode_tables(tmp_path: Pat
     sweep = pd.concat([geoprop, baseline])
     sweep.insert(0, "task", "press_button")
     sweep.to_csv(drift_dir / "drift_sweep.csv", index=False)
+    compared = [p for p in grid if p.axis in ("z (depth)", "pitch")]
+    augmented = sweep_drifts(
+        object(),
+        "tabletop",
+        "press_button",
+        compared,
+        50,
+        "GeoProp + drift aug",
+        evaluate=lambda *a, **k: _FakeEvaluation(20, 50),
+    )
+    augmented.insert(0, "task", "press_button")
+    augmented.to_csv(drift_dir / "drift_augmentation.csv", index=False)
     crossing = first_drift_below(sweep, 0.3)
     summary = {
         "mode": "full",
@@ -278,6 +290,10 @@ def test_drift_section_reports_the_notebooks_kept_full_mode_tables(tmp_path: Pat
     assert "translation: z (depth) at 1.5 cm, x never, y never" in text
     assert "rotation: roll never, pitch never, yaw never" in text
     assert "Vanilla 30% [20, 40]. Their successes were the same at both points." in text
+    augmented_part = text.split("GeoProp trained with random drifts up to 2.5 cm and 1.5 deg:")[1]
+    assert "| z (depth) | 20/50 | 20/50 | 20/50 | 20/50 | 20/50 | 20/50 |" in augmented_part
+    # the shared zero drift counts once: 5 depth + 4 pitch drifts + 0; plain 18+16+14+10+0 + 4 x 20 + 20
+    assert "Over these 10 distinct drifts: 200/500 successes with the augmentation, 158/500 without." in text
     # a quick-mode summary is not the study's evidence: no section
     (drift_dir / "drift_summary.json").write_text(json.dumps({**summary, "mode": "quick"}, default=float))
     study_report.write_report(scale, cells, tmp_path, report, "cmd", study.result_status, drift_dir=drift_dir)
