@@ -113,6 +113,12 @@ def drift_lines(drift_dir: Path, shown: Callable[[Path], str]) -> list[str]:
             f"- Smallest swept drift at which GeoProp's success is below the better baseline ({100 * reference:.0f}%):"
         )
         lines += crossing_lines(summary["crossings"].get(task, []))
+        if summary.get("pixel_shift_224"):
+            shifts = ", ".join(f"{name} {max(px):.1f} px" for name, px in summary["pixel_shift_224"].items())
+            lines.append(
+                f"- How far a drift moves the EE's projection in a 224 x 224 image (the notebook's section 4): {shifts}; "
+                "in a smaller image the shift shrinks in proportion."
+            )
         aug = [r for r in augmented if r["task"] == task]
         if aug:
             drift_cm, drift_deg = summary["augmentation_drift_cm_deg"]
