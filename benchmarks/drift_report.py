@@ -16,7 +16,10 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-UNITS = {"translation": "cm", "rotation": "deg"}
+from geoprop_fk.evaluation.drift_study import KINDS
+
+#: drift kind -> its unit, as the sweep writes it
+UNITS = {kind: unit for kind, (unit, _) in KINDS.items()}
 
 
 def _rows(path: Path) -> list[dict[str, Any]]:
