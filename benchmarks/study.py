@@ -535,6 +535,14 @@ def report_path(scale: Scale, out: Path, results: Path, given: str | None) -> Pa
     return out / f"RESULTS_{scale.name}.md"
 
 
+def report_cells(scale: Scale, cells: list[Cell], path: Path) -> list[Cell]:
+    """The cells a report lists: the whole study for the repository's RESULTS.md, so a run limited
+    with ``--tables`` or ``--tasks`` never drops the other tables from it; ``cells`` otherwise."""
+    if path.resolve() == (REPO / "RESULTS.md").resolve():
+        return plan(scale)
+    return cells
+
+
 def main(argv: list[str] | None = None) -> int:
     args = parse_args(argv)
     scale = scale_from_args(args)
@@ -559,11 +567,12 @@ def main(argv: list[str] | None = None) -> int:
         outcome = run_study(scale, cells, out, results, args.max_minutes, args.n_envs or scale.n_envs, command)
     from study_report import write_report
 
+    report_file = report_path(scale, out, results, args.report_path)
     path = write_report(
         scale,
-        cells,
+        report_cells(scale, cells, report_file),
         results,
-        report_path(scale, out, results, args.report_path),
+        report_file,
         command,
         result_status,
         SIZING if scale.name == "mini" else "",

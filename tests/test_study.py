@@ -217,6 +217,20 @@ def test_miniature_results_are_tracked_and_other_scales_keep_them_with_the_outpu
     assert sp.resolve_results(sp.QUICK, tmp_path / "r", tmp_path) == tmp_path / "r"
 
 
+def test_a_limited_run_reports_the_whole_study_in_the_repos_results_but_only_its_cells_elsewhere(
+    tmp_path: Path,
+) -> None:
+    mini = sp.SCALES["mini"]
+    limited = sp.plan(mini, ("curve",), ("sweep-into",))
+    whole = sp.plan(mini)
+    assert len(limited) < len(whole)
+    # RESULTS.md keeps every table (a --tables curve run once rewrote it with the curve alone)
+    assert study.report_cells(mini, limited, Path(study.REPO) / "RESULTS.md") == whole
+    assert {c.table for c in study.report_cells(mini, limited, Path(study.REPO) / "RESULTS.md")} == set(sp.TABLES)
+    # any other report lists just the planned cells (the quick study's own report)
+    assert study.report_cells(mini, limited, tmp_path / "RESULTS_mini.md") == limited
+
+
 class _FakeEvaluation:
     """What sweep_drifts reads of an evaluation result."""
 
