@@ -38,7 +38,6 @@ import os
 import shutil
 import subprocess
 import sys
-import tempfile
 import time
 from dataclasses import replace
 from pathlib import Path
@@ -88,17 +87,10 @@ Faster on an idle machine (the figures above had another training job beside the
 
 # ---------------------------------------------------------------------------- small helpers
 def atomic_write_json(path: Path, data: dict[str, Any]) -> None:
-    """Write JSON via a temporary file in the same folder and ``os.replace``."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "w") as f:
-            json.dump(data, f, indent=2, sort_keys=True)
-            f.write("\n")
-        os.replace(tmp, path)
-    finally:
-        if os.path.exists(tmp):
-            os.remove(tmp)
+    """Write JSON atomically, keys sorted (the study's result files diff cleanly in git)."""
+    from geoprop_fk.atomic_files import write_json_atomically
+
+    write_json_atomically(path, data, sort_keys=True)
 
 
 def read_json(path: Path) -> dict[str, Any] | None:
@@ -288,13 +280,12 @@ def train_time(run_dir: Path, up_to: int) -> tuple[float, float, int]:
 
 def snapshot(policy_dir: Path, target: Path) -> None:
     """Copy the saved policy to ``target`` atomically (the curve's per-multiple policy)."""
-    target.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{target.name}.", dir=target.parent))
+    from geoprop_fk.atomic_files import replace_folder, temporary_folder_beside
+
+    tmp = temporary_folder_beside(target)
     try:
         shutil.copytree(policy_dir, tmp, dirs_exist_ok=True)
-        if target.exists():
-            shutil.rmtree(target)
-        os.replace(tmp, target)
+        replace_folder(tmp, target)
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
 

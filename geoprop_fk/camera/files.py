@@ -20,31 +20,17 @@ folder and are renamed into place, so an existing file is never half-overwritten
 from __future__ import annotations
 
 import json
-import os
-import tempfile
-from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import yaml
 
+from ..atomic_files import write_file_atomically, write_json_atomically, write_text_atomically
 from ..exceptions import CameraError
 from .camera import Camera
 
 JSON_FORMAT = "geoprop-camera/1"
-
-
-def _atomic_write(path: Path, write: Callable[[Path], None]) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=path.suffix or ".tmp", dir=path.parent)
-    os.close(fd)
-    try:
-        write(Path(tmp))
-        os.replace(tmp, path)
-    finally:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
 
 
 def extrinsics_path(ros_path: Path) -> Path:
@@ -130,7 +116,7 @@ def _read_json(path: Path, text: str) -> Camera:
 
 def _write_json(camera: Camera, path: Path) -> None:
     data = {"format": JSON_FORMAT, **camera.to_dict()}
-    _atomic_write(path, lambda tmp: tmp.write_text(json.dumps(data, indent=2) + "\n"))
+    write_json_atomically(path, data)
 
 
 # ---------------------------------------------------------------- OpenCV FileStorage
@@ -189,7 +175,7 @@ def _write_opencv(camera: Camera, path: Path) -> None:
             fs.write("T_cam_world", camera.T_cam_world.detach().numpy())
         fs.release()
 
-    _atomic_write(path, write)
+    write_file_atomically(path, write)
 
 
 # ---------------------------------------------------------------- ROS camera_info
@@ -257,10 +243,10 @@ def _write_ros(camera: Camera, path: Path) -> None:
             "convention": "T_cam_world maps world points into the OpenCV camera frame (x right, y down, z forward)",
             "T_cam_world": camera.T_cam_world.detach().tolist(),
         }
-        _atomic_write(extrinsics_path(path), lambda tmp: tmp.write_text(yaml.safe_dump(ext, sort_keys=False)))
+        write_text_atomically(extrinsics_path(path), yaml.safe_dump(ext, sort_keys=False))
     elif extrinsics_path(path).exists():  # a stale sidecar would give the file extrinsics it no longer has
         extrinsics_path(path).unlink()
-    _atomic_write(path, lambda tmp: tmp.write_text(yaml.safe_dump(info, sort_keys=False)))
+    write_text_atomically(path, yaml.safe_dump(info, sort_keys=False))
 
 
 def _read_plain_yaml(path: Path, data: dict[str, Any]) -> Camera:

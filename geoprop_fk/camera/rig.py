@@ -8,6 +8,7 @@ from pathlib import Path
 
 import torch
 
+from ..atomic_files import write_json_atomically
 from ..exceptions import CameraError
 from .camera import Camera
 
@@ -52,12 +53,11 @@ class CameraRig(Mapping[str, Camera]):
 
     def save(self, path: str | Path) -> Path:
         """Write all cameras into one JSON file."""
-        from .files import JSON_FORMAT, _atomic_write
+        from .files import JSON_FORMAT
 
         path = Path(path)
         data = {"format": JSON_FORMAT + "-rig", "cameras": [c.to_dict() for c in self._cameras.values()]}
-        _atomic_write(path, lambda tmp: tmp.write_text(json.dumps(data, indent=2) + "\n"))
-        return path
+        return write_json_atomically(path, data)
 
     @classmethod
     def from_file(cls, path: str | Path) -> CameraRig:

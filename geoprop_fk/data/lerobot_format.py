@@ -23,15 +23,14 @@ original shapes and dtypes, and the episode seeds. LeRobot ignores the extra fil
 from __future__ import annotations
 
 import json
-import os
 import shutil
-import tempfile
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from ..atomic_files import replace_folder, temporary_folder_beside
 from ..exceptions import GeoPropError
 from .lerobot_names import StateMappingError, StateNameMap
 from .store import DatasetError, EpisodeStore
@@ -199,8 +198,7 @@ def write_lerobot_dataset(
             return state_map.from_robot(arr.astype(np.float64))[0].astype(np.float32)
         return arr.reshape(len(arr), -1).astype(np.float32)
 
-    out_dir.parent.mkdir(parents=True, exist_ok=True)
-    tmp_parent = Path(tempfile.mkdtemp(prefix=f".{out_dir.name}.", dir=out_dir.parent))
+    tmp_parent = temporary_folder_beside(out_dir)
     tmp = tmp_parent / out_dir.name  # LeRobotDataset.create makes the root itself
     try:
         dataset = LeRobotDataset.create(
@@ -234,13 +232,7 @@ def write_lerobot_dataset(
             "episode_seeds": [int(s) for s in store.episode_seeds],
         }
         (tmp / METADATA_FILE).write_text(json.dumps(metadata, indent=2))
-        old = None
-        if out_dir.exists():
-            old = out_dir.with_name(f".{out_dir.name}.old-{os.getpid()}")
-            os.replace(out_dir, old)
-        os.replace(tmp, out_dir)
-        if old is not None:
-            shutil.rmtree(old, ignore_errors=True)
+        replace_folder(tmp, out_dir)
     finally:
         shutil.rmtree(tmp_parent, ignore_errors=True)
     return out_dir

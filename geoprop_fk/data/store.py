@@ -25,14 +25,13 @@ every array as long as ``meta/episode_ends`` says; an error names the key and th
 from __future__ import annotations
 
 import hashlib
-import os
 import shutil
-import tempfile
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from ..atomic_files import replace_folder, temporary_folder_beside
 from ..exceptions import GeoPropError
 
 FORMAT = "geoprop-demos/2"
@@ -113,8 +112,7 @@ class EpisodeWriter:
             raise DatasetError(f"{self.path} already exists; pass overwrite=True to replace it")
         import zarr
 
-        self.path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = Path(tempfile.mkdtemp(prefix=f".{self.path.name}.", dir=self.path.parent))
+        tmp = temporary_folder_beside(self.path)
         try:
             root = zarr.open_group(str(tmp), mode="w")
             data = root.create_group("data")
@@ -142,13 +140,7 @@ class EpisodeWriter:
                     "complete": True,
                 }
             )
-            old = None
-            if self.path.exists():
-                old = self.path.with_name(f".{self.path.name}.old-{os.getpid()}")
-                os.replace(self.path, old)
-            os.replace(tmp, self.path)
-            if old is not None:
-                shutil.rmtree(old, ignore_errors=True)
+            replace_folder(tmp, self.path)
         finally:
             if tmp.exists():
                 shutil.rmtree(tmp, ignore_errors=True)

@@ -20,10 +20,10 @@ from typing import Any
 
 import numpy as np
 
+from ..atomic_files import write_json_atomically
 from ..camera import FeatureGrid
 from ..exceptions import GeoPropError
 from .drift import DriftSetting
-from .result import write_json_atomic
 
 #: The paper's sweep: translation per camera axis (cm) and rotation per axis (degrees).
 TRANSLATIONS_CM = (0.0, 0.5, 1.0, 1.5, 2.5, 5.0)
@@ -153,7 +153,7 @@ def _load_point(path: Path, request: dict[str, Any]) -> Any | None:
 
 
 def _save_point(path: Path, request: dict[str, Any], result: Any) -> None:
-    write_json_atomic(path, {"request": request, "result": result.to_dict()})
+    write_json_atomically(path, {"request": request, "result": result.to_dict()})
 
 
 def sweep_drifts(

@@ -3,27 +3,13 @@
 from __future__ import annotations
 
 import json
-import os
-import tempfile
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
+from ..atomic_files import write_json_atomically
 from ..exceptions import GeoPropError
 from .stats import wilson_interval
-
-
-def write_json_atomic(path: str | Path, data: Any) -> Path:
-    """Write ``data`` as indented JSON to ``path`` atomically (a temporary file, then a rename;
-    creates the folder): a reader never sees half a file."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    with os.fdopen(fd, "w") as f:
-        json.dump(data, f, indent=2)
-        f.write("\n")
-    os.replace(tmp, path)
-    return path
 
 
 @dataclass(frozen=True)
@@ -128,7 +114,7 @@ class EvaluationResult:
 
     def to_json(self, path: str | Path) -> Path:
         """Write the result as JSON (atomically; creates the folder)."""
-        return write_json_atomic(path, self.to_dict())
+        return write_json_atomically(path, self.to_dict())
 
     @classmethod
     def from_json(cls, path: str | Path) -> EvaluationResult:

@@ -20,9 +20,7 @@ from __future__ import annotations
 
 import json
 import math
-import os
 import shutil
-import tempfile
 import time
 from collections.abc import Iterator
 from dataclasses import dataclass, replace
@@ -33,6 +31,7 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
+from ..atomic_files import replace_folder, temporary_folder_beside, write_file_atomically, write_text_atomically
 from ..camera import Camera
 from ..camera.drift import ExtrinsicDrift
 from ..camera.transforms import rotation_about_axis
@@ -224,37 +223,13 @@ def drift_rng(seed: int, rank: int, step: int) -> np.random.Generator:
 
 
 # ---------------------------------------------------------------------------- files
-def _atomic_torch_save(obj: Any, path: Path) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
-    os.close(fd)
-    try:
-        torch.save(obj, tmp)
-        os.replace(tmp, path)
-    finally:
-        if os.path.exists(tmp):
-            os.remove(tmp)
-
-
 def _save_policy_atomically(policy: DiffusionPolicy, directory: Path) -> None:
-    tmp = Path(tempfile.mkdtemp(prefix=f".{directory.name}.", dir=directory.parent))
+    tmp = temporary_folder_beside(directory)
     try:
         policy.save_pretrained(tmp)
-        old = directory.with_name(f".{directory.name}.old-{os.getpid()}")
-        shutil.rmtree(old, ignore_errors=True)
-        if directory.exists():
-            os.replace(directory, old)
-        os.replace(tmp, directory)
-        shutil.rmtree(old, ignore_errors=True)
+        replace_folder(tmp, directory)
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
-
-
-def _atomic_write_text(path: Path, text: str) -> None:
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
-    with os.fdopen(fd, "w") as f:
-        f.write(text)
-    os.replace(tmp, path)
 
 
 def _json_lines(path: Path) -> list[dict[str, Any]]:
@@ -334,7 +309,7 @@ class _Metrics:
             self.path.write_text("")
         elif self.path.is_file():  # drop lines past the checkpoint and a torn last line (an interruption)
             keep = [row for row in _json_lines(self.path) if row["step"] <= resume_step]
-            _atomic_write_text(self.path, "".join(json.dumps(row) + "\n" for row in keep))
+            write_text_atomically(self.path, "".join(json.dumps(row) + "\n" for row in keep))
         try:
             from torch.utils.tensorboard import SummaryWriter
 
@@ -447,21 +422,19 @@ def train(cfg: TrainConfig) -> TrainResult:
 
     def checkpoint() -> None:
         if main:
-            _atomic_torch_save(
-                {
-                    "policy": unwrapped.state_dict(),
-                    "optimizer": optimizer.state_dict(),
-                    "scheduler": scheduler.state_dict(),
-                    "ema": ema.state_dict(),
-                    "step": step,
-                    "total_steps": total,
-                    "train_config": config_dict(cfg),
-                    "policy_config": unwrapped.config.to_dict(),
-                    "world": world,
-                    "dataset_windows": len(train_ds),
-                },
-                cfg.checkpoint_path,
-            )
+            saved = {
+                "policy": unwrapped.state_dict(),
+                "optimizer": optimizer.state_dict(),
+                "scheduler": scheduler.state_dict(),
+                "ema": ema.state_dict(),
+                "step": step,
+                "total_steps": total,
+                "train_config": config_dict(cfg),
+                "policy_config": unwrapped.config.to_dict(),
+                "world": world,
+                "dataset_windows": len(train_ds),
+            }
+            write_file_atomically(cfg.checkpoint_path, lambda tmp: torch.save(saved, tmp))
         accelerator.wait_for_everyone()
 
     stop_at = min(total, cfg.stop_after_steps) if cfg.stop_after_steps else total
