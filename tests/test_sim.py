@@ -275,3 +275,12 @@ def test_position_priority_ik_reaches_positions_a_weighted_step_gives_up() -> No
             worst = max(worst, float(np.linalg.norm(ee - target)))
         errors[priority] = worst
     assert errors[True] < 1e-3 < errors[False], errors
+
+
+def test_env_kind_of_names_each_tasks_environment_and_refuses_unknown_ones() -> None:
+    from geoprop_fk.sim.task_names import env_kind_of
+
+    assert env_kind_of("press_button") == "tabletop"
+    assert env_kind_of("push-wall") == "metaworld" and env_kind_of("sweep-into-v3") == "metaworld"
+    with pytest.raises(GeoPropError, match="unknown task 'push_wall'.*press_button.*push-wall"):
+        env_kind_of("push_wall")

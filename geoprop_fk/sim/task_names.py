@@ -28,3 +28,20 @@ def check_task(env_kind: str, task: str) -> str:
     if name not in metaworld_task_names():
         raise GeoPropError(f"unknown MetaWorld task {task!r}; known tasks: {metaworld_task_names()}")
     return name
+
+
+def env_kind_of(task: str) -> str:
+    """The environment kind a task name belongs to: ``"tabletop"`` for the joint-space tabletop
+    tasks, ``"metaworld"`` for MetaWorld's (with or without ``-v3``); a GeoPropError naming both
+    task lists otherwise."""
+    from .tasks import TASKS
+
+    if task in TASKS:
+        return "tabletop"
+    from .metaworld_env import metaworld_task_names
+
+    if task.removesuffix("-v3") in metaworld_task_names():
+        return "metaworld"
+    raise GeoPropError(
+        f"unknown task {task!r}: neither a tabletop task {sorted(TASKS)} nor a MetaWorld task {metaworld_task_names()}"
+    )
