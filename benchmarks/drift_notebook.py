@@ -28,7 +28,10 @@ KEPT_SUFFIXES = (".png", ".csv", ".json")
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument(
-        "--tasks", nargs="+", default=["sweep-into", "press_button"], help="study tasks (must include press_button)"
+        "--tasks",
+        nargs="+",
+        default=["push-wall", "press_button"],
+        help="study tasks (must include press_button; default: %(default)s)",
     )
     parser.add_argument("--out", type=Path, default=REPO / "outputs" / "drift", help="scratch: training runs, figures")
     args = parser.parse_args(argv)
