@@ -33,6 +33,7 @@ OMP_NUM_THREADS=2 (training used both cores at 69 samples/s vs 49 with one threa
 from __future__ import annotations
 
 import argparse
+import functools
 import json
 import os
 import shutil
@@ -100,7 +101,11 @@ def read_json(path: Path) -> dict[str, Any] | None:
         return None
 
 
+@functools.cache
 def git_commit() -> dict[str, Any]:
+    """The checkout this process started from (cached: ``main`` reads it first, so a result records
+    the code that ran, not a commit made while it ran)."""
+
     def git(*args: str) -> str:
         try:
             return subprocess.run(["git", *args], cwd=REPO, capture_output=True, text=True, timeout=20).stdout.strip()
@@ -536,6 +541,7 @@ def report_cells(scale: Scale, cells: list[Cell], path: Path) -> list[Cell]:
 
 def main(argv: list[str] | None = None) -> int:
     args = parse_args(argv)
+    git_commit()  # read now: the commit that runs
     scale = scale_from_args(args)
     out = resolve_out(scale, args.out)
     results = resolve_results(scale, args.results, out)

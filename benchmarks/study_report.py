@@ -135,7 +135,8 @@ def table_lines(
     entries: dict[tuple, dict[str, Any]], table: str, backbone: str, tasks: list[str], variants: list[str], paper: bool
 ) -> list[str]:
     """A markdown table: one row per (task[, multiple]), per variant success % [interval] (n),
-    the paper's number beside ours, the mean per variant, wall times per row."""
+    the paper's number beside ours, the mean per variant over tasks (not over snapshots), wall
+    times per row."""
     rows_keys = list(dict.fromkeys((k[2], k[4]) for k in entries if k[0] == table and k[1] == backbone))
     rows_keys += [(t, None) for t in tasks if all(r[0] != t for r in rows_keys)]
     head = ["task"] + [VARIANT_LABEL.get(v, v) + (" / paper" if paper and v in PAPER_COLUMN else "") for v in variants]
@@ -169,7 +170,7 @@ def table_lines(
             )
             + " |"
         )
-    if len(rows_keys) > 1:
+    if len(rows_keys) > 1 and all(multiple is None for _, multiple in rows_keys):  # not over a curve's snapshots
         means = [f"{100 * sum(s) / len(s):.1f} ({len(s)} tasks)" if s else "-" for s in (sums[v] for v in variants)]
         lines.append("| **mean** | " + " | ".join(means) + " | | | | | |")
     return lines

@@ -138,6 +138,13 @@ def test_report_lists_missing_cells_and_numbers_from_the_result_files(tmp_path: 
     assert "## Missing cells (4)" in text and "main/sweep-into/geoprop (" not in text
     assert re.search(r"\*\*mean\*\* \| 37\.0 \(2 tasks\)", text)  # (14 + 60) / 2
     assert (tmp_path / "study_main.png").is_file() and "![study_main](study_main.png)" in text
+    # a learning curve's rows are snapshots of one task: no mean over them
+    curve = sp.plan(scale, ("curve",), ("sweep-into",))
+    for cell in curve:
+        fake_result(scale, cell, tmp_path, 5, 50)
+    study_report.write_report(scale, cells + curve, tmp_path, report, "cmd", study.result_status)
+    curve_section = report.read_text().split("## Learning curve")[1].split("\n## ")[0]
+    assert "sweep-into (4x)" in curve_section and "**mean**" not in curve_section
 
 
 def test_result_with_other_settings_is_refused_not_reported(tmp_path: Path) -> None:
