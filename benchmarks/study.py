@@ -115,6 +115,20 @@ def git_commit() -> dict[str, Any]:
     return {"commit": git("rev-parse", "HEAD") or None, "dirty": bool(git("status", "--porcelain", "-uno"))}
 
 
+def cpu_model() -> str:
+    """The CPU's model name (floating-point kernels, so trained weights, can differ between CPU
+    types: a policy rebuilt on another machine type need not be bit-identical)."""
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    import platform
+
+    return platform.processor() or platform.machine()
+
+
 def load_average() -> list[float]:
     try:
         return [round(x, 2) for x in os.getloadavg()]
@@ -383,6 +397,7 @@ def run_cell(scale: Scale, cell: Cell, out: Path, results: Path, n_envs: int, co
         "git": git_commit(),
         "load_avg": load_average(),
         "torch_threads": torch.get_num_threads(),
+        "cpu": cpu_model(),
         "command": command,
         "finished_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
     }
@@ -396,7 +411,9 @@ def regenerate_policies(scale: Scale, cells: list[Cell], out: Path, results: Pat
     from the same data, seed and settings (for the drift notebook's full mode). Returns
     {cell: "identical" | "differs" | "no fingerprint"}: the rebuilt policy's fingerprint against
     the one its result file was evaluated with (CPU training repeats bit for bit when the thread
-    count and the library versions are the same)."""
+    count, the library versions and the CPU type are the same)."""
+    import torch
+
     from geoprop_fk.evaluation import load_policy
     from geoprop_fk.evaluation.drift_study import fingerprint_matches, policy_fingerprint
 
@@ -410,6 +427,14 @@ def regenerate_policies(scale: Scale, cells: list[Cell], out: Path, results: Pat
         same = fingerprint_matches(policy, saved)
         outcome[cell.key] = "no fingerprint" if saved is None else "identical" if same else "differs"
         print(f"study: policy {cfg.policy_dir}: {fingerprint} ({outcome[cell.key]} to {cell.result_path})", flush=True)
+        if outcome[cell.key] == "differs":
+            made = read_json(results / cell.result_path) or {}
+            print(
+                f"  trained on {made.get('cpu', 'an unrecorded CPU')} with {made.get('torch_threads')} threads at "
+                f"{(made.get('git') or {}).get('commit', '?')[:7]}; now {cpu_model()} with {torch.get_num_threads()} threads. "
+                "Its evaluations are the rebuilt policy's, not the study cell's.",
+                flush=True,
+            )
     return outcome
 
 

@@ -353,6 +353,7 @@ def test_quick_study_end_to_end_resumes_skips_and_refuses(tmp_path: Path, capsys
     for cell in cells:
         result = json.loads((results / cell.result_path).read_text())
         assert result["settings"] == sp.run_settings(scale, cell) and result["git"]["commit"]
+        assert result["cpu"] == study.cpu_model() and result["cpu"]  # rebuilt weights can differ by CPU type
         assert result["eval_seeds"] == [sp.EVAL_SEED_START, sp.EVAL_SEED_START + scale.episodes - 1]
         lo, hi = result["interval"]
         assert f"{100 * result['success_rate']:.0f} [{100 * lo:.0f}, {100 * hi:.0f}]" in report
