@@ -19,8 +19,9 @@ to Vanilla), because the 2-core machine is shared and noisy.
 4. What the latency target would take (``--sections unet``): GeoProp's ``predict_action`` at
    batch 1 with 10 DDIM steps for the CPU setting's UNet (64-128-256, kernel 5) and smaller
    ones, each eager and with the UNet traced and frozen for inference (``torch.jit.trace`` +
-   ``torch.jit.freeze`` + ``torch.jit.optimize_for_inference``); the frozen UNet's output is
-   checked against the eager one's on the same input.
+   ``torch.jit.freeze`` + ``torch.jit.optimize_for_inference``); the CPU setting's UNet also
+   with ``torch.compile`` (inductor; its compile time is printed apart). The frozen and compiled
+   UNets' outputs are checked against the eager one's on the same input.
 
 Batches are synthetic but in the dataset's format (uint8 HWC images at the recorded size, qpos
 (B, Th, 8) near the Panda's home pose so the EE is in view, valid, action (B, Ta, 8)), so data
@@ -375,9 +376,9 @@ class FrozenUnet(torch.nn.Module):
 
 def unet_variants(repeats: int) -> list[list[str]]:
     shapes = [((64, 128, 256), 5), ((64, 128, 256), 3), ((32, 64, 128), 5), ((64, 128), 5)]
-    fns: dict[str, Callable[[], object]] = {}  # predict_action of each UNet, eager and frozen
+    fns: dict[str, Callable[[], object]] = {}  # predict_action of each UNet, eager, frozen (and compiled)
     params: dict[str, float] = {}
-    diffs: dict[str, float] = {}  # max |frozen - eager| UNet output / max |eager|
+    diffs: dict[str, float] = {}  # max |frozen or compiled - eager| UNet output / max |eager|
     for down_dims, kernel in shapes:
         name = f"{'-'.join(map(str, down_dims))} k{kernel}"
         config = PolicyConfig(encoder="geoprop", action_dim=8, robot="panda", down_dims=down_dims, kernel_size=kernel)
@@ -394,8 +395,20 @@ def unet_variants(repeats: int) -> list[list[str]]:
             # one UNet call on a random sample at another step (an untrained policy's actions saturate)
             step = [f[3] for f in film]
             eps = eager.unet(noise, None, None, film=step)
-            diffs[name] = float((frozen.unet(noise, None, None, film=step) - eps).abs().max() / eps.abs().max())
-        for label, policy in ((name, eager), (name + " frozen", frozen)):
+            diffs[name + " frozen"] = float(
+                (frozen.unet(noise, None, None, film=step) - eps).abs().max() / eps.abs().max()
+            )
+        runs = [(name, eager), (name + " frozen", frozen)]
+        if (down_dims, kernel) == shapes[0]:  # the CPU setting's UNet, compiled by inductor
+            compiled = build_policy(config, 96).eval()
+            compiled.unet.forward = torch.compile(compiled.unet.forward, dynamic=False)
+            t0 = time.perf_counter()
+            with torch.no_grad():
+                out = compiled.unet(noise, None, None, film=step)
+            print(f"torch.compile of the {name} UNet: first call {time.perf_counter() - t0:.1f} s", flush=True)
+            diffs[name + " compiled"] = float((out - eps).abs().max() / eps.abs().max())
+            runs.append((name + " compiled", compiled))
+        for label, policy in runs:
             fns[label] = lambda p=policy, b=batch, n=noise: p.predict_action(b, noise=n)
         params[name] = sum(p.numel() for p in eager.unet.parameters()) / 1e6
     with torch.no_grad():
@@ -403,15 +416,15 @@ def unet_variants(repeats: int) -> list[list[str]]:
     base = res["64-128-256 k5"]
     rows = []
     for name, seconds in res.items():
-        shape = name.removesuffix(" frozen")
+        shape, run = name.rsplit(" ", 1) if name.endswith((" frozen", " compiled")) else (name, "eager")
         rows.append(
             [
                 shape,
-                "frozen" if name.endswith("frozen") else "eager",
+                run,
                 f"{params[shape]:.2f}M",
                 f"{seconds * 1e3:.1f}",
                 f"{base / seconds:.2f}x",
-                f"{diffs[shape]:.1e}" if name.endswith("frozen") else "-",
+                f"{diffs[name]:.1e}" if name in diffs else "-",
             ]
         )
     return rows
@@ -427,7 +440,7 @@ def unet_section(repeats: int) -> None:
             "UNet params",
             "ms",
             "speed vs CPU setting eager",
-            "max |frozen - eager| UNet output / max |eager|",
+            "max |run - eager| UNet output / max |eager|",
         ],
         rows,
     )
