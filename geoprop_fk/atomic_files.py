@@ -3,8 +3,9 @@
 Every writer goes through a temporary file or folder in the target's own folder and renames it
 into place with ``os.replace`` (atomic on one filesystem). The temporary file keeps the target's
 suffix, since some writers pick the format from it (``cv2.FileStorage``). Files get the usual
-permissions (0666 less the umask), not ``tempfile``'s private 0600. Written by hand: the
-standard library has no atomic write, and the ``atomicwrites`` package is unmaintained.
+permissions (0666 less the umask; folders 0777 less it), not ``tempfile``'s private 0600 and
+0700. Written by hand: the standard library has no atomic write, and the ``atomicwrites``
+package is unmaintained.
 """
 
 from __future__ import annotations
@@ -24,7 +25,8 @@ def _umask() -> int:
     return mask
 
 
-_FILE_MODE = 0o666 & ~_umask()  # read once at import: os.umask is process-wide
+_UMASK = _umask()  # read once at import: os.umask is process-wide
+_FILE_MODE, _FOLDER_MODE = 0o666 & ~_UMASK, 0o777 & ~_UMASK
 
 
 def write_file_atomically(path: str | Path, write: Callable[[Path], None]) -> Path:
@@ -59,7 +61,9 @@ def temporary_folder_beside(directory: str | Path) -> Path:
     :func:`replace_folder`."""
     directory = Path(directory)
     directory.parent.mkdir(parents=True, exist_ok=True)
-    return Path(tempfile.mkdtemp(prefix=f".{directory.name}.", dir=directory.parent))
+    folder = Path(tempfile.mkdtemp(prefix=f".{directory.name}.", dir=directory.parent))
+    os.chmod(folder, _FOLDER_MODE)
+    return folder
 
 
 def replace_folder(filled: Path, directory: str | Path) -> Path:

@@ -28,6 +28,8 @@ def test_files_get_the_umasks_mode_not_tempfiles_private_one(tmp_path: Path) -> 
         importlib.reload(atomic)  # the mode is read at import
         path = atomic.write_text_atomically(tmp_path / "a.txt", "x")
         assert stat.S_IMODE(path.stat().st_mode) == 0o644
+        folder = atomic.replace_folder(atomic.temporary_folder_beside(tmp_path / "f"), tmp_path / "f")
+        assert stat.S_IMODE(folder.stat().st_mode) == 0o755
     finally:
         os.umask(mask)
         importlib.reload(atomic)
