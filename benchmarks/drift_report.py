@@ -102,6 +102,17 @@ def drift_lines(drift_dir: Path, shown: Callable[[Path], str]) -> list[str]:
         if nominal:
             n = nominal[0]
             lines.append(f"- GeoProp at nominal: {n['successes']}/{n['episodes']}.")
+        rebuilt = [
+            k.split("/", 1)[1]
+            for k, same in summary.get("study_policy_match", {}).items()
+            if k.startswith(f"{task}/") and not same
+        ]
+        if rebuilt:
+            lines.append(
+                f"- Not the policies the study's main table evaluated: {', '.join(rebuilt)} (rebuilt with `--policies` "
+                "from the same data, seed and settings, but not bit-identical). Their points here, nominal included, "
+                "are their own evaluations, not the main table's cells."
+            )
         lines.append(
             "- Baselines at nominal (they do not use the camera; each also run at the largest depth drift): "
             + "; ".join(f"{label} {_pct(*v)}" for label, v in baselines.items())

@@ -292,6 +292,7 @@ def test_drift_section_reports_the_notebooks_kept_full_mode_tables(tmp_path: Pat
         "tasks": ["press_button"],
         "episodes_per_point": 50,
         "baselines_unaffected": {"press_button/Vanilla": True},
+        "study_policy_match": {"press_button/GeoProp": False, "press_button/Vanilla": True},
         "baselines": {"press_button": {"Vanilla": [0.3, 0.2, 0.4]}},
         "crossings": {"press_button": crossing.to_dict(orient="records")},
         "augmentation_drift_cm_deg": [2.5, 1.5],
@@ -311,6 +312,8 @@ def test_drift_section_reports_the_notebooks_kept_full_mode_tables(tmp_path: Pat
     assert "translation: z (depth) at 1.5 cm, x never, y never" in text
     assert "rotation: roll never, pitch never, yaw never" in text
     assert "Vanilla 30% [20, 40]. Their successes were the same at both points." in text
+    # a rebuilt policy that is not the one the main table evaluated is named (and only that one)
+    assert "Not the policies the study's main table evaluated: GeoProp (rebuilt" in text
     augmented_part = text.split("GeoProp trained with random drifts up to 2.5 cm and 1.5 deg:")[1]
     assert "| z (depth) | 20/50 | 20/50 | 20/50 | 20/50 | 20/50 | 20/50 |" in augmented_part
     # the shared zero drift counts once: 5 depth + 4 pitch drifts + 0; plain 18+16+14+10+0 + 4 x 20 + 20
