@@ -431,7 +431,7 @@ def regenerate_policies(scale: Scale, cells: list[Cell], out: Path, results: Pat
             made = read_json(results / cell.result_path) or {}
             print(
                 f"  trained on {made.get('cpu', 'an unrecorded CPU')} with {made.get('torch_threads')} threads at "
-                f"{(made.get('git') or {}).get('commit', '?')[:7]}; now {cpu_model()} with {torch.get_num_threads()} threads. "
+                f"{((made.get('git') or {}).get('commit') or '?')[:7]}; now {cpu_model()} with {torch.get_num_threads()} threads. "
                 "Its evaluations are the rebuilt policy's, not the study cell's.",
                 flush=True,
             )
