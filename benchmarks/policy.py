@@ -14,14 +14,21 @@ to Vanilla), because the 2-core machine is shared and noisy.
    "Safe" is checked: losses of the same batches stay finite and close to float32, and the
    projected EE pixels are compared with float32.
 3. Control-step latency: ``predict_action`` at batch 1 (eval, no_grad; preprocessing, encoder
-   and DDIM sampling) with 10 and 100 DDIM steps, GeoProp vs Vanilla, and where the time goes
+   and DDIM sampling) with 10 and 100 DDIM steps, GeoProp vs Vanilla, as trained (``eager``) and
+   after ``optimize_for_inference(compile_unet=True)`` (``optimized``), and where the time goes
    (encoder vs one UNet call).
+5. Kernels (``--sections kernels``): the two operators ``optimize_for_inference`` computes
+   another way, against PyTorch's own kernel on the same input: each Conv1d shape of the CPU
+   setting's UNet at batch 1 and 2 (``TemporalConv1d`` as unfold + matmul), and the ResNet stem's
+   max-pool (``ChannelsLastMaxPool2d``) at batch 1 (2 frames) and at the training batch.
 4. What the latency target would take (``--sections unet``): GeoProp's ``predict_action`` at
    batch 1 with 10 DDIM steps for the CPU setting's UNet (64-128-256, kernel 5) and smaller
    ones, each eager and with the UNet traced and frozen for inference (``torch.jit.trace`` +
-   ``torch.jit.freeze`` + ``torch.jit.optimize_for_inference``); the CPU setting's UNet also
-   with ``torch.compile`` (inductor; its compile time is printed apart). The frozen and compiled
-   UNets' outputs are checked against the eager one's on the same input.
+   ``torch.jit.freeze`` + ``torch.jit.optimize_for_inference``), and with the library's CPU
+   inference path (``DiffusionPolicy.optimize_for_inference``: convolutions as unfold + matmul);
+   the CPU setting's UNet also with ``torch.compile`` (inductor; its compile time is printed
+   apart), with and without the matmul convolutions. Every variant's UNet output is checked
+   against the eager one's on the same input.
 
 Batches are synthetic but in the dataset's format (uint8 HWC images at the recorded size, qpos
 (B, Th, 8) near the Panda's home pose so the EE is in view, valid, action (B, Ta, 8)), so data
@@ -223,45 +230,65 @@ def cpu_variants(
 
 # ---------------------------------------------------------------------------- 3. latency
 def latency(size: int, repeats: int, steps_list: tuple[int, ...]):
+    """Per inference path: ``eager`` (as trained) and ``optimized``
+    (``DiffusionPolicy.optimize_for_inference(compile_unet=True)``), Vanilla and GeoProp."""
     policies = {}
     batches = {}
     for name in ("vanilla", "geoprop"):
-        policy = build_policy(PolicyConfig(encoder=name, action_dim=8, robot="panda"), size).eval()
-        policies[name] = policy
-        batches[name] = synthetic_batch(policy, 1, size)
+        for path in ("eager", "optimized"):
+            policy = build_policy(PolicyConfig(encoder=name, action_dim=8, robot="panda"), size).eval()
+            batches[name] = synthetic_batch(policy, 1, size)
+            if path == "optimized":
+                t0 = time.perf_counter()
+                policy.optimize_for_inference(compile_unet=True)
+                policy.predict_action(batches[name])
+                print(f"{name}: optimize_for_inference(compile_unet=True), first call {time.perf_counter() - t0:.1f} s")
+            policies[name, path] = policy
     rows = []
     for steps in steps_list:
         for policy in policies.values():
             policy.config.num_inference_steps = steps
-        fns = {n: (lambda p=p, b=batches[n]: p.predict_action(b)) for n, p in policies.items()}
+        fns = {key: (lambda p=p, b=batches[key[0]]: p.predict_action(b)) for key, p in policies.items()}
         with torch.no_grad():
             res = interleaved_median_seconds(fns, repeats if steps <= 10 else max(3, repeats // 4), warmup=2)
-        rows.append(
-            [
-                str(steps),
-                f"{res['vanilla'] * 1e3:.1f}",
-                f"{res['geoprop'] * 1e3:.1f}",
-                f"{(res['geoprop'] / res['vanilla'] - 1) * 100:+.1f}%",
-            ]
-        )
-    # where the time goes: the encoder (with preprocessing) and one UNet call, batch 1
+        for path in ("eager", "optimized"):
+            vanilla, geoprop = res["vanilla", path], res["geoprop", path]
+            rows.append(
+                [
+                    str(steps),
+                    path,
+                    f"{vanilla * 1e3:.1f}",
+                    f"{geoprop * 1e3:.1f}",
+                    f"{(geoprop / vanilla - 1) * 100:+.1f}%",
+                ]
+            )
+    # where the time goes: the encoder (with preprocessing) and one UNet call as predict_action makes it
     parts = []
     with torch.no_grad():
-        for name, policy in policies.items():
+        for (name, path), policy in policies.items():
+            policy.config.num_inference_steps = 10
             cond = policy.condition(batches[name], train=False)
+            policy.sampler.set_timesteps(10)
+            film = [f[5] for f in policy.unet.film_terms(policy.sampler.timesteps, cond)]
             x = torch.randn(1, policy.config.action_horizon, policy.config.action_dim)
             t = torch.tensor(5)
             res = interleaved_median_seconds(
                 {
                     "encoder": lambda p=policy, b=batches[name]: p.condition(b, train=False),
-                    "unet": lambda p=policy, c=cond: p.unet(x, t, c),
+                    "unet": lambda p=policy, f=film: p.unet(x, None, None, film=f),
                     "ddim step": lambda p=policy: p.sampler.step(x, t, x),
                 },
                 repeats,
                 warmup=3,
             )
             parts.append(
-                [name, f"{res['encoder'] * 1e3:.1f}", f"{res['unet'] * 1e3:.2f}", f"{res['ddim step'] * 1e3:.2f}"]
+                [
+                    name,
+                    path,
+                    f"{res['encoder'] * 1e3:.1f}",
+                    f"{res['unet'] * 1e3:.2f}",
+                    f"{res['ddim step'] * 1e3:.2f}",
+                ]
             )
     return rows, parts
 
@@ -276,7 +303,7 @@ def main() -> None:
     parser.add_argument(
         "--sections",
         nargs="+",
-        choices=("throughput", "variants", "latency", "unet"),
+        choices=("throughput", "variants", "latency", "unet", "kernels"),
         default=["throughput", "variants", "latency"],
         help="which parts to run (default: all)",
     )
@@ -300,6 +327,8 @@ def main() -> None:
         latency_section(quick)
     if "unet" in args.sections:
         unet_section(11 if quick else 21)
+    if "kernels" in args.sections:
+        kernels_section(51 if quick else 201)
     print(f"\ntotal {time.perf_counter() - t_start:.0f} s")
 
 
@@ -339,9 +368,9 @@ def variants_section(args: argparse.Namespace, repeats: int, quick: bool) -> Non
 def latency_section(quick: bool) -> None:
     rows, parts = latency(96, 11 if quick else 31, (10, 100))
     print("\n3. Control-step latency, predict_action at batch 1 (CPU setting), ms (median)")
-    print_table(["DDIM steps", "Vanilla ms", "GeoProp ms", "GeoProp overhead"], rows)
+    print_table(["DDIM steps", "inference path", "Vanilla ms", "GeoProp ms", "GeoProp overhead"], rows)
     print("\nWhere the time goes (batch 1, ms): encoder incl. preprocessing, one UNet call, one DDIM update")
-    print_table(["encoder", "encoder ms", "UNet ms/call", "DDIM step ms"], parts)
+    print_table(["encoder", "inference path", "encoder ms", "UNet ms/call", "DDIM step ms"], parts)
 
 
 # ---------------------------------------------------------------------------- 4. UNet size and freezing
@@ -374,6 +403,9 @@ class FrozenUnet(torch.nn.Module):
         return self.frozen(x, film)
 
 
+RUN_SUFFIXES = (" frozen", " compiled", " matmul", " matmul+compiled")
+
+
 def unet_variants(repeats: int) -> list[list[str]]:
     shapes = [((64, 128, 256), 5), ((64, 128, 256), 3), ((32, 64, 128), 5), ((64, 128), 5)]
     fns: dict[str, Callable[[], object]] = {}  # predict_action of each UNet, eager, frozen (and compiled)
@@ -398,16 +430,26 @@ def unet_variants(repeats: int) -> list[list[str]]:
             diffs[name + " frozen"] = float(
                 (frozen.unet(noise, None, None, film=step) - eps).abs().max() / eps.abs().max()
             )
-        runs = [(name, eager), (name + " frozen", frozen)]
+        matmul = build_policy(config, 96).optimize_for_inference()
+        with torch.no_grad():
+            diffs[name + " matmul"] = float(
+                (matmul.unet(noise, None, None, film=step) - eps).abs().max() / eps.abs().max()
+            )
+        runs = [(name, eager), (name + " frozen", frozen), (name + " matmul", matmul)]
         if (down_dims, kernel) == shapes[0]:  # the CPU setting's UNet, compiled by inductor
-            compiled = build_policy(config, 96).eval()
-            compiled.unet.forward = torch.compile(compiled.unet.forward, dynamic=False)
-            t0 = time.perf_counter()
-            with torch.no_grad():
-                out = compiled.unet(noise, None, None, film=step)
-            print(f"torch.compile of the {name} UNet: first call {time.perf_counter() - t0:.1f} s", flush=True)
-            diffs[name + " compiled"] = float((out - eps).abs().max() / eps.abs().max())
-            runs.append((name + " compiled", compiled))
+            for label, as_matmul in (("compiled", False), ("matmul+compiled", True)):
+                compiled = build_policy(config, 96).eval()
+                compiled.unet.convs_as_matmul(as_matmul)
+                compiled.unet.forward = torch.compile(compiled.unet.forward, dynamic=False)
+                t0 = time.perf_counter()
+                with torch.no_grad():
+                    out = compiled.unet(noise, None, None, film=step)
+                print(
+                    f"torch.compile of the {name} UNet ({label}): first call {time.perf_counter() - t0:.1f} s",
+                    flush=True,
+                )
+                diffs[f"{name} {label}"] = float((out - eps).abs().max() / eps.abs().max())
+                runs.append((f"{name} {label}", compiled))
         for label, policy in runs:
             fns[label] = lambda p=policy, b=batch, n=noise: p.predict_action(b, noise=n)
         params[name] = sum(p.numel() for p in eager.unet.parameters()) / 1e6
@@ -416,7 +458,7 @@ def unet_variants(repeats: int) -> list[list[str]]:
     base = res["64-128-256 k5"]
     rows = []
     for name, seconds in res.items():
-        shape, run = name.rsplit(" ", 1) if name.endswith((" frozen", " compiled")) else (name, "eager")
+        shape, run = name.rsplit(" ", 1) if name.endswith(RUN_SUFFIXES) else (name, "eager")
         rows.append(
             [
                 shape,
@@ -443,6 +485,87 @@ def unet_section(repeats: int) -> None:
             "max |run - eager| UNet output / max |eager|",
         ],
         rows,
+    )
+
+
+# ---------------------------------------------------------------------------- 5. kernels
+def kernel_rows(repeats: int) -> list[list[str]]:
+    from geoprop_fk.nn.backbones import ChannelsLastMaxPool2d
+    from geoprop_fk.policy.unet1d import TemporalConv1d
+
+    policy = build_policy(PolicyConfig(encoder="geoprop", action_dim=8, robot="panda"), 96).eval()
+    unet, horizon = policy.unet, policy.config.action_horizon
+    # every distinct (conv, input length) of one UNet call, found by running it once
+    seen: dict[tuple[int, int, int, int, int], TemporalConv1d] = {}
+
+    def record(conv: TemporalConv1d, args: tuple[torch.Tensor, ...]) -> None:  # a pre-hook that returns None
+        key = (conv.in_channels, conv.out_channels, conv.kernel_size[0], conv.stride[0], args[0].shape[-1])
+        seen.setdefault(key, conv)
+
+    hooks = [m.register_forward_pre_hook(record) for m in unet.modules() if isinstance(m, TemporalConv1d)]
+    with torch.no_grad():
+        unet(
+            torch.zeros(1, horizon, 8), torch.tensor([5]), policy.condition(synthetic_batch(policy, 1, 96), train=False)
+        )
+    for h in hooks:
+        h.remove()
+    rows = []
+    with torch.no_grad():
+        for (c_in, c_out, k, stride, length), conv in sorted(seen.items(), key=lambda kv: kv[0][4]):
+            for batch in (1, 2):
+                x = torch.randn(batch, c_in, length)
+
+                def run(conv: TemporalConv1d = conv, x: torch.Tensor = x, as_matmul: bool = False) -> torch.Tensor:
+                    conv.as_matmul = as_matmul
+                    return conv(x)
+
+                res = interleaved_median_seconds(
+                    {"torch": lambda r=run: r(), "ours": lambda r=run: r(as_matmul=True)}, repeats, warmup=5
+                )
+                error = float((run(as_matmul=True) - run()).abs().max())
+                rows.append(
+                    [
+                        f"Conv1d {c_in}->{c_out} k{k} s{stride}, T={length}",
+                        str(batch),
+                        f"{res['torch'] * 1e6:.0f}",
+                        f"{res['ours'] * 1e6:.0f}",
+                        f"{res['torch'] / res['ours']:.2f}x",
+                        f"{error:.1e}",
+                    ]
+                )
+        pool = ChannelsLastMaxPool2d(3, 2, 1)
+        crop, width = policy.config.crop_size[0], policy.config.backbone_width
+        for batch in (2, 128):  # batch 1 x 2 frames; the training batch 64 x 2 frames
+            x = torch.relu(torch.randn(batch, width, crop // 2, crop // 2))
+
+            def run_pool(x: torch.Tensor = x, channels_last: bool = False) -> torch.Tensor:
+                pool.channels_last = channels_last
+                return pool(x)
+
+            res = interleaved_median_seconds(
+                {"torch": lambda r=run_pool: r(), "ours": lambda r=run_pool: r(channels_last=True)},
+                max(5, repeats // 10) if batch > 2 else repeats,
+                warmup=3,
+            )
+            error = float((run_pool(channels_last=True) - run_pool()).abs().max())
+            rows.append(
+                [
+                    f"MaxPool2d 3/2 on {tuple(x.shape[1:])}",
+                    str(batch),
+                    f"{res['torch'] * 1e6:.0f}",
+                    f"{res['ours'] * 1e6:.0f}",
+                    f"{res['torch'] / res['ours']:.2f}x",
+                    f"{error:.1e}",
+                ]
+            )
+    return rows
+
+
+def kernels_section(repeats: int) -> None:
+    rows = kernel_rows(repeats)
+    print("\n5. Kernels: PyTorch's against optimize_for_inference's (CPU setting shapes), us (median)")
+    print_table(
+        ["operator, input (C, T or C, H, W)", "batch", "torch us", "ours us", "speed-up", "max |ours - torch|"], rows
     )
 
 

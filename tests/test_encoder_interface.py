@@ -217,6 +217,33 @@ def test_reduced_width_groupnorm_resnet(camera: Camera, robot: RobotModel) -> No
         enc(images())
 
 
+def test_channels_last_max_pool_gives_the_same_values_and_gradients() -> None:
+    """The stem's max-pool pooled in channels-last order (optimize_for_inference) is exact, ties
+    after the ReLU included, and hands on NCHW-contiguous maps."""
+    from geoprop_fk.nn import ResNetBackbone
+    from geoprop_fk.nn.backbones import ChannelsLastMaxPool2d
+
+    net = ResNetBackbone("resnet18", width=16, norm="group").eval()
+    pool = net.stem[3]
+    assert isinstance(pool, ChannelsLastMaxPool2d) and not pool.channels_last
+    assert (pool.kernel_size, pool.stride, pool.padding) == (3, 2, 1)
+    torch.manual_seed(0)
+    x = torch.relu(torch.randn(3, 16, 21, 20)).requires_grad_(True)  # many zeros: ties
+    reference = pool(x)
+    (ref_grad,) = torch.autograd.grad(reference.square().sum(), x)
+    pool.channels_last = True
+    out = pool(x)
+    assert torch.equal(out, reference) and out.is_contiguous()
+    (grad,) = torch.autograd.grad(out.square().sum(), x)
+    assert torch.equal(grad, ref_grad)
+    images_in = torch.randn(2, 3, 40, 40)
+    with torch.no_grad():
+        fast_levels, fast_pooled = net(images_in)
+        pool.channels_last = False
+        levels, pooled = net(images_in)
+    assert all(torch.equal(a, b) for a, b in zip(fast_levels, levels, strict=True)) and torch.equal(fast_pooled, pooled)
+
+
 @pytest.mark.parametrize("width", [16, 64])
 def test_backbone_stage_cells_are_centred_on_stride_times_j(width: int) -> None:
     """The project's ResNet (timm-built, any width) keeps torchvision's geometry: the gradient

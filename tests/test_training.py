@@ -102,6 +102,15 @@ def test_save_and_load_give_identical_actions(dataset: Path, tmp_path: Path) -> 
     assert torch.equal(a, b) and a.shape == (3, 8, policy.config.action_dim)
     assert torch.equal(loaded.encoder.proprio_centre, policy.encoder.proprio_centre)
     assert torch.equal(loaded.action_half_range, policy.action_half_range)
+    # the CPU inference path (convolutions as matmuls) keeps the actions to float rounding and saves the same weights
+    loaded.train()
+    assert loaded.optimize_for_inference() is loaded and not loaded.training
+    c = loaded.predict_action(batch, generator=torch.Generator().manual_seed(0))
+    torch.testing.assert_close(c, a, rtol=0, atol=1e-5)
+    loaded.save_pretrained(tmp_path / "resaved")
+    assert (tmp_path / "resaved" / "model.safetensors").read_bytes() == (
+        tmp_path / "saved" / "model.safetensors"
+    ).read_bytes()
     with pytest.raises(GeoPropError, match="is not a saved policy: model.safetensors is missing"):
         (tmp_path / "saved" / "model.safetensors").unlink()
         DiffusionPolicy.from_pretrained(tmp_path / "saved")

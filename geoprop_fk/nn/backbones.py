@@ -124,6 +124,24 @@ def group_norm(channels: int, **factory: Any) -> nn.GroupNorm:
     return nn.GroupNorm(max(1, channels // 16), channels, **factory)
 
 
+class ChannelsLastMaxPool2d(nn.MaxPool2d):
+    """``nn.MaxPool2d`` that can pool in channels-last memory order (same values, exactly).
+
+    With ``channels_last`` set (``DiffusionPolicy.optimize_for_inference`` sets it) a CPU input
+    is pooled as a channels-last copy and handed on NCHW-contiguous again. Why: PyTorch's CPU
+    max-pool kernel for NCHW-contiguous input was 3.5-5.6x slower than its channels-last one at
+    1 thread on the CPU setting's stem (16 x 42 x 42 maps, batch 2-128; ``benchmarks/policy.py
+    --sections kernels``), and the rest of the network stays faster in NCHW.
+    """
+
+    channels_last: bool = False
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        if not self.channels_last or x.device.type != "cpu" or x.dim() != 4:
+            return super().forward(x)
+        return super().forward(x.contiguous(memory_format=torch.channels_last)).contiguous()
+
+
 class ResNetBackbone(Backbone):
     """ResNet stages c2..c5 (BasicBlock ResNet-18/34, torchvision's layout and parameter names).
 
@@ -166,7 +184,11 @@ class ResNetBackbone(Backbone):
         )
         _load_weights(net, weights_path, name)
         self.name, self.width, self.norm = name, width, norm
-        self.stem = nn.Sequential(net.conv1, net.bn1, net.act1, net.maxpool)
+        pool = net.maxpool  # 3x3/2, padding 1
+        pool = ChannelsLastMaxPool2d(
+            pool.kernel_size, pool.stride, pool.padding, pool.dilation, ceil_mode=pool.ceil_mode
+        )
+        self.stem = nn.Sequential(net.conv1, net.bn1, net.act1, pool)
         self.stages = nn.ModuleList([net.layer1, net.layer2, net.layer3, net.layer4])
         self.channels = channels
         self.strides = (4, 8, 16, 32)

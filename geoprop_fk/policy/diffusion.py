@@ -33,6 +33,7 @@ from ..camera import Camera
 from ..exceptions import GeoPropError
 from ..kinematics.robot import as_robot_model
 from ..nn import GeoPropAdapter, VanillaEncoder, build_encoder
+from ..nn.backbones import ChannelsLastMaxPool2d
 from ..nn.encoder_base import StateVisionEncoder
 from .config import PolicyConfig
 from .preprocess import ImagePreprocessor, policy_camera
@@ -337,6 +338,27 @@ class DiffusionPolicy(nn.Module):
         return self.compute_loss(batch, generator)
 
     # ------------------------------------------------------------------ inference
+    def optimize_for_inference(self, compile_unet: bool = False) -> DiffusionPolicy:
+        """Make batch-1 sampling faster on CPU; for a policy that only acts from now on.
+
+        Puts the policy in eval mode, runs the UNet's convolutions as unfold + matmul
+        (:meth:`ConditionalUnet1D.convs_as_matmul`; the same weights, actions equal to about
+        1e-6) and the ResNet stem's max-pool in channels-last order (exactly the same values;
+        :class:`~geoprop_fk.nn.backbones.ChannelsLastMaxPool2d`). ``compile_unet`` also
+        compiles the UNet's forward with ``torch.compile`` (inductor, static shapes: the first
+        call at each new batch size compiles, about a minute with a cold cache; needs a C++
+        compiler). Weights, ``save_pretrained`` and the config are unchanged. The speed-ups are
+        measured by ``benchmarks/policy.py --sections latency unet kernels``. Returns self.
+        """
+        self.eval()
+        self.unet.convs_as_matmul(True)
+        for module in self.modules():
+            if isinstance(module, ChannelsLastMaxPool2d):
+                module.channels_last = True
+        if compile_unet:
+            self.unet.forward = torch.compile(self.unet.forward, dynamic=False)
+        return self
+
     @torch.no_grad()
     def predict_action(
         self,

@@ -14,6 +14,7 @@ import math
 from collections.abc import Sequence
 
 import torch
+import torch.nn.functional as F
 from torch import nn
 
 
@@ -29,12 +30,39 @@ class SinusoidalPosEmb(nn.Module):
         return torch.cat((angles.sin(), angles.cos()), -1)
 
 
+class TemporalConv1d(nn.Conv1d):
+    """``nn.Conv1d`` (same parameters, same state_dict) that can run as unfold + one matmul.
+
+    With ``as_matmul`` set (see :meth:`ConditionalUnet1D.convs_as_matmul`) the convolution is
+    computed as ``linear(unfold(pad(x)), weight)``: the same sums, reordered (results agree to
+    float rounding, about 1e-6). Why by hand: on CPU, PyTorch runs a Conv1d with few output
+    positions (batch x time <= 8, as in batch-1 sampling at the UNet's coarse levels) through
+    ``aten::_slow_conv2d_forward``, whose GEMM is 2.5-4x slower than ``F.linear`` on the same
+    weights (``benchmarks/policy.py --sections unet``); no library ships a 1D conv-as-matmul.
+    Zero padding, dilation 1 and groups 1 only, which is what the UNet uses.
+    """
+
+    as_matmul: bool = False
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        """``x`` (B, C_in, T) -> (B, C_out, T_out)."""
+        if not self.as_matmul:
+            return super().forward(x)
+        (k,), (stride,), (pad,) = self.kernel_size, self.stride, self.padding
+        B = x.shape[0]
+        cols = F.pad(x, (pad, pad)).unfold(2, k, stride)  # (B, C_in, T_out, k)
+        T_out = cols.shape[2]
+        cols = cols.permute(0, 2, 1, 3).reshape(B * T_out, -1)  # (B*T_out, C_in*k), weight's (C_in, k) order
+        out = F.linear(cols, self.weight.reshape(self.out_channels, -1), self.bias)
+        return out.view(B, T_out, self.out_channels).transpose(1, 2)
+
+
 class Conv1dBlock(nn.Sequential):
     """Conv1d -> GroupNorm -> Mish."""
 
     def __init__(self, c_in: int, c_out: int, kernel_size: int, n_groups: int = 8) -> None:
         super().__init__(
-            nn.Conv1d(c_in, c_out, kernel_size, padding=kernel_size // 2), nn.GroupNorm(n_groups, c_out), nn.Mish()
+            TemporalConv1d(c_in, c_out, kernel_size, padding=kernel_size // 2), nn.GroupNorm(n_groups, c_out), nn.Mish()
         )
 
 
@@ -57,7 +85,7 @@ class ConditionalResidualBlock1D(nn.Module):
         )
         self.predict_scale = predict_scale
         self.cond_encoder = nn.Sequential(nn.Mish(), nn.Linear(cond_dim, 2 * c_out if predict_scale else c_out))
-        self.residual_conv = nn.Conv1d(c_in, c_out, 1) if c_in != c_out else nn.Identity()
+        self.residual_conv = TemporalConv1d(c_in, c_out, 1) if c_in != c_out else nn.Identity()
 
     def forward(self, x: torch.Tensor, cond: torch.Tensor | None, film: torch.Tensor | None = None) -> torch.Tensor:
         """``x`` (B, C_in, T); ``cond`` (B, cond_dim), or ``film`` = ``cond_encoder(cond)`` (B, C or
@@ -111,7 +139,7 @@ class ConditionalUnet1D(nn.Module):
                     [
                         ConditionalResidualBlock1D(c_in, c_out, cond_dim, kernel_size, n_groups, cond_predict_scale),
                         ConditionalResidualBlock1D(c_out, c_out, cond_dim, kernel_size, n_groups, cond_predict_scale),
-                        nn.Conv1d(c_out, c_out, 3, 2, 1) if not last else nn.Identity(),
+                        TemporalConv1d(c_out, c_out, 3, 2, 1) if not last else nn.Identity(),
                     ]
                 )
             )
@@ -130,8 +158,17 @@ class ConditionalUnet1D(nn.Module):
                 )
             )
         self.final_conv = nn.Sequential(
-            Conv1dBlock(down_dims[0], down_dims[0], kernel_size, n_groups), nn.Conv1d(down_dims[0], input_dim, 1)
+            Conv1dBlock(down_dims[0], down_dims[0], kernel_size, n_groups), TemporalConv1d(down_dims[0], input_dim, 1)
         )
+
+    def convs_as_matmul(self, enabled: bool = True) -> ConditionalUnet1D:
+        """Run every :class:`TemporalConv1d` of the UNet as unfold + matmul (``enabled``) or as
+        PyTorch's convolution (the default). Same weights; outputs agree to float rounding.
+        Faster for batch-1 sampling on CPU (see :class:`TemporalConv1d`). Returns self."""
+        for module in self.modules():
+            if isinstance(module, TemporalConv1d):
+                module.as_matmul = enabled
+        return self
 
     def _blocks(self) -> list[ConditionalResidualBlock1D]:
         """The conditioned blocks in the order :meth:`forward` runs them."""
