@@ -48,12 +48,14 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from study_plan import (  # noqa: E402
     EVAL_SEED_START,
+    REPOSITORY_REPORT,
     SCALES,
     TABLES,
     Cell,
     Scale,
     StudyError,
     episode_cap,
+    is_repository_report,
     plan,
     resolve_out,
     resolve_results,
@@ -552,14 +554,14 @@ def report_path(scale: Scale, out: Path, results: Path, given: str | None) -> Pa
     if given:
         return Path(given)
     if scale.name == "mini" and results == resolve_results(scale, None, resolve_out(scale, None)):
-        return REPO / "RESULTS.md"
+        return REPOSITORY_REPORT
     return out / f"RESULTS_{scale.name}.md"
 
 
 def report_cells(scale: Scale, cells: list[Cell], path: Path) -> list[Cell]:
     """The cells a report lists: the whole study for the repository's RESULTS.md, so a run limited
     with ``--tables`` or ``--tasks`` never drops the other tables from it; ``cells`` otherwise."""
-    if path.resolve() == (REPO / "RESULTS.md").resolve():
+    if is_repository_report(path):
         return plan(scale)
     return cells
 

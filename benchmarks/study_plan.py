@@ -427,6 +427,15 @@ def resolve_out(scale: Scale, out: str | Path | None) -> Path:
     return Path(out) if out is not None else Path("outputs") / "study" / scale.name
 
 
+#: the repository's report, which always lists the whole study (``benchmarks/study.py --report``)
+REPOSITORY_REPORT = Path(__file__).resolve().parents[1] / "RESULTS.md"
+
+
+def is_repository_report(path: str | Path) -> bool:
+    """Whether ``path`` is the repository's RESULTS.md (and not a quick, paper or other report)."""
+    return Path(path).resolve() == REPOSITORY_REPORT
+
+
 def resolve_results(scale: Scale, results: str | Path | None, out: Path) -> Path:
     """Where the result files go: tracked in the repository for the CPU miniature
     (``benchmarks/results/study/mini``, so the finished cells survive a fresh checkout and a

@@ -13,7 +13,7 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-from study_plan import EVAL_SEED_START, Scale, policy_config
+from study_plan import EVAL_SEED_START, REPOSITORY_REPORT, Scale, is_repository_report, policy_config
 
 from geoprop_fk.evaluation.stats import wilson_interval
 
@@ -220,8 +220,8 @@ def write_report(
     (default for the repo's RESULTS.md: benchmarks/results/drift/) the drift notebook's kept
     full-mode results are added as a section."""
     entries, missing, refused = collect(scale, cells, results, status)
-    repo = Path(__file__).resolve().parents[1]
-    repo_report = path.resolve() == (repo / "RESULTS.md").resolve()
+    repo = REPOSITORY_REPORT.parent
+    repo_report = is_repository_report(path)
     png_dir = repo / "benchmarks" / "results" if repo_report else path.parent
     if drift_dir is None and repo_report:
         drift_dir = png_dir / "drift"
