@@ -86,13 +86,23 @@ def drift_lines(drift_dir: Path, shown: Callable[[Path], str]) -> list[str]:
         "## Drift robustness (`notebooks/drift_robustness.ipynb`, full mode)",
         "",
         f"Made by `OMP_NUM_THREADS=2 .venv/bin/python benchmarks/drift_notebook.py --tasks {' '.join(tasks)}` "
-        f"({summary['wall_s'] / 60:.0f} min, resumable per drift point); the executed notebook is "
+        f"(resumable per drift point; its last run took {summary['wall_s'] / 60:.0f} min and reused the points saved "
+        "by earlier runs, BENCHMARKS.md has the whole cost); the executed notebook is "
         f"`{shown(drift_dir / 'drift_robustness_full.ipynb')}`. The study's saved policies (main table, 1000 steps) and "
         f"evaluation seeds, {episodes} episodes per point; only the calibration given to the policy drifts, the "
         "rendered images do not. Axes are the camera's OpenCV axes (z = depth; roll about z, pitch about x, yaw "
-        "about y). GeoProp successes per drift point:",
+        "about y).",
         "",
     ]
+    if summary.get("pixel_shift_224"):
+        shifts = ", ".join(f"{name} {max(px):.1f} px" for name, px in summary["pixel_shift_224"].items())
+        lines += [
+            "How far a drift moves the EE's projection, measured on a 224 x 224 render of the tabletop's front camera "
+            f"(the notebook's section 4): {shifts}. In a smaller image the shift shrinks in proportion; other cameras "
+            "(MetaWorld's corner camera) shift by other amounts, with their distance to the EE.",
+            "",
+        ]
+    lines += ["GeoProp's successes per drift point, per task:", ""]
     for task in tasks:
         lines += [f"### {task}", ""]
         lines += sweep_table(sweep, task, "GeoProp")
@@ -127,12 +137,6 @@ def drift_lines(drift_dir: Path, shown: Callable[[Path], str]) -> list[str]:
             f"- Smallest swept drift at which GeoProp's success is below the better baseline ({100 * reference:.0f}%):"
         )
         lines += crossing_lines(summary["crossings"].get(task, []))
-        if summary.get("pixel_shift_224"):
-            shifts = ", ".join(f"{name} {max(px):.1f} px" for name, px in summary["pixel_shift_224"].items())
-            lines.append(
-                f"- How far a drift moves the EE's projection in a 224 x 224 image (the notebook's section 4): {shifts}; "
-                "in a smaller image the shift shrinks in proportion."
-            )
         aug = [r for r in augmented if r["task"] == task]
         if aug:
             drift_cm, drift_deg = summary["augmentation_drift_cm_deg"]

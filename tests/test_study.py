@@ -298,6 +298,7 @@ def test_drift_section_reports_the_notebooks_kept_full_mode_tables(tmp_path: Pat
         "augmentation_drift_cm_deg": [2.5, 1.5],
         "recovery": {},
         "wall_s": 600.0,
+        "pixel_shift_224": {"translation x 2.5 cm": [5.7], "rotation pitch 1.5 deg": [6.3]},
     }
     (drift_dir / "drift_summary.json").write_text(json.dumps(summary, default=float))
     scale = sp.MINI
@@ -318,6 +319,9 @@ def test_drift_section_reports_the_notebooks_kept_full_mode_tables(tmp_path: Pat
     assert "| z (depth) | 20/50 | 20/50 | 20/50 | 20/50 | 20/50 | 20/50 |" in augmented_part
     # the shared zero drift counts once: 5 depth + 4 pitch drifts + 0; plain 18+16+14+10+0 + 4 x 20 + 20
     assert "Over these 10 distinct drifts: 200/500 successes with the augmentation, 158/500 without." in text
+    # the pixel shifts are the tabletop camera's: said once, not under every task
+    assert text.count("224 x 224 render of the tabletop's front camera") == 1
+    assert "translation x 2.5 cm 5.7 px, rotation pitch 1.5 deg 6.3 px" in text
     # a quick-mode summary is not the study's evidence: no section
     (drift_dir / "drift_summary.json").write_text(json.dumps({**summary, "mode": "quick"}, default=float))
     study_report.write_report(scale, cells, tmp_path, report, "cmd", study.result_status, drift_dir=drift_dir)
