@@ -129,9 +129,9 @@ class ChannelsLastMaxPool2d(nn.MaxPool2d):
 
     With ``channels_last`` set (``DiffusionPolicy.optimize_for_inference`` sets it) a CPU input
     is pooled as a channels-last copy and handed on NCHW-contiguous again. Why: PyTorch's CPU
-    max-pool kernel for NCHW-contiguous input was 3.5-5.6x slower than its channels-last one at
-    1 thread on the CPU setting's stem (16 x 42 x 42 maps, batch 2-128; ``benchmarks/policy.py
-    --sections kernels``), and the rest of the network stays faster in NCHW.
+    max-pool kernel for NCHW-contiguous input was 4x slower than its channels-last one at 1
+    thread on the CPU setting's stem (16 x 42 x 42 maps, batch 2 and 128; ``benchmarks/policy.py
+    --sections kernels``), while the rest of the network stays faster in NCHW.
     """
 
     channels_last: bool = False
@@ -184,9 +184,13 @@ class ResNetBackbone(Backbone):
         )
         _load_weights(net, weights_path, name)
         self.name, self.width, self.norm = name, width, norm
-        pool = net.maxpool  # 3x3/2, padding 1
+        timm_pool = net.maxpool  # 3x3/2, padding 1
         pool = ChannelsLastMaxPool2d(
-            pool.kernel_size, pool.stride, pool.padding, pool.dilation, ceil_mode=pool.ceil_mode
+            timm_pool.kernel_size,
+            timm_pool.stride,
+            timm_pool.padding,
+            timm_pool.dilation,
+            ceil_mode=timm_pool.ceil_mode,
         )
         self.stem = nn.Sequential(net.conv1, net.bn1, net.act1, pool)
         self.stages = nn.ModuleList([net.layer1, net.layer2, net.layer3, net.layer4])

@@ -36,10 +36,11 @@ class TemporalConv1d(nn.Conv1d):
     With ``as_matmul`` set (see :meth:`ConditionalUnet1D.convs_as_matmul`) the convolution is
     computed as ``linear(unfold(pad(x)), weight)``: the same sums, reordered (results agree to
     float rounding, about 1e-6). Why by hand: on CPU, PyTorch runs a Conv1d with few output
-    positions (batch x time <= 8, as in batch-1 sampling at the UNet's coarse levels) through
-    ``aten::_slow_conv2d_forward``, whose GEMM is 2.5-4x slower than ``F.linear`` on the same
-    weights (``benchmarks/policy.py --sections unet``); no library ships a 1D conv-as-matmul.
-    Zero padding, dilation 1 and groups 1 only, which is what the UNet uses.
+    positions (batch-1 sampling at the UNet's coarse levels) through
+    ``aten::_slow_conv2d_forward``, 2.2-3.0x slower than ``F.linear`` on the same weights for
+    the T = 4 layers that hold most of them (``benchmarks/policy.py --sections kernels``; the
+    small 8-64-channel layers at T = 16 are 0.6-1.0x, tens of microseconds); no library ships a
+    1D conv-as-matmul. Zero padding, dilation 1 and groups 1 only, which is what the UNet uses.
     """
 
     as_matmul: bool = False
