@@ -17,18 +17,19 @@ to Vanilla), because the 2-core machine is shared and noisy.
    and DDIM sampling) with 10 and 100 DDIM steps, GeoProp vs Vanilla, as trained (``eager``) and
    after ``optimize_for_inference(compile_unet=True)`` (``optimized``), and where the time goes
    (encoder vs one UNet call).
-5. Kernels (``--sections kernels``): the two operators ``optimize_for_inference`` computes
-   another way, against PyTorch's own kernel on the same input: each Conv1d shape of the CPU
-   setting's UNet at batch 1 and 2 (``TemporalConv1d`` as unfold + matmul), and the ResNet stem's
-   max-pool (``ChannelsLastMaxPool2d``) at batch 1 (2 frames) and at the training batch.
 4. What the latency target would take (``--sections unet``): GeoProp's ``predict_action`` at
    batch 1 with 10 DDIM steps for the CPU setting's UNet (64-128-256, kernel 5) and smaller
    ones, each eager and with the UNet traced and frozen for inference (``torch.jit.trace`` +
    ``torch.jit.freeze`` + ``torch.jit.optimize_for_inference``), and with the library's CPU
-   inference path (``DiffusionPolicy.optimize_for_inference``: convolutions as unfold + matmul);
-   the CPU setting's UNet also with ``torch.compile`` (inductor; its compile time is printed
-   apart), with and without the matmul convolutions. Every variant's UNet output is checked
-   against the eager one's on the same input.
+   inference path (``matmul``: ``DiffusionPolicy.optimize_for_inference()``, i.e. convolutions
+   as unfold + matmul and the stem's channels-last max-pool); the CPU setting's UNet also with
+   ``torch.compile`` (inductor; its compile time is printed apart), with and without the matmul
+   convolutions (``matmul+compiled`` sets only those, not the pool). Every variant's UNet output
+   is checked against the eager one's on the same input.
+5. Kernels (``--sections kernels``): the two operators ``optimize_for_inference`` computes
+   another way, against PyTorch's own kernel on the same input: each Conv1d shape of the CPU
+   setting's UNet at batch 1 and 2 (``TemporalConv1d`` as unfold + matmul), and the ResNet stem's
+   max-pool (``ChannelsLastMaxPool2d``) at batch 1 (2 frames) and at the training batch.
 
 Batches are synthetic but in the dataset's format (uint8 HWC images at the recorded size, qpos
 (B, Th, 8) near the Panda's home pose so the EE is in view, valid, action (B, Ta, 8)), so data
