@@ -62,9 +62,8 @@ def train_config(dataset: Path, out: Path, **overrides: object) -> TrainConfig:
     return TrainConfig(**{**settings, **overrides})
 
 
-@pytest.mark.parametrize("encoder", sorted(ENCODERS))
-def test_training_steps_lower_the_loss_for_every_encoder(encoder: str, dataset: Path, tmp_path: Path) -> None:
-    cfg = train_config(dataset, tmp_path, policy=tiny_policy_config(encoder=encoder))
+def _loss_before_and_after_eight_steps(cfg: TrainConfig) -> tuple[float, float]:
+    """A fixed-noise loss of ``cfg``'s fresh policy before and after 8 Adam steps on 16 windows."""
     torch.manual_seed(0)
     policy, train_ds, _ = build_policy(cfg)
     batch = torch.utils.data.default_collate(
@@ -82,7 +81,32 @@ def test_training_steps_lower_the_loss_for_every_encoder(encoder: str, dataset: 
         optimiser.zero_grad()
         loss.backward()
         optimiser.step()
-    assert fixed_loss() < before, encoder
+    return before, fixed_loss()
+
+
+@pytest.mark.parametrize("encoder", sorted(ENCODERS))
+def test_training_steps_lower_the_loss_for_every_encoder(encoder: str, dataset: Path, tmp_path: Path) -> None:
+    before, after = _loss_before_and_after_eight_steps(
+        train_config(dataset, tmp_path, policy=tiny_policy_config(encoder=encoder))
+    )
+    assert after < before, encoder
+
+
+def test_sample_prediction_regresses_the_clean_chunk(dataset: Path, tmp_path: Path) -> None:
+    """prediction_type='sample' (the main job's quick setting): the loss is the UNet's distance to
+    the clean normalised chunk, training lowers it, and sampling returns the UNet's last estimate."""
+    cfg = train_config(dataset, tmp_path, policy=tiny_policy_config(prediction_type="sample"))
+    before, after = _loss_before_and_after_eight_steps(cfg)
+    assert after < before
+    policy, train_ds, _ = build_policy(cfg)
+    batch = torch.utils.data.default_collate([train_ds[0], train_ds[len(train_ds) // 2]])
+    target = policy.normalise_actions(batch["action"] - policy.action_reference(batch))
+    policy.unet.forward = lambda *args, **kwargs: target.float()  # an oracle for the clean chunk
+    assert float(policy.compute_loss(batch, torch.Generator().manual_seed(0))) < 1e-12  # float32 rounding
+    policy.eval()
+    with torch.no_grad():
+        actions = policy.predict_action(batch, generator=torch.Generator().manual_seed(0))
+    torch.testing.assert_close(actions, batch["action"].to(actions), atol=1e-5, rtol=0)
 
 
 def test_save_and_load_give_identical_actions(dataset: Path, tmp_path: Path) -> None:
@@ -192,6 +216,10 @@ def test_bad_training_input_is_named(dataset: Path, tmp_path: Path) -> None:
         tiny_policy_config(encoder="transformer")
     with pytest.raises(GeoPropError, match="n_action_steps=9 exceeds"):
         tiny_policy_config(n_action_steps=9)
+    with pytest.raises(
+        GeoPropError, match=r"unknown prediction_type 'v_prediction'; choose one of \('epsilon', 'sample'\)"
+    ):
+        tiny_policy_config(prediction_type="v_prediction")
 
 
 def test_train_command_line(dataset: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:

@@ -14,6 +14,8 @@ from typing import Any
 from ..exceptions import GeoPropError
 
 STATE_MODES = ("joint", "cartesian")
+#: what the UNet predicts from a noised chunk: the noise (Diffusion Policy's choice) or the clean chunk
+PREDICTION_TYPES = ("epsilon", "sample")
 
 
 @dataclass
@@ -96,6 +98,8 @@ class PolicyConfig:
             raise GeoPropError(f"unknown encoder {self.encoder!r}; choose one of {sorted(ENCODERS)}")
         if self.state_mode not in STATE_MODES:
             raise GeoPropError(f"unknown state_mode {self.state_mode!r}; choose one of {STATE_MODES}")
+        if self.prediction_type not in PREDICTION_TYPES:
+            raise GeoPropError(f"unknown prediction_type {self.prediction_type!r}; choose one of {PREDICTION_TYPES}")
         for name in ("obs_horizon", "action_horizon", "n_action_steps", "num_inference_steps", "num_train_timesteps"):
             if int(getattr(self, name)) < 1:
                 raise GeoPropError(f"{name} must be >= 1, got {getattr(self, name)}")
