@@ -63,6 +63,10 @@ def _validate_demo(args: argparse.Namespace) -> None:
     _non_negative(args, "steps")
     _check_robot(args.robot)
     check_task("tabletop", args.task)
+    from .policy.config import PREDICTION_TYPES
+
+    if args.prediction_type is not None and args.prediction_type not in PREDICTION_TYPES:
+        raise GeoPropError(f"--prediction-type must be one of {PREDICTION_TYPES}, got {args.prediction_type!r}")
     from .camera import Camera
 
     Camera.from_file(args.camera)  # CameraError: "camera file not found: ..." / malformed
@@ -180,6 +184,7 @@ def _demo(args: argparse.Namespace) -> int:
         "crop": args.policy_crop,
         "batch_size": args.batch_size,
         "global_pool_level": args.global_pool_level,
+        "prediction_type": args.prediction_type,
     }
     settings = replace(settings, **{k: v for k, v in overrides.items() if v is not None})
     run_main_job(settings, args.out_dir, n_envs=args.envs, progress=not args.quiet)
@@ -340,6 +345,12 @@ def _add_demo(sub: argparse._SubParsersAction) -> None:
         default=None,
         help="backbone level the global token's keypoints pool, 0 (stride 4) to -1 (the last) "
         f"(default: {QUICK.global_pool_level})",
+    )
+    demo.add_argument(
+        "--prediction-type",
+        default=None,
+        help="what the UNet predicts: epsilon (the noise) or sample (the clean action chunk) "
+        f"(default: {QUICK.prediction_type}; --full: {FULL.prediction_type})",
     )
     demo.add_argument(
         "--episodes",

@@ -40,11 +40,18 @@ class MainJobSettings:
     encoder: str = "geoprop"
     #: backbone level of the global token's keypoints (-1: the last; see PolicyConfig)
     global_pool_level: int = -1
+    #: what the UNet predicts. "sample" (the clean chunk) for the quick schedule: after 800 steps the
+    #: epsilon-trained policy's sampled chunks still scattered 2-3 cm about their mean and it pressed
+    #: the button in 2-6 of 20 episodes; the sample-trained one learned the button's position
+    #: (BENCHMARKS.md, "Main job", runs 16-18). The full setting keeps Diffusion Policy's epsilon.
+    prediction_type: str = "sample"
     seed: int = 0
 
 
 QUICK = MainJobSettings()
-FULL = MainJobSettings(demos=50, image_size=96, crop=84, train_steps=6000, batch_size=64, episodes=50, lr=1e-4)
+FULL = MainJobSettings(
+    demos=50, image_size=96, crop=84, train_steps=6000, batch_size=64, episodes=50, lr=1e-4, prediction_type="epsilon"
+)
 
 
 @dataclass
@@ -100,6 +107,7 @@ def train_config(settings: MainJobSettings, dataset: Path, out: Path, progress: 
         camera="front",
         crop_size=(settings.crop, settings.crop),
         global_pool_level=settings.global_pool_level,
+        prediction_type=settings.prediction_type,
         action_horizon=16,
         n_action_steps=8,
     )

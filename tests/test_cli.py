@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 from geoprop_fk.cli import main
+from geoprop_fk.main_job import QUICK
 
 
 def test_demo_writes_the_overlay(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
@@ -126,6 +127,7 @@ def test_bad_demo_task_prints_only_the_error_line(capsys: pytest.CaptureFixture[
         (["demo", "--n", "0"], "--n must be >= 1, got 0"),
         (["demo", "--steps", "-1"], "--steps must be >= 0, got -1"),
         (["demo", "--robot", "pandaa"], "unknown robot spec 'pandaa'"),
+        (["demo", "--prediction-type", "v"], "--prediction-type must be one of ('epsilon', 'sample'), got 'v'"),
         (["collect", "--task", "press_button", "--n", "0", "--out", "x.zarr"], "--n must be >= 1, got 0"),
         (["collect", "--task", "press_button", "--size", "-4", "--out", "x.zarr"], "--size must be >= 1, got -4"),
         (["collect", "--task", "press_button", "--robot", "r2d2", "--out", "x.zarr"], "unknown robot spec 'r2d2'"),
@@ -184,6 +186,8 @@ def test_main_job_runs_end_to_end_and_resumes(tmp_path: Path, capsys: pytest.Cap
     assert len(report["trained"]["episodes"]) == 2 and len(report["untrained"]["episodes"]) == 2
     assert set(report["heldout_action_error"]) == {"trained", "untrained"} and "executed-action error" in text
     assert (tmp_path / "train" / "loss.png").stat().st_size > 0 and (tmp_path / "overlay.png").is_file()
+    saved = json.loads((tmp_path / "train" / "policy" / "config.json").read_text())
+    assert saved["prediction_type"] == QUICK.prediction_type == report["settings"]["prediction_type"]
     assert main(argv) == 0
     again = capsys.readouterr().out
     assert "reusing" in again and "main job: reusing the trained policy" in again
