@@ -18,6 +18,7 @@ from study_plan import EVAL_SEED_START, REPOSITORY_REPORT, Scale, is_repository_
 from geoprop_fk.evaluation.stats import wilson_interval
 
 RUN_FLAG = {"quick": " --quick", "paper": " --paper"}
+PREDICTS = {"epsilon": "the noise (epsilon)", "sample": "the clean chunk (sample)"}
 PAPER_CSV = Path(__file__).resolve().parent / "paper_metaworld_per_task.csv"
 #: Our variant -> the paper CSV's column suffix.
 PAPER_COLUMN = {"geoprop": "geoprop", "vanilla": "vanilla", "no_proprio": "no_proprio"}
@@ -191,7 +192,9 @@ def settings_lines(scale: Scale, cells: list[Any]) -> list[str]:
         f"lr {scale.lr:g} (AdamW, cosine, 10% warm-up, EMA), {scale.precision}; learning curve: one run per variant "
         f"to {scale.curve_multiples[-1]}x{scale.curve_base} {scale.unit}, snapshots at "
         + ", ".join(f"{m}x" for m in scale.curve_multiples),
-        f"- diffusion: DDIM {pcfg.num_inference_steps if pcfg else '-'} steps, chunk {pcfg.action_horizon if pcfg else '-'}, "
+        f"- diffusion: DDIM {pcfg.num_inference_steps if pcfg else '-'} steps, the UNet predicts "
+        f"{PREDICTS.get(pcfg.prediction_type, pcfg.prediction_type) if pcfg else '-'}, "
+        f"chunk {pcfg.action_horizon if pcfg else '-'}, "
         f"{pcfg.n_action_steps if pcfg else '-'} executed per prediction, obs horizon {pcfg.obs_horizon if pcfg else '-'}",
         f"- data: {scale.demos} scripted demos per task (seeds from 0; MetaWorld camera `{scale.metaworld_camera}`, "
         f"tabletop `{scale.tabletop_camera}`), identical for every variant of a task",
