@@ -126,7 +126,8 @@ def test_save_and_load_give_identical_actions(dataset: Path, tmp_path: Path) -> 
     assert torch.equal(a, b) and a.shape == (3, 8, policy.config.action_dim)
     assert torch.equal(loaded.encoder.proprio_centre, policy.encoder.proprio_centre)
     assert torch.equal(loaded.action_half_range, policy.action_half_range)
-    # the CPU inference path (convolutions as matmuls) keeps the actions to float rounding and saves the same weights
+    # the CPU inference path (matmul convolutions, DDIM coefficients kept) keeps the actions to float rounding
+    # and saves the same weights
     loaded.train()
     assert loaded.optimize_for_inference() is loaded and not loaded.training
     c = loaded.predict_action(batch, generator=torch.Generator().manual_seed(0))

@@ -36,6 +36,7 @@ from ..nn import GeoPropAdapter, VanillaEncoder, build_encoder
 from ..nn.backbones import ChannelsLastMaxPool2d
 from ..nn.encoder_base import StateVisionEncoder
 from .config import PolicyConfig
+from .ddim import DDIMUpdate
 from .preprocess import ImagePreprocessor, policy_camera
 from .unet1d import ConditionalUnet1D
 
@@ -156,6 +157,7 @@ class DiffusionPolicy(nn.Module):
         }
         self.noise_scheduler = DDPMScheduler(**schedule)
         self.sampler = DDIMScheduler(**schedule, set_alpha_to_one=True, steps_offset=0)
+        self._ddim_updates: dict[int, DDIMUpdate] | None = None  # set by optimize_for_inference
         self.register_buffer("action_centre", torch.zeros(config.action_dim))
         self.register_buffer("action_half_range", torch.ones(config.action_dim))
         if action_stats is not None:
@@ -343,14 +345,16 @@ class DiffusionPolicy(nn.Module):
 
         Puts the policy in eval mode, runs the UNet's convolutions as unfold + matmul
         (:meth:`ConditionalUnet1D.convs_as_matmul`; the same weights, actions equal to about
-        1e-6) and the ResNet stem's max-pool in channels-last order (exactly the same values;
-        :class:`~geoprop_fk.nn.backbones.ChannelsLastMaxPool2d`). ``compile_unet`` also
+        1e-6), the ResNet stem's max-pool in channels-last order (exactly the same values;
+        :class:`~geoprop_fk.nn.backbones.ChannelsLastMaxPool2d`) and the DDIM updates with
+        precomputed coefficients (:class:`~geoprop_fk.policy.ddim.DDIMUpdate`). ``compile_unet`` also
         compiles the UNet's forward with ``torch.compile`` (inductor, static shapes: the first
         call at each new batch size compiles, about a minute with a cold cache; needs a C++
         compiler). Weights, ``save_pretrained`` and the config are unchanged. The speed-ups are
         measured by ``benchmarks/policy.py --sections latency unet kernels``. Returns self.
         """
         self.eval()
+        self._ddim_updates = {}  # DDIMUpdate per num_inference_steps, built at first use
         self.unet.convs_as_matmul(True)
         for module in self.modules():
             if isinstance(module, ChannelsLastMaxPool2d):
@@ -380,12 +384,22 @@ class DiffusionPolicy(nn.Module):
             x = noise.to(device=cond.device, dtype=torch.float32)
         else:
             x = torch.randn(shape, generator=generator).to(cond.device)
-        self.sampler.set_timesteps(self.config.num_inference_steps)
+        steps = self.config.num_inference_steps
+        self.sampler.set_timesteps(steps)
+        update = None
+        if self._ddim_updates is not None:  # optimize_for_inference: the same update, coefficients kept
+            update = self._ddim_updates.get(steps)
+            if update is None:
+                update = self._ddim_updates[steps] = DDIMUpdate(self.sampler)
         # the conditioning of every step at once (one matmul per block, not one per block and step)
         film = self.unet.film_terms(self.sampler.timesteps, cond)
         for k, t in enumerate(self.sampler.timesteps):
-            eps = self.unet(x, None, None, film=[f[k] for f in film])
-            x = self.sampler.step(eps, t, x, generator=generator).prev_sample
+            out = self.unet(x, None, None, film=[f[k] for f in film])
+            x = (
+                update(k, out, x)
+                if update is not None
+                else self.sampler.step(out, t, x, generator=generator).prev_sample
+            )
         actions = self.unnormalise_actions(x)
         if not self.config.uses_relative_actions:
             return actions  # within the dataset's range: the sampler clips to [-1, 1]

@@ -58,6 +58,46 @@ class TemporalConv1d(nn.Conv1d):
         return out.view(B, T_out, self.out_channels).transpose(1, 2)
 
 
+class TemporalConvTranspose1d(nn.ConvTranspose1d):
+    """``nn.ConvTranspose1d`` (same parameters and state_dict) that can run as one matmul.
+
+    With ``as_matmul`` set, the UNet's upsampling (kernel 4, stride 2, padding 1: T -> 2T) is
+    computed as ``z = x^T @ W`` (every input position times every tap, ``W`` viewed as
+    (C_in, C_out * 4), no copy) followed by the overlap-add: output 2m is z[m, tap 1] +
+    z[m - 1, tap 3], output 2m + 1 is z[m, tap 2] + z[m + 1, tap 0]. Why by hand: PyTorch's CPU
+    kernel (``aten::slow_conv_transpose2d``) took about 170 us per call at batch 1 inside the
+    compiled UNet, where inductor fuses the overlap-add; the compiled control step went from
+    63.5 to 58.5 ms with it (BENCHMARKS.md, 2026-12-17 seventh session). Eager, it is a wash
+    (``benchmarks/policy.py --sections kernels``: 0.65-1.33x). Other kernel sizes,
+    strides, paddings, output paddings, dilations or groups use PyTorch's kernel.
+    """
+
+    as_matmul: bool = False
+
+    def _is_upsampling(self) -> bool:
+        return (
+            self.kernel_size == (4,)
+            and self.stride == (2,)
+            and self.padding == (1,)
+            and self.output_padding == (0,)
+            and self.dilation == (1,)
+            and self.groups == 1
+        )
+
+    def forward(self, x: torch.Tensor, output_size: list[int] | None = None) -> torch.Tensor:
+        """``x`` (B, C_in, T) -> (B, C_out, 2T) for the UNet's upsampling."""
+        if not (self.as_matmul and output_size is None and self._is_upsampling()):
+            return super().forward(x, output_size)
+        B, c_in, T = x.shape
+        z = (x.transpose(1, 2).reshape(B * T, c_in) @ self.weight.view(c_in, -1)).view(B, T, self.out_channels, 4)
+        from_previous = F.pad(z[:, :-1, :, 3], (0, 0, 1, 0))  # z[m - 1, tap 3], zero at m = 0
+        from_next = F.pad(z[:, 1:, :, 0], (0, 0, 0, 1))  # z[m + 1, tap 0], zero at m = T - 1
+        out = torch.stack((z[..., 1] + from_previous, z[..., 2] + from_next), 2).view(B, 2 * T, self.out_channels)
+        if self.bias is not None:
+            out = out + self.bias
+        return out.transpose(1, 2)
+
+
 class Conv1dBlock(nn.Sequential):
     """Conv1d -> GroupNorm -> Mish."""
 
@@ -154,7 +194,7 @@ class ConditionalUnet1D(nn.Module):
                             c_out * 2, c_in, cond_dim, kernel_size, n_groups, cond_predict_scale
                         ),
                         ConditionalResidualBlock1D(c_in, c_in, cond_dim, kernel_size, n_groups, cond_predict_scale),
-                        nn.ConvTranspose1d(c_in, c_in, 4, 2, 1) if not last else nn.Identity(),
+                        TemporalConvTranspose1d(c_in, c_in, 4, 2, 1) if not last else nn.Identity(),
                     ]
                 )
             )
@@ -163,11 +203,12 @@ class ConditionalUnet1D(nn.Module):
         )
 
     def convs_as_matmul(self, enabled: bool = True) -> ConditionalUnet1D:
-        """Run every :class:`TemporalConv1d` of the UNet as unfold + matmul (``enabled``) or as
-        PyTorch's convolution (the default). Same weights; outputs agree to float rounding.
-        Faster for batch-1 sampling on CPU (see :class:`TemporalConv1d`). Returns self."""
+        """Run every :class:`TemporalConv1d` and :class:`TemporalConvTranspose1d` of the UNet as
+        unfold + matmul (``enabled``) or as PyTorch's convolution (the default). Same weights;
+        outputs agree to float rounding. Faster for batch-1 sampling on CPU (see the two
+        classes). Returns self."""
         for module in self.modules():
-            if isinstance(module, TemporalConv1d):
+            if isinstance(module, TemporalConv1d | TemporalConvTranspose1d):
                 module.as_matmul = enabled
         return self
 
