@@ -16,7 +16,8 @@ to Vanilla), because the 2-core machine is shared and noisy.
 3. Control-step latency: ``predict_action`` at batch 1 (eval, no_grad; preprocessing, encoder
    and DDIM sampling) with 10 and 100 DDIM steps, GeoProp vs Vanilla, as trained (``eager``) and
    after ``optimize_for_inference(compile_unet=True)`` (``optimized``), and where the time goes
-   (encoder vs one UNet call).
+   (encoder vs one UNet call). ``--latency-threads 1 2`` times every row at 1 and at 2 torch
+   threads, interleaved (the breakdown uses the first count).
 4. What the latency target would take (``--sections unet``): GeoProp's ``predict_action`` at
    batch 1 with 10 DDIM steps for the CPU setting's UNet (64-128-256, kernel 5) and smaller
    ones, each eager and with the UNet traced and frozen for inference (``torch.jit.trace`` +
@@ -26,10 +27,12 @@ to Vanilla), because the 2-core machine is shared and noisy.
    ``torch.compile`` (inductor; its compile time is printed apart), with and without the matmul
    convolutions (``matmul+compiled`` sets only those, not the pool). Every variant's UNet output
    is checked against the eager one's on the same input.
-5. Kernels (``--sections kernels``): the two operators ``optimize_for_inference`` computes
-   another way, against PyTorch's own kernel on the same input: each Conv1d shape of the CPU
-   setting's UNet at batch 1 and 2 (``TemporalConv1d`` as unfold + matmul), and the ResNet stem's
-   max-pool (``ChannelsLastMaxPool2d``) at batch 1 (2 frames) and at the training batch.
+5. Kernels (``--sections kernels``): the operators ``optimize_for_inference`` computes another
+   way, against PyTorch's (or diffusers') own on the same input: each Conv1d and ConvTranspose1d
+   shape of the CPU setting's UNet at batch 1 and 2 (``TemporalConv1d`` and
+   ``TemporalConvTranspose1d`` as unfold + matmul), the ResNet stem's max-pool
+   (``ChannelsLastMaxPool2d``) at batch 1 (2 frames) and at the training batch, and one DDIM
+   update (``DDIMUpdate`` against ``DDIMScheduler.step``).
 
 Batches are synthetic but in the dataset's format (uint8 HWC images at the recorded size, qpos
 (B, Th, 8) near the Panda's home pose so the EE is in view, valid, action (B, Ta, 8)), so data
@@ -57,6 +60,7 @@ from common import interleaved_median_seconds, print_table  # noqa: E402
 from geoprop_fk.camera import Camera  # noqa: E402
 from geoprop_fk.kinematics import RobotModel  # noqa: E402
 from geoprop_fk.policy import DiffusionPolicy, PolicyConfig  # noqa: E402
+from geoprop_fk.policy.ddim import DDIMUpdate  # noqa: E402
 
 CALIB = Path(__file__).resolve().parent.parent / "calib" / "panda_front.json"
 ALL_ENCODERS = ("no_proprio", "vanilla", "geoprop", "heatmap", "rc_pe", "vanilla_raw")
@@ -230,9 +234,20 @@ def cpu_variants(
 
 
 # ---------------------------------------------------------------------------- 3. latency
-def latency(size: int, repeats: int, steps_list: tuple[int, ...]):
+def with_threads(n: int, fn: Callable[[], object]) -> Callable[[], object]:
+    """``fn`` run with ``n`` torch threads (set before each call, so thread counts interleave)."""
+
+    def run() -> object:
+        torch.set_num_threads(n)
+        return fn()
+
+    return run
+
+
+def latency(size: int, repeats: int, steps_list: tuple[int, ...], threads_list: tuple[int, ...]):
     """Per inference path: ``eager`` (as trained) and ``optimized``
-    (``DiffusionPolicy.optimize_for_inference(compile_unet=True)``), Vanilla and GeoProp."""
+    (``DiffusionPolicy.optimize_for_inference(compile_unet=True)``), Vanilla and GeoProp, each at
+    every torch thread count of ``threads_list``, timed interleaved."""
     policies = {}
     batches = {}
     for name in ("vanilla", "geoprop"):
@@ -249,22 +264,30 @@ def latency(size: int, repeats: int, steps_list: tuple[int, ...]):
     for steps in steps_list:
         for policy in policies.values():
             policy.config.num_inference_steps = steps
-        fns = {key: (lambda p=p, b=batches[key[0]]: p.predict_action(b)) for key, p in policies.items()}
+        fns = {
+            (*key, n): with_threads(n, lambda p=p, b=batches[key[0]]: p.predict_action(b))
+            for key, p in policies.items()
+            for n in threads_list
+        }
         with torch.no_grad():
             res = interleaved_median_seconds(fns, repeats if steps <= 10 else max(3, repeats // 4), warmup=2)
-        for path in ("eager", "optimized"):
-            vanilla, geoprop = res["vanilla", path], res["geoprop", path]
-            rows.append(
-                [
-                    str(steps),
-                    path,
-                    f"{vanilla * 1e3:.1f}",
-                    f"{geoprop * 1e3:.1f}",
-                    f"{(geoprop / vanilla - 1) * 100:+.1f}%",
-                ]
-            )
+        for n in threads_list:
+            for path in ("eager", "optimized"):
+                vanilla, geoprop = res["vanilla", path, n], res["geoprop", path, n]
+                rows.append(
+                    [
+                        str(steps),
+                        str(n),
+                        path,
+                        f"{vanilla * 1e3:.1f}",
+                        f"{geoprop * 1e3:.1f}",
+                        f"{(geoprop / vanilla - 1) * 100:+.1f}%",
+                        f"{res['geoprop', 'eager', threads_list[0]] / geoprop:.2f}x",
+                    ]
+                )
     # where the time goes: the encoder (with preprocessing) and one UNet call as predict_action makes it
     parts = []
+    torch.set_num_threads(threads_list[0])
     with torch.no_grad():
         for (name, path), policy in policies.items():
             policy.config.num_inference_steps = 10
@@ -272,12 +295,16 @@ def latency(size: int, repeats: int, steps_list: tuple[int, ...]):
             policy.sampler.set_timesteps(10)
             film = [f[5] for f in policy.unet.film_terms(policy.sampler.timesteps, cond)]
             x = torch.randn(1, policy.config.action_horizon, policy.config.action_dim)
-            t = torch.tensor(5)
+            t = policy.sampler.timesteps[5]
+            # the DDIM update predict_action makes on this path: diffusers' step, or DDIMUpdate when optimized
+            update = DDIMUpdate(policy.sampler) if path == "optimized" else None
             res = interleaved_median_seconds(
                 {
                     "encoder": lambda p=policy, b=batches[name]: p.condition(b, train=False),
                     "unet": lambda p=policy, f=film: p.unet(x, None, None, film=f),
-                    "ddim step": lambda p=policy: p.sampler.step(x, t, x),
+                    "ddim step": (lambda u=update: u(5, x, x))
+                    if update
+                    else (lambda p=policy: p.sampler.step(x, t, x)),
                 },
                 repeats,
                 warmup=3,
@@ -309,7 +336,17 @@ def main() -> None:
         help="which parts to run (default: all)",
     )
     parser.add_argument("--repeats", type=int, default=None, help="timed repeats per candidate (default 5, quick 3)")
+    parser.add_argument(
+        "--latency-threads",
+        type=int,
+        nargs="+",
+        default=None,
+        help="torch thread counts that section 3 times side by side (default: --threads only)",
+    )
     args = parser.parse_args()
+    for n in [args.threads, *(args.latency_threads or [])]:
+        if n < 1:
+            parser.error(f"thread counts must be >= 1, got {n}")
     torch.set_num_threads(args.threads)
     quick = args.quick
     encoders = QUICK_ENCODERS if quick else ALL_ENCODERS
@@ -325,7 +362,8 @@ def main() -> None:
     if "variants" in args.sections:
         variants_section(args, repeats, quick)
     if "latency" in args.sections:
-        latency_section(quick)
+        latency_section(quick, tuple(args.latency_threads or [args.threads]))
+        torch.set_num_threads(args.threads)
     if "unet" in args.sections:
         unet_section(11 if quick else 21)
     if "kernels" in args.sections:
@@ -366,11 +404,25 @@ def variants_section(args: argparse.Namespace, repeats: int, quick: bool) -> Non
     print(f"EE pixel error with the whole encoder under bf16 autocast (FK + projection in bf16): {px_err:.3f} px")
 
 
-def latency_section(quick: bool) -> None:
-    rows, parts = latency(96, 11 if quick else 31, (10, 100))
+def latency_section(quick: bool, threads_list: tuple[int, ...]) -> None:
+    rows, parts = latency(96, 11 if quick else 31, (10, 100), threads_list)
     print("\n3. Control-step latency, predict_action at batch 1 (CPU setting), ms (median)")
-    print_table(["DDIM steps", "inference path", "Vanilla ms", "GeoProp ms", "GeoProp overhead"], rows)
-    print("\nWhere the time goes (batch 1, ms): encoder incl. preprocessing, one UNet call, one DDIM update")
+    print_table(
+        [
+            "DDIM steps",
+            "threads",
+            "inference path",
+            "Vanilla ms",
+            "GeoProp ms",
+            "GeoProp overhead",
+            f"GeoProp speed vs eager at {threads_list[0]} thread(s)",
+        ],
+        rows,
+    )
+    print(
+        f"\nWhere the time goes (batch 1, {threads_list[0]} thread(s), ms): encoder incl. preprocessing, "
+        "one UNet call, one DDIM update"
+    )
     print_table(["encoder", "inference path", "encoder ms", "UNet ms/call", "DDIM step ms"], parts)
 
 
@@ -492,18 +544,20 @@ def unet_section(repeats: int) -> None:
 # ---------------------------------------------------------------------------- 5. kernels
 def kernel_rows(repeats: int) -> list[list[str]]:
     from geoprop_fk.nn.backbones import ChannelsLastMaxPool2d
-    from geoprop_fk.policy.unet1d import TemporalConv1d
+    from geoprop_fk.policy.unet1d import TemporalConv1d, TemporalConvTranspose1d
 
     policy = build_policy(PolicyConfig(encoder="geoprop", action_dim=8, robot="panda"), 96).eval()
     unet, horizon = policy.unet, policy.config.action_horizon
     # every distinct (conv, input length) of one UNet call, found by running it once
-    seen: dict[tuple[int, int, int, int, int], TemporalConv1d] = {}
+    Conv = TemporalConv1d | TemporalConvTranspose1d
+    seen: dict[tuple[str, int, int, int, int, int], Conv] = {}
 
-    def record(conv: TemporalConv1d, args: tuple[torch.Tensor, ...]) -> None:  # a pre-hook that returns None
-        key = (conv.in_channels, conv.out_channels, conv.kernel_size[0], conv.stride[0], args[0].shape[-1])
+    def record(conv: Conv, args: tuple[torch.Tensor, ...]) -> None:  # a pre-hook that returns None
+        kind = "ConvTranspose1d" if isinstance(conv, TemporalConvTranspose1d) else "Conv1d"
+        key = (kind, conv.in_channels, conv.out_channels, conv.kernel_size[0], conv.stride[0], args[0].shape[-1])
         seen.setdefault(key, conv)
 
-    hooks = [m.register_forward_pre_hook(record) for m in unet.modules() if isinstance(m, TemporalConv1d)]
+    hooks = [m.register_forward_pre_hook(record) for m in unet.modules() if isinstance(m, Conv)]
     with torch.no_grad():
         unet(
             torch.zeros(1, horizon, 8), torch.tensor([5]), policy.condition(synthetic_batch(policy, 1, 96), train=False)
@@ -512,11 +566,11 @@ def kernel_rows(repeats: int) -> list[list[str]]:
         h.remove()
     rows = []
     with torch.no_grad():
-        for (c_in, c_out, k, stride, length), conv in sorted(seen.items(), key=lambda kv: kv[0][4]):
+        for (kind, c_in, c_out, k, stride, length), conv in sorted(seen.items(), key=lambda kv: (kv[0][5], kv[0][0])):
             for batch in (1, 2):
                 x = torch.randn(batch, c_in, length)
 
-                def run(conv: TemporalConv1d = conv, x: torch.Tensor = x, as_matmul: bool = False) -> torch.Tensor:
+                def run(conv: Conv = conv, x: torch.Tensor = x, as_matmul: bool = False) -> torch.Tensor:
                     conv.as_matmul = as_matmul
                     return conv(x)
 
@@ -526,7 +580,7 @@ def kernel_rows(repeats: int) -> list[list[str]]:
                 error = float((run(as_matmul=True) - run()).abs().max())
                 rows.append(
                     [
-                        f"Conv1d {c_in}->{c_out} k{k} s{stride}, T={length}",
+                        f"{kind} {c_in}->{c_out} k{k} s{stride}, T={length}",
                         str(batch),
                         f"{res['torch'] * 1e6:.0f}",
                         f"{res['ours'] * 1e6:.0f}",
@@ -559,6 +613,24 @@ def kernel_rows(repeats: int) -> list[list[str]]:
                     f"{error:.1e}",
                 ]
             )
+        sampler = policy.sampler
+        sampler.set_timesteps(policy.config.num_inference_steps)
+        update, k, t = DDIMUpdate(sampler), 5, sampler.timesteps[5]
+        x, out = torch.randn(1, horizon, 8), torch.randn(1, horizon, 8)
+        res = interleaved_median_seconds(
+            {"torch": lambda: sampler.step(out, t, x).prev_sample, "ours": lambda: update(k, out, x)}, repeats, warmup=5
+        )
+        error = float((update(k, out, x) - sampler.step(out, t, x).prev_sample).abs().max())
+        rows.append(
+            [
+                f"DDIM step on {tuple(x.shape[1:])} (diffusers' DDIMScheduler.step)",
+                "1",
+                f"{res['torch'] * 1e6:.0f}",
+                f"{res['ours'] * 1e6:.0f}",
+                f"{res['torch'] / res['ours']:.2f}x",
+                f"{error:.1e}",
+            ]
+        )
     return rows
 
 
