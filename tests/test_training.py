@@ -141,6 +141,22 @@ def test_save_and_load_give_identical_actions(dataset: Path, tmp_path: Path) -> 
         DiffusionPolicy.from_pretrained(tmp_path / "saved")
 
 
+@pytest.mark.slow
+def test_compiled_sampling_chain_gives_the_eager_actions(dataset: Path, tmp_path: Path) -> None:
+    """optimize_for_inference(compile_sampling=True): the whole DDIM chain as one inductor graph
+    (the tiny UNet, 3 DDIM steps) samples the chunks the plain loop samples, to float rounding."""
+    policy, train_ds, _ = build_policy(train_config(dataset, tmp_path))
+    policy.eval()
+    batch = torch.utils.data.default_collate([train_ds[0]])
+    eager = policy.predict_action(batch, generator=torch.Generator().manual_seed(0))
+    policy.optimize_for_inference(compile_sampling=True)
+    assert policy._compiled_denoise is not None
+    compiled = policy.predict_action(batch, generator=torch.Generator().manual_seed(0))
+    torch.testing.assert_close(compiled, eager, rtol=0, atol=1e-5)
+    again = policy.predict_action(batch, generator=torch.Generator().manual_seed(1))  # the cached graph
+    assert not torch.equal(again, compiled) and again.shape == compiled.shape
+
+
 def test_resume_equals_an_uninterrupted_run(dataset: Path, tmp_path: Path) -> None:
     full = train(train_config(dataset, tmp_path / "full"))
     assert full.finished and full.steps == 6

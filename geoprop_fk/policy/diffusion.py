@@ -158,6 +158,7 @@ class DiffusionPolicy(nn.Module):
         self.noise_scheduler = DDPMScheduler(**schedule)
         self.sampler = DDIMScheduler(**schedule, set_alpha_to_one=True, steps_offset=0)
         self._ddim_updates: dict[int, DDIMUpdate] | None = None  # set by optimize_for_inference
+        self._compiled_denoise: Any = None  # optimize_for_inference(compile_sampling=True): torch.compile(_denoise)
         self.register_buffer("action_centre", torch.zeros(config.action_dim))
         self.register_buffer("action_half_range", torch.ones(config.action_dim))
         if action_stats is not None:
@@ -340,7 +341,7 @@ class DiffusionPolicy(nn.Module):
         return self.compute_loss(batch, generator)
 
     # ------------------------------------------------------------------ inference
-    def optimize_for_inference(self, compile_unet: bool = False) -> DiffusionPolicy:
+    def optimize_for_inference(self, compile_unet: bool = False, compile_sampling: bool = False) -> DiffusionPolicy:
         """Make batch-1 sampling faster on CPU; for a policy that only acts from now on.
 
         Puts the policy in eval mode, runs the UNet's convolutions as unfold + matmul
@@ -350,8 +351,12 @@ class DiffusionPolicy(nn.Module):
         precomputed coefficients (:class:`~geoprop_fk.policy.ddim.DDIMUpdate`). ``compile_unet`` also
         compiles the UNet's forward with ``torch.compile`` (inductor, static shapes: the first
         call at each new batch size compiles, about a minute with a cold cache; needs a C++
-        compiler). Weights, ``save_pretrained`` and the config are unchanged. The speed-ups are
-        measured by ``benchmarks/policy.py --sections latency unet kernels``. Returns self.
+        compiler). ``compile_sampling`` instead compiles the whole DDIM chain (every UNet call and
+        update of one sample) as one graph: one guard check per chunk instead of one per step,
+        and inductor fuses across steps; it compiles again for each new batch size or number of
+        DDIM steps, about 3 minutes with a cold cache on the 2-core CPU. Weights,
+        ``save_pretrained`` and the config are unchanged. The speed-ups are measured by
+        ``benchmarks/policy.py --sections latency unet kernels``. Returns self.
         """
         self.eval()
         self._ddim_updates = {}  # DDIMUpdate per num_inference_steps, built at first use
@@ -359,9 +364,18 @@ class DiffusionPolicy(nn.Module):
         for module in self.modules():
             if isinstance(module, ChannelsLastMaxPool2d):
                 module.channels_last = True
-        if compile_unet:
+        if compile_sampling:
+            self._compiled_denoise = torch.compile(self._denoise, dynamic=False)
+        elif compile_unet:
             self.unet.forward = torch.compile(self.unet.forward, dynamic=False)
         return self
+
+    def _denoise(self, x: torch.Tensor, film: list[torch.Tensor], update: DDIMUpdate) -> torch.Tensor:
+        """The DDIM chain from ``x`` (B, Ta, action_dim): UNet call k with ``film[i][k]``, then
+        ``update(k, ...)``, for every step of ``update``."""
+        for k in range(len(update.coefficients)):
+            x = update(k, self.unet(x, None, None, film=[f[k] for f in film]), x)
+        return x
 
     @torch.no_grad()
     def predict_action(
@@ -386,20 +400,17 @@ class DiffusionPolicy(nn.Module):
             x = torch.randn(shape, generator=generator).to(cond.device)
         steps = self.config.num_inference_steps
         self.sampler.set_timesteps(steps)
-        update = None
-        if self._ddim_updates is not None:  # optimize_for_inference: the same update, coefficients kept
+        # the conditioning of every step at once (one matmul per block, not one per block and step)
+        film = self.unet.film_terms(self.sampler.timesteps, cond)
+        if self._ddim_updates is not None:  # optimize_for_inference: the same updates, coefficients kept
             update = self._ddim_updates.get(steps)
             if update is None:
                 update = self._ddim_updates[steps] = DDIMUpdate(self.sampler)
-        # the conditioning of every step at once (one matmul per block, not one per block and step)
-        film = self.unet.film_terms(self.sampler.timesteps, cond)
-        for k, t in enumerate(self.sampler.timesteps):
-            out = self.unet(x, None, None, film=[f[k] for f in film])
-            x = (
-                update(k, out, x)
-                if update is not None
-                else self.sampler.step(out, t, x, generator=generator).prev_sample
-            )
+            x = (self._compiled_denoise or self._denoise)(x, film, update)
+        else:
+            for k, t in enumerate(self.sampler.timesteps):
+                out = self.unet(x, None, None, film=[f[k] for f in film])
+                x = self.sampler.step(out, t, x, generator=generator).prev_sample
         actions = self.unnormalise_actions(x)
         if not self.config.uses_relative_actions:
             return actions  # within the dataset's range: the sampler clips to [-1, 1]
