@@ -14,8 +14,9 @@ to Vanilla), because the 2-core machine is shared and noisy.
    "Safe" is checked: losses of the same batches stay finite and close to float32, and the
    projected EE pixels are compared with float32.
 3. Control-step latency: ``predict_action`` at batch 1 (eval, no_grad; preprocessing, encoder
-   and DDIM sampling) with 10 and 100 DDIM steps, GeoProp vs Vanilla, as trained (``eager``) and
-   after ``optimize_for_inference(compile_unet=True)`` (``optimized``), and where the time goes
+   and DDIM sampling) with 10 and 100 DDIM steps, GeoProp vs Vanilla, as trained (``eager``),
+   after ``optimize_for_inference(compile_unet=True)`` (``optimized``) and, at 10 steps, after
+   ``optimize_for_inference(compile_sampling=True)`` (``compiled chain``), and where the time goes
    (encoder vs one UNet call). ``--latency-threads 1 2`` times every row at 1 and at 2 torch
    threads, interleaved (the breakdown uses the first count).
 4. What the latency target would take (``--sections unet``): GeoProp's ``predict_action`` at
@@ -245,34 +246,41 @@ def with_threads(n: int, fn: Callable[[], object]) -> Callable[[], object]:
 
 
 def latency(size: int, repeats: int, steps_list: tuple[int, ...], threads_list: tuple[int, ...]):
-    """Per inference path: ``eager`` (as trained) and ``optimized``
-    (``DiffusionPolicy.optimize_for_inference(compile_unet=True)``), Vanilla and GeoProp, each at
-    every torch thread count of ``threads_list``, timed interleaved."""
+    """Per inference path: ``eager`` (as trained), ``optimized``
+    (``DiffusionPolicy.optimize_for_inference(compile_unet=True)``) and ``compiled chain``
+    (``optimize_for_inference(compile_sampling=True)``, 10 DDIM steps only: its graph grows with
+    the steps), Vanilla and GeoProp, each at every torch thread count of ``threads_list``, timed
+    interleaved."""
+    options = {"eager": None, "optimized": {"compile_unet": True}, "compiled chain": {"compile_sampling": True}}
     policies = {}
     batches = {}
     for name in ("vanilla", "geoprop"):
-        for path in ("eager", "optimized"):
+        for path, option in options.items():
             policy = build_policy(PolicyConfig(encoder=name, action_dim=8, robot="panda"), size).eval()
             batches[name] = synthetic_batch(policy, 1, size)
-            if path == "optimized":
+            if option is not None:
                 t0 = time.perf_counter()
-                policy.optimize_for_inference(compile_unet=True)
+                policy.optimize_for_inference(**option)
                 policy.predict_action(batches[name])
-                print(f"{name}: optimize_for_inference(compile_unet=True), first call {time.perf_counter() - t0:.1f} s")
+                print(
+                    f"{name}: optimize_for_inference({option}), first call {time.perf_counter() - t0:.1f} s", flush=True
+                )
             policies[name, path] = policy
     rows = []
     for steps in steps_list:
+        paths = [path for path in options if steps == 10 or path != "compiled chain"]
         for policy in policies.values():
             policy.config.num_inference_steps = steps
         fns = {
             (*key, n): with_threads(n, lambda p=p, b=batches[key[0]]: p.predict_action(b))
             for key, p in policies.items()
+            if key[1] in paths
             for n in threads_list
         }
         with torch.no_grad():
             res = interleaved_median_seconds(fns, repeats if steps <= 10 else max(3, repeats // 4), warmup=2)
         for n in threads_list:
-            for path in ("eager", "optimized"):
+            for path in paths:
                 vanilla, geoprop = res["vanilla", path, n], res["geoprop", path, n]
                 rows.append(
                     [
@@ -290,6 +298,8 @@ def latency(size: int, repeats: int, steps_list: tuple[int, ...], threads_list: 
     torch.set_num_threads(threads_list[0])
     with torch.no_grad():
         for (name, path), policy in policies.items():
+            if path == "compiled chain":  # its UNet calls and updates are one graph: no parts to time
+                continue
             policy.config.num_inference_steps = 10
             cond = policy.condition(batches[name], train=False)
             policy.sampler.set_timesteps(10)
