@@ -16,7 +16,8 @@ to Vanilla), because the 2-core machine is shared and noisy.
 3. Control-step latency: ``predict_action`` at batch 1 (eval, no_grad; preprocessing, encoder
    and DDIM sampling) with 10 and 100 DDIM steps, GeoProp vs Vanilla, as trained (``eager``),
    after ``optimize_for_inference(compile_unet=True)`` (``optimized``) and, at 10 steps, after
-   ``optimize_for_inference(compile_sampling=True)`` (``compiled chain``), and where the time goes
+   ``optimize_for_inference(compile_step=True)`` (``compiled step``: the encoder's ``encode`` and
+   the whole DDIM chain compiled), and where the time goes
    (encoder vs one UNet call). ``--latency-threads 1 2`` times every row at 1 and at 2 torch
    threads, interleaved (the breakdown uses the first count).
 4. What the latency target would take (``--sections unet``): GeoProp's ``predict_action`` at
@@ -247,11 +248,11 @@ def with_threads(n: int, fn: Callable[[], object]) -> Callable[[], object]:
 
 def latency(size: int, repeats: int, steps_list: tuple[int, ...], threads_list: tuple[int, ...]):
     """Per inference path: ``eager`` (as trained), ``optimized``
-    (``DiffusionPolicy.optimize_for_inference(compile_unet=True)``) and ``compiled chain``
-    (``optimize_for_inference(compile_sampling=True)``, 10 DDIM steps only: its graph grows with
-    the steps), Vanilla and GeoProp, each at every torch thread count of ``threads_list``, timed
+    (``DiffusionPolicy.optimize_for_inference(compile_unet=True)``) and ``compiled step``
+    (``optimize_for_inference(compile_step=True)``, 10 DDIM steps only: the chain's graph grows
+    with the steps), Vanilla and GeoProp, each at every torch thread count of ``threads_list``, timed
     interleaved."""
-    options = {"eager": None, "optimized": {"compile_unet": True}, "compiled chain": {"compile_sampling": True}}
+    options = {"eager": None, "optimized": {"compile_unet": True}, "compiled step": {"compile_step": True}}
     policies = {}
     batches = {}
     for name in ("vanilla", "geoprop"):
@@ -268,7 +269,7 @@ def latency(size: int, repeats: int, steps_list: tuple[int, ...], threads_list: 
             policies[name, path] = policy
     rows = []
     for steps in steps_list:
-        paths = [path for path in options if steps == 10 or path != "compiled chain"]
+        paths = [path for path in options if steps == 10 or path != "compiled step"]
         for policy in policies.values():
             policy.config.num_inference_steps = steps
         fns = {
@@ -298,7 +299,7 @@ def latency(size: int, repeats: int, steps_list: tuple[int, ...], threads_list: 
     torch.set_num_threads(threads_list[0])
     with torch.no_grad():
         for (name, path), policy in policies.items():
-            if path == "compiled chain":  # its UNet calls and updates are one graph: no parts to time
+            if path == "compiled step":  # its UNet calls and updates are one graph: no parts to time
                 continue
             policy.config.num_inference_steps = 10
             cond = policy.condition(batches[name], train=False)

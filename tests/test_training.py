@@ -142,15 +142,16 @@ def test_save_and_load_give_identical_actions(dataset: Path, tmp_path: Path) -> 
 
 
 @pytest.mark.slow
-def test_compiled_sampling_chain_gives_the_eager_actions(dataset: Path, tmp_path: Path) -> None:
-    """optimize_for_inference(compile_sampling=True): the whole DDIM chain as one inductor graph
-    (the tiny UNet, 3 DDIM steps) samples the chunks the plain loop samples, to float rounding."""
+def test_compiled_control_step_gives_the_eager_actions(dataset: Path, tmp_path: Path) -> None:
+    """optimize_for_inference(compile_step=True): the encoder's encode and the whole DDIM chain
+    compiled (the tiny UNet, 3 DDIM steps) sample the chunks the eager policy samples, to float
+    rounding."""
     policy, train_ds, _ = build_policy(train_config(dataset, tmp_path))
     policy.eval()
     batch = torch.utils.data.default_collate([train_ds[0]])
     eager = policy.predict_action(batch, generator=torch.Generator().manual_seed(0))
-    policy.optimize_for_inference(compile_sampling=True)
-    assert policy._compiled_denoise is not None
+    policy.optimize_for_inference(compile_step=True)
+    assert policy._compiled_denoise is not None and "encode" in vars(policy.encoder)  # the compiled encode
     compiled = policy.predict_action(batch, generator=torch.Generator().manual_seed(0))
     torch.testing.assert_close(compiled, eager, rtol=0, atol=1e-5)
     again = policy.predict_action(batch, generator=torch.Generator().manual_seed(1))  # the cached graph

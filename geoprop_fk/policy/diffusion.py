@@ -158,7 +158,7 @@ class DiffusionPolicy(nn.Module):
         self.noise_scheduler = DDPMScheduler(**schedule)
         self.sampler = DDIMScheduler(**schedule, set_alpha_to_one=True, steps_offset=0)
         self._ddim_updates: dict[int, DDIMUpdate] | None = None  # set by optimize_for_inference
-        self._compiled_denoise: Any = None  # optimize_for_inference(compile_sampling=True): torch.compile(_denoise)
+        self._compiled_denoise: Any = None  # optimize_for_inference(compile_step=True): torch.compile(_denoise)
         self.register_buffer("action_centre", torch.zeros(config.action_dim))
         self.register_buffer("action_half_range", torch.ones(config.action_dim))
         if action_stats is not None:
@@ -341,7 +341,7 @@ class DiffusionPolicy(nn.Module):
         return self.compute_loss(batch, generator)
 
     # ------------------------------------------------------------------ inference
-    def optimize_for_inference(self, compile_unet: bool = False, compile_sampling: bool = False) -> DiffusionPolicy:
+    def optimize_for_inference(self, compile_unet: bool = False, compile_step: bool = False) -> DiffusionPolicy:
         """Make batch-1 sampling faster on CPU; for a policy that only acts from now on.
 
         Puts the policy in eval mode, runs the UNet's convolutions as unfold + matmul
@@ -351,10 +351,12 @@ class DiffusionPolicy(nn.Module):
         precomputed coefficients (:class:`~geoprop_fk.policy.ddim.DDIMUpdate`). ``compile_unet`` also
         compiles the UNet's forward with ``torch.compile`` (inductor, static shapes: the first
         call at each new batch size compiles, about a minute with a cold cache; needs a C++
-        compiler). ``compile_sampling`` instead compiles the whole DDIM chain (every UNet call and
-        update of one sample) as one graph: one guard check per chunk instead of one per step,
-        and inductor fuses across steps; it compiles again for each new batch size or number of
-        DDIM steps, about 3 minutes with a cold cache on the 2-core CPU. Weights,
+        compiler). ``compile_step`` instead compiles the control step: the encoder's ``encode``
+        (backbone, projection, FiLM, fusion, tokens; the FK before it stays eager) and the whole
+        DDIM chain (every UNet call and update of one chunk) as one graph, so one guard check per
+        chunk instead of one per step and fusion across steps. It compiles again for each new
+        batch size, number of DDIM steps or camera object passed per call: a few minutes with a
+        cold cache on the 2-core CPU, seconds once cached. Weights,
         ``save_pretrained`` and the config are unchanged. The speed-ups are measured by
         ``benchmarks/policy.py --sections latency unet kernels``. Returns self.
         """
@@ -364,7 +366,8 @@ class DiffusionPolicy(nn.Module):
         for module in self.modules():
             if isinstance(module, ChannelsLastMaxPool2d):
                 module.channels_last = True
-        if compile_sampling:
+        if compile_step:
+            self.encoder.encode = torch.compile(self.encoder.encode, dynamic=False)
             self._compiled_denoise = torch.compile(self._denoise, dynamic=False)
         elif compile_unet:
             self.unet.forward = torch.compile(self.unet.forward, dynamic=False)
