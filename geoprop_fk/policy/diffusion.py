@@ -355,8 +355,8 @@ class DiffusionPolicy(nn.Module):
         (backbone, projection, FiLM, fusion, tokens; the FK before it stays eager) and the whole
         DDIM chain (every UNet call and update of one chunk) as one graph, so one guard check per
         chunk instead of one per step and fusion across steps. It compiles again for each new
-        batch size, number of DDIM steps or camera object passed per call: a few minutes with a
-        cold cache on the 2-core CPU, seconds once cached. Weights,
+        batch size, number of DDIM steps or camera object passed per call: about 3 minutes with
+        a cold inductor cache on the 2-core CPU, 15-50 s once cached. Weights,
         ``save_pretrained`` and the config are unchanged. The speed-ups are measured by
         ``benchmarks/policy.py --sections latency unet kernels``. Returns self.
         """
