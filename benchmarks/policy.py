@@ -553,6 +553,18 @@ def unet_section(repeats: int) -> None:
 
 
 # ---------------------------------------------------------------------------- 5. kernels
+def kernel_row(operator: str, batch: int, res: dict[str, float], error: float) -> list[str]:
+    """One row of section 5: the operator, batch, both medians (us), the speed-up and the largest difference."""
+    return [
+        operator,
+        str(batch),
+        f"{res['torch'] * 1e6:.0f}",
+        f"{res['ours'] * 1e6:.0f}",
+        f"{res['torch'] / res['ours']:.2f}x",
+        f"{error:.1e}",
+    ]
+
+
 def kernel_rows(repeats: int) -> list[list[str]]:
     from geoprop_fk.nn.backbones import ChannelsLastMaxPool2d
     from geoprop_fk.policy.unet1d import TemporalConv1d, TemporalConvTranspose1d
@@ -589,16 +601,7 @@ def kernel_rows(repeats: int) -> list[list[str]]:
                     {"torch": lambda r=run: r(), "ours": lambda r=run: r(as_matmul=True)}, repeats, warmup=5
                 )
                 error = float((run(as_matmul=True) - run()).abs().max())
-                rows.append(
-                    [
-                        f"{kind} {c_in}->{c_out} k{k} s{stride}, T={length}",
-                        str(batch),
-                        f"{res['torch'] * 1e6:.0f}",
-                        f"{res['ours'] * 1e6:.0f}",
-                        f"{res['torch'] / res['ours']:.2f}x",
-                        f"{error:.1e}",
-                    ]
-                )
+                rows.append(kernel_row(f"{kind} {c_in}->{c_out} k{k} s{stride}, T={length}", batch, res, error))
         pool = ChannelsLastMaxPool2d(3, 2, 1)
         crop, width = policy.config.crop_size[0], policy.config.backbone_width
         for batch in (2, 128):  # batch 1 x 2 frames; the training batch 64 x 2 frames
@@ -614,16 +617,7 @@ def kernel_rows(repeats: int) -> list[list[str]]:
                 warmup=3,
             )
             error = float((run_pool(channels_last=True) - run_pool()).abs().max())
-            rows.append(
-                [
-                    f"MaxPool2d 3/2 on {tuple(x.shape[1:])}",
-                    str(batch),
-                    f"{res['torch'] * 1e6:.0f}",
-                    f"{res['ours'] * 1e6:.0f}",
-                    f"{res['torch'] / res['ours']:.2f}x",
-                    f"{error:.1e}",
-                ]
-            )
+            rows.append(kernel_row(f"MaxPool2d 3/2 on {tuple(x.shape[1:])}", batch, res, error))
         sampler = policy.sampler
         sampler.set_timesteps(policy.config.num_inference_steps)
         update, k, t = DDIMUpdate(sampler), 5, sampler.timesteps[5]
@@ -632,16 +626,7 @@ def kernel_rows(repeats: int) -> list[list[str]]:
             {"torch": lambda: sampler.step(out, t, x).prev_sample, "ours": lambda: update(k, out, x)}, repeats, warmup=5
         )
         error = float((update(k, out, x) - sampler.step(out, t, x).prev_sample).abs().max())
-        rows.append(
-            [
-                f"DDIM step on {tuple(x.shape[1:])} (diffusers' DDIMScheduler.step)",
-                "1",
-                f"{res['torch'] * 1e6:.0f}",
-                f"{res['ours'] * 1e6:.0f}",
-                f"{res['torch'] / res['ours']:.2f}x",
-                f"{error:.1e}",
-            ]
-        )
+        rows.append(kernel_row(f"DDIM step on {tuple(x.shape[1:])} (diffusers' DDIMScheduler.step)", 1, res, error))
     return rows
 
 
