@@ -48,7 +48,7 @@ def expert_row(kind: str, env: object, task: str, seeds: int) -> list[str]:
     """Roll the scripted expert out on ``seeds`` seeds: success, mean steps, demos/minute."""
     t0, wins, steps = time.perf_counter(), 0, 0
     for seed in range(seeds):
-        ok, ep = record_episode(kind, env, 1000 + seed)
+        ok, ep, _ = record_episode(kind, env, 1000 + seed)
         wins += ok
         steps += len(ep["action"])
     dt = time.perf_counter() - t0

@@ -118,8 +118,8 @@ def test_failed_demos_are_dropped_and_counted(tmp_path: Path, monkeypatch: pytes
 
     def half_fail(kind: str, env: object, seed: int) -> object:
         seeds.append(seed)
-        ok, ep = real(kind, env, seed)
-        return (ok and seed % 2 == 1), ep
+        ok, ep, config = real(kind, env, seed)
+        return (ok and seed % 2 == 1), ep, config
 
     monkeypatch.setattr(collect_module, "record_episode", half_fail)
     report = collect_demos("tabletop", "press_button", 2, tmp_path / "d.zarr", image_size=(16, 16), progress=False)

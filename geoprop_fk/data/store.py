@@ -9,7 +9,9 @@ Layout::
       meta/episode_ends   (E,) int64, exclusive end index of every episode
       meta/episode_seeds  (E,) int64, the environment seed of every episode (-1: unknown)
       .attrs              format, env, task, robot spec name and joint order, image size,
-                          camera calibrations {name: Camera.to_dict()}, counts, and
+                          camera calibrations {name: Camera.to_dict()}, counts,
+                          ``episode_configs`` (every episode's initial object/goal positions
+                          {name: [x, y, z]}, or None where unknown), and
                           ``checksums`` {array path: {file: [bytes, sha256]}} of every file
                           of every array (chunks and array metadata)
 
@@ -76,6 +78,7 @@ class EpisodeWriter:
         self.overwrite = overwrite
         self.episodes: list[dict[str, np.ndarray]] = []
         self.seeds: list[int] = []
+        self.configs: list[dict[str, list[float]] | None] = []
         self.used_seeds: set[int] = set()  # seeds an appended-to dataset already tried
 
     @classmethod
@@ -86,15 +89,18 @@ class EpisodeWriter:
         attrs = {k: v for k, v in store.attrs.items() if k not in ("checksums", "format", "complete")}
         writer = cls(path, attrs, overwrite=True)
         arrays = {key: store.array(key) for key in store.keys}
-        seeds = store.episode_seeds
+        seeds, configs = store.episode_seeds, store.episode_configs
         writer.used_seeds = store.used_seeds()
         for e, sl in enumerate(store.episode_slices()):
-            writer.add_episode({k: v[sl] for k, v in arrays.items()}, seed=int(seeds[e]))
+            writer.add_episode({k: v[sl] for k, v in arrays.items()}, seed=int(seeds[e]), initial_config=configs[e])
         return writer
 
-    def add_episode(self, steps: dict[str, np.ndarray], seed: int = -1) -> None:
+    def add_episode(
+        self, steps: dict[str, np.ndarray], seed: int = -1, initial_config: dict[str, Any] | None = None
+    ) -> None:
         """One episode: key -> array with the time axis first (all keys the same length);
-        ``seed``: the environment seed it was recorded with (-1: unknown)."""
+        ``seed``: the environment seed it was recorded with (-1: unknown); ``initial_config``:
+        its initial object/goal positions {name: [x, y, z]} (None: unknown)."""
         lengths = {k: len(v) for k, v in steps.items()}
         if len(set(lengths.values())) != 1 or not lengths or next(iter(lengths.values())) == 0:
             raise DatasetError(f"an episode needs non-empty arrays of one length per key, got lengths {lengths}")
@@ -104,6 +110,9 @@ class EpisodeWriter:
             )
         self.episodes.append({k: np.asarray(v) for k, v in steps.items()})
         self.seeds.append(int(seed))
+        self.configs.append(
+            None if initial_config is None else {k: [float(x) for x in v] for k, v in initial_config.items()}
+        )
 
     def save(self) -> Path:
         if not self.episodes:
@@ -136,6 +145,7 @@ class EpisodeWriter:
                     "format": FORMAT,
                     "n_episodes": len(self.episodes),
                     "n_steps": int(ends[-1]),
+                    "episode_configs": self.configs,
                     "checksums": checksums,
                     "complete": True,
                 }
@@ -353,6 +363,13 @@ class EpisodeStore:
         if "episode_seeds" in self.root["meta"]:
             return self._read("meta/episode_seeds").astype(np.int64)
         return np.full(self.n_episodes, -1, dtype=np.int64)
+
+    @property
+    def episode_configs(self) -> list[dict[str, list[float]] | None]:
+        """Every episode's initial object/goal positions {name: [x, y, z]}; None where unknown
+        (stores collected before they were recorded)."""
+        configs = self.attrs.get("episode_configs")
+        return list(configs) if configs is not None else [None] * self.n_episodes
 
     def used_seeds(self) -> set[int]:
         """Seeds already tried for this dataset: its episodes' and its failed attempts'."""

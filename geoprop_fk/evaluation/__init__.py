@@ -19,6 +19,7 @@ _NAMES = {
     "EpisodeResult": "result",
     "EvaluationResult": "result",
     "wilson_interval": "stats",
+    "shared_configs": "heldout",
     "LeRobotPolicyBridge": "lerobot_policy",
     "is_lerobot_policy": "lerobot_policy",
     "load_policy": "lerobot_policy",

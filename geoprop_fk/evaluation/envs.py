@@ -3,12 +3,14 @@
 Gymnasium's vector envs share observations through flat spaces, so the env's nested
 ``{"images": {cam: HWC}, ...}`` becomes the dataset layout ``{"img_<cam>": HWC, "qpos": ...,
 ...}`` (what :class:`geoprop_fk.policy.ObservationHistory` reads), restricted to the keys the
-policy needs, and ``info`` keeps only ``success`` and ``step`` (no Camera objects through pipes).
+policy needs, and ``info`` keeps only ``success``, ``step`` and, at reset, the episode's ``initial_config`` (object
+and goal positions as JSON text; no Camera objects through pipes).
 Only the policy's camera is rendered.
 """
 
 from __future__ import annotations
 
+import json
 import multiprocessing
 from typing import Any
 
@@ -100,7 +102,10 @@ class EvaluationEnv(gym.Env):
 
     @staticmethod
     def _small_info(info: dict[str, Any]) -> dict[str, Any]:
-        return {"success": bool(info["success"]), "step": int(info["step"])}
+        small = {"success": bool(info["success"]), "step": int(info["step"])}
+        if "initial_config" in info:  # at reset: the episode's object/goal positions, as JSON text
+            small["initial_config"] = json.dumps(info["initial_config"])
+        return small
 
     def reset(
         self, *, seed: int | None = None, options: dict[str, Any] | None = None

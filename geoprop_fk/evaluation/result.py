@@ -15,14 +15,16 @@ from .stats import wilson_interval
 @dataclass(frozen=True)
 class EpisodeResult:
     """One rollout: its env seed, whether it succeeded, the env steps it took, the index of the
-    drifted camera it used (0 without drift or with one fixed drift) and where the end
-    effector(s) ended, ``final_ee_pos`` (A, 3) in metres (world frame)."""
+    drifted camera it used (0 without drift or with one fixed drift), where the end
+    effector(s) ended, ``final_ee_pos`` (A, 3) in metres (world frame), and the episode's initial
+    configuration, ``initial_config`` {object or goal: [x, y, z]} (None: not recorded)."""
 
     seed: int
     success: bool
     steps: int
     drift_index: int = 0
     final_ee_pos: list[list[float]] = field(default_factory=list)
+    initial_config: dict[str, list[float]] | None = None
 
 
 @dataclass

@@ -16,6 +16,7 @@
 
 from __future__ import annotations
 
+import json
 import time
 import warnings
 from collections import deque
@@ -49,6 +50,7 @@ class _Slot:
     generator: torch.Generator | None = None
     actions: deque[np.ndarray] = field(default_factory=deque)
     steps: int = 0
+    initial_config: dict[str, list[float]] | None = None
 
 
 def _make_vector_env(env_fn: Any, n_envs: int) -> Any:
@@ -192,9 +194,11 @@ def evaluate_policy(
                 slot.actions.clear()
                 slot.steps = 0
             options = None if mask.all() else {"reset_mask": mask}
-            new_obs, _ = venv.reset(seed=reset_seeds, options=options)
+            new_obs, reset_info = venv.reset(seed=reset_seeds, options=options)
+            configs = reset_info.get("initial_config")
             for i in np.flatnonzero(mask):
                 if slots[i].episode is not None:
+                    slots[i].initial_config = json.loads(configs[i]) if configs is not None else None
                     slots[i].history.push({k: v[i] for k, v in new_obs.items()})
                     if slots[i].episode == 0 and video_path is not None:
                         frames.append((new_obs[image_key][i].copy(), new_obs["ee_pos"][i].copy()))
@@ -237,7 +241,9 @@ def evaluate_policy(
                     success = bool(terminated[i]) or bool(np.asarray(info.get("success", [False] * n_envs))[i])
                     e = slot.episode
                     final = np.asarray(obs["ee_pos"][i], dtype=np.float64).reshape(-1, 3).tolist()
-                    results[e] = EpisodeResult(seeds[e], success, slot.steps, _drift_index(e, cameras), final)
+                    results[e] = EpisodeResult(
+                        seeds[e], success, slot.steps, _drift_index(e, cameras), final, slot.initial_config
+                    )
                     bar.update(1)
                     bar.set_postfix(success=sum(r.success for r in results.values()))
                     done[i] = True

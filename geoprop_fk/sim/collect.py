@@ -60,11 +60,12 @@ def expert_actor(kind: str, env: Any) -> tuple[Any, Any]:
     return lambda: policy.get_action(env.last_state), lambda: None
 
 
-def record_episode(kind: str, env: Any, seed: int) -> tuple[bool, dict[str, np.ndarray]]:
-    """Run the scripted expert once; returns (success, per-step arrays)."""
+def record_episode(kind: str, env: Any, seed: int) -> tuple[bool, dict[str, np.ndarray], dict[str, list[float]] | None]:
+    """Run the scripted expert once; returns (success, per-step arrays, the episode's initial
+    configuration: object/goal positions from the reset's ``info["initial_config"]``)."""
     act, reset = expert_actor(kind, env)
     reset()
-    obs, _ = env.reset(seed=seed)
+    obs, info = env.reset(seed=seed)
     steps: dict[str, list[np.ndarray]] = {}
     success = False
     for _ in range(env.max_steps):
@@ -80,7 +81,7 @@ def record_episode(kind: str, env: Any, seed: int) -> tuple[bool, dict[str, np.n
             break
         if truncated:
             break
-    return success, {k: np.stack(v) for k, v in steps.items()}
+    return success, {k: np.stack(v) for k, v in steps.items()}, info.get("initial_config")
 
 
 def _check_compatible(existing: dict[str, Any], new: dict[str, Any], path: Path) -> None:
@@ -199,10 +200,10 @@ def collect_demos(
                 next_seed += 1
             episode_seed = next_seed
             used.add(episode_seed)
-            ok, episode = record_episode(kind, env, episode_seed)
+            ok, episode, initial_config = record_episode(kind, env, episode_seed)
             attempt += 1
             if ok:
-                writer.add_episode(episode, seed=episode_seed)
+                writer.add_episode(episode, seed=episode_seed, initial_config=initial_config)
                 steps += len(episode["action"])
                 bar.update(1)
             else:

@@ -7,10 +7,20 @@
   point is the image centre).
 - Proprio both as the Sawyer's 7 joint positions (FK through an MJCF :class:`RobotModel` built
   from the task's compiled model, agreeing with MuJoCo) and as the hand position ``obs[0:3]``
-  with the hand's orientation ``ee_quat_wxyz`` (A=1, 4) (MuJoCo's ``xquat`` of the ``hand``
-  body, the Sawyer FK's orientation) and MetaWorld's gripper opening ``gripper`` (1,).
+  (``ee_pos``, the ``hand`` body) with the hand's orientation ``ee_quat_wxyz`` (A=1, 4)
+  (MuJoCo's ``xquat`` of the ``hand`` body, the Sawyer FK's orientation) and MetaWorld's
+  gripper opening ``gripper`` (1,). ``tcp_pos`` (1, 3) is MetaWorld's ``tcp_center``, the point
+  between the finger pads, about 4.5 cm below the hand body: what touches the objects
+  (``PolicyConfig(ee_position_key="tcp_pos")`` grounds it instead of the hand).
 - Actions are MetaWorld's: xyz mocap delta (x 0.01 m) and gripper effort, (4,).
 - Scripted experts: ``metaworld.policies`` (they read the goal from the observation).
+- Seeds: ``reset(seed=s)`` alone fixes the episode's initial configuration (object and goal
+  positions), the same on every instance and in every process. MetaWorld itself ignores
+  ``reset(seed=...)``: its MT1 wrapper picks one of 50 configurations drawn when the env was
+  built, from the env's own generator, so the k-th reset of any instance replays the k-th pick.
+  Here the task wrapper's sampling is switched off and each reset draws MetaWorld's random
+  reset vector (``_random_reset_space``, as ``metaworld._make_tasks`` does) from a generator
+  seeded with ``s``. ``info["initial_config"]`` holds the resulting positions.
 
 Needs the ``metaworld`` extra (metaworld 3.1.1 pins mujoco 3.3.0).
 """
@@ -69,7 +79,8 @@ class MetaWorldEnv:
         task: MetaWorld task name (``pick-place``; a ``-v3`` suffix is accepted).
         image_size: (W, H) of the returned images.
         camera_name: MetaWorld camera (default ``corner``, as in the paper).
-        seed: seed of the task's random start positions.
+        seed: seed of the configurations drawn by ``reset()`` without a seed (``reset(seed=s)``
+            ignores it: episode ``s`` is the same on every instance).
         render_images: False skips rendering.
     """
 
@@ -92,6 +103,11 @@ class MetaWorldEnv:
         self.task = task
         self.env = gym.make("Meta-World/MT1", env_name=f"{task}-v3", seed=seed, disable_env_checker=True)
         self.unwrapped = self.env.unwrapped
+        # One of MT1's tasks sets the observability (goal in the observation, which the scripted
+        # experts read) once; the configurations then come from our seeds, not from its list.
+        self.env.get_wrapper_attr("toggle_sample_tasks_on_reset")(False)
+        self.unwrapped.set_task(self.env.get_wrapper_attr("tasks")[0])
+        self._unseeded = np.random.default_rng(seed)  # configurations of reset() without a seed
         self.model, self.data = self.unwrapped.model, self.unwrapped.data
         cams = [self.model.camera(i).name for i in range(self.model.ncam)]
         if camera_name not in cams:
@@ -142,6 +158,7 @@ class MetaWorldEnv:
             "qpos": self.data.qpos[self._qpos_adr].copy(),
             "gripper": np.array([float(state[3])]),
             "ee_pos": np.asarray(state[None, 0:3], dtype=np.float64),
+            "tcp_pos": np.asarray(self.unwrapped.tcp_center, dtype=np.float64)[None].copy(),  # (1, 3)
             "ee_quat_wxyz": self.data.xquat[None, self._hand_body].copy(),  # (1, 4): the hand's orientation
             "state": np.asarray(state, dtype=np.float64),
         }
@@ -149,11 +166,34 @@ class MetaWorldEnv:
     def _info(self, info: dict[str, Any]) -> dict[str, Any]:
         return {**info, "success": bool(info.get("success", 0.0) > 0.5), "cameras": self.cameras, "step": self._steps}
 
+    def _seed_configuration(self, seed: int) -> None:
+        """Make the next reset draw its random reset vector from a generator seeded with ``seed``."""
+        from gymnasium.utils import seeding
+
+        env = self.unwrapped
+        env._freeze_rand_vec = False  # draw a new vector at reset (set_task froze it)
+        env.seeded_rand_vec = True  # ... from env.np_random rather than NumPy's global generator
+        env.np_random, _ = seeding.np_random(int(seed))
+
+    def initial_config(self, state: np.ndarray) -> dict[str, list[float]]:
+        """Positions that define an episode (world frame, metres): the first object, a second one
+        where the task has it, and the goal, read from MetaWorld's observation (obs[4:7],
+        obs[11:14], obs[36:39])."""
+        config = {"object": state[4:7], "goal": state[36:39]}
+        if np.any(state[11:14] != 0.0):
+            config["object2"] = state[11:14]
+        return {k: [float(x) for x in v] for k, v in config.items()}
+
     def reset(self, seed: int | None = None) -> tuple[dict[str, Any], dict[str, Any]]:
-        state, info = self.env.reset(seed=seed)
+        if seed is None:
+            seed = int(self._unseeded.integers(2**31))
+        if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
+            raise GeoPropError(f"seed must be a non-negative integer or None, got {seed!r}")
+        self._seed_configuration(int(seed))
+        state, info = self.env.reset()
         self._steps = 0
         self._last_obs = state
-        return self._obs(state), self._info({**info, "success": 0.0})
+        return self._obs(state), self._info({**info, "success": 0.0, "initial_config": self.initial_config(state)})
 
     def step(self, action: np.ndarray) -> tuple[dict[str, Any], float, bool, bool, dict[str, Any]]:
         state, reward, _, truncated, info = self.env.step(np.asarray(action, dtype=np.float32))

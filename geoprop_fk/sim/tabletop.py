@@ -158,7 +158,9 @@ class TabletopEnv(gym.Env):
         for _ in range(10):  # let objects settle on the table
             mujoco.mj_step(self.model, self.data)
         self._steps = 0
-        return self._obs(), self._info()
+        info = self._info()
+        info["initial_config"] = {k: [float(x) for x in v] for k, v in sorted(info["objects"].items())}
+        return self._obs(), info
 
     def step(self, action: np.ndarray) -> tuple[dict[str, Any], float, bool, bool, dict[str, Any]]:
         action = np.asarray(action, dtype=np.float64)
