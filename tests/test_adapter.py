@@ -71,9 +71,11 @@ def randomise_film(adapter: GeoPropAdapter, seed: int = 1) -> None:
 
 
 # ---------------------------------------------------------------- sampling and aggregation
-def test_sampling_at_a_cell_centre_returns_that_cell(camera: Camera, robot: RobotModel) -> None:
-    adapter = GeoPropAdapter(robot, camera)
+@pytest.mark.parametrize("stride", [4, 8, 16])
+def test_sampling_at_a_cell_centre_returns_that_cell(stride: int, camera: Camera, robot: RobotModel) -> None:
+    adapter = GeoPropAdapter(robot, camera, sampling_stride=stride)
     grid = adapter.target_grid
+    assert grid.stride == stride and grid.width == len(range(0, SIZE, stride))  # cell j centred on pixel s j
     feature = torch.randn(3, 16, grid.height, grid.width)
     cells = torch.tensor([[[0.0, 0.0], [5.0, 2.0]], [[1.0, 4.0], [3.0, 3.0]], [[5.0, 5.0], [2.0, 1.0]]])
     out = sample_at_pixels(feature, grid, grid.to_pixels(cells))
@@ -83,10 +85,15 @@ def test_sampling_at_a_cell_centre_returns_that_cell(camera: Camera, robot: Robo
             assert torch.allclose(out[b, n], feature[b, :, r, c], atol=2e-6)
 
 
-@pytest.mark.parametrize("backbone", ["resnet18", "vit_tiny_patch16_224"])
-def test_every_level_reaches_the_grounded_token(backbone: str, camera: Camera, robot: RobotModel) -> None:
-    """Perturbing the aligned cell of ANY level changes the token sampled at the EE."""
-    adapter = GeoPropAdapter(robot, camera, backbone=backbone).eval()
+@pytest.mark.parametrize(
+    ("backbone", "stride"), [("resnet18", 16), ("resnet18", 8), ("resnet18", 4), ("vit_tiny_patch16_224", None)]
+)
+def test_every_level_reaches_the_grounded_token(
+    backbone: str, stride: int | None, camera: Camera, robot: RobotModel
+) -> None:
+    """Perturbing the aligned cell of ANY level changes the token sampled at the EE, whichever
+    level is the sampling grid (finer levels are pooled onto it, coarser ones interpolated)."""
+    adapter = GeoPropAdapter(robot, camera, backbone=backbone, sampling_stride=stride).eval()
     levels, _ = adapter.backbone(torch.randn(1, 3, SIZE, SIZE))
     gen = torch.Generator().manual_seed(0)
     for _ in range(8):
@@ -380,10 +387,12 @@ def test_adapter_accepts_spec_name_and_camera_file() -> None:
     assert adapter.robot.name == "panda" and adapter.image_size == (640, 480)
 
 
-@pytest.mark.parametrize("backbone", ["resnet18", "vit_tiny_patch16_224"])
-def test_fast_film_path_equals_fusion_of_modulated_levels(backbone: str, camera: Camera, robot: RobotModel) -> None:
+@pytest.mark.parametrize(("backbone", "stride"), [("resnet18", 16), ("resnet18", 4), ("vit_tiny_patch16_224", None)])
+def test_fast_film_path_equals_fusion_of_modulated_levels(
+    backbone: str, stride: int | None, camera: Camera, robot: RobotModel
+) -> None:
     """The adapter's F_mod (raw pre-activation + cell impulses) equals FPN(modulated levels)."""
-    adapter = GeoPropAdapter(robot, camera, backbone=backbone).eval()
+    adapter = GeoPropAdapter(robot, camera, backbone=backbone, sampling_stride=stride).eval()
     randomise_film(adapter)
     levels, _ = adapter.backbone(torch.randn(3, 3, SIZE, SIZE))
     uv = torch.tensor([[[40.3, 51.7]], [[0.2, 95.0]], [[70.0, 10.0]]])
@@ -446,6 +455,17 @@ def test_public_names_at_the_top_level() -> None:
     assert {"RobotModel", "Camera", "GeoPropAdapter"} <= set(geoprop_fk.__all__)
     with pytest.raises(AttributeError, match="no attribute 'Nope'"):
         geoprop_fk.Nope  # noqa: B018
+
+
+def test_sampling_stride_must_be_a_level_of_the_backbone(camera: Camera, robot: RobotModel) -> None:
+    with pytest.raises(
+        GeoPropError, match=r"sampling stride must be one of the ResNet's level strides \(4, 8, 16, 32\), got 6"
+    ):
+        GeoPropAdapter(robot, camera, sampling_stride=6)
+    with pytest.raises(GeoPropError, match="16-pixel patch grid; got sampling stride 8"):
+        GeoPropAdapter(robot, camera, backbone="vit_tiny_patch16_224", sampling_stride=8)
+    for name in sorted(ENCODERS):  # every encoder takes it (the baselines that sample use it)
+        assert build_encoder(name, robot, camera, sampling_stride=8).target_grid.stride == 8
 
 
 def test_camera_must_match_the_image_size_at_construction(robot: RobotModel) -> None:

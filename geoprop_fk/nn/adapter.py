@@ -70,7 +70,8 @@ class GeoPropAdapter(StateVisionEncoder):
         history_stride: control steps between the frames of the fit (paper: 1).
         film_hidden: hidden width of each level's FiLM MLP.
         backbone, backbone_width, backbone_norm, d_model, image_size, num_arms, backbone_weights,
-        ee_links, spatial_softmax_keypoints, global_pool_level: see :class:`StateVisionEncoder`.
+        ee_links, spatial_softmax_keypoints, global_pool_level, sampling_stride: see
+            :class:`StateVisionEncoder`.
     """
 
     def __init__(
@@ -93,6 +94,7 @@ class GeoPropAdapter(StateVisionEncoder):
         ee_links: list[str] | None = None,
         spatial_softmax_keypoints: int | None = None,
         global_pool_level: int = -1,
+        sampling_stride: int | None = None,
     ) -> None:
         if variant not in VARIANTS:
             raise ValueError(f"unknown GeoProp variant {variant!r}; choose one of {sorted(VARIANTS)}")
@@ -109,6 +111,7 @@ class GeoPropAdapter(StateVisionEncoder):
             ee_links=ee_links,
             spatial_softmax_keypoints=spatial_softmax_keypoints,
             global_pool_level=global_pool_level,
+            sampling_stride=sampling_stride,
         )
         self.variant = variant
         self.parts = VARIANTS[variant]

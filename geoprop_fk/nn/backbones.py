@@ -92,6 +92,15 @@ class Backbone(nn.Module):
         """Feature grid of every level for an input image size."""
         raise NotImplementedError
 
+    @property
+    def sampling_stride(self) -> int:
+        """Stride in pixels of the sampling level's cells."""
+        raise NotImplementedError
+
+    def set_sampling_stride(self, stride: int | None) -> None:
+        """Sample (and aggregate onto) the level of stride ``stride`` (None: the default)."""
+        raise NotImplementedError
+
     def expand_input_channels(self, extra: int) -> None:
         """Accept ``3 + extra`` input channels; the new channels' weights start at zero."""
         raise NotImplementedError
@@ -199,6 +208,21 @@ class ResNetBackbone(Backbone):
         self.sampling_level = 2
         self.set_global_pool(None)
 
+    @property
+    def sampling_stride(self) -> int:
+        return self.strides[self.sampling_level]
+
+    def set_sampling_stride(self, stride: int | None) -> None:
+        """The paper samples stride 16 (14 x 14 cells at 224 px, the default); a small crop keeps
+        that cell density at stride 8 or 4 (14 x 14 cells at 56 px with stride 4)."""
+        if stride is None:
+            stride = 16
+        if isinstance(stride, bool) or stride not in self.strides:
+            raise GeoPropError(
+                f"sampling stride must be one of the ResNet's level strides {self.strides}, got {stride!r}"
+            )
+        self.sampling_level = self.strides.index(stride)
+
     def grids(self, width: int, height: int) -> list[FeatureGrid]:
         return [FeatureGrid.resnet(s, width, height) for s in self.strides]
 
@@ -247,6 +271,16 @@ class ViTBackbone(Backbone):
         self.sampling_level = len(self.layers) - 1
         self.set_global_pool(None)
 
+    @property
+    def sampling_stride(self) -> int:
+        return self.patch
+
+    def set_sampling_stride(self, stride: int | None) -> None:
+        if stride is not None and stride != self.patch:
+            raise GeoPropError(
+                f"every level of ViT {self.name} is on its {self.patch}-pixel patch grid; got sampling stride {stride!r}"
+            )
+
     def grids(self, width: int, height: int) -> list[FeatureGrid]:
         if (width, height) != self.image_size:
             raise GeoPropError(
@@ -272,10 +306,12 @@ def build_backbone(
     norm: str = "batch",
     spatial_softmax_keypoints: int | None = None,
     global_pool_level: int = -1,
+    sampling_stride: int | None = None,
 ) -> Backbone:
     """``resnet18``/``resnet34`` (``width``, ``norm``) or any timm ViT name (e.g. ``vit_base_patch16_224``);
     level ``global_pool_level`` (-1: the last) is pooled by its mean, or into
-    ``spatial_softmax_keypoints`` keypoints."""
+    ``spatial_softmax_keypoints`` keypoints; the level of stride ``sampling_stride`` (None: 16)
+    is the sampling grid."""
     backbone: Backbone
     if name in RESNETS:
         backbone = ResNetBackbone(name, weights_path, width=width, norm=norm)
@@ -288,4 +324,5 @@ def build_backbone(
             f"unknown backbone {name!r}; use one of {RESNETS} or a timm ViT such as 'vit_base_patch16_224'"
         )
     backbone.set_global_pool(spatial_softmax_keypoints, global_pool_level)
+    backbone.set_sampling_stride(sampling_stride)
     return backbone

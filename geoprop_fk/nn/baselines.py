@@ -62,6 +62,7 @@ class VanillaEncoder(StateVisionEncoder):
         ee_links: list[str] | None = None,
         spatial_softmax_keypoints: int | None = None,
         global_pool_level: int = -1,
+        sampling_stride: int | None = None,
     ) -> None:
         """``state_hidden``: hidden width of the state MLP (default ``d_model``; larger values make
         the parameter-matched control of the study). Other arguments: :class:`StateVisionEncoder`."""
@@ -78,6 +79,7 @@ class VanillaEncoder(StateVisionEncoder):
             ee_links=ee_links,
             spatial_softmax_keypoints=spatial_softmax_keypoints,
             global_pool_level=global_pool_level,
+            sampling_stride=sampling_stride,
         )
         d, h = self.d_model, state_hidden or self.d_model
         self.state_mlp = nn.Sequential(nn.Linear(PROPRIO_DIM * self.num_arms, h), nn.ReLU(), nn.Linear(h, d))
@@ -112,6 +114,7 @@ class RawStateEncoder(StateVisionEncoder):
         ee_links: list[str] | None = None,
         spatial_softmax_keypoints: int | None = None,
         global_pool_level: int = -1,
+        sampling_stride: int | None = None,
     ) -> None:
         super().__init__(
             urdf,
@@ -126,6 +129,7 @@ class RawStateEncoder(StateVisionEncoder):
             ee_links=ee_links,
             spatial_softmax_keypoints=spatial_softmax_keypoints,
             global_pool_level=global_pool_level,
+            sampling_stride=sampling_stride,
         )
         if PROPRIO_DIM * self.num_arms > self.d_model:
             raise ValueError(f"d_model={self.d_model} is smaller than the raw state ({PROPRIO_DIM * self.num_arms})")
@@ -166,6 +170,7 @@ class HeatmapEncoder(StateVisionEncoder):
         ee_links: list[str] | None = None,
         spatial_softmax_keypoints: int | None = None,
         global_pool_level: int = -1,
+        sampling_stride: int | None = None,
     ) -> None:
         """``sigma_px``: Gaussian width (default 4% of the shorter image side)."""
         super().__init__(
@@ -181,6 +186,7 @@ class HeatmapEncoder(StateVisionEncoder):
             ee_links=ee_links,
             spatial_softmax_keypoints=spatial_softmax_keypoints,
             global_pool_level=global_pool_level,
+            sampling_stride=sampling_stride,
         )
         w, h = self.image_size
         self.sigma_px = float(sigma_px) if sigma_px is not None else 0.04 * min(w, h)
@@ -235,6 +241,7 @@ class RCPEEncoder(StateVisionEncoder):
         ee_links: list[str] | None = None,
         spatial_softmax_keypoints: int | None = None,
         global_pool_level: int = -1,
+        sampling_stride: int | None = None,
     ) -> None:
         """``n_freqs``: sinusoidal frequencies per offset coordinate."""
         super().__init__(
@@ -250,6 +257,7 @@ class RCPEEncoder(StateVisionEncoder):
             ee_links=ee_links,
             spatial_softmax_keypoints=spatial_softmax_keypoints,
             global_pool_level=global_pool_level,
+            sampling_stride=sampling_stride,
         )
         self.n_freqs = n_freqs
         self.fusion = LevelFusion(self.backbone.channels, self.d_model)

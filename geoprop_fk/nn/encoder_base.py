@@ -123,6 +123,9 @@ class StateVisionEncoder(nn.Module):
             keypoints for the global token (Diffusion Policy's pooling); None: its mean.
         global_pool_level: the backbone level the global token pools (an index into its levels;
             -1, the default: the last, as Diffusion Policy; 0: a ResNet's stride-4 level).
+        sampling_stride: stride in pixels of the level whose grid the levels are fused onto and
+            the EE is sampled from (None: 16, the paper's 14 x 14 cells at 224 px; a ResNet also
+            takes 4 or 8, which keep that cell density on small crops).
         ee_links: EE links when ``urdf`` is a URDF path or XML.
     """
 
@@ -146,6 +149,7 @@ class StateVisionEncoder(nn.Module):
         ee_links: list[str] | None = None,
         spatial_softmax_keypoints: int | None = None,
         global_pool_level: int = -1,
+        sampling_stride: int | None = None,
     ) -> None:
         super().__init__()
         self.robot: RobotModel | None = None
@@ -170,6 +174,7 @@ class StateVisionEncoder(nn.Module):
             norm=backbone_norm,
             spatial_softmax_keypoints=spatial_softmax_keypoints,
             global_pool_level=global_pool_level,
+            sampling_stride=sampling_stride,
         )
         if self.extra_input_channels():
             self.backbone.expand_input_channels(self.extra_input_channels())

@@ -30,6 +30,9 @@ class PolicyConfig:
             actions, MetaWorld).
         robot: robot spec name or path for ``joint`` mode (None: the dataset's robot; unused in
             ``cartesian`` mode).
+        ee_position_key: the observation key of the EE position in ``cartesian`` mode (``ee_pos``;
+            MetaWorld also records ``tcp_pos``, the point between the fingers): what is
+            projected and what the state MLPs read as [x, y, z].
         camera: name of the dataset/env camera the policy sees.
         image_size: (W, H) the images are resized to before cropping (None: as recorded).
         crop_size: (W, H) of the random crop in training / centre crop at inference (DP's
@@ -41,6 +44,8 @@ class PolicyConfig:
         global_pool_level: the backbone level the global token pools (-1: the last, as Diffusion
             Policy; 0: a ResNet's stride-4 level, 14x14 cells for 56 px crops where the last is
             2x2).
+        sampling_stride: stride of the backbone level the EE is sampled from (None: 16, the
+            paper's 14 x 14 cells at 224 px; 8 or 4 keep that density on a small crop).
         history, lookahead_steps, history_stride: GeoProp's look-ahead fit.
         state_hidden: the Vanilla state MLP's hidden width (parameter-matched control).
         obs_horizon: To; action_horizon: Ta (the predicted chunk); n_action_steps: actions executed
@@ -61,6 +66,7 @@ class PolicyConfig:
     encoder: str = "geoprop"  # geoprop | geoprop_base | geoprop_mot | geoprop_film | no_proprio | vanilla | vanilla_raw | heatmap | rc_pe
     state_mode: str = "joint"  # joint (FK of joint states) or cartesian (EE position/orientation/gripper)
     robot: str | None = None  # robot spec name or path (None: the dataset's robot)
+    ee_position_key: str = "ee_pos"  # cartesian mode: observation key of the EE position (MetaWorld: or tcp_pos)
     camera: str | None = None  # dataset camera the policy sees (None: the first)
     image_size: tuple[int, int] | None = None  # (W, H) to resize the images to before cropping (None: as recorded)
     crop_size: tuple[int, int] | None = (
@@ -73,6 +79,7 @@ class PolicyConfig:
     d_model: int = 64  # token width D
     spatial_softmax_keypoints: int | None = 32  # global token: spatial-softmax keypoints (None: average pool)
     global_pool_level: int = -1  # backbone level the global token pools (-1: the last)
+    sampling_stride: int | None = None  # stride of the level the EE is sampled from (None: 16)
     history: int = 4  # frames in GeoProp's quadratic look-ahead fit
     lookahead_steps: int = 1  # control steps from the newest frame to the look-ahead point
     history_stride: int = 1  # control steps between the frames of the look-ahead fit
@@ -125,6 +132,10 @@ class PolicyConfig:
                     raise GeoPropError(f"{name} must be (W, H) with both >= 16, got {value}")
                 setattr(self, name, value)
         self.down_dims = tuple(int(d) for d in self.down_dims)
+        if not isinstance(self.ee_position_key, str) or not self.ee_position_key:
+            raise GeoPropError(
+                f"ee_position_key must be an observation key such as 'ee_pos', got {self.ee_position_key!r}"
+            )
         if self.relative_actions and self.state_mode != "joint":
             raise GeoPropError(
                 "relative_actions=True needs state_mode='joint' (joint targets relative to the joint state); "

@@ -184,6 +184,7 @@ class DiffusionPolicy(nn.Module):
             "d_model": config.d_model,
             "spatial_softmax_keypoints": config.spatial_softmax_keypoints,
             "global_pool_level": config.global_pool_level,
+            "sampling_stride": config.sampling_stride,
         }
         if config.backbone in RESNETS:  # width and norm are ResNet settings (ViTs keep their own)
             options.update(backbone_width=config.backbone_width, backbone_norm=config.backbone_norm)
@@ -215,7 +216,8 @@ class DiffusionPolicy(nn.Module):
 
     @property
     def observation_keys(self) -> list[str]:
-        state = ["qpos"] if self.config.state_mode == "joint" else ["ee_pos", "ee_quat_wxyz", "gripper"]
+        cfg = self.config
+        state = ["qpos"] if cfg.state_mode == "joint" else [cfg.ee_position_key, "ee_quat_wxyz", "gripper"]
         return [self.image_key, *state]
 
     def set_action_stats(self, stats: Mapping[str, Any]) -> None:
@@ -298,7 +300,7 @@ class DiffusionPolicy(nn.Module):
             if cfg.state_mode == "joint":
                 kwargs["q"] = state("qpos")
             else:
-                pos, quat, grip = state("ee_pos"), state("ee_quat_wxyz"), state("gripper")
+                pos, quat, grip = state(cfg.ee_position_key), state("ee_quat_wxyz"), state("gripper")
                 B = pos.shape[0]  # (B, Th, [A,] ...) -> (B, Th, A, ...)
                 pos, quat, grip = pos.reshape(B, th, -1, 3), quat.reshape(B, th, -1, 4), grip.reshape(B, th, -1, 1)
                 kwargs["ee_positions"] = pos

@@ -123,7 +123,7 @@ def proprio_stats(policy: DiffusionPolicy, dataset: DemoWindowDataset, rows: np.
         q = torch.as_tensor(dataset.data["qpos"][rows], dtype=torch.float32)
         p = policy.encoder.robot.proprio(q)  # (N, A, 8)
     else:
-        pos = torch.as_tensor(dataset.data["ee_pos"][rows], dtype=torch.float32)
+        pos = torch.as_tensor(dataset.data[policy.config.ee_position_key][rows], dtype=torch.float32)
         quat = torch.as_tensor(dataset.data["ee_quat_wxyz"][rows], dtype=torch.float32)
         grip = torch.as_tensor(dataset.data["gripper"][rows], dtype=torch.float32)
         p = torch.cat(
