@@ -28,6 +28,7 @@ from lerobot.policies.factory import make_policy, make_pre_post_processors
 from geoprop_fk.data.lerobot_format import video_backend, write_lerobot_dataset
 from geoprop_fk.data.lerobot_names import StateMappingError
 from geoprop_fk.data.store import EpisodeStore
+from geoprop_fk.kinematics import RobotModel
 from lerobot_policy_geoprop import GeopropDiffusionConfig, GeopropDiffusionPolicy
 
 TASK, ROBOT, CAMERA, SIZE = "press_button", "panda", "front", (48, 48)
@@ -194,12 +195,15 @@ def test_policy_takes_names_calibration_and_proprio_range_from_the_dataset(made:
     assert torch.allclose(policy.camera.K, recorded.K) and torch.allclose(
         policy.camera.T_cam_world, recorded.T_cam_world
     )
-    # the proprio range is FK of every recorded frame (what the zarr training loop computes)
-    q = torch.as_tensor(store.array("qpos"), dtype=torch.float32)
-    flat = policy.encoder.robot.proprio(q).reshape(len(q), -1)
-    centre, half = (flat.amin(0) + flat.amax(0)) / 2, ((flat.amax(0) - flat.amin(0)) / 2).clamp_min(0.01)
-    assert torch.allclose(policy.encoder.proprio_centre.flatten(), centre, atol=1e-5)
-    assert torch.allclose(policy.encoder.proprio_half_range.flatten(), half, atol=1e-5)
+    # the proprio range is that of every recorded frame's EE pose and gripper, here read from what
+    # MuJoCo recorded (its xpos / xquat, w >= 0 as the proprio vector's), not from our FK
+    quat = store.array("ee_quat_wxyz").reshape(-1, 4)
+    quat = quat * np.where(quat[:, :1] < 0, -1.0, 1.0)
+    flat = np.concatenate([store.array("ee_pos").reshape(-1, 3), quat, store.array("gripper").reshape(-1, 1)], 1)
+    centre = (flat.min(0) + flat.max(0)) / 2
+    half = np.maximum((flat.max(0) - flat.min(0)) / 2, 0.01)
+    np.testing.assert_allclose(policy.encoder.proprio_centre.flatten().numpy(), centre, atol=1e-4)
+    np.testing.assert_allclose(policy.encoder.proprio_half_range.flatten().numpy(), half, atol=1e-4)
 
 
 def test_loss_goes_down_on_a_fixed_batch(made: dict[str, Any]) -> None:
@@ -320,8 +324,10 @@ def test_lerobot_train_checkpoint_loads_and_gives_finite_actions(checkpoint: Pat
     policy.reset()
     action = post(policy.select_action(pre(obs)))
     assert action.shape == (1, 8) and torch.isfinite(action).all()
-    limits = policy.encoder.robot.position_limits  # panda: the dataset's units are radians
-    assert ((action >= limits[:, 0] - 1e-5) & (action <= limits[:, 1] + 1e-5)).all()  # relative: clamped
+    # the checkpoint clamps its targets to the URDF's joint limits (read here from the robot spec)
+    urdf = RobotModel.from_spec("panda").position_limits.to(policy.relative.limit_high)
+    torch.testing.assert_close(policy.relative.limit_low, urdf[:, 0])
+    torch.testing.assert_close(policy.relative.limit_high, urdf[:, 1])
 
 
 @pytest.mark.slow  # rolls 2 short episodes out (env start-up dominates)
@@ -378,7 +384,6 @@ def test_so101_state_in_degrees_reaches_the_encoder_as_radians(
     order than the spec's joints: the policy maps them by name, and the encoder sees radians."""
     from geoprop_fk.camera import Camera
     from geoprop_fk.data.lerobot_names import StateNameMap
-    from geoprop_fk.kinematics import RobotModel
 
     limits = RobotModel.from_spec("so101").position_limits.double().numpy()  # (J, 2)
     rng = np.random.default_rng(0)

@@ -36,6 +36,10 @@ def test_observation_and_action_contract() -> None:
         target[0] += 0.2
         for _ in range(15):
             obs, _, _, _, _ = env.step(target)
+            # while moving too, the EE pose is the one of the observed joint state (MuJoCo's mj_step
+            # alone leaves it one physics step behind, up to 1.4 mm here)
+            fk = env.robot(torch.as_tensor(obs["qpos"]))
+            assert np.abs(fk.position.numpy() - obs["ee_pos"]).max() < 1e-9
         assert abs(obs["qpos"][0] - target[0]) < 0.02  # joint-position control tracks
         with pytest.raises(GeoPropError, match=r"action must be joint targets of shape \(8,\)"):
             env.step(np.zeros(3))
@@ -88,7 +92,6 @@ def test_expert_succeeds(task: str) -> None:
 
 
 # ---------------------------------------------------------------- MetaWorld
-metaworld = pytest.importorskip("metaworld")
 
 
 def test_metaworld_camera_matches_the_renderer_and_fk_matches_mujoco() -> None:

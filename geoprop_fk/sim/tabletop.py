@@ -174,6 +174,9 @@ class TabletopEnv(gym.Env):
         self.robot.check_limits(action, margin=self.action_limit_margin, what="TabletopEnv.step action (joint targets)")
         self.data.ctrl[self.info.actuator_ids] = action
         mujoco.mj_step(self.model, self.data, nstep=self.control_substeps)
+        # mj_step leaves the body poses (xpos, xquat) at the state before its last integration:
+        # recompute them, so the observation's ee_pos and the success test see the new qpos
+        mujoco.mj_kinematics(self.model, self.data)
         self._steps += 1
         info = self._info()
         terminated = info["success"]
