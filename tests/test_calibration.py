@@ -54,6 +54,39 @@ def pose_errors(camera: Camera, truth: Camera) -> tuple[float, float]:
     return mm, rotation_angle_deg(R.T @ Rt)
 
 
+def fk_reprojection_rms(
+    camera: Camera,
+    robot: RobotModel,
+    q: np.ndarray,
+    T_ee_board: np.ndarray,
+    corners: list[np.ndarray],
+    ids: list[np.ndarray],
+    arm: int = 0,
+) -> float:
+    """RMS (px) of the board corners put in the world by FK and ``T_ee_board`` and projected with
+    ``cv2.projectPoints``: an independent recomputation of a hand-eye result's reported RMS."""
+    import cv2
+
+    T_world_ee = robot(torch.as_tensor(q, dtype=torch.float64)).matrix[:, arm].numpy()
+    T = camera.T_cam_world.double().numpy()
+    rvec = cv2.Rodrigues(T[:3, :3])[0]
+    K, dist = camera.K.double().numpy(), camera.dist.double().numpy()
+    errors = []
+    for T_we, c, i in zip(T_world_ee, corners, ids, strict=True):
+        obj = BOARD.object_points()[i]
+        world = (T_we @ np.asarray(T_ee_board) @ np.c_[obj, np.ones(len(obj))].T).T[:, :3]
+        uv, _ = cv2.projectPoints(world, rvec, T[:3, 3], K, dist)
+        errors.append(uv.reshape(-1, 2) - c)
+    return float(np.sqrt(np.mean(np.sum(np.concatenate(errors) ** 2, 1))))
+
+
+def he_detections(capture: Capture) -> tuple[list[np.ndarray], list[np.ndarray]]:
+    from geoprop_fk.calibration import read_image
+
+    found = [detect_corners(read_image(p), BOARD) for p in capture.images]
+    return [c for c, _ in found], [i for _, i in found]
+
+
 def test_intrinsics_on_noise_free_renders(intr_capture: Capture) -> None:
     result = calibrate_intrinsics(intr_capture.folder, BOARD)
     truth = intr_capture.camera
@@ -76,9 +109,104 @@ def test_hand_eye_on_noise_free_renders(intr_capture: Capture, he_capture: Captu
     result = calibrate_hand_eye(intrinsics, robot, he_capture.images, he_capture.q, BOARD)
     mm, deg = pose_errors(result.camera, he_capture.camera)
     assert mm < 2.0 and deg < 0.1, (mm, deg)
-    assert result.rms_px_refined <= result.rms_px_opencv
+    # the reported RMS is the returned camera's, recomputed here through FK and OpenCV's projection
+    corners, ids = he_detections(he_capture)
+    rms = fk_reprojection_rms(result.camera, robot, he_capture.q, result.T_ee_board, corners, ids)
+    assert rms == pytest.approx(result.rms_px_refined, rel=1e-6)
+    # ... and the refinement moves the camera towards the rendered ground truth, not only the RMS down
+    mm_cv, deg_cv = pose_errors(result.opencv_camera, he_capture.camera)
+    assert mm < mm_cv and deg < deg_cv, (mm, deg, mm_cv, deg_cv)
     assert np.abs(result.T_ee_board[:3, 3] - he_capture.T_ee_board[:3, 3]).max() < 2e-3
     assert "mm" in result.report()
+
+
+@pytest.mark.parametrize("method", ["tsai", "daniilidis"])
+def test_hand_eye_with_other_closed_forms(
+    method: str, intr_capture: Capture, he_capture: Capture, robot: RobotModel
+) -> None:
+    intrinsics = calibrate_intrinsics(intr_capture.folder, BOARD).camera
+    corners, ids = he_detections(he_capture)
+    result = hand_eye_from_detections(intrinsics, robot, he_capture.q, corners, ids, BOARD, method=method)
+    mm, deg = pose_errors(result.camera, he_capture.camera)
+    mm_cv, deg_cv = pose_errors(result.opencv_camera, he_capture.camera)
+    assert mm < 2.0 and deg < 0.1 and mm_cv < 10.0, (method, mm, deg, mm_cv, deg_cv)
+
+
+def _refused_or_far(fit: object, truth: Camera) -> bool:
+    """Whether a hand-eye fit of mismatched data is refused (CalibrationError) or lands at least
+    1 cm from the true camera."""
+    import warnings
+
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")  # a poor fit's warning
+            result = fit()  # type: ignore[operator]
+    except CalibrationError:
+        return True
+    return pose_errors(result.camera, truth)[0] > 10.0
+
+
+def test_views_without_a_board_drop_their_own_joint_rows(
+    tmp_path: Path, intr_capture: Capture, he_capture: Capture, robot: RobotModel
+) -> None:
+    """Blank views slipped in at the front, the middle and the end, with joint rows of their own:
+    the result equals the one without them. Pairing the remaining images with the wrong rows
+    (a shift by one) would put every board at another pose and fail the fit."""
+    import cv2
+
+    intrinsics = calibrate_intrinsics(intr_capture.folder, BOARD).camera
+    clean = calibrate_hand_eye(intrinsics, robot, he_capture.images, he_capture.q, BOARD)
+    blank = np.full((480, 640, 3), 90, np.uint8)
+    images, rows = list(he_capture.images), list(he_capture.q)
+    for position in (0, 6, len(images) + 1):
+        path = tmp_path / f"blank_{position}.png"
+        cv2.imwrite(str(path), blank)
+        images.insert(position, path)
+        rows.insert(position, robot.home().double().numpy() + 0.3)  # a pose no image shows
+    with pytest.warns(UserWarning, match="no CheckerBoard found in .*blank_"):
+        mixed = calibrate_hand_eye(intrinsics, robot, images, np.array(rows), BOARD)
+    assert mixed.views == clean.views == len(he_capture.images)
+    np.testing.assert_allclose(mixed.camera.T_cam_world.numpy(), clean.camera.T_cam_world.numpy(), atol=1e-9)
+    # the check above can fail: the same images paired with rows shifted by one do not fit
+    shifted = np.roll(he_capture.q, 1, axis=0)
+    assert _refused_or_far(
+        lambda: calibrate_hand_eye(intrinsics, robot, he_capture.images, shifted, BOARD), he_capture.camera
+    )
+
+
+def test_hand_eye_on_the_second_arm_of_a_two_armed_robot() -> None:
+    """Synthetic exact corners of a board on Baxter's second arm: ``arm=1`` recovers the camera;
+    the same corners read as the first arm's cannot be fitted."""
+    import cv2
+
+    baxter = RobotModel.from_spec("baxter", dtype=torch.float64)
+    rng = np.random.default_rng(0)
+    lo, hi = baxter.position_limits.numpy().T
+    q = lo + (hi - lo) * rng.uniform(0.35, 0.65, (14, baxter.num_joints))
+    T_world_ee = baxter(torch.as_tensor(q)).matrix[:, 1].numpy()
+    T_ee_board = make_T(rotation_about_axis(np.array([1.0, 0.0, 0.0]), 0.4), np.array([0.0, 0.02, 0.08]))
+    centre = T_world_ee[:, :3, 3].mean(0)
+    eye = centre + np.array([1.6, -0.3, 0.6])
+    z = (centre - eye) / np.linalg.norm(centre - eye)
+    x = np.cross(z, [0.0, 0.0, 1.0])
+    x /= np.linalg.norm(x)
+    R_cam_world = np.stack([x, np.cross(z, x), z])
+    T_cam_world = make_T(R_cam_world, -R_cam_world @ eye)
+    K = np.array([[600.0, 0, 319.5], [0, 600.0, 239.5], [0, 0, 1]])
+    truth = Camera(K, T_cam_world, 640, 480)
+    corners, ids = [], []
+    obj = BOARD.object_points()
+    for T_we in T_world_ee:
+        world = (T_we @ T_ee_board @ np.c_[obj, np.ones(len(obj))].T).T[:, :3]
+        uv, _ = cv2.projectPoints(world, cv2.Rodrigues(R_cam_world)[0], T_cam_world[:3, 3], K, None)
+        corners.append(uv.reshape(-1, 2))
+        ids.append(np.arange(len(obj)))
+    camera = Camera(K, None, 640, 480)
+    result = hand_eye_from_detections(camera, baxter, q, corners, ids, BOARD, arm=1)
+    mm, deg = pose_errors(result.camera, truth)
+    assert mm < 1e-3 and deg < 1e-4, (mm, deg)
+    assert result.rms_px_refined < 1e-3
+    assert _refused_or_far(lambda: hand_eye_from_detections(camera, baxter, q, corners, ids, BOARD, arm=0), truth)
 
 
 def test_hand_eye_with_corner_and_joint_noise(intr_capture: Capture, he_capture: Capture, robot: RobotModel) -> None:
@@ -95,7 +223,9 @@ def test_hand_eye_with_corner_and_joint_noise(intr_capture: Capture, he_capture:
     result = hand_eye_from_detections(intrinsics, robot, q, corners, ids, BOARD)
     mm, deg = pose_errors(result.camera, he_capture.camera)
     assert mm < 5.0 and deg < 0.3, (mm, deg)
-    assert result.rms_px_refined <= result.rms_px_opencv
+    # the reported RMS is against the noisy corners the fit saw, through the noisy joint states
+    rms = fk_reprojection_rms(result.camera, robot, q, result.T_ee_board, corners, ids)
+    assert rms == pytest.approx(result.rms_px_refined, rel=1e-6) and 0.4 < rms < 1.5  # about the 0.5 px noise
 
 
 def test_charuco_board_is_detected() -> None:

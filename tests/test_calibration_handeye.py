@@ -135,7 +135,8 @@ def test_joint_refinement_of_intrinsics_and_extrinsics(
     mm_cv, deg_cv = pose_errors(joint.opencv_camera, truth)
     assert mm < 1.0 and deg < 0.05, (mm, deg)
     assert mm < mm_cv and deg < deg_cv  # better than OpenCV's calibrateHandEye on the same views
-    assert joint.rms_px_refined <= alone.rms_px_opencv
+    mm_alone, deg_alone = pose_errors(alone.camera, truth)  # refined with the session's intrinsics held fixed
+    assert mm < mm_alone and deg < deg_alone, (mm, deg, mm_alone, deg_alone)
     assert joint.refinement.rms_intrinsics_after_px < 0.2  # the board session still fits
     assert abs(joint.camera.fx / truth.fx - 1) < 0.002 and "intrinsics refined" in joint.report()
 

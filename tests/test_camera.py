@@ -106,9 +106,12 @@ def test_gradients_wrt_points_intrinsics_and_extrinsics() -> None:
         return cam.project(p)[0]
 
     assert torch.autograd.gradcheck(f, (pts, K, T, dist))
+    # a Camera built the usual way carries the same gradients to its K, extrinsics and distortion
     cam = Camera(K, T, 640, 480, dist=dist)
     cam.project(pts)[0].sum().backward()
-    assert K.grad is not None and T.grad is not None and dist.grad is not None
+    expected = torch.autograd.grad(f(pts, K, T, dist).sum(), (K, T, dist))
+    for got, want in zip((K.grad, T.grad, dist.grad), expected, strict=True):
+        torch.testing.assert_close(got, want, rtol=1e-10, atol=1e-12)
 
 
 def _blob_image(width: int, height: int, uv: np.ndarray, sigma: float = 6.0) -> torch.Tensor:
@@ -156,7 +159,6 @@ def test_for_policy_input_matches_torchvision_geometry() -> None:
 
 def test_from_mujoco_matches_rendered_centroids() -> None:
     """Marker spheres and a sphere on the Panda's TCP, segmentation-rendered at 224x224."""
-    pytest.importorskip("mujoco")
     from geoprop_fk.sim.marker_check import panda_marker_check
 
     check = panda_marker_check(224, 224)
@@ -175,7 +177,8 @@ def test_ros_files_refuse_unsupported_distortion_models(tmp_path: Path) -> None:
 
 
 def test_sensorsize_cameras_are_refused() -> None:
-    mujoco = pytest.importorskip("mujoco")
+    import mujoco
+
     xml = '<mujoco><worldbody><camera name="c" sensorsize="0.006 0.004" focal="0.004 0.004" resolution="640 480"/></worldbody></mujoco>'
     model = mujoco.MjModel.from_xml_string(xml)
     with pytest.raises(CameraError, match="sensorsize/focal"):
@@ -183,7 +186,8 @@ def test_sensorsize_cameras_are_refused() -> None:
 
 
 def test_unknown_mujoco_camera_lists_cameras() -> None:
-    mujoco = pytest.importorskip("mujoco")
+    import mujoco
+
     model = mujoco.MjModel.from_xml_string('<mujoco><worldbody><camera name="a"/></worldbody></mujoco>')
     with pytest.raises(CameraError, match=r"no camera 'b'; cameras: \['a'\]"):
         Camera.from_mujoco(model, mujoco.MjData(model), "b", 64, 64)

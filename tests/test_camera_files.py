@@ -8,6 +8,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import torch
 
 from geoprop_fk.camera import Camera, CameraRig, look_at
 from geoprop_fk.exceptions import CameraError
@@ -110,20 +111,45 @@ def test_principal_point_outside_the_image_is_refused() -> None:
         full.cropped(0, 0, 200, 200)  # a corner crop cannot hold the principal point
 
 
+def _policy_input_size(size: int) -> tuple[int, int]:
+    """(W, H) torchvision's Resize(size) makes of a 640x480 image (its own rounding)."""
+    from torchvision.transforms import functional as TF
+
+    h, w = TF.resize(torch.zeros(1, 480, 640), size, antialias=False).shape[-2:]
+    return int(w), int(h)
+
+
+def _pixel_map(sx: float, sy: float, x0: float, y0: float) -> object:
+    """A resize by (sx, sy) about pixel corners, then a crop at (x0, y0), in pixel-centre coordinates."""
+    return lambda uv: np.stack([(uv[:, 0] + 0.5) * sx - 0.5 - x0, (uv[:, 1] + 0.5) * sy - 0.5 - y0], -1)
+
+
 @pytest.mark.parametrize(
-    "transform",
+    ("transform", "pixel_map"),
     [
-        lambda c: c.resized(320, 240),
-        lambda c: c.resized(1280, 720),
-        lambda c: c.for_policy_input(224),
-        lambda c: c.center_cropped(480, 480),
-        lambda c: c.cropped(30, 20, 560, 440),  # off-centre crop: the principal point moves a bit
-        lambda c: c.cropped(321, 238, 100, 100),  # principal point on the crop's first pixel
+        (lambda c: c.resized(320, 240), _pixel_map(0.5, 0.5, 0, 0)),
+        (lambda c: c.resized(1280, 720), _pixel_map(2.0, 1.5, 0, 0)),
+        (
+            lambda c: c.for_policy_input(224),
+            lambda uv: _pixel_map(
+                _policy_input_size(224)[0] / 640, 224 / 480, round((_policy_input_size(224)[0] - 224) / 2), 0
+            )(uv),
+        ),
+        (lambda c: c.center_cropped(480, 480), _pixel_map(1, 1, 80, 0)),
+        (lambda c: c.cropped(30, 20, 560, 440), _pixel_map(1, 1, 30, 20)),  # off-centre: the principal point moves
+        (lambda c: c.cropped(321, 238, 100, 100), _pixel_map(1, 1, 321, 238)),  # principal point on its first pixel
     ],
 )
-def test_transforms_of_valid_cameras_still_work(transform: object) -> None:
-    cam = transform(Camera(K_VGA, T_FRONT, 640, 480))  # type: ignore[operator]
-    assert -0.5 <= cam.cx <= cam.width - 0.5 and -0.5 <= cam.cy <= cam.height - 0.5
+def test_transforms_of_valid_cameras_map_pixels_as_the_image_operation(transform: object, pixel_map: object) -> None:
+    """The transformed camera projects every point where resizing / cropping the image moves its
+    pixel (computed here from the image operation, not from the camera's K)."""
+    original = Camera(K_VGA, T_FRONT, 640, 480)
+    cam = transform(original)  # type: ignore[operator]
+    rng = np.random.default_rng(0)
+    points = rng.uniform([0.3, -0.3, 0.0], [0.7, 0.3, 0.4], (20, 3))
+    uv, _, _ = original.project(points)
+    expected = pixel_map(np.asarray(uv))  # type: ignore[operator]
+    np.testing.assert_allclose(np.asarray(cam.project(points)[0]), expected, atol=1e-9)
 
 
 def test_principal_point_on_the_image_border_is_accepted() -> None:

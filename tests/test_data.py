@@ -58,7 +58,9 @@ def test_windows_pad_at_episode_edges(demo_path: Path) -> None:
     assert second_episode["valid"].tolist() == [False, False, True]  # no leakage across episodes
     assert len(ds) == store.episode_ends[-1]
     stats = ds.stats["action"]
-    assert stats["min"].shape == (8,) and np.all(stats["max"] >= stats["min"])
+    actions = store.array("action")
+    np.testing.assert_array_equal(stats["min"], actions.min(0))
+    np.testing.assert_array_equal(stats["max"], actions.max(0))
 
 
 def test_bad_datasets_are_named(tmp_path: Path, demo_path: Path) -> None:
@@ -128,7 +130,6 @@ def test_failed_demos_are_dropped_and_counted(tmp_path: Path, monkeypatch: pytes
 
 
 def test_metaworld_collection(tmp_path: Path) -> None:
-    pytest.importorskip("metaworld")
     report = collect_demos("metaworld", "button-press", 2, tmp_path / "mw.zarr", image_size=(32, 32), progress=False)
     store = EpisodeStore(report.path)
     assert store.attrs["robot"] == "sawyer" and "state" in store.keys and store.array("action").shape[1] == 4

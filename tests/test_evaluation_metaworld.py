@@ -9,9 +9,7 @@ import numpy as np
 import pytest
 import torch
 
-pytest.importorskip("metaworld")
-
-from geoprop_fk.sim.metaworld_env import MetaWorldEnv  # noqa: E402
+from geoprop_fk.sim.metaworld_env import MetaWorldEnv
 
 
 def test_metaworld_observation_has_the_hand_orientation_of_the_sawyer_fk() -> None:

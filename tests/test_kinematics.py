@@ -34,7 +34,8 @@ def test_all_required_specs_ship() -> None:
 
 def _mujoco_poses(model: RobotModel, q: torch.Tensor) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """EE positions (N, A, 3), rotations (N, A, 3, 3), quats wxyz (N, A, 4) from MuJoCo."""
-    mujoco = pytest.importorskip("mujoco")
+    import mujoco
+
     from geoprop_fk.sim.urdf_import import load_urdf_in_mujoco
 
     mj_model = load_urdf_in_mujoco(model.spec.description_path)
@@ -320,7 +321,8 @@ def test_proprio_layout_and_gripper() -> None:
 
 
 def test_mjcf_model_matches_mujoco(rng: torch.Generator) -> None:
-    mujoco = pytest.importorskip("mujoco")
+    import mujoco
+
     xml = """
     <mujoco><compiler boundmass="0.01" boundinertia="0.0001"/><worldbody>
       <body name="b1" pos="0 0 0.2" quat="0.9238795 0 0.3826834 0">

@@ -12,8 +12,6 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-pytest.importorskip("lerobot")  # the script needs the LeRobot venv (scripts/setup.sh builds it)
-
 ROOT = Path(__file__).resolve().parent.parent
 SCRIPT = ROOT / "examples" / "so101_lerobot.sh"
 VENV = Path(sys.executable).parent.parent
@@ -51,11 +49,16 @@ def test_so101_lerobot_script_runs_end_to_end(tmp_path: Path) -> None:
     assert list(summary["steps"]) == STEPS
     assert all(step["wall_s"] > 0 and step["load_before"].count(",") == 2 for step in summary["steps"].values())
     assert summary["steps"]["train"]["command"].split()[1] == "--policy.type=geoprop_diffusion"
+    from geoprop_fk.evaluation import wilson_interval
+
     for name in ("trained", "untrained"):
         result = summary[name]
-        assert result["n_episodes"] == 2 and 0 <= result["successes"] <= 2
-        low, high = result["wilson_95"]
-        assert 0.0 <= low <= result["success_rate"] <= high <= 1.0
+        episodes = json.loads((out / f"eval_{name}.json").read_text())["episodes"]
+        # the summary's counts are the per-episode outcomes of geoprop-fk evaluate's own file
+        assert result["n_episodes"] == len(episodes) == 2
+        assert result["successes"] == sum(e["success"] for e in episodes)
+        assert result["wilson_95"] == pytest.approx(list(wilson_interval(result["successes"], 2)))
+        assert all(e["steps"] <= 6 for e in episodes)  # --max-steps 6 reached the evaluation
     assert summary["trained"]["seeds"] == summary["untrained"]["seeds"]  # the same episodes
     # The dataset is LeRobot's, in its SO-101 units, with the SO-101 scene's cameras.
     meta = LeRobotDatasetMetadata("local/so101_press_button", root=out / "demos")
