@@ -3,8 +3,9 @@
 from __future__ import annotations
 
 import json
-import os
 import stat
+import subprocess
+import sys
 from pathlib import Path
 
 import pytest
@@ -18,21 +19,25 @@ from geoprop_fk.atomic_files import (
 )
 
 
-def test_files_get_the_umasks_mode_not_tempfiles_private_one(tmp_path: Path) -> None:
-    mask = os.umask(0o022)
-    try:
-        import importlib
-
-        import geoprop_fk.atomic_files as atomic
-
-        importlib.reload(atomic)  # the mode is read at import
-        path = atomic.write_text_atomically(tmp_path / "a.txt", "x")
-        assert stat.S_IMODE(path.stat().st_mode) == 0o644
-        folder = atomic.replace_folder(atomic.temporary_folder_beside(tmp_path / "f"), tmp_path / "f")
-        assert stat.S_IMODE(folder.stat().st_mode) == 0o755
-    finally:
-        os.umask(mask)
-        importlib.reload(atomic)
+@pytest.mark.parametrize(("umask", "file_mode", "folder_mode"), [(0o022, 0o644, 0o755), (0o027, 0o640, 0o750)])
+def test_files_get_the_umasks_mode_not_tempfiles_private_one(
+    tmp_path: Path, umask: int, file_mode: int, folder_mode: int
+) -> None:
+    """In a fresh interpreter with its own umask (the mode is read at import; this process's umask
+    and modules stay untouched)."""
+    code = (
+        "import os, sys\n"
+        f"os.umask({umask})\n"
+        "from pathlib import Path\n"
+        "import geoprop_fk.atomic_files as atomic\n"
+        "out = Path(sys.argv[1])\n"
+        "atomic.write_text_atomically(out / 'a.txt', 'x')\n"
+        "atomic.replace_folder(atomic.temporary_folder_beside(out / 'f'), out / 'f')\n"
+    )
+    run = subprocess.run([sys.executable, "-c", code, str(tmp_path)], capture_output=True, text=True, timeout=120)
+    assert run.returncode == 0, run.stderr
+    assert stat.S_IMODE((tmp_path / "a.txt").stat().st_mode) == file_mode
+    assert stat.S_IMODE((tmp_path / "f").stat().st_mode) == folder_mode
 
 
 def test_a_failed_write_keeps_the_old_file_and_leaves_no_temporary(tmp_path: Path) -> None:

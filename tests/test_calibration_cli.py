@@ -63,12 +63,28 @@ def test_bad_options_give_one_line_before_any_work(tmp_path: Path, capsys: pytes
     board = ["--board", "9x6", "--square", "0.025"]
     cases = [
         (
-            ["intrinsics", "--images", str(images), "--board", "nine", "--square", "0.025", "--out", "c.json"],
+            [
+                "intrinsics",
+                "--images",
+                str(images),
+                "--board",
+                "nine",
+                "--square",
+                "0.025",
+                "--out",
+                str(tmp_path / "c.json"),
+            ],
             "COLSxROWS",
         ),
-        (["intrinsics", "--images", str(tmp_path / "none"), *board, "--out", "c.json"], "--images .*folder not found"),
+        (
+            ["intrinsics", "--images", str(tmp_path / "none"), *board, "--out", str(tmp_path / "c.json")],
+            "--images .*folder not found",
+        ),
         (["intrinsics", "--images", str(images), *board, "--out", str(tmp_path / "c.txt")], r"end in \.json"),
-        (["intrinsics", "--images", str(images), *board, "--out", "c.json", "--min-views", "0"], "--min-views must"),
+        (
+            ["intrinsics", "--images", str(images), *board, "--out", str(tmp_path / "c.json"), "--min-views", "0"],
+            "--min-views must",
+        ),
         (
             [
                 "handeye",
@@ -80,7 +96,7 @@ def test_bad_options_give_one_line_before_any_work(tmp_path: Path, capsys: pytes
                 str(intr),
                 *board,
                 "--out",
-                "c.json",
+                str(tmp_path / "c.json"),
             ],
             "--joints .*file not found",
         ),
@@ -95,7 +111,7 @@ def test_bad_options_give_one_line_before_any_work(tmp_path: Path, capsys: pytes
                 str(tmp_path / "i.json"),
                 *board,
                 "--out",
-                "c.json",
+                str(tmp_path / "c.json"),
             ],
             "--intrinsics .*file not found",
         ),
@@ -111,7 +127,7 @@ def test_bad_options_give_one_line_before_any_work(tmp_path: Path, capsys: pytes
                 "--board",
                 "9x6",
                 "--out",
-                "c.json",
+                str(tmp_path / "c.json"),
             ],
             "needs the square size",
         ),
@@ -126,7 +142,7 @@ def test_bad_options_give_one_line_before_any_work(tmp_path: Path, capsys: pytes
                 str(joints),
                 *board,
                 "--out",
-                "c.json",
+                str(tmp_path / "c.json"),
             ],
             "--image .*file not found",
         ),

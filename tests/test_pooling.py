@@ -3,6 +3,8 @@ things are."""
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import pytest
 import torch
 
@@ -10,6 +12,8 @@ from geoprop_fk.exceptions import GeoPropError
 from geoprop_fk.nn import build_backbone, build_encoder
 from geoprop_fk.nn.pooling import GlobalAveragePool, SpatialSoftmax
 from geoprop_fk.policy import PolicyConfig
+
+CALIB = Path(__file__).resolve().parent.parent / "calib" / "panda_front.json"
 
 
 @pytest.mark.parametrize(("h", "w"), [(2, 2), (3, 5), (7, 7)])
@@ -21,7 +25,8 @@ def test_a_sharp_peak_gives_its_cell_centre(h: int, w: int) -> None:
         pool.keypoints.weight[0, 0] = 100.0
         pool.keypoints.weight[1, 2] = 100.0
     x = torch.zeros(4, 3, h, w)
-    rows, cols = torch.randint(0, h, (4, 2)), torch.randint(0, w, (4, 2))
+    gen = torch.Generator().manual_seed(h * 10 + w)
+    rows, cols = torch.randint(0, h, (4, 2), generator=gen), torch.randint(0, w, (4, 2), generator=gen)
     for b in range(4):
         x[b, 0, rows[b, 0], cols[b, 0]] = 1.0
         x[b, 2, rows[b, 1], cols[b, 1]] = 1.0
@@ -46,6 +51,7 @@ def test_a_flat_map_gives_the_centre_and_the_peak_moves_the_keypoint_continuousl
 
 
 def test_the_backbone_pools_into_2k_values_and_the_mean_by_default() -> None:
+    torch.manual_seed(0)
     plain = build_backbone("resnet18", (64, 64), width=16, norm="group")
     assert isinstance(plain.pool, GlobalAveragePool) and plain.pooled_dim == 128
     kp = build_backbone("resnet18", (64, 64), width=16, norm="group", spatial_softmax_keypoints=8)
@@ -67,7 +73,7 @@ def test_bad_keypoint_counts_are_refused_by_name(bad: object) -> None:
 def test_every_encoder_takes_the_option_and_policies_default_to_keypoints() -> None:
     from geoprop_fk.camera import Camera
 
-    cam = Camera.from_file("calib/panda_front.json").resized(64, 64)
+    cam = Camera.from_file(CALIB).resized(64, 64)
     for name in ("geoprop", "no_proprio", "vanilla", "heatmap", "rc_pe"):
         enc = build_encoder(name, "panda", cam, backbone_width=16, backbone_norm="group", spatial_softmax_keypoints=8)
         assert isinstance(enc.backbone.pool, SpatialSoftmax) and enc.global_proj.in_features == 16, name
@@ -102,7 +108,7 @@ def test_bad_pool_levels_are_refused_by_name(bad: object) -> None:
 def test_policies_pass_the_pool_level_to_every_encoder_and_save_it(tmp_path) -> None:
     from geoprop_fk.camera import Camera
 
-    cam = Camera.from_file("calib/panda_front.json").resized(64, 64)
+    cam = Camera.from_file(CALIB).resized(64, 64)
     for name in ("geoprop", "no_proprio", "vanilla", "vanilla_raw", "heatmap", "rc_pe"):
         enc = build_encoder(name, "panda", cam, backbone_width=16, backbone_norm="group", global_pool_level=0)
         assert enc.backbone.pool_level == 0 and enc.global_proj.in_features == 16, name

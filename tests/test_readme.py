@@ -1,9 +1,9 @@
 """README.md stays true: its Python blocks and its ``geoprop-fk`` commands run as written.
 
 The Python blocks run in order as one session (a block may use names from the blocks above it),
-in a subprocess from the repo root. The ``geoprop-fk`` command lines of the bash blocks run in
-order in a temporary folder that links the repo's read-only inputs (``.venv``, ``robots/``) and
-holds a copy of ``calib/``, so the commands write nothing into the checkout.
+in a subprocess; the ``geoprop-fk`` command lines of the bash blocks run in order. Both run in a
+temporary folder that links the repo's read-only inputs (``.venv``, ``robots/``) and holds a copy
+of ``calib/``, so nothing is written into the checkout.
 """
 
 from __future__ import annotations
@@ -125,13 +125,24 @@ def test_written_paths() -> None:
     assert written_paths("x --out a/b.zarr --png c.png  # --out not/this") == ["a/b.zarr", "c.png"]
 
 
-def test_readme_python_blocks_run() -> None:
+def _command_folder(tmp_path: Path) -> Path:
+    """A folder with the repo's read-only inputs linked and ``calib/`` copied: README code run
+    there reads what it would read in the checkout and writes only there."""
+    for name in LINKED_INPUTS:
+        (tmp_path / name).symlink_to(REPO / name)
+    for name in COPIED_INPUTS:
+        shutil.copytree(REPO / name, tmp_path / name)
+    return tmp_path
+
+
+def test_readme_python_blocks_run(tmp_path: Path) -> None:
     blocks = readme_blocks(README.read_text(), "python")
     assert blocks, "README.md has no ```python blocks"
     payload = json.dumps([(b.line, b.code) for b in blocks])
+    folder = _command_folder(tmp_path)
     result = subprocess.run(
         [sys.executable, "-c", _RUNNER, payload],
-        cwd=REPO,
+        cwd=folder,
         env=_env(),
         capture_output=True,
         text=True,
@@ -139,6 +150,7 @@ def test_readme_python_blocks_run() -> None:
     )
     if result.returncode != 0:
         pytest.fail(f"README.md python blocks failed:\n{_tail(result.stderr)}", pytrace=False)
+    assert (folder / "outputs").is_dir()  # what the blocks write landed here, not in the checkout
 
 
 @pytest.mark.slow
@@ -152,10 +164,7 @@ def test_readme_commands_run(tmp_path: Path) -> None:
     assert not unknown, f"README bash lines this test neither runs nor lists as set-up: {unknown}"
     runnable = [(n, c) for n, c in commands if c.startswith(COMMAND_PREFIXES)]
     assert runnable, "README.md has no geoprop-fk commands"
-    for name in LINKED_INPUTS:
-        (tmp_path / name).symlink_to(REPO / name)
-    for name in COPIED_INPUTS:
-        shutil.copytree(REPO / name, tmp_path / name)
+    _command_folder(tmp_path)
     for line, command in runnable:
         result = subprocess.run(
             ["bash", "-c", command],

@@ -4,6 +4,7 @@ and the crop augmentation against the renderer's pixels."""
 from __future__ import annotations
 
 import os
+import socket
 import subprocess
 import sys
 from dataclasses import replace
@@ -193,7 +194,10 @@ def test_two_processes_train_to_identical_weights(dataset: Path, tmp_path: Path)
         "(Path(sys.argv[2]) / f'summary_rank{state.process_index}.txt').write_text(summary)\n"
     )
     env = {**os.environ, "PYTHONPATH": str(REPO), "OMP_NUM_THREADS": "1"}
-    cmd = [sys.executable, "-m", "torch.distributed.run", "--nproc_per_node", "2", "--master_port", "29531"]
+    with socket.socket() as probe:  # a port free now (a fixed one collides with another run on the machine)
+        probe.bind(("127.0.0.1", 0))
+        port = probe.getsockname()[1]
+    cmd = [sys.executable, "-m", "torch.distributed.run", "--nproc_per_node", "2", "--master_port", str(port)]
     out = subprocess.run(
         [*cmd, str(script), str(dataset), str(tmp_path / "run")],
         capture_output=True,
