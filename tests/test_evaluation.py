@@ -238,3 +238,63 @@ def test_cli_refuses_a_folder_that_is_not_a_policy(tmp_path: Path, capsys: pytes
 def test_evaluate_refuses_a_policy_of_the_other_state_mode(policies: dict[str, Path]) -> None:
     with pytest.raises(GeoPropError, match="state_mode='cartesian'"):
         evaluate_policy(policies["vanilla"], "metaworld", "pick-place", 1, progress=False)
+
+
+# ---------------------------------------------------------------- success counting and staggered resets
+def _scripted_policy() -> object:
+    from geoprop_fk.camera import Camera
+    from geoprop_fk.policy import DiffusionPolicy, PolicyConfig
+
+    from .stub_env import CALIB, JOINTS
+
+    config = PolicyConfig(
+        encoder="geoprop",
+        robot="panda",
+        camera="front",
+        action_dim=JOINTS,
+        crop_size=None,
+        backbone_width=16,
+        d_model=16,
+        down_dims=(16, 32),
+        action_horizon=8,
+        n_action_steps=2,
+        num_inference_steps=2,
+    )
+    torch.manual_seed(0)
+    camera = Camera.from_file(CALIB).resized(32, 32)
+    return DiffusionPolicy(config, camera, action_stats={"min": -0.3 * np.ones(JOINTS), "max": 0.3 * np.ones(JOINTS)})
+
+
+@pytest.mark.slow  # spawns 2 and 3 env workers
+def test_success_counting_and_staggered_resets_do_not_depend_on_the_number_of_envs() -> None:
+    """Episodes of known outcome (tests/stub_env.py): with 1, 2 and 3 envs the same seeds succeed
+    at the same steps; a finished env is reset alone (resetting the others would restart their
+    episodes and change their steps); the policy's last action (the stub's ee_pos) agrees too."""
+    from .stub_env import ScriptedSuccessEnv, success_step
+
+    policy = _scripted_policy()
+    seeds = list(range(10_000, 10_009))
+    expected = [(s, success_step(s) is not None, success_step(s) or 6) for s in seeds]
+    assert 3 <= sum(ok for _, ok, _ in expected) < len(seeds)  # some succeed, some run to the limit
+    kwargs = {"seed": seeds[0], "max_steps": 6, "progress": False, "env_class": ScriptedSuccessEnv}
+    runs = {n: evaluate_policy(policy, "tabletop", TASK, len(seeds), n_envs=n, **kwargs) for n in (1, 2, 3)}
+    for n, result in runs.items():
+        assert outcomes(result) == expected, n
+        assert result.successes == sum(ok for _, ok, _ in expected) and result.n_envs == n
+        assert [e.initial_config for e in result.episodes] == [{"object": [float(s), 0.0, 0.0]} for s in seeds]
+    for n in (2, 3):
+        np.testing.assert_allclose(final_positions(runs[1]), final_positions(runs[n]), atol=1e-5)
+    # the actions differ from episode to episode (seeded images and noise): the agreement is not trivial
+    assert np.abs(np.diff(final_positions(runs[1])[:, 0], axis=0)).max() > 1e-3
+
+    # a list of cameras: episode i uses cameras[i % 2], whatever the number of envs
+    drifted = policy.camera.perturbed(translation_m=(0.0, 0.0, 0.1), rotation_deg=(0.0, 5.0, 0.0))
+    two = {
+        n: evaluate_policy(policy, "tabletop", TASK, len(seeds), n_envs=n, camera=[policy.camera, drifted], **kwargs)
+        for n in (1, 3)
+    }
+    for result in two.values():
+        assert outcomes(result) == expected and [e.drift_index for e in result.episodes] == [i % 2 for i in range(9)]
+    np.testing.assert_allclose(final_positions(two[1]), final_positions(two[3]), atol=1e-5)
+    moved = np.abs(final_positions(runs[1]) - final_positions(two[1])).reshape(len(seeds), -1).max(1)
+    assert (moved[0::2] < 1e-6).all() and (moved[1::2] > 1e-5).all(), moved  # the odd episodes saw the drift

@@ -3,6 +3,7 @@ and the crop augmentation against the renderer's pixels."""
 
 from __future__ import annotations
 
+import json
 import os
 import socket
 import subprocess
@@ -176,6 +177,62 @@ def test_resume_equals_an_uninterrupted_run(dataset: Path, tmp_path: Path) -> No
     assert [eval(ln)["step"] for ln in lines if '"loss"' in ln] == [1, 2, 3, 4, 5, 6]  # noqa: S307 - our JSON
     assert (tmp_path / "cut/loss.png").stat().st_size > 0
     assert (tmp_path / "cut/train_config.yaml").read_text().count("stop_after_steps") == 1
+
+
+@pytest.mark.slow  # three 10-step runs at batch 32
+def test_a_crash_between_checkpoints_after_an_epoch_boundary_resumes_to_the_uninterrupted_weights(
+    dataset: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """Checkpoints every 3 steps; the run dies after step 7 (its metrics line already written,
+    the last checkpoint at step 6, in the second epoch). Resuming from step 6 continues the second
+    epoch at its offset, drops the dead step's metrics line and ends on the weights of a run that
+    never stopped, with every step logged exactly once."""
+    from geoprop_fk.training import loop
+    from geoprop_fk.training.loop import epoch_batches
+
+    settings = {"steps": 10, "batch_size": 32, "checkpoint_every": 3, "val_every": 100}
+    _, train_ds, _ = build_policy(train_config(dataset, tmp_path / "probe", **settings))
+    steps_per_epoch = len(epoch_batches(len(train_ds), 32, 1, 0, 0, 0))
+    assert 3 < steps_per_epoch < 6  # step 6 lies inside the second epoch, past its first step
+    full = train(train_config(dataset, tmp_path / "full", **settings))
+    real = loop.drift_rng
+
+    def dies_at_step_8(seed: int, rank: int, step: int) -> object:
+        if step == 7:  # called before the 8th optimiser step
+            raise RuntimeError("killed")
+        return real(seed, rank, step)
+
+    monkeypatch.setattr(loop, "drift_rng", dies_at_step_8)
+    with pytest.raises(RuntimeError, match="killed"):
+        train(train_config(dataset, tmp_path / "cut", **settings))
+    monkeypatch.setattr(loop, "drift_rng", real)
+    cut = tmp_path / "cut"
+    assert torch.load(cut / "checkpoints/last.pt", weights_only=False)["step"] == 6
+    logged = [json.loads(line)["step"] for line in (cut / "metrics.jsonl").read_text().splitlines()]
+    assert logged[-1] == 7  # the crashed run had logged a step past its checkpoint
+    rest = train(train_config(dataset, cut, resume=True, **settings))
+    assert rest.finished and rest.steps == full.steps == 10
+    a = torch.load(tmp_path / "full/checkpoints/last.pt", weights_only=False)
+    b = torch.load(cut / "checkpoints/last.pt", weights_only=False)
+    for key, value in a["policy"].items():
+        torch.testing.assert_close(b["policy"][key], value, atol=1e-6, rtol=0, msg=key)
+    for x, y in zip(a["ema"]["shadow_params"], b["ema"]["shadow_params"], strict=True):
+        torch.testing.assert_close(y, x, atol=1e-6, rtol=0)
+    rows = [json.loads(line) for line in (cut / "metrics.jsonl").read_text().splitlines()]
+    assert [r["step"] for r in rows if "loss" in r] == list(range(1, 11))
+    full_rows = [json.loads(line) for line in (tmp_path / "full/metrics.jsonl").read_text().splitlines()]
+    assert [r["loss"] for r in rows if "loss" in r] == pytest.approx([r["loss"] for r in full_rows if "loss" in r])
+
+
+def test_resume_refuses_a_changed_schedule_or_learning_rate(dataset: Path, tmp_path: Path) -> None:
+    train(train_config(dataset, tmp_path / "run", stop_after_steps=2))
+    with pytest.raises(GeoPropError, match=r"written for a 6-step schedule, this config has 8 steps"):
+        train(train_config(dataset, tmp_path / "run", resume=True, steps=8))
+    with pytest.raises(
+        GeoPropError, match=r"is from a different run; resuming would not repeat it: lr: 0.0001 -> 0.0002"
+    ):
+        train(train_config(dataset, tmp_path / "run", resume=True, lr=2e-4))
+    assert torch.load(tmp_path / "run/checkpoints/last.pt", weights_only=False)["step"] == 2  # untouched
 
 
 def test_two_processes_train_to_identical_weights(dataset: Path, tmp_path: Path) -> None:

@@ -110,6 +110,8 @@ def evaluate_policy(
     robot: str | None = None,
     video_path: str | Path | None = None,
     progress: bool = True,
+    device: str | torch.device | None = None,
+    env_class: type | None = None,
 ) -> EvaluationResult:
     """Roll ``policy`` out for ``n_episodes`` episodes (env seeds ``seed .. seed + n - 1``).
 
@@ -126,6 +128,12 @@ def evaluate_policy(
         robot: tabletop robot spec (default: the policy's).
         video_path: ``.mp4``/``.gif`` video or ``.png`` strip of the first episode with the
             projected EE and grounding cell drawn with the camera the policy used.
+        device: where the policy runs (e.g. ``"cuda"``; None: where it is). The envs step on the
+            CPU either way, and each episode's diffusion noise is drawn on the CPU, so an episode's
+            noise does not depend on the device.
+        env_class: the flat gym env every worker builds (default :class:`EvaluationEnv`); another
+            simulator goes in behind the same constructor arguments and observation keys (it must
+            be importable by name: the workers are spawned).
 
     Returns:
         :class:`EvaluationResult` (per-episode seed/success/steps, rate, Wilson interval, time).
@@ -158,11 +166,15 @@ def evaluate_policy(
             "its camera calibrates those (leave image_size out)"
         )
     robot = robot or _robot_name(policy)
+    if device is not None:
+        policy.to(device)
     policy.eval()
     seeds = [int(seed) + i for i in range(n_episodes)]
     n_envs = min(n_envs, n_episodes)
     keys = list(dict.fromkeys([*policy.observation_keys, "ee_pos"]))
-    env_fn = partial(EvaluationEnv, env_kind, task, image_size, _camera_name(policy), keys, robot, max_steps)
+    env_fn = partial(
+        env_class or EvaluationEnv, env_kind, task, image_size, _camera_name(policy), keys, robot, max_steps
+    )
     venv = _make_vector_env(env_fn, n_envs)
     cfg = policy.config
     low, high = venv.single_action_space.low, venv.single_action_space.high
