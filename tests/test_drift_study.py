@@ -54,6 +54,33 @@ class FakeEvaluate:
         return EvaluationResult(env_kind, task, "geoprop", episodes, 1, 1.0, 10, drift=drift.to_dict())
 
 
+@pytest.mark.parametrize("degrees", [0.5, 3.0, 20.0])
+def test_rotation_drifts_turn_the_camera_axes_as_written_by_hand(degrees: float) -> None:
+    """The drifted camera's axes in the world, from cos and sin of the old ones (x right, y down,
+    z forward): roll turns x towards y about z, pitch turns z towards -y (the camera looks up)
+    about x, yaw turns z towards x (it looks right) about y; the centre stays."""
+    from geoprop_fk.assets import CALIB_DIR
+
+    camera = Camera.from_file(CALIB_DIR / "panda_front.json")
+    x, y, z = camera.T_cam_world.double().numpy()[:3, :3]  # rows: the camera axes in the world
+    c, s = math.cos(math.radians(degrees)), math.sin(math.radians(degrees))
+    expected = {
+        "roll": (c * x + s * y, -s * x + c * y, z),
+        "pitch": (x, c * y + s * z, -s * y + c * z),
+        "yaw": (c * x - s * z, y, s * x + c * z),
+    }
+    for axis, axes in expected.items():
+        moved = DriftPoint("rotation", axis, degrees).setting().cameras(camera)[0]
+        np.testing.assert_allclose(moved.T_cam_world.double().numpy()[:3, :3], np.stack(axes), atol=1e-12, err_msg=axis)
+        np.testing.assert_allclose(moved.position_world.numpy(), camera.position_world.numpy(), atol=1e-12)
+    # a point on the optical axis 1 m ahead: pitching up moves it down the image by fy tan(angle)
+    ahead = camera.position_world.double().numpy() + z
+    uv0 = np.asarray(camera.project(ahead[None])[0][0])
+    pitched = DriftPoint("rotation", "pitch", degrees).setting().cameras(camera)[0]
+    uv1 = np.asarray(pitched.project(ahead[None])[0][0])
+    np.testing.assert_allclose(uv1 - uv0, [0.0, camera.fy * math.tan(math.radians(degrees))], atol=1e-6)
+
+
 def test_drift_points_are_single_axis_drifts_in_metres_and_degrees() -> None:
     from geoprop_fk.assets import CALIB_DIR
 

@@ -262,6 +262,70 @@ def test_save_and_load_give_identical_actions(made: dict[str, Any], tmp_path: Pa
         ), t
 
 
+def test_a_robot_spec_file_travels_with_the_saved_policy(demos: dict[str, Path], tmp_path: Path) -> None:
+    """A policy made with a spec YAML of its own saves the file beside its weights and loads it from
+    there: the original gone, the loaded policy reads the saved spec and acts the same."""
+    meta = LeRobotDatasetMetadata(REPO_ID, root=demos["lerobot"])
+    spec = tmp_path / "my_panda.yaml"
+    spec.write_text((Path(__file__).resolve().parents[1] / "robots" / "panda.yaml").read_text())
+    torch.manual_seed(0)
+    policy = make_policy(tiny_config(robot=str(spec)), ds_meta=meta).eval()
+    policy.save_pretrained(tmp_path / "saved")
+    assert (tmp_path / "saved" / "robot.yaml").read_text() == spec.read_text()
+    spec.unlink()
+    loaded = GeopropDiffusionPolicy.from_pretrained(tmp_path / "saved")
+    assert Path(loaded.config.robot) == tmp_path / "saved" / "robot.yaml"
+    dataset = dataset_for(policy.config, demos["lerobot"])
+    pre, _ = make_pre_post_processors(policy.config, dataset_stats=meta.stats)
+    window = {k: v for k, v in pre(first_batch(dataset)).items() if k.startswith("observation.")}
+    noise = torch.randn(4, policy.config.horizon, policy.config.action_feature.shape[0])
+    assert torch.equal(
+        policy.predict_window_chunk(window, noise=noise), loaded.predict_window_chunk(window, noise=noise)
+    )
+    # a spec given by name is the package's: nothing is copied
+    named = tmp_path / "named"
+    made_by_name = make_policy(tiny_config(), ds_meta=meta)
+    made_by_name.save_pretrained(named)
+    assert not (named / "robot.yaml").exists()
+
+
+def test_the_plugin_refuses_what_it_cannot_build_naming_the_value(
+    made: dict[str, Any], demos: dict[str, Path], tmp_path: Path
+) -> None:
+    """Each refusal names the bad value and what was expected, before any tensor is built."""
+    meta = LeRobotDatasetMetadata(REPO_ID, root=demos["lerobot"])
+    with pytest.raises(ValueError, match="history must be >= 1, got 0"):
+        tiny_config(history=0)
+    with pytest.raises(ValueError, match=r"camera 'wrist': no 'observation.images.wrist' among the images"):
+        make_policy(tiny_config(camera="wrist"), ds_meta=meta)
+    with pytest.raises(
+        ValueError, match=r"names \[.*panda_joint1.*\] differ from the policy's state_names \['a', 'b'\]"
+    ):
+        make_policy(tiny_config(state_names=["a", "b"]), ds_meta=meta)
+
+    camera_file = tmp_path / "camera.json"
+    made["policy"].camera.save(camera_file)
+    built = made["policy"].config
+
+    def config_with(**changes: Any) -> GeopropDiffusionConfig:
+        config = copy.deepcopy(built)
+        for key, value in {"camera_file": str(camera_file), **changes}.items():
+            setattr(config, key, value)
+        return config
+
+    names = list(built.state_names)
+    with pytest.raises(ValueError, match="relative_actions needs the action names to equal the state names"):
+        GeopropDiffusionPolicy(config_with(relative_actions=True, action_names=names[::-1]))
+    with pytest.raises(ValueError, match="no calibration for camera 'front': set camera_file"):
+        GeopropDiffusionPolicy(config_with(camera_file=None))
+    with pytest.raises(ValueError, match=r"config.state_names \(the dataset's observation.state names\) must be set"):
+        GeopropDiffusionPolicy(config_with(state_names=None, relative_actions=False))
+    with pytest.raises(ValueError, match="encoder 'vanilla' needs a robot spec"):
+        GeopropDiffusionPolicy(config_with(encoder="vanilla", robot=None))
+    # the same config with the offending value restored builds
+    assert GeopropDiffusionPolicy(config_with()).camera.size == made["policy"].camera.size
+
+
 def test_unmappable_state_names_are_refused_listing_both_sides(demos: dict[str, Path]) -> None:
     meta = LeRobotDatasetMetadata(REPO_ID, root=demos["lerobot"])
     with pytest.raises(StateMappingError) as err:
