@@ -1,33 +1,31 @@
 """The paper's study in miniature: GeoProp against its baselines, a learning curve, the ablation.
 
-    .venv/bin/python benchmarks/study.py                    # the CPU miniature -> RESULTS.md
+    .venv/bin/python benchmarks/study.py                    # the CPU study -> RESULTS.md
     .venv/bin/python benchmarks/study.py --max-minutes 170  # as much as fits, then stop cleanly
     .venv/bin/python benchmarks/study.py --report           # assemble RESULTS.md from the files
     .venv/bin/python benchmarks/study.py --quick            # CI: tiny, a few minutes
     .venv/bin/python benchmarks/study.py --paper            # the paper's protocol (GPU)
     ... --tables main ablation --tasks sweep-into push-wall
 
-Every cell (table, task, variant) is a resumable unit under ``outputs/study/<scale>/<task>/
-<run>/``: the demonstrations are collected once per task (``<task>/demos.zarr``), training
-resumes from its checkpoint, and ``result.json`` (with the per-episode ``eval.json``) is written
-atomically only when the cell is complete. The miniature's result files go to
-``benchmarks/results/study/mini/<task>/<run>/``, which git tracks: commit them and a fresh
-checkout (a later session) continues the study, while the checkpoints under ``outputs/`` are
-only a cache (a half-trained cell lost with them starts again). A rerun skips complete cells
-and continues incomplete ones; a cell whose saved
-settings differ from the current ones is refused (never mixed into a table). The learning curve
-trains one run per variant to 4x its base and evaluates a snapshot of the policy after 1x, 2x and
-4x (``result_1x.json`` ...), so its 1x and 2x points sit mid-schedule of a 4x cosine run (not
-a run trained to 1x from scratch). Cell order: the main table's core tasks, the curve, the
-ablation, then the main table's extra tasks (``benchmarks/study_plan.py``).
+Every cell (table, task, variant, seed, steps) is a resumable unit under ``outputs/study/<scale>/
+<task>/<run>/``: each training seed's demonstrations are collected once per task
+(``<task>/demos_s<seed>.zarr``, from env seed 1000 x seed), training resumes from its checkpoint,
+and ``result.json`` (with the per-episode ``eval.json``) is written atomically only when the cell
+is complete. The CPU study's result files go to ``benchmarks/results/study/mini/<task>/<run>/``,
+which git tracks: commit them and a fresh checkout (a later session) continues the study, while
+the checkpoints under ``outputs/`` are only a cache (a half-trained cell lost with them starts
+again). A rerun skips complete cells and continues incomplete ones; a cell whose saved settings
+differ from the current ones is refused (never mixed into a table). Every learning-curve point
+is a run with its own full schedule; the point at the main table's step count is the main
+table's run. Cell order: the main table's core tasks, the curve, the ablation, then the main
+table's extra tasks (``benchmarks/study_plan.py``).
 
-Evaluation seeds: episodes use env seeds 10,000 .. 10,000 + n - 1; demonstrations use seeds
-0 .. 2n - 1 at most (``collect_demos(seed=0)``): disjoint, and checked per cell against the
-seeds the dataset records.
+Held out: every variant and seed is evaluated on env seeds 10,000 .. 10,000 + n - 1 (the same
+episodes, paired); after each evaluation the episodes' initial object/goal positions are compared
+with every demonstration's of the run's dataset, and a cell that shares one is refused.
 
-Sizing the CPU miniature (2-core machine; also in RESULTS.md's settings): :data:`SIZING` -
-measured samples/s x steps = minutes per cell x cells per table. Run it with
-OMP_NUM_THREADS=2 (training used both cores at 69 samples/s vs 49 with one thread).
+A result file holds the per-episode outcomes (for the paired comparisons of the report), the
+run's train and validation loss curves, wall times, the settings, the commit and the machine.
 """
 
 from __future__ import annotations
@@ -36,7 +34,6 @@ import argparse
 import functools
 import json
 import os
-import shutil
 import subprocess
 import sys
 import time
@@ -54,38 +51,18 @@ from study_plan import (  # noqa: E402
     Cell,
     Scale,
     StudyError,
+    demo_name,
+    demo_seed,
     episode_cap,
     is_repository_report,
     plan,
     resolve_out,
     resolve_results,
     run_settings,
-    run_total,
-    snapshot_at,
     unique_results,
 )
 
 REPO = Path(__file__).resolve().parents[1]
-
-#: How the miniature was sized (measured here; see RESULTS.md's settings section).
-SIZING = """\
-Measured 2026-12-14 with benchmarks/study_pilot.py (sweep-into, the miniature's settings: 96 px
-images, 84 px crops, ResNet-18 at width 16 (16-32-64-128, GroupNorm), tokens 64, UNet 64-128-256,
-batch 64, DDIM 10), 100 training steps; the machine was shared (load average in brackets):
-  GeoProp fp32, OMP_NUM_THREADS=1: 48.8 samples/s (1.31 s/step) [load 2.1]; 44.2 [4.1]
-  Vanilla fp32, OMP_NUM_THREADS=1: 49.3 samples/s [2.4]
-  GeoProp fp32, OMP_NUM_THREADS=2: 69.1 samples/s (0.93 s/step) [2.1]
-  GeoProp bf16, OMP_NUM_THREADS=2: 14.1 samples/s [2.5]  -> fp32
-  evaluation, 2 envs, MetaWorld cap 200 steps, failing episodes: 5.4 s/episode [2.1]
-    (5.8 [2.4]; 13.9 [4.1]) -> 50 episodes ~ 4.5 min
-Per cell at OMP_NUM_THREADS=2: 1000 steps x 64 / 69 samples/s = 15.5 min + 4.5 min eval = 20 min.
-  main, core (5 tasks x 3 variants = 15 cells): 15 x 20 min = 5.0 h (<= 5 h); the extra tasks
-    (push, basketball, hand-insert, pick-place, button-press) only as later sessions allow
-  curve (sweep-into, 3 runs to 4 x 400 = 1600 steps, 3 snapshots each):
-    3 x (1600 x 64 / 69 / 60 = 24.7 min + 3 x 4.5 min) = 115 min (<= 2 h)
-  ablation (sweep-into; GeoProp shared with the main table, 7 new cells): 7 x 20 min = 2.3 h (<= 3 h)
-Faster on an idle machine (the figures above had another training job beside them).
-"""
 
 
 # ---------------------------------------------------------------------------- small helpers
@@ -138,22 +115,6 @@ def load_average() -> list[float]:
         return []
 
 
-def with_policy_defaults(saved: Any) -> Any:
-    """Saved run settings with their policy config read back through ``PolicyConfig.from_dict``, so
-    a field added to PolicyConfig after the run (whose default, or legacy value there, is what the
-    run did) fills in instead of making every earlier result look as if made with other settings."""
-    from geoprop_fk.exceptions import GeoPropError
-    from geoprop_fk.policy import PolicyConfig
-
-    if not (isinstance(saved, dict) and isinstance(saved.get("policy"), dict)):
-        return saved
-    try:
-        policy = PolicyConfig.from_dict(saved["policy"]).to_dict()
-    except (GeoPropError, TypeError):  # unknown or bad keys: compare as saved, the diff names them
-        return saved
-    return {**saved, "policy": policy}
-
-
 def settings_diff(saved: Any, current: Any, prefix: str = "") -> list[str]:
     """Dotted keys whose values differ, with both values."""
     if isinstance(saved, dict) and isinstance(current, dict):
@@ -165,21 +126,24 @@ def settings_diff(saved: Any, current: Any, prefix: str = "") -> list[str]:
 
 
 # ---------------------------------------------------------------------------- demos
-def ensure_demos(scale: Scale, out: Path, task: str, env: str) -> Path:
-    """``<out>/<task>/demos.zarr``: reused when complete and matching, collected otherwise."""
+def ensure_demos(scale: Scale, out: Path, task: str, env: str, seed: int = 0) -> Path:
+    """``<out>/<task>/demos[_s<seed>].zarr``, training seed ``seed``'s demonstrations: reused when
+    complete and matching, collected otherwise."""
     from geoprop_fk.data import DatasetError, EpisodeStore
     from geoprop_fk.sim.collect import collect_demos
 
-    path = out / task / "demos.zarr"
-    size = [scale.image_size, scale.image_size]
+    path = out / task / demo_name(scale, seed)
+    size = [scale.env(env).image_size] * 2
+    first = demo_seed(scale, seed)
     if path.exists():
         try:
             store = EpisodeStore(path)
             attrs = store.attrs
-            if attrs.get("task") != task or list(attrs.get("image_size", [])) != size:
+            if attrs.get("task") != task or list(attrs.get("image_size", [])) != size or attrs.get("seed") != first:
                 raise StudyError(
-                    f"{path} holds {attrs.get('task')!r} demos at {attrs.get('image_size')} px, this scale wants "
-                    f"{task!r} at {size}: use another --out or remove it"
+                    f"{path} holds {attrs.get('task')!r} demos at {attrs.get('image_size')} px from seed "
+                    f"{attrs.get('seed')}, this scale wants {task!r} at {size} from seed {first}: use another --out "
+                    "or remove it"
                 )
             if store.n_episodes == scale.demos:
                 return path
@@ -192,65 +156,55 @@ def ensure_demos(scale: Scale, out: Path, task: str, env: str) -> Path:
             print(f"study: {path} is not usable ({err}); collecting again", flush=True)
     t0 = time.perf_counter()
     report = collect_demos(
-        env,
-        task,
-        scale.demos,
-        path,
-        image_size=(scale.image_size, scale.image_size),
-        seed=0,
-        progress=False,
-        overwrite=True,
+        env, task, scale.demos, path, image_size=tuple(size), seed=first, progress=False, overwrite=True
     )
     if report.succeeded < scale.demos:
         raise StudyError(f"the {task} expert gave {report.succeeded} of {scale.demos} demos ({report.failed} failed)")
     print(
-        f"study: {task}: {report.succeeded} demos ({report.steps} steps) in {time.perf_counter() - t0:.0f} s",
+        f"study: {task}: {report.succeeded} demos from seed {first} ({report.steps} steps) in "
+        f"{time.perf_counter() - t0:.0f} s",
         flush=True,
     )
     return path
 
 
-def demo_seeds(path: Path) -> set[int]:
+def check_held_out(cell: Cell, dataset: Path, evaluation: Any) -> None:
+    """Refuse a cell whose evaluation shares an initial configuration (object and goal positions,
+    not seed labels) with a demonstration of its training data."""
     from geoprop_fk.data import EpisodeStore
+    from geoprop_fk.evaluation.heldout import shared_configs
 
-    store = EpisodeStore(path)
-    return set(store.used_seeds()) | {int(s) for s in store.attrs.get("failed_seeds", [])}
+    store = EpisodeStore(dataset)
+    shared = shared_configs(store.episode_configs, [e.initial_config for e in evaluation.episodes])
+    if shared:
+        seeds = store.episode_seeds
+        pairs = ", ".join(f"demo seed {seeds[d]} = eval seed {evaluation.episodes[e].seed}" for d, e in shared[:5])
+        raise StudyError(f"{cell.key}: {len(shared)} evaluation episodes start where a demonstration did ({pairs})")
 
 
 # ---------------------------------------------------------------------------- training
 def train_config(scale: Scale, cell: Cell, out: Path, dataset: Path, settings: dict[str, Any]) -> Any:
-    """The run's :class:`TrainConfig` (its full schedule; ``stop_after_steps`` set by the caller)."""
+    """The run's :class:`TrainConfig` (its full schedule)."""
     from geoprop_fk.policy import PolicyConfig
     from geoprop_fk.training import TrainConfig
 
-    total = run_total(scale, cell)
-    steps = total if scale.steps > 0 else 0
+    steps = cell.steps if scale.steps > 0 else 0
     return TrainConfig(
         dataset=str(dataset),
         out=str(out / cell.run / "train"),
         policy=PolicyConfig.from_dict(settings["policy"]),
         steps=steps,
-        epochs=total if steps == 0 else 1,
+        epochs=cell.steps if steps == 0 else 1,
         batch_size=scale.batch_size,
         lr=scale.lr,
         precision=scale.precision,
+        num_workers=scale.num_workers,
         seed=cell.seed,
-        val_every=max(1, (steps or 10**9) // 4),
+        val_every=max(1, (steps or 10**9) // 8),
         checkpoint_every=max(1, min(250, (steps or 10**9) // 4)),
-        log_every=max(1, min(25, steps or 25)),
+        log_every=max(1, min(10, steps or 10)),
         progress=False,
     )
-
-
-def steps_of(scale: Scale, cfg: Any, amount: int) -> int:
-    """Optimiser steps of ``amount`` steps or epochs (epochs: the dataset's windows per epoch)."""
-    if scale.steps > 0:
-        return amount
-    from geoprop_fk.training import build_policy
-    from geoprop_fk.training.loop import epoch_batches
-
-    _, train_ds, _ = build_policy(cfg)
-    return amount * len(epoch_batches(len(train_ds), cfg.batch_size, 1, 0, cfg.seed, 0))
 
 
 def checkpoint_step(cfg: Any) -> int | None:
@@ -261,17 +215,16 @@ def checkpoint_step(cfg: Any) -> int | None:
     return int(torch.load(cfg.checkpoint_path, map_location="cpu", weights_only=False)["step"])
 
 
-def train_to(cfg: Any, stop: int, run_dir: Path) -> None:
-    """Train (resuming) until ``stop`` steps are done; one line per session in sessions.jsonl."""
+def train_run(cfg: Any, run_dir: Path) -> None:
+    """Train (resuming a cut-off run) to the end of its schedule; one line per session in
+    sessions.jsonl."""
     from geoprop_fk.training import train
 
     done = checkpoint_step(cfg)
-    if done is not None and done > stop:
-        raise StudyError(f"{cfg.checkpoint_path} is at step {done}, past this cell's {stop}; its snapshot is gone")
-    if done == stop and (cfg.policy_dir / "config.json").is_file():
+    if done is not None and (cfg.policy_dir / "config.json").is_file() and _finished(cfg):
         return
     start = done or 0
-    result = train(replace(cfg, resume=done is not None, stop_after_steps=stop))
+    result = train(replace(cfg, resume=done is not None))
     with (run_dir / "sessions.jsonl").open("a") as f:
         f.write(
             json.dumps(
@@ -289,26 +242,40 @@ def train_to(cfg: Any, stop: int, run_dir: Path) -> None:
         )
 
 
-def train_time(run_dir: Path, up_to: int) -> tuple[float, float, int]:
-    """(seconds, samples/s, steps) of the sessions that trained steps <= ``up_to``."""
+def _finished(cfg: Any) -> bool:
+    import torch
+
+    ckpt = torch.load(cfg.checkpoint_path, map_location="cpu", weights_only=False)
+    return int(ckpt["step"]) >= int(ckpt["total_steps"])
+
+
+def train_time(run_dir: Path) -> tuple[float, float, int]:
+    """(seconds, samples/s, steps) of the run's training sessions."""
     path = run_dir / "sessions.jsonl"
     rows = [json.loads(line) for line in path.read_text().splitlines() if line.strip()] if path.is_file() else []
-    rows = [r for r in rows if r["to_step"] <= up_to and r["to_step"] > r["from_step"]]
+    rows = [r for r in rows if r["to_step"] > r["from_step"]]
     seconds = sum(r["seconds"] for r in rows)
     samples = sum(r["samples"] for r in rows)
     return seconds, samples / seconds if seconds > 0 else float("nan"), max((r["to_step"] for r in rows), default=0)
 
 
-def snapshot(policy_dir: Path, target: Path) -> None:
-    """Copy the saved policy to ``target`` atomically (the curve's per-multiple policy)."""
-    from geoprop_fk.atomic_files import replace_folder, temporary_folder_beside
-
-    tmp = temporary_folder_beside(target)
-    try:
-        shutil.copytree(policy_dir, tmp, dirs_exist_ok=True)
-        replace_folder(tmp, target)
-    finally:
-        shutil.rmtree(tmp, ignore_errors=True)
+def loss_curve(metrics_path: Path) -> dict[str, list[float]]:
+    """Train and validation loss of a run from its metrics.jsonl (each logged step once: a step
+    logged again after a resume keeps its last line)."""
+    rows: dict[int, dict[str, Any]] = {}
+    if metrics_path.is_file():
+        for line in metrics_path.read_text().splitlines():
+            if line.strip():
+                row = json.loads(line)
+                rows.setdefault(int(row["step"]), {}).update(row)
+    train_steps = sorted(s for s, r in rows.items() if "loss" in r)
+    val_steps = sorted(s for s, r in rows.items() if "val_loss" in r)
+    return {
+        "step": train_steps,
+        "loss": [float(rows[s]["loss"]) for s in train_steps],
+        "val_step": val_steps,
+        "val_loss": [float(rows[s]["val_loss"]) for s in val_steps],
+    }
 
 
 # ---------------------------------------------------------------------------- one cell
@@ -318,7 +285,7 @@ def check_settings(run_dir: Path, settings: dict[str, Any], cell: Cell) -> None:
     if saved is None:
         atomic_write_json(run_dir / "settings.json", settings)
         return
-    diff = settings_diff(with_policy_defaults(saved), settings)
+    diff = settings_diff(saved, settings)
     if diff:
         raise StudyError(
             f"{cell.key}: {run_dir} was started with other settings ({'; '.join(diff)}); refusing to mix it in. "
@@ -328,12 +295,12 @@ def check_settings(run_dir: Path, settings: dict[str, Any], cell: Cell) -> None:
 
 def prepare_run(scale: Scale, cell: Cell, out: Path) -> tuple[Path, dict[str, Any], Path, Any]:
     """(run folder, settings, dataset, training config) of a cell: refuses a run folder started
-    with other settings, collects the task's demonstrations if they are missing."""
+    with other settings, collects the seed's demonstrations if they are missing."""
     run_dir = out / cell.run
     run_dir.mkdir(parents=True, exist_ok=True)
     settings = run_settings(scale, cell)
     check_settings(run_dir, settings, cell)
-    dataset = ensure_demos(scale, out, cell.task, cell.env)
+    dataset = ensure_demos(scale, out, cell.task, cell.env, cell.seed)
     return run_dir, settings, dataset, train_config(scale, cell, out, dataset, settings)
 
 
@@ -346,34 +313,24 @@ def run_cell(scale: Scale, cell: Cell, out: Path, results: Path, n_envs: int, co
     from geoprop_fk.evaluation.drift_study import policy_fingerprint
 
     run_dir, settings, dataset, cfg = prepare_run(scale, cell, out)
-    stop = steps_of(scale, cfg, snapshot_at(scale, cell))
-    policy_dir = cfg.policy_dir
-    if cell.multiple is not None:
-        policy_dir = run_dir / "snapshots" / f"policy_{cell.multiple}x"
-        if not (policy_dir / "config.json").is_file():
-            train_to(cfg, stop, run_dir)
-            snapshot(cfg.policy_dir, policy_dir)
-    else:
-        train_to(cfg, stop, run_dir)
-    train_s, samples_per_s, _ = train_time(run_dir, stop)
-    n = scale.episodes
-    overlap = set(range(EVAL_SEED_START, EVAL_SEED_START + n)) & demo_seeds(dataset)
-    if overlap:
-        raise StudyError(f"{cell.key}: evaluation seeds {sorted(overlap)} were used by demonstrations in {dataset}")
+    train_run(cfg, run_dir)
+    train_s, samples_per_s, steps = train_time(run_dir)
     res = evaluate_policy(
-        policy_dir,
+        cfg.policy_dir,
         cell.env,
         cell.task,
-        n,
+        scale.episodes,
         seed=EVAL_SEED_START,
         n_envs=n_envs,
         max_steps=episode_cap(scale, cell),
         progress=False,
+        device="cuda" if torch.cuda.is_available() else None,
     )
+    check_held_out(cell, dataset, res)
     result_dir = results / cell.run
     result_dir.mkdir(parents=True, exist_ok=True)
-    res.to_json(result_dir / cell.result_name.replace("result", "eval"))
-    fingerprint = policy_fingerprint(load_policy(policy_dir))
+    res.to_json(results / cell.eval_path)
+    fingerprint = policy_fingerprint(load_policy(cfg.policy_dir))
     lo, hi = res.interval()
     result = {
         "cell": cell.key,
@@ -384,17 +341,20 @@ def run_cell(scale: Scale, cell: Cell, out: Path, results: Path, n_envs: int, co
         "encoder": cell.encoder,
         "backbone": cell.backbone,
         "seed": cell.seed,
-        "multiple": cell.multiple,
         "success": res.successes,
         "n": res.n_episodes,
         "success_rate": res.success_rate,
         "interval": [lo, hi],
+        "episode_success": [bool(e.success) for e in res.episodes],
         "train_wall_s": train_s,
         "eval_wall_s": res.wall_s,
-        "steps": stop,
+        "steps": cell.steps,
         "samples_per_s": samples_per_s,
+        "loss_curve": loss_curve(cfg.out_dir / "metrics.jsonl"),
         "policy_fingerprint": fingerprint,
-        "eval_seeds": [EVAL_SEED_START, EVAL_SEED_START + n - 1],
+        "eval_seeds": [EVAL_SEED_START, EVAL_SEED_START + scale.episodes - 1],
+        "demo_seeds": [int(s) for s in _store_seeds(dataset)],
+        "held_out": "no evaluation episode starts from a demonstration's object/goal positions (checked)",
         "settings": settings,
         "git": git_commit(),
         "load_avg": load_average(),
@@ -403,26 +363,32 @@ def run_cell(scale: Scale, cell: Cell, out: Path, results: Path, n_envs: int, co
         "command": command,
         "finished_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
     }
-    atomic_write_json(result_dir / cell.result_name, result)
+    atomic_write_json(results / cell.result_path, result)
     return result
 
 
+def _store_seeds(dataset: Path) -> list[int]:
+    from geoprop_fk.data import EpisodeStore
+
+    return EpisodeStore(dataset).episode_seeds.tolist()
+
+
 def regenerate_policies(scale: Scale, cells: list[Cell], out: Path, results: Path) -> dict[str, str]:
-    """Train (resuming) the saved policy of every planned cell that is not a curve snapshot, and
-    evaluate nothing: the policies under ``out`` are a cache, so a fresh checkout rebuilds them
-    from the same data, seed and settings (for the drift notebook's full mode). Returns
-    {cell: "identical" | "differs" | "no fingerprint"}: the rebuilt policy's fingerprint against
-    the one its result file was evaluated with (CPU training repeats bit for bit when the thread
-    count, the library versions and the CPU type are the same)."""
+    """Train (resuming) the saved policy of every planned cell, and evaluate nothing: the policies
+    under ``out`` are a cache, so a fresh checkout rebuilds them from the same data, seed and
+    settings (for the drift notebook's full mode). Returns {cell: "identical" | "differs" | "no
+    fingerprint"}: the rebuilt policy's fingerprint against the one its result file was evaluated
+    with (CPU training repeats bit for bit when the thread count, the library versions and the CPU
+    type are the same)."""
     import torch
 
     from geoprop_fk.evaluation import load_policy
     from geoprop_fk.evaluation.drift_study import fingerprint_matches, policy_fingerprint
 
     outcome: dict[str, str] = {}
-    for cell in unique_results([c for c in cells if c.multiple is None]):
+    for cell in unique_results(cells):
         run_dir, _, _, cfg = prepare_run(scale, cell, out)
-        train_to(cfg, steps_of(scale, cfg, snapshot_at(scale, cell)), run_dir)
+        train_run(cfg, run_dir)
         policy = load_policy(cfg.policy_dir)
         fingerprint = policy_fingerprint(policy)
         saved = (read_json(results / cell.result_path) or {}).get("policy_fingerprint")
@@ -445,7 +411,7 @@ def result_status(scale: Scale, cell: Cell, results: Path) -> tuple[str, dict[st
     result = read_json(results / cell.result_path)
     if result is None:
         return "missing", None, ""
-    diff = settings_diff(with_policy_defaults(result.get("settings")), run_settings(scale, cell))
+    diff = settings_diff(result.get("settings"), run_settings(scale, cell))
     if diff:
         return "refused", result, "; ".join(diff)
     return "done", result, ""
@@ -585,7 +551,7 @@ def main(argv: list[str] | None = None) -> int:
         return 0 if all(v != "differs" for v in same.values()) else 3
     if not args.report:
         print(
-            f"study: {scale.name} scale, {len(unique_results(cells))} runs/snapshots -> {out} (results: {results})",
+            f"study: {scale.name} scale, {len(unique_results(cells))} runs -> {out} (results: {results})",
             flush=True,
         )
         outcome = run_study(scale, cells, out, results, args.max_minutes, args.n_envs or scale.n_envs, command)
@@ -599,7 +565,6 @@ def main(argv: list[str] | None = None) -> int:
         report_file,
         command,
         result_status,
-        SIZING if scale.name == "mini" else "",
         out=out,
     )
     print(f"study: report {path}", flush=True)

@@ -1,9 +1,10 @@
 """The study's scales, tables and cells (what ``benchmarks/study.py`` runs, in which order).
 
-A *cell* is one number of one table: (table, task, variant[, backbone][, seed][, multiple]).
-A *run* is one training run (its folder, checkpoint and saved policy); the main and ablation
-tables share a run where their (task, variant, backbone, seed) agree, and the learning curve's
-1x / 2x / 4x cells are snapshots of one run trained to 4x.
+A *cell* is one number of one table: (table, task, variant, backbone, seed, steps). A *run* is
+one training run (its folder, checkpoint and saved policy); tables share a run where their
+(task, variant, backbone, seed, steps) agree: the ablation's GeoProp is the main table's run,
+and so is the learning curve's point at the main table's step count. Every other curve point is
+a run with its own full schedule.
 """
 
 from __future__ import annotations
@@ -32,9 +33,11 @@ ABLATION_VARIANTS = (
 ENCODER_OF = {v: ("vanilla" if v == "vanilla_matched" else v) for v in (*MAIN_VARIANTS, *ABLATION_VARIANTS)}
 #: The joint-space tabletop tasks (every other task name is a MetaWorld task).
 TABLETOP_TASKS = ("press_button", "push_puck", "pick_place")
-#: Evaluation env seeds start here: ``collect_demos(seed=0)`` uses seeds 0 .. 2n-1 at most
-#: (``max_attempts = 2n``), so 10,000+ is disjoint from every demonstration (checked per cell).
+#: Evaluation env seeds start here, far from every demonstration seed (training seed s collects
+#: its demonstrations from seed DEMO_SEED_STRIDE * s upwards, at most 2n attempts); held-out is
+#: checked per cell on the initial configurations themselves (evaluation.heldout.shared_configs).
 EVAL_SEED_START = 10_000
+DEMO_SEED_STRIDE = 1_000
 
 
 class StudyError(GeoPropError):
@@ -46,17 +49,44 @@ def env_of(task: str) -> str:
 
 
 @dataclass(frozen=True)
+class EnvSettings:
+    """What a scale fixes per environment kind (images, camera, grounding grid, episode cap).
+
+    Attributes:
+        image_size: recorded images (square, px); crop: the policy's crop (px).
+        camera: the env camera the policy sees.
+        sampling_stride: the backbone level the EE is sampled from (None: 16, the paper's).
+        max_steps: evaluation episode cap (None: the task's own).
+        ee_position_key: the grounded point in Cartesian mode (MetaWorld: ``ee_pos`` = the hand
+            body, ``tcp_pos`` = between the fingers).
+    """
+
+    image_size: int
+    crop: int
+    camera: str
+    sampling_stride: int | None = None
+    max_steps: int | None = None
+    ee_position_key: str = "ee_pos"
+
+    @property
+    def cells_across_crop(self) -> int:
+        """Feature cells of the sampling grid across the crop (cell j centred on pixel stride * j)."""
+        return len(range(0, self.crop, self.sampling_stride or 16))
+
+
+@dataclass(frozen=True)
 class Scale:
-    """Everything one scale of the study fixes (sizes, steps, tasks, episodes).
+    """Everything one scale of the study fixes (sizes, steps, tasks, seeds, episodes).
 
     ``steps`` > 0 trains every main/ablation run for that many optimiser steps; 0 means
-    ``epochs`` passes (the paper's protocol). The learning curve trains one run per variant to
-    ``curve_multiples[-1] * curve_base`` steps (or epochs) and evaluates snapshots.
+    ``epochs`` passes (the paper's protocol). Every learning-curve point is a run with its own
+    full schedule of ``curve_steps[i]`` steps (epochs when ``steps`` is 0); the point equal to
+    the main table's is the main table's run.
     """
 
     name: str
-    image_size: int
-    crop: int
+    tabletop: EnvSettings
+    metaworld: EnvSettings
     backbones: tuple[str, ...]
     backbone_width: int
     d_model: int
@@ -68,22 +98,27 @@ class Scale:
     batch_size: int
     lr: float
     demos: int
-    episodes: int  # evaluation episodes per training seed
+    episodes: int  # evaluation episodes per training seed (the same env seeds for every seed and variant)
     seeds: tuple[int, ...]
     steps: int
     epochs: int
-    curve_base: int  # steps (or epochs when steps == 0) of the curve's 1x
     main_tasks: tuple[str, ...]  # priority order
     main_extra_tasks: tuple[str, ...]  # as far as the budget allows (after the curve and ablation)
     curve_tasks: tuple[str, ...]
     ablation_tasks: tuple[str, ...]
-    curve_multiples: tuple[int, ...] = (1, 2, 4)
-    max_episode_steps: int | None = None  # MetaWorld episode cap in evaluation (None: the task's 500)
-    tabletop_max_steps: int | None = None  # tabletop episode cap (None: the task's own limit)
+    curve_steps: tuple[int, ...] = ()
+    ablation_seeds: tuple[int, ...] | None = None  # None: ``seeds``
+    curve_seeds: tuple[int, ...] | None = None  # None: ``seeds``
+    prediction_type: str = "epsilon"
+    lookahead_steps: int = 1
+    history_stride: int = 1
+    global_pool_level: int = -1
+    #: every training seed trains on its own demonstrations (collected from DEMO_SEED_STRIDE * seed):
+    #: the seed then replicates data, initial weights and data order together
+    demos_per_seed: bool = False
     n_envs: int = 2
+    num_workers: int = 0  # DataLoader workers of the training runs (0: load in the training process)
     paper_preset: bool = False
-    tabletop_camera: str = "front"
-    metaworld_camera: str = "corner"
     default_tables: tuple[str, ...] = TABLES
     notes: str = ""
 
@@ -91,11 +126,19 @@ class Scale:
     def unit(self) -> str:
         return "steps" if self.steps > 0 else "epochs"
 
+    @property
+    def main_amount(self) -> int:
+        """Steps (or epochs) of a main/ablation run."""
+        return self.steps if self.steps > 0 else self.epochs
+
+    def env(self, kind: str) -> EnvSettings:
+        return self.tabletop if kind == "tabletop" else self.metaworld
+
 
 QUICK = Scale(
     name="quick",
-    image_size=48,
-    crop=40,
+    tabletop=EnvSettings(image_size=48, crop=40, camera="front", sampling_stride=8, max_steps=12),
+    metaworld=EnvSettings(image_size=48, crop=40, camera="corner", sampling_stride=8, max_steps=12),
     backbones=("resnet18",),
     backbone_width=8,
     d_model=16,
@@ -108,26 +151,33 @@ QUICK = Scale(
     lr=1e-3,
     demos=3,
     episodes=2,
-    seeds=(0,),
+    seeds=(0, 1),
     steps=6,
     epochs=1,
-    curve_base=2,
+    curve_steps=(3, 6),
+    ablation_seeds=(0,),
+    curve_seeds=(0,),
+    prediction_type="sample",
+    lookahead_steps=2,
+    history_stride=2,
+    demos_per_seed=True,
     main_tasks=("sweep-into", "press_button"),
     main_extra_tasks=(),
     curve_tasks=("sweep-into",),
     ablation_tasks=("sweep-into",),
-    max_episode_steps=12,
-    tabletop_max_steps=12,
     n_envs=1,
     default_tables=("main",),
     notes="machinery check only: a few steps, numbers mean nothing",
 )
 
-#: The CPU miniature (sized in benchmarks/study.py's docstring from measured samples/s).
+#: The CPU study (2-core machine), with the settings the pilot chose (RESULTS.md, settings;
+#: BENCHMARKS.md, "Study pilot").
 MINI = Scale(
     name="mini",
-    image_size=96,
-    crop=84,
+    tabletop=EnvSettings(image_size=64, crop=56, camera="front", sampling_stride=4),
+    metaworld=EnvSettings(
+        image_size=64, crop=56, camera="corner", sampling_stride=4, max_steps=200, ee_position_key="tcp_pos"
+    ),
     backbones=("resnet18",),
     backbone_width=16,
     d_model=64,
@@ -136,28 +186,31 @@ MINI = Scale(
     n_action_steps=8,
     ddim_steps=10,
     precision="fp32",
-    batch_size=64,
-    lr=1e-3,  # the main job's short-schedule rate: 1e-4 left the noise loss at 0.13 after 800 steps, 1e-3 0.025
-    demos=25,
+    batch_size=32,
+    lr=1e-3,  # the short schedule's rate: 1e-4 left the loss 5x higher after 800 steps (main job)
+    demos=20,
     episodes=50,
-    seeds=(0,),
-    steps=1000,
+    seeds=(0, 1, 2),
+    steps=800,
     epochs=1,
-    curve_base=400,
-    notes="the CPU miniature for the 2-core machine (sized from measured samples/s, see below)",
-    main_tasks=("sweep-into", "push-wall", "pick-place-wall", "sweep", "press_button"),
-    main_extra_tasks=("push", "basketball", "hand-insert", "pick-place", "button-press"),
-    curve_tasks=("sweep-into",),
-    ablation_tasks=("sweep-into",),
-    # the MetaWorld experts finish in 46-117 steps (sweep-into 46-64, pick-place-wall 74-117):
-    # 200 is 1.7x the longest, and a failing episode costs 200 steps instead of 500
-    max_episode_steps=200,
+    curve_steps=(400, 800, 1600),
+    ablation_seeds=(0, 1, 2),
+    curve_seeds=(0,),
+    prediction_type="sample",
+    lookahead_steps=8,
+    history_stride=2,
+    demos_per_seed=True,
+    notes="the CPU study for the 2-core machine (settings chosen by the pilot, see below)",
+    main_tasks=("press_button", "sweep-into", "push-wall"),
+    main_extra_tasks=(),
+    curve_tasks=("press_button",),
+    ablation_tasks=("press_button",),
 )
 
 PAPER = Scale(
     name="paper",
-    image_size=256,
-    crop=224,
+    tabletop=EnvSettings(image_size=256, crop=224, camera="front"),
+    metaworld=EnvSettings(image_size=256, crop=224, camera="corner"),
     backbones=("resnet18", "vit_base_patch16_224"),
     backbone_width=64,
     d_model=128,
@@ -173,11 +226,12 @@ PAPER = Scale(
     seeds=(0, 1),
     steps=0,
     epochs=100,
-    curve_base=25,
+    curve_steps=(25, 50, 100),
     main_tasks=("sweep-into", "push-wall", "pick-place-wall", "sweep", "push", "press_button"),
     main_extra_tasks=("basketball", "hand-insert", "pick-place", "button-press"),
     curve_tasks=("sweep-into",),
     ablation_tasks=("sweep-into", "pick-place-wall"),
+    num_workers=4,
     paper_preset=True,
     notes="the paper's protocol: 224 px crops, ResNet-18 and ViT-B/16, 100 epochs, 2 seeds x 25 rollouts (GPU)",
 )
@@ -187,7 +241,7 @@ SCALES = {s.name: s for s in (QUICK, MINI, PAPER)}
 
 @dataclass(frozen=True)
 class Cell:
-    """One table entry and the run it reads."""
+    """One table entry and the run it reads (a run trained for ``steps`` steps, or epochs)."""
 
     table: str
     task: str
@@ -195,8 +249,7 @@ class Cell:
     backbone: str
     seed: int
     run: str  # run folder relative to the scale's output folder
-    result_name: str = "result.json"
-    multiple: int | None = None  # learning curve: snapshot after multiple * curve_base
+    steps: int
 
     @property
     def env(self) -> str:
@@ -208,9 +261,8 @@ class Cell:
 
     @property
     def key(self) -> str:
-        """``table/task/variant[@backbone][#seed][xN]``: unique within a plan."""
-        parts = f"{self.table}/{self.task}/{self.variant}"
-        return parts + self.suffix
+        """``table/task/variant[@backbone][#seed][/N]``: unique within a plan (N: a curve point)."""
+        return f"{self.table}/{self.task}/{self.variant}" + self.suffix
 
     @property
     def suffix(self) -> str:
@@ -219,30 +271,34 @@ class Cell:
             out += f"@{self.backbone}"
         if self.seed:
             out += f"#s{self.seed}"
-        if self.multiple is not None:
-            out += f"/{self.multiple}x"
+        if self.table == "curve":
+            out += f"/{self.steps}"
         return out
 
     @property
     def result_path(self) -> str:
-        return f"{self.run}/{self.result_name}"
+        return f"{self.run}/result.json"
+
+    @property
+    def eval_path(self) -> str:
+        return f"{self.run}/eval.json"
 
 
-def _run_name(task: str, variant: str, backbone: str, seed: int, scale: Scale, curve: bool) -> str:
+def _run_name(task: str, variant: str, backbone: str, seed: int, scale: Scale, steps: int) -> str:
     name = variant
     if len(scale.backbones) > 1:
         name += f"-{backbone}"
-    if len(scale.seeds) > 1:
+    if len(scale.seeds) > 1 or seed:
         name += f"-s{seed}"
-    if curve:
-        name += "-curve"
+    if steps != scale.main_amount:
+        name += f"-{steps}{scale.unit}"
     return f"{task}/{name}"
 
 
 def plan(scale: Scale, tables: tuple[str, ...] | None = None, tasks: tuple[str, ...] | None = None) -> list[Cell]:
-    """Every cell of the selected tables in run order: the main table's core tasks, the learning
-    curve, the ablation, then the main table's extra tasks; within a task GeoProp, Vanilla,
-    No-Proprio first. ``tasks`` replaces every selected table's task list."""
+    """Every cell of the selected tables in run order: the main table's core tasks (seed by seed:
+    all variants of seed 0, then seed 1, ...), the learning curve, the ablation, then the main
+    table's extra tasks. ``tasks`` replaces every selected table's task list."""
     tables = tuple(tables or scale.default_tables)
     bad = sorted(set(tables) - set(TABLES))
     if bad:
@@ -251,23 +307,22 @@ def plan(scale: Scale, tables: tuple[str, ...] | None = None, tasks: tuple[str, 
     main_extra = () if tasks is not None else scale.main_extra_tasks
     curve_tasks = tasks if tasks is not None else scale.curve_tasks
     ablation_tasks = tasks if tasks is not None else scale.ablation_tasks
+    seeds_of = {
+        "main": scale.seeds,
+        "curve": scale.curve_seeds or scale.seeds,
+        "ablation": scale.ablation_seeds or scale.seeds,
+    }
 
     def block(table: str, task_list: tuple[str, ...], variants: tuple[str, ...]) -> list[Cell]:
-        cells = []
-        for task in task_list:
-            for backbone in scale.backbones:
-                for variant in variants:
-                    for seed in scale.seeds:
-                        if table == "curve":
-                            run = _run_name(task, variant, backbone, seed, scale, curve=True)
-                            cells += [
-                                Cell(table, task, variant, backbone, seed, run, f"result_{m}x.json", m)
-                                for m in scale.curve_multiples
-                            ]
-                        else:
-                            run = _run_name(task, variant, backbone, seed, scale, curve=False)
-                            cells.append(Cell(table, task, variant, backbone, seed, run))
-        return cells
+        amounts = scale.curve_steps if table == "curve" else (scale.main_amount,)
+        return [
+            Cell(table, task, variant, backbone, seed, _run_name(task, variant, backbone, seed, scale, steps), steps)
+            for task in task_list
+            for backbone in scale.backbones
+            for seed in seeds_of[table]
+            for steps in amounts
+            for variant in variants
+        ]
 
     order: list[Cell] = []
     if "main" in tables:
@@ -300,19 +355,27 @@ def policy_config(scale: Scale, cell: Cell, state_hidden: int | None = None) -> 
     """The cell's :class:`PolicyConfig` (state_hidden only for ``vanilla_matched``)."""
     from geoprop_fk.policy import PolicyConfig
 
-    env = cell.env
+    env = scale.env(cell.env)
     common: dict[str, Any] = {
         "encoder": cell.encoder,
-        "state_mode": "joint" if env == "tabletop" else "cartesian",
-        "camera": scale.tabletop_camera if env == "tabletop" else scale.metaworld_camera,
+        "state_mode": "joint" if cell.env == "tabletop" else "cartesian",
+        "camera": env.camera,
         "backbone": cell.backbone,
         "state_hidden": state_hidden,
+        "prediction_type": scale.prediction_type,
+        "lookahead_steps": scale.lookahead_steps,
+        "history_stride": scale.history_stride,
+        "global_pool_level": scale.global_pool_level,
+        "sampling_stride": env.sampling_stride,
+        "image_size": None,  # the demonstrations are recorded at the policy's image size
+        "crop_size": (env.crop, env.crop),
     }
+    if cell.env == "metaworld":
+        common["ee_position_key"] = env.ee_position_key
     if scale.paper_preset:
         return PolicyConfig.paper(**common)
     return PolicyConfig.cpu(
         **common,
-        crop_size=(scale.crop, scale.crop),
         backbone_width=scale.backbone_width,
         d_model=scale.d_model,
         down_dims=scale.down_dims,
@@ -323,23 +386,10 @@ def policy_config(scale: Scale, cell: Cell, state_hidden: int | None = None) -> 
     )
 
 
-def run_total(scale: Scale, cell: Cell) -> int:
-    """Steps (or epochs) of the cell's run schedule."""
-    base = scale.steps if scale.steps > 0 else scale.epochs
-    if cell.table == "curve":
-        return scale.curve_multiples[-1] * scale.curve_base
-    return base
-
-
-def snapshot_at(scale: Scale, cell: Cell) -> int:
-    """Steps (or epochs) after which the cell's result is taken."""
-    return cell.multiple * scale.curve_base if cell.multiple is not None else run_total(scale, cell)
-
-
 def _probe(scale: Scale, cell: Cell) -> tuple[Any, int]:
     """(camera, action size) of the cell's env, without rendering."""
-    pcfg = policy_config(scale, cell)
-    return _env_probe(cell.env, cell.task, scale.image_size, pcfg.camera)
+    env = scale.env(cell.env)
+    return _env_probe(cell.env, cell.task, env.image_size, env.camera)
 
 
 @cache
@@ -376,7 +426,7 @@ def matched_state_hidden(scale: Scale, task: str, backbone: str) -> dict[str, in
     counts give the slope and the width is solved, then checked by building it.
     Returns {state_hidden, params, geoprop_params, vanilla_params}.
     """
-    cell = Cell("ablation", task, "geoprop", backbone, 0, "")
+    cell = Cell("ablation", task, "geoprop", backbone, 0, "", scale.main_amount)
     van = replace(cell, variant="vanilla_matched")
     geoprop = parameter_count(scale, cell)
     d = scale.d_model if not scale.paper_preset else policy_config(scale, van).d_model
@@ -391,7 +441,17 @@ def matched_state_hidden(scale: Scale, task: str, backbone: str) -> dict[str, in
 
 def episode_cap(scale: Scale, cell: Cell) -> int | None:
     """The evaluation episode limit of the cell's env (None: the task's own)."""
-    return scale.tabletop_max_steps if cell.env == "tabletop" else scale.max_episode_steps
+    return scale.env(cell.env).max_steps
+
+
+def demo_seed(scale: Scale, seed: int) -> int:
+    """First env seed of the demonstrations training seed ``seed`` uses."""
+    return DEMO_SEED_STRIDE * seed if scale.demos_per_seed else 0
+
+
+def demo_name(scale: Scale, seed: int) -> str:
+    """The demonstration store of a training seed, relative to ``<out>/<task>/``."""
+    return f"demos_s{seed}.zarr" if scale.demos_per_seed else "demos.zarr"
 
 
 def run_settings(scale: Scale, cell: Cell) -> dict[str, Any]:
@@ -400,19 +460,19 @@ def run_settings(scale: Scale, cell: Cell) -> dict[str, Any]:
     if cell.variant == "vanilla_matched":
         state_hidden = matched_state_hidden(scale, cell.task, cell.backbone)["state_hidden"]
     pcfg = policy_config(scale, cell, state_hidden)
+    size = scale.env(cell.env).image_size
     return {
         "env": cell.env,
         "task": cell.task,
         "variant": cell.variant,
-        "demos": {"n": scale.demos, "image_size": [scale.image_size, scale.image_size], "seed": 0},
+        "demos": {"n": scale.demos, "image_size": [size, size], "seed": demo_seed(scale, cell.seed)},
         "policy": pcfg.to_dict(),
         "train": {
-            scale.unit: run_total(scale, cell),
+            scale.unit: cell.steps,
             "batch_size": scale.batch_size,
             "lr": scale.lr,
             "precision": scale.precision,
             "seed": cell.seed,
-            **({"curve_base": scale.curve_base} if cell.table == "curve" else {}),
         },
         "eval": {
             "episodes": scale.episodes,

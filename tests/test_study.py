@@ -10,6 +10,7 @@ from dataclasses import replace
 from pathlib import Path
 
 import pytest
+import torch
 
 BENCH = Path(__file__).resolve().parents[1] / "benchmarks"
 sys.path.insert(0, str(BENCH))
@@ -21,8 +22,11 @@ import study_report  # noqa: E402
 from geoprop_fk.evaluation.stats import wilson_interval  # noqa: E402
 
 
-def fake_result(scale: sp.Scale, cell: sp.Cell, out: Path, k: int, n: int, **settings_change: object) -> dict:
-    """A result file as run_cell writes it (without training), settings optionally changed."""
+def fake_result(
+    scale: sp.Scale, cell: sp.Cell, out: Path, k: int, n: int, first: int = 0, **settings_change: object
+) -> dict:
+    """A result file as run_cell writes it (without training): episodes ``first .. first + k - 1``
+    succeed; settings optionally changed."""
     settings = sp.run_settings(scale, cell)
     for key, value in settings_change.items():
         section, name = key.split("__")
@@ -30,14 +34,18 @@ def fake_result(scale: sp.Scale, cell: sp.Cell, out: Path, k: int, n: int, **set
     lo, hi = wilson_interval(k, n)
     result = {
         "cell": cell.key,
+        "seed": cell.seed,
         "success": k,
         "n": n,
         "success_rate": k / n,
         "interval": [lo, hi],
+        "episode_success": [first <= e < first + k for e in range(n)],
         "train_wall_s": 60.0,
         "eval_wall_s": 30.0,
-        "steps": sp.snapshot_at(scale, cell),
+        "steps": cell.steps,
         "samples_per_s": 50.0,
+        "loss_curve": {"step": [1, 2], "loss": [1.0, 0.5], "val_step": [2], "val_loss": [0.6]},
+        "git": {"commit": "abcdef0123", "dirty": False},
         "settings": settings,
     }
     study.atomic_write_json(out / cell.result_path, result)
@@ -45,38 +53,52 @@ def fake_result(scale: sp.Scale, cell: sp.Cell, out: Path, k: int, n: int, **set
 
 
 # ---------------------------------------------------------------------------- the plan
-def test_miniature_plan_runs_the_core_main_table_first_and_shares_runs() -> None:
+def test_cpu_plan_runs_the_main_table_seed_by_seed_and_shares_runs() -> None:
     cells = sp.plan(sp.MINI)
     keys = [c.key for c in cells]
     assert len(set(keys)) == len(keys)
-    assert keys[:3] == ["main/sweep-into/geoprop", "main/sweep-into/vanilla", "main/sweep-into/no_proprio"]
+    first_task = sp.MINI.main_tasks[0]
+    assert keys[:6] == [f"main/{first_task}/{v}" for v in sp.MAIN_VARIANTS] + [
+        f"main/{first_task}/{v}#s1" for v in sp.MAIN_VARIANTS
+    ]
+    main = [c for c in cells if c.table == "main"]
+    assert len(main) == 3 * len(sp.MINI.seeds) * (len(sp.MINI.main_tasks) + len(sp.MINI.main_extra_tasks))
+    assert len(sp.MINI.seeds) >= 3 and {c.seed for c in main} == set(sp.MINI.seeds)
     tables = [c.table for c in cells]
-    core_end = 3 * len(sp.MINI.main_tasks)
-    assert set(tables[:core_end]) == {"main"}
-    assert [c.task for c in cells[:core_end:3]] == list(sp.MINI.main_tasks)
-    # then the curve, the ablation, and the main table's extra tasks
     first = {t: tables.index(t) for t in sp.TABLES}
     assert first["main"] < first["curve"] < first["ablation"]
-    assert {c.task for c in cells[tables.index("ablation") + len(sp.ABLATION_VARIANTS) :]} == set(
-        sp.MINI.main_extra_tasks
+    # every variant of a (task, seed) trains on the same demonstrations; seeds on their own
+    assert len({sp.run_settings(sp.MINI, c)["demos"]["seed"] for c in main if c.task == first_task}) == len(
+        sp.MINI.seeds
     )
-    assert "press_button" in sp.MINI.main_tasks and sp.env_of("press_button") == "tabletop"
-    # the ablation's GeoProp is the main table's run; the curve's snapshots share one run per variant
-    main_geoprop = next(c for c in cells if c.key == "main/sweep-into/geoprop")
-    abl_geoprop = next(c for c in cells if c.key == "ablation/sweep-into/geoprop")
+    by_run = {}
+    for c in main:
+        by_run.setdefault((c.task, c.seed), set()).add(json.dumps(sp.run_settings(sp.MINI, c)["demos"]))
+    assert all(len(v) == 1 for v in by_run.values())
+    # the ablation's GeoProp is the main table's run; so is the curve's point at the main step count
+    task = sp.MINI.ablation_tasks[0]
+    main_geoprop = next(c for c in cells if c.key == f"main/{task}/geoprop")
+    abl_geoprop = next(c for c in cells if c.key == f"ablation/{task}/geoprop")
     assert abl_geoprop.result_path == main_geoprop.result_path
-    assert sp.run_settings(sp.MINI, abl_geoprop) == sp.run_settings(sp.MINI, main_geoprop)
-    curve = [c for c in cells if c.table == "curve" and c.variant == "geoprop"]
-    assert [c.multiple for c in curve] == [1, 2, 4] and len({c.run for c in curve}) == 1
-    assert len({c.result_path for c in curve}) == 3 and curve[0].run != main_geoprop.run
-    assert [sp.snapshot_at(sp.MINI, c) for c in curve] == [sp.MINI.curve_base * m for m in (1, 2, 4)]
+    curve = [c for c in cells if c.table == "curve" and c.variant == "geoprop" and c.seed == 0]
+    assert [c.steps for c in curve] == list(sp.MINI.curve_steps) and sp.MINI.steps in sp.MINI.curve_steps
+    shared = [c for c in curve if c.steps == sp.MINI.steps]
+    curve_task = sp.MINI.curve_tasks[0]
+    assert shared[0].result_path == next(c for c in cells if c.key == f"main/{curve_task}/geoprop").result_path
+    assert len({c.run for c in curve}) == len(curve)  # every other point is a run of its own
+    assert {sp.run_settings(sp.MINI, c)["train"]["steps"] for c in curve} == set(sp.MINI.curve_steps)
     assert {c.variant for c in cells if c.table == "ablation"} == set(sp.ABLATION_VARIANTS)
-    assert len(sp.unique_results(cells)) == len(cells) - 1  # only the shared GeoProp ablation cell
+    # the grounding grid has at least the paper's density (14 cells at 224 px: >= 11 asked)
+    assert sp.MINI.tabletop.cells_across_crop >= 11 and sp.MINI.metaworld.cells_across_crop >= 11
+    pcfg = sp.policy_config(sp.MINI, main_geoprop)
+    assert pcfg.sampling_stride == sp.MINI.env(main_geoprop.env).sampling_stride
+    assert pcfg.prediction_type == sp.MINI.prediction_type and pcfg.lookahead_steps == sp.MINI.lookahead_steps
 
 
 def test_tables_and_tasks_select_cells_and_bad_names_are_refused() -> None:
     cells = sp.plan(sp.MINI, ("main",), ("push-wall",))
-    assert [c.key for c in cells] == [f"main/push-wall/{v}" for v in sp.MAIN_VARIANTS]
+    assert [c.key for c in cells[:3]] == [f"main/push-wall/{v}" for v in sp.MAIN_VARIANTS]
+    assert {c.task for c in cells} == {"push-wall"} and len(cells) == 3 * len(sp.MINI.seeds)
     with pytest.raises(sp.StudyError, match="unknown tables"):
         sp.plan(sp.MINI, ("mian",))
     with pytest.raises(sp.StudyError, match="push_wall"):
@@ -113,38 +135,55 @@ def test_parameter_matched_vanilla_has_geoprops_parameter_count() -> None:
     assert m["state_hidden"] > sp.QUICK.d_model
     slope = 8 + 1 + sp.QUICK.d_model  # one hidden unit: (proprio + bias) in, d_model out
     assert abs(m["params"] - m["geoprop_params"]) <= slope
-    cell = sp.Cell("ablation", "sweep-into", "vanilla_matched", "resnet18", 0, "x")
+    cell = sp.Cell("ablation", "sweep-into", "vanilla_matched", "resnet18", 0, "x", sp.QUICK.steps)
     assert sp.policy_config(sp.QUICK, cell, m["state_hidden"]).state_hidden == m["state_hidden"]
     assert sp.parameter_count(sp.QUICK, cell, m["state_hidden"]) == m["params"]
     assert sp.run_settings(sp.QUICK, cell)["policy"]["state_hidden"] == m["state_hidden"]
 
 
 # ---------------------------------------------------------------------------- bookkeeping
-def test_report_lists_missing_cells_and_numbers_from_the_result_files(tmp_path: Path) -> None:
-    scale = sp.MINI
-    cells = sp.plan(scale, ("main",), ("sweep-into", "push-wall"))
+def test_report_lists_missing_cells_numbers_and_paired_differences(tmp_path: Path) -> None:
+    scale = replace(sp.MINI, main_tasks=("sweep-into", "push-wall", "press_button"))
+    cells = sp.plan(scale, ("main",), ("sweep-into", "push-wall", "press_button"))
     report = tmp_path / "R.md"
     study_report.write_report(scale, cells, tmp_path, report, "cmd", study.result_status)
     text = report.read_text()
-    assert "## Missing cells (6)" in text
+    assert f"## Missing cells ({len(cells)})" in text
     for cell in cells:
         assert cell.key in text
-    fake_result(scale, cells[0], tmp_path, 7, 50)  # sweep-into geoprop
-    fake_result(scale, cells[3], tmp_path, 30, 50)  # push-wall geoprop
+    # sweep-into: GeoProp 20/50 on every seed (episodes 0-19), Vanilla 10/50 (episodes 0-9), No-Proprio 5/50
+    for cell in cells:
+        k = {
+            "sweep-into": {"geoprop": 20, "vanilla": 10, "no_proprio": 5},
+            "push-wall": {"geoprop": 3, "vanilla": 2, "no_proprio": 1},
+        }
+        if cell.task in k:
+            fake_result(scale, cell, tmp_path, k[cell.task][cell.variant], 50)
     study_report.write_report(scale, cells, tmp_path, report, "cmd", study.result_status)
     text = report.read_text()
-    lo, hi = wilson_interval(7, 50)
-    assert f"14 [{100 * lo:.0f}, {100 * hi:.0f}] / 98" in text  # ours beside the paper's 98
-    assert "## Missing cells (4)" in text and "main/sweep-into/geoprop (" not in text
-    assert re.search(r"\*\*mean\*\* \| 37\.0 \(2 tasks\)", text)  # (14 + 60) / 2
+    lo, hi = wilson_interval(60, 150)
+    assert f"| sweep-into | 40 [{100 * lo:.0f}, {100 * hi:.0f}] / 98 |" in text  # pooled seeds beside the paper's 98
+    assert "GeoProp 20, 20, 20; Vanilla 10, 10, 10; No-Proprio 5, 5, 5 | 3 x 50" in text
+    # the paired difference: +20 pp; every seed has the same 10 extra successes, so the bootstrap varies
+    # only the episodes
+    rows = [line for line in text.splitlines() if line.startswith("| sweep-into | off the floor (40%)")]
+    assert len(rows) == 1 and "+20.0 [" in rows[0] and "+30.0 [" in rows[0]
+    # push-wall: every variant below 15%: floor, in no pooled estimate
+    assert "| push-wall | floor (6%)" in text and "Floor (every variant below 15%; in no mean): push-wall." in text
+    assert "Pooled over the 1 tasks off the floor (sweep-into)" in text
+    assert "press_button | incomplete" in text
+    assert f"## Missing cells ({len(cells) - 18})" in text and "main/sweep-into/geoprop (" not in text
     assert (tmp_path / "study_main.png").is_file() and "![study_main](study_main.png)" in text
-    # a learning curve's rows are snapshots of one task: no mean over them
+    assert (
+        tmp_path / "study_loss_sweep-into.png"
+    ).is_file() and "![loss sweep-into](study_loss_sweep-into.png)" in text
+    # a learning curve's rows are its step counts
     curve = sp.plan(scale, ("curve",), ("sweep-into",))
     for cell in curve:
         fake_result(scale, cell, tmp_path, 5, 50)
     study_report.write_report(scale, cells + curve, tmp_path, report, "cmd", study.result_status)
     curve_section = report.read_text().split("## Learning curve")[1].split("\n## ")[0]
-    assert "sweep-into (4x)" in curve_section and "**mean**" not in curve_section
+    assert all(f"sweep-into ({n} steps)" in curve_section for n in scale.curve_steps)
 
 
 def test_result_with_other_settings_is_refused_not_reported(tmp_path: Path) -> None:
@@ -164,27 +203,6 @@ def test_result_with_other_settings_is_refused_not_reported(tmp_path: Path) -> N
     study.atomic_write_json(run_dir / "settings.json", {**sp.run_settings(scale, cells[1]), "task": "push"})
     with pytest.raises(sp.StudyError, match="task: saved 'push', now 'sweep-into'"):
         study.check_settings(run_dir, sp.run_settings(scale, cells[1]), cells[1])
-
-
-def test_results_from_before_a_new_policy_field_still_count(tmp_path: Path) -> None:
-    """A field added to PolicyConfig after a cell ran (its default is what the run did) fills in;
-    the same field saved with another value is still refused."""
-    import json
-
-    scale = sp.QUICK
-    cells = sp.plan(scale, ("main",), ("sweep-into",))
-    fake_result(scale, cells[0], tmp_path, 1, 2)
-    path = tmp_path / cells[0].result_path
-    result = json.loads(path.read_text())
-    del result["settings"]["policy"]["global_pool_level"]  # written before the field existed
-    study.atomic_write_json(path, result)
-    assert study.result_status(scale, cells[0], tmp_path)[0] == "done"
-    run_dir = tmp_path / cells[0].run
-    study.atomic_write_json(run_dir / "settings.json", result["settings"])
-    study.check_settings(run_dir, sp.run_settings(scale, cells[0]), cells[0])  # no StudyError
-    fake_result(scale, cells[0], tmp_path, 1, 2, policy__global_pool_level=0)
-    state, _, why = study.result_status(scale, cells[0], tmp_path)
-    assert state == "refused" and "policy.global_pool_level: saved 0, now -1" in why
 
 
 def test_rerun_skips_complete_cells_and_max_minutes_stops(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
@@ -335,13 +353,15 @@ def test_quick_study_end_to_end_resumes_skips_and_refuses(tmp_path: Path, capsys
 
     scale = sp.QUICK
     out = tmp_path / "study"
-    results = tmp_path / "results"  # as the miniature's tracked folder: apart from the outputs
+    results = tmp_path / "results"  # as the CPU study's tracked folder: apart from the outputs
     cells = sp.plan(scale, ("main", "curve"))
+    runs = sp.unique_results(cells)
+    assert len(runs) < len(cells)  # the curve's point at the main step count is the main run
     # an interrupted cell: its run trained half way and checkpointed, no result
     first = cells[0]
     settings = sp.run_settings(scale, first)
     study.check_settings(out / first.run, settings, first)
-    dataset = study.ensure_demos(scale, out, first.task, first.env)
+    dataset = study.ensure_demos(scale, out, first.task, first.env, first.seed)
     cfg = study.train_config(scale, first, out, dataset, settings)
     train(replace(cfg, stop_after_steps=scale.steps // 2))
     assert study.checkpoint_step(cfg) == scale.steps // 2
@@ -354,39 +374,90 @@ def test_quick_study_end_to_end_resumes_skips_and_refuses(tmp_path: Path, capsys
         assert (results / cell.result_path).is_file() and not (out / cell.result_path).exists(), cell.key
     sessions = [json.loads(x) for x in (out / first.run / "sessions.jsonl").read_text().splitlines()]
     assert [(s["from_step"], s["to_step"]) for s in sessions] == [(scale.steps // 2, scale.steps)]  # resumed
-    curve_sessions = (out / "sweep-into" / "geoprop-curve" / "sessions.jsonl").read_text().splitlines()
-    assert [json.loads(s)["to_step"] for s in curve_sessions] == [scale.curve_base * m for m in (1, 2, 4)]
+    # every curve point is a run with its own full schedule
+    for cell in (c for c in cells if c.table == "curve"):
+        ckpt = torch.load(out / cell.run / "train" / "checkpoints" / "last.pt", map_location="cpu", weights_only=False)
+        assert ckpt["step"] == ckpt["total_steps"] == cell.steps
+    # seeds train on their own demonstrations, disjoint from the evaluation's configurations
+    demo_files = sorted(p.name for p in (out / first.task).glob("demos_s*.zarr"))
+    assert demo_files == [f"demos_s{s}.zarr" for s in scale.seeds]
     report = (out / "RESULTS_quick.md").read_text()
     for cell in cells:
         result = json.loads((results / cell.result_path).read_text())
         assert result["settings"] == sp.run_settings(scale, cell) and result["git"]["commit"]
         assert result["cpu"] == study.cpu_model() and result["cpu"]  # rebuilt weights can differ by CPU type
         assert result["eval_seeds"] == [sp.EVAL_SEED_START, sp.EVAL_SEED_START + scale.episodes - 1]
+        assert len(result["episode_success"]) == scale.episodes and sum(result["episode_success"]) == result["success"]
+        curve = result["loss_curve"]
+        assert curve["step"][-1] == cell.steps and len(curve["loss"]) == len(curve["step"]) and curve["val_loss"]
+        assert min(result["demo_seeds"]) == sp.demo_seed(scale, cell.seed)
         lo, hi = result["interval"]
         assert f"{100 * result['success_rate']:.0f} [{100 * lo:.0f}, {100 * hi:.0f}]" in report
-    assert "## Missing cells (0)" in report and len(re.findall(r"^\[\d+/\d+\] ", log, re.M)) == len(cells)
+        evaluation = json.loads((results / cell.eval_path).read_text())
+        assert all(e["initial_config"] for e in evaluation["episodes"])
+    assert "## Missing cells (0)" in report and len(re.findall(r"^\[\d+/\d+\] ", log, re.M)) == len(runs)
+
+    # an evaluation that starts where a demonstration did is refused (checked on the positions)
+    from geoprop_fk.data import EpisodeStore
+    from geoprop_fk.evaluation import EvaluationResult
+    from geoprop_fk.sim.collect import collect_demos
+
+    evaluation = EvaluationResult.from_json(results / first.eval_path)
+    replay = collect_demos(
+        first.env, first.task, 1, tmp_path / "replay.zarr", image_size=(48, 48), seed=sp.EVAL_SEED_START, progress=False
+    )
+    # the scripted demo of seed 10000 may fail and be replaced by the next seed: name the one recorded
+    (replayed,) = (int(s) for s in EpisodeStore(replay.path).episode_seeds)
+    expected = rf"1 evaluation episodes start where a demonstration did \(demo seed {replayed} = eval seed {replayed}\)"
+    with pytest.raises(sp.StudyError, match=expected):
+        study.check_held_out(first, replay.path, evaluation)
 
     # rerun: every cell complete, nothing trains or evaluates
     assert study.main(args) == 0
     log = capsys.readouterr().out
-    assert log.count("skipped") == len(cells)
+    assert log.count("skipped") == len(runs)
     assert len((out / first.run / "sessions.jsonl").read_text().splitlines()) == 1
 
     # a fresh checkout: the outputs (demos, checkpoints) are gone, the result files are enough
     shutil.rmtree(out)
     assert study.main(args) == 0
-    assert capsys.readouterr().out.count("skipped") == len(cells) and not (out / first.task / "demos.zarr").exists()
+    assert capsys.readouterr().out.count("skipped") == len(runs) and not (out / first.task).exists()
     # ... and --policies rebuilds the evaluated policies bit for bit (for the drift notebook), evaluating nothing
-    assert study.main([*args, "--policies"]) == 0
+    main_cells = [c for c in cells if c.table == "main"]
+    assert study.main([*args[:3], *args[4:], "--policies"]) == 0
     log = capsys.readouterr().out
-    rebuilt = [c for c in sp.unique_results(cells) if c.multiple is None]
-    assert log.count("(identical to ") == len(rebuilt) > 0, log
-    assert all((out / c.run / "train" / "policy" / "config.json").is_file() for c in rebuilt)
-    assert not any((out / c.run / "eval.json").exists() for c in rebuilt)
+    assert log.count("(identical to ") == len(main_cells) > 0, log
+    assert all((out / c.run / "train" / "policy" / "config.json").is_file() for c in main_cells)
+    assert not any((out / c.run / "eval.json").exists() for c in main_cells)
 
     # a changed setting is refused, never mixed into the table
     assert study.main([*args, "--episodes", "3"]) == 2
     log = capsys.readouterr().out
-    assert log.count("REFUSED") == len(cells)
+    assert log.count("REFUSED") == len(runs)
     report = (out / "RESULTS_quick.md").read_text()
     assert f"## Refused cells ({len(cells)}" in report and "eval.episodes: saved 2, now 3" in report
+
+
+@pytest.mark.slow
+def test_the_paper_path_runs_on_the_cpu_at_a_tiny_size(tmp_path: Path) -> None:
+    """``--paper``'s path (the paper preset's ResNet-18 and UNet, bf16 autocast, an epoch schedule,
+    DataLoader workers) end to end at 48 px on two demonstrations: what a GPU run takes unchanged."""
+    tiny = replace(
+        sp.PAPER,
+        tabletop=sp.EnvSettings(48, 40, "front", max_steps=4),
+        backbones=("resnet18",),
+        demos=2,
+        episodes=1,
+        seeds=(0,),
+        epochs=1,
+        main_tasks=("press_button",),
+        main_extra_tasks=(),
+    )
+    cell = sp.plan(tiny, ("main",))[0]
+    result = study.run_cell(tiny, cell, tmp_path / "out", tmp_path / "results", 1, "test")
+    assert result["settings"]["train"] == {"epochs": 1, "batch_size": 64, "lr": 1e-4, "precision": "bf16", "seed": 0}
+    policy = result["settings"]["policy"]
+    assert (policy["backbone_width"], policy["down_dims"], policy["num_inference_steps"]) == (64, [256, 512, 1024], 100)
+    cfg = study.train_config(tiny, cell, tmp_path / "out", tmp_path / "demos.zarr", result["settings"])
+    assert cfg.num_workers == sp.PAPER.num_workers > 0
+    assert result["n"] == 1 and result["loss_curve"]["loss"]

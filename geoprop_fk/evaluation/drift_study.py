@@ -80,6 +80,66 @@ def drift_grid(
     ]
 
 
+def projection_shift(camera: Any, points_world: Any, point: DriftPoint) -> np.ndarray:
+    """|pixel with the drifted camera - pixel with ``camera``| of every point, (N,) px.
+
+    ``points_world``: (N, 3) EE positions (e.g. a dataset's), projected with the camera the policy
+    is given (its crop's camera, whose pixels are the feature grid's)."""
+    import torch
+
+    pts = torch.as_tensor(np.asarray(points_world, dtype=np.float64).reshape(-1, 3))
+    drifted = point.setting().cameras(camera)[0]
+    uv0, _, _ = camera.project(pts)
+    uv1, _, _ = drifted.project(pts)
+    return (uv1 - uv0).norm(dim=-1).numpy()
+
+
+def _round_sig(x: float, digits: int = 2) -> float:
+    return float(f"{x:.{digits}g}")
+
+
+def drift_grid_in_cells(
+    camera: Any,
+    points_world: Any,
+    stride: float,
+    cells: Sequence[float] = (0.5, 1.0, 2.0, 3.0),
+    translation_axes: Sequence[str] = tuple(TRANSLATION_AXES),
+    rotation_axes: Sequence[str] = tuple(ROTATION_AXES),
+    max_translation_cm: float = 50.0,
+    max_rotation_deg: float = 30.0,
+) -> list[DriftPoint]:
+    """A sweep whose magnitudes move the projected EE by ``cells`` feature cells (median over
+    ``points_world``), per axis: a drift that moves the point a cell hurts the grounding alike
+    on every axis, whatever centimetres or degrees it takes (the depth axis needs far more than
+    the others). Magnitudes are found by bisection on the measured median shift and rounded to
+    two significant digits; each axis starts with its zero. Axes that cannot reach a target
+    within the caps stop at the cap.
+    """
+    out: list[DriftPoint] = []
+    for kind, axes, cap in (
+        ("translation", translation_axes, max_translation_cm),
+        ("rotation", rotation_axes, max_rotation_deg),
+    ):
+        for axis in axes:
+            out.append(DriftPoint(kind, axis, 0.0))
+
+            def median_cells(m: float, kind: str = kind, axis: str = axis) -> float:
+                return float(np.median(projection_shift(camera, points_world, DriftPoint(kind, axis, m)))) / stride
+
+            magnitudes: list[float] = []
+            for target in cells:
+                lo, hi = 0.0, cap
+                if median_cells(hi) < target:
+                    magnitudes.append(cap)
+                    break
+                for _ in range(40):
+                    mid = (lo + hi) / 2
+                    lo, hi = (mid, hi) if median_cells(mid) < target else (lo, mid)
+                magnitudes.append(_round_sig(hi))
+            out += [DriftPoint(kind, axis, m) for m in dict.fromkeys(magnitudes)]
+    return out
+
+
 def _setting_key(setting: DriftSetting) -> tuple[float, ...]:
     t, r = setting.translation_m, setting.rotation_deg
     return (*np.round(np.asarray(t, dtype=float), 12), *np.round(np.asarray(r, dtype=float), 12))

@@ -267,8 +267,13 @@ def config_dict(cfg: TrainConfig) -> dict[str, Any]:
     return draccus.encode(cfg)
 
 
-def write_loss_plot(metrics_path: Path, png: Path) -> Path | None:
-    """Loss curves (train, validation) from metrics.jsonl as a PNG."""
+#: What the training loss measures, per ``PolicyConfig.prediction_type`` (the loss plot's label).
+LOSS_LABEL = {"epsilon": "noise MSE", "sample": "clean-chunk MSE"}
+
+
+def write_loss_plot(metrics_path: Path, png: Path, prediction_type: str = "epsilon") -> Path | None:
+    """Loss curves (train, validation) from metrics.jsonl as a PNG; the label names what the UNet
+    predicts (``prediction_type``)."""
     if not metrics_path.is_file():
         return None
     import matplotlib
@@ -281,7 +286,7 @@ def write_loss_plot(metrics_path: Path, png: Path) -> Path | None:
     val = [(r["step"], r["val_loss"]) for r in rows if "val_loss" in r]
     fig, ax = plt.subplots(figsize=(6, 3.5), dpi=110)
     if train:
-        ax.plot(*zip(*train, strict=True), label="train (noise MSE)", lw=1)
+        ax.plot(*zip(*train, strict=True), label=f"train ({LOSS_LABEL.get(prediction_type, prediction_type)})", lw=1)
     if val:
         ax.plot(*zip(*val, strict=True), "o-", label="validation (EMA weights)", ms=3)
     ax.set_xlabel("optimiser step")
@@ -334,7 +339,10 @@ class _Metrics:
 
 # ---------------------------------------------------------------------------- the loop
 def _batches(dataset: DemoWindowDataset, batches: list[list[int]], workers: int) -> Iterator[dict[str, torch.Tensor]]:
-    loader = torch.utils.data.DataLoader(dataset, batch_sampler=batches, num_workers=workers)
+    # pinned host memory makes the copies to a GPU asynchronous; on a CPU-only machine it is moot
+    loader = torch.utils.data.DataLoader(
+        dataset, batch_sampler=batches, num_workers=workers, pin_memory=torch.cuda.is_available()
+    )
     yield from loader
 
 
@@ -491,7 +499,7 @@ def train(cfg: TrainConfig) -> TrainResult:
         policy_dir = cfg.policy_dir
         _save_policy_atomically(unwrapped, policy_dir)
         ema.restore(unwrapped.parameters())
-        write_loss_plot(metrics.path, out / "loss.png")
+        write_loss_plot(metrics.path, out / "loss.png", cfg.policy.prediction_type)
     metrics.close()
     accelerator.wait_for_everyone()
     return TrainResult(
