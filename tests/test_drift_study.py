@@ -24,9 +24,11 @@ from geoprop_fk.evaluation.drift_study import (
     describe_crossings,
     draw_drift_comparison,
     drift_grid,
+    drift_grid_in_cells,
     first_drift_below,
     nominal_success,
     plot_drift_curves,
+    projection_shift,
     sweep_drifts,
 )
 from geoprop_fk.exceptions import GeoPropError
@@ -79,6 +81,33 @@ def test_rotation_drifts_turn_the_camera_axes_as_written_by_hand(degrees: float)
     pitched = DriftPoint("rotation", "pitch", degrees).setting().cameras(camera)[0]
     uv1 = np.asarray(pitched.project(ahead[None])[0][0])
     np.testing.assert_allclose(uv1 - uv0, [0.0, camera.fy * math.tan(math.radians(degrees))], atol=1e-6)
+
+
+def test_drift_sweep_in_cells_moves_the_projected_points_by_those_cells() -> None:
+    """projection_shift against fy tan(angle) for a point on the optical axis; each magnitude of
+    drift_grid_in_cells moves the median point by its target in cells (two significant digits),
+    every axis starts at zero, and the depth axis needs more centimetres than x for one cell."""
+    from geoprop_fk.assets import CALIB_DIR
+
+    camera = Camera.from_file(CALIB_DIR / "panda_front.json")
+    z = camera.T_cam_world.double().numpy()[2, :3]
+    ahead = camera.position_world.double().numpy() + z
+    shift = projection_shift(camera, ahead[None], DriftPoint("rotation", "pitch", 2.0))
+    np.testing.assert_allclose(shift, [camera.fy * math.tan(math.radians(2.0))], rtol=1e-9)
+
+    rng = np.random.default_rng(0)
+    points = np.array([0.45, 0.0, 0.25]) + rng.uniform(-0.15, 0.15, (40, 3))  # around the tabletop's workspace
+    stride, targets = 8.0, (0.5, 1.0, 2.0)
+    grid = drift_grid_in_cells(camera, points, stride, cells=targets)
+    for kind, axes in (("translation", ("x", "y", "z (depth)")), ("rotation", ("roll", "pitch", "yaw"))):
+        for axis in axes:
+            mags = [p.magnitude for p in grid if p.kind == kind and p.axis == axis]
+            assert mags[0] == 0.0 and mags == sorted(mags) and len(mags) == 1 + len(targets), (axis, mags)
+            for target, m in zip(targets, mags[1:], strict=True):
+                cells = np.median(projection_shift(camera, points, DriftPoint(kind, axis, m))) / stride
+                assert cells == pytest.approx(target, rel=0.06), (axis, m, cells)
+    one_cell = {a: [p.magnitude for p in grid if p.axis == a and p.magnitude > 0][1] for a in ("x", "z (depth)")}
+    assert one_cell["z (depth)"] > 2 * one_cell["x"], one_cell
 
 
 def test_drift_points_are_single_axis_drifts_in_metres_and_degrees() -> None:
