@@ -182,7 +182,9 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     scale = pilot_scale(args)
     changes = {
-        k: v for k, v in vars(args).items() if v is not None and k not in ("out", "log", "summary", "tasks", "variants")
+        k: v
+        for k, v in vars(args).items()
+        if v is not None and k not in ("out", "log", "summary", "report", "geometry", "decision", "tasks", "variants")
     }
     out = args.out / args.name
     print(f"pilot {args.name}: OMP_NUM_THREADS={os.environ.get('OMP_NUM_THREADS')}, {changes}", flush=True)

@@ -461,3 +461,57 @@ def test_the_paper_path_runs_on_the_cpu_at_a_tiny_size(tmp_path: Path) -> None:
     cfg = study.train_config(tiny, cell, tmp_path / "out", tmp_path / "demos.zarr", result["settings"])
     assert cfg.num_workers == sp.PAPER.num_workers > 0
     assert result["n"] == 1 and result["loss_curve"]["loss"]
+
+
+def test_pilot_records_each_cell_and_writes_its_report(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """study_pilot.py (run_cell replaced by a fake result): one JSON line per (task, variant) with
+    the options given, and PILOT.md with those lines, the geometry rows and the hand-written choice."""
+    import study_pilot
+
+    calls = []
+
+    def fake_run_cell(scale: sp.Scale, cell: sp.Cell, out: Path, results: Path, n_envs: int, command: str) -> dict:
+        calls.append((cell.task, cell.variant, scale.steps, scale.metaworld.sampling_stride))
+        result = {**fake_result(scale, cell, results, 3 if cell.variant == "geoprop" else 1, 10), "load_avg": [1.5]}
+        study.atomic_write_json(results / cell.result_path, result)
+        return result
+
+    monkeypatch.setattr(study_pilot.study, "run_cell", fake_run_cell)
+    log, geometry, decision = tmp_path / "pilot.jsonl", tmp_path / "geometry.json", tmp_path / "decision.md"
+    args = ["--name", "t1", "--steps", "1600", "--stride", "8", "--tasks", "press_button", "sweep-into"]
+    args += ["--episodes", "10", "--out", str(tmp_path / "out"), "--log", str(log)]
+    assert study_pilot.main(args) == 0
+    assert calls == [(t, v, 1600, 8) for t in ("press_button", "sweep-into") for v in ("geoprop", "vanilla")]
+    rows = [json.loads(line) for line in log.read_text().splitlines()]
+    assert [(r["task"], r["variant"], r["success"], r["n"]) for r in rows] == [
+        ("press_button", "geoprop", 3, 10),
+        ("press_button", "vanilla", 1, 10),
+        ("sweep-into", "geoprop", 3, 10),
+        ("sweep-into", "vanilla", 1, 10),
+    ]
+    assert rows[0]["changes"]["steps"] == 1600 and rows[0]["changes"]["stride"] == 8
+    assert study_pilot.main(args) == 0 and len(calls) == 4  # complete cells are reported again, not rerun
+    geometry.write_text(
+        json.dumps(
+            [
+                {
+                    "task": "press_button",
+                    "image": 64,
+                    "crop": 56,
+                    "key": "ee_pos",
+                    "stride": 4,
+                    "cells": 14,
+                    "lookahead_cells": {"8:2": [0.91, 0.8, 1.0]},
+                    "path_cells": 9.0,
+                }
+            ]
+        )
+    )
+    decision.write_text("### The choice\n\n1600 steps.")
+    report = tmp_path / "PILOT.md"
+    extra = ["--geometry", str(geometry), "--decision", str(decision), "--report", str(report)]
+    assert study_pilot.main(["--log", str(log), *extra]) == 0
+    text = report.read_text()
+    assert "| t1 | press_button | geoprop | 3/10 (30%) | 1600 |" in text and text.count("| t1 |") == 8
+    assert "| press_button | 64/56 | ee_pos | 4 | 14 | 0.91 [0.80, 1.00] | 9 |" in text
+    assert text.rstrip().endswith("1600 steps.")
