@@ -219,6 +219,9 @@ def evaluate_policy(
         start(np.ones(n_envs, dtype=bool))
         startup_s = time.perf_counter() - t0  # policy load, worker start-up, first resets
         while len(results) < n_episodes:
+            if all(s.episode is None for s in slots):  # a guard: without it a lost episode loops forever
+                lost = sorted(set(range(n_episodes)) - set(results))
+                raise RuntimeError(f"evaluate_policy: episodes {lost} were started but no env runs them (a bug)")
             need = [i for i, s in enumerate(slots) if s.episode is not None and not s.actions]
             groups: dict[int, list[int]] = {}
             for i in need:
