@@ -82,7 +82,7 @@ MUTATIONS = (
         "geoprop_fk/policy/diffusion.py",
         "return torch.clamp(actions + self.action_reference(batch), low, high)",
         "return torch.clamp(actions + self.action_reference(batch), high, low)",
-        ("tests/test_policy.py",),
+        ("tests/test_policy.py", "tests/test_training.py", "-k", "relative or clamp or limit"),
     ),
 )
 
