@@ -58,9 +58,11 @@ def test_cpu_plan_runs_the_main_table_seed_by_seed_and_shares_runs() -> None:
     keys = [c.key for c in cells]
     assert len(set(keys)) == len(keys)
     first_task = sp.MINI.main_tasks[0]
-    assert keys[:6] == [f"main/{first_task}/{v}" for v in sp.MAIN_VARIANTS] + [
-        f"main/{first_task}/{v}#s1" for v in sp.MAIN_VARIANTS
+    s1, s2 = sp.MINI.seeds[:2]
+    assert keys[:6] == [f"main/{first_task}/{v}#s{s1}" for v in sp.MAIN_VARIANTS] + [
+        f"main/{first_task}/{v}#s{s2}" for v in sp.MAIN_VARIANTS
     ]
+    assert 0 not in sp.MINI.seeds  # seed 0 is the pilot's: its runs chose the settings
     main = [c for c in cells if c.table == "main"]
     assert len(main) == 3 * len(sp.MINI.seeds) * (len(sp.MINI.main_tasks) + len(sp.MINI.main_extra_tasks))
     assert len(sp.MINI.seeds) >= 3 and {c.seed for c in main} == set(sp.MINI.seeds)
@@ -77,14 +79,15 @@ def test_cpu_plan_runs_the_main_table_seed_by_seed_and_shares_runs() -> None:
     assert all(len(v) == 1 for v in by_run.values())
     # the ablation's GeoProp is the main table's run; so is the curve's point at the main step count
     task = sp.MINI.ablation_tasks[0]
-    main_geoprop = next(c for c in cells if c.key == f"main/{task}/geoprop")
-    abl_geoprop = next(c for c in cells if c.key == f"ablation/{task}/geoprop")
+    main_geoprop = next(c for c in cells if c.key == f"main/{task}/geoprop#s{s1}")
+    abl_geoprop = next(c for c in cells if c.key == f"ablation/{task}/geoprop#s{s1}")
     assert abl_geoprop.result_path == main_geoprop.result_path
-    curve = [c for c in cells if c.table == "curve" and c.variant == "geoprop" and c.seed == 0]
+    curve = [c for c in cells if c.table == "curve" and c.variant == "geoprop" and c.seed == sp.MINI.curve_seeds[0]]
     assert [c.steps for c in curve] == list(sp.MINI.curve_steps) and sp.MINI.steps in sp.MINI.curve_steps
     shared = [c for c in curve if c.steps == sp.MINI.steps]
     curve_task = sp.MINI.curve_tasks[0]
-    assert shared[0].result_path == next(c for c in cells if c.key == f"main/{curve_task}/geoprop").result_path
+    curve_main = f"main/{curve_task}/geoprop#s{sp.MINI.curve_seeds[0]}"
+    assert shared[0].result_path == next(c for c in cells if c.key == curve_main).result_path
     assert len({c.run for c in curve}) == len(curve)  # every other point is a run of its own
     assert {sp.run_settings(sp.MINI, c)["train"]["steps"] for c in curve} == set(sp.MINI.curve_steps)
     assert {c.variant for c in cells if c.table == "ablation"} == set(sp.ABLATION_VARIANTS)
@@ -97,7 +100,7 @@ def test_cpu_plan_runs_the_main_table_seed_by_seed_and_shares_runs() -> None:
 
 def test_tables_and_tasks_select_cells_and_bad_names_are_refused() -> None:
     cells = sp.plan(sp.MINI, ("main",), ("push-wall",))
-    assert [c.key for c in cells[:3]] == [f"main/push-wall/{v}" for v in sp.MAIN_VARIANTS]
+    assert [c.key for c in cells[:3]] == [f"main/push-wall/{v}#s{sp.MINI.seeds[0]}" for v in sp.MAIN_VARIANTS]
     assert {c.task for c in cells} == {"push-wall"} and len(cells) == 3 * len(sp.MINI.seeds)
     with pytest.raises(sp.StudyError, match="unknown tables"):
         sp.plan(sp.MINI, ("mian",))
