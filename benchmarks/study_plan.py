@@ -405,7 +405,6 @@ def _env_probe(env_kind: str, task: str, image_size: int, camera: str) -> tuple[
 
 def parameter_count(scale: Scale, cell: Cell, state_hidden: int | None = None) -> int:
     """Parameters of the cell's policy (built on its env's camera, untrained)."""
-    import torch
 
     from geoprop_fk.policy import DiffusionPolicy
 
@@ -413,8 +412,9 @@ def parameter_count(scale: Scale, cell: Cell, state_hidden: int | None = None) -
     pcfg = replace(policy_config(scale, cell, state_hidden), action_dim=action_dim)
     if pcfg.state_mode == "joint":
         pcfg = replace(pcfg, robot="panda")
-    with torch.device("meta"):
-        policy = DiffusionPolicy(pcfg, camera)
+    # built on the CPU (a second or two): under torch.device("meta") the robot's joint limits,
+    # which joint-mode policies copy for their action clamp, would have no data
+    policy = DiffusionPolicy(pcfg, camera)
     return sum(p.numel() for p in policy.parameters())
 
 
