@@ -21,12 +21,14 @@ from geoprop_fk.evaluation.drift_study import (
     ROTATIONS_DEG,
     TRANSLATIONS_CM,
     DriftPoint,
+    crossings_with_intervals,
     describe_crossings,
     draw_drift_comparison,
     drift_grid,
     drift_grid_in_cells,
     first_drift_below,
     nominal_success,
+    paired_drift_differences,
     plot_drift_curves,
     projection_shift,
     sweep_drifts,
@@ -154,6 +156,63 @@ def test_sweep_table_evaluates_shared_zero_once_with_wilson_intervals() -> None:
     assert nominal_success(table, "GeoProp") == pytest.approx(0.8)
     with pytest.raises(GeoPropError, match="no zero-drift row"):
         nominal_success(table, "Vanilla")
+
+
+def test_paired_drift_differences_and_crossings_with_intervals() -> None:
+    """Per-episode outcomes in the table; each point minus nominal (or a baseline's nominal) on the
+    same episodes, with an interval that holds the difference; crossings agree with
+    first_drift_below, and the interval's crossing never comes before the point estimate's."""
+    import pandas as pd
+
+    n = 40
+    table = sweep_drifts(object(), "tabletop", "press_button", drift_grid(), n, evaluate=FakeEvaluate())
+    assert all(len(o) == n and o.count("1") == k for o, k in zip(table["outcomes"], table["successes"], strict=True))
+    own = paired_drift_differences(table, "GeoProp")
+    merged = own.merge(table[table["policy"] == "GeoProp"], on=["kind", "axis", "magnitude"])
+    np.testing.assert_allclose(merged["diff"], (merged["successes"] - round(0.8 * n)) / n, atol=1e-12)
+    assert ((own["diff_lo"] <= own["diff"]) & (own["diff"] <= own["diff_hi"])).all()
+    assert (own[own["magnitude"] == 0.0]["diff"] == 0.0).all()
+    # 3 degrees of pitch: 0.8 -> 0.2, 24 of 40 episodes lost: far outside the interval's reach of 0
+    pitch3 = own[(own["axis"] == "pitch") & (own["magnitude"] == 3.0)].iloc[0]
+    assert pitch3["diff"] == pytest.approx(-0.6) and pitch3["diff_hi"] < -0.4
+
+    # a baseline at 50% on the same episodes (the odd seeds succeed)
+    baseline = pd.DataFrame(
+        [
+            {
+                "policy": "Vanilla",
+                "kind": "translation",
+                "axis": "x",
+                "magnitude": 0.0,
+                "unit": "cm",
+                "successes": n // 2,
+                "episodes": n,
+                "success": 0.5,
+                "lo": 0.0,
+                "hi": 1.0,
+                "wall_s": 0.0,
+                "outcomes": "01" * (n // 2),
+            }
+        ]
+    )
+    both = pd.concat([table, baseline], ignore_index=True)
+    against = paired_drift_differences(both, "GeoProp", reference="Vanilla")
+    assert (against["reference"] == "Vanilla at zero drift").all()
+    crossings = crossings_with_intervals(against)
+    expected = first_drift_below(both, 0.5)
+    pd.testing.assert_series_equal(crossings["below"], expected["magnitude"], check_names=False)
+    hit = crossings.dropna(subset=["below"])
+    assert len(hit) == 6 and (hit["surely_below"].isna() | (hit["surely_below"] >= hit["below"])).all()
+    assert (hit["diff"] < 0).all() and (hit["diff_lo"] <= hit["diff"]).all()
+
+    with pytest.raises(GeoPropError, match="no zero-drift row for the reference 'No-Proprio'"):
+        paired_drift_differences(both, "GeoProp", reference="No-Proprio")
+    with pytest.raises(GeoPropError, match="no rows for policy 'Heatmap'"):
+        paired_drift_differences(both, "Heatmap")
+    short = both.copy()
+    short.loc[short["policy"] == "Vanilla", "outcomes"] = "01"
+    with pytest.raises(GeoPropError, match="40 episodes against the reference's 2"):
+        paired_drift_differences(short, "GeoProp", reference="Vanilla")
 
 
 def test_sweep_with_results_dir_resumes_and_refuses_other_policies(tmp_path: Path) -> None:

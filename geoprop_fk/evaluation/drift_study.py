@@ -32,8 +32,25 @@ ROTATIONS_DEG = (0.0, 0.5, 1.0, 1.5, 3.0)
 TRANSLATION_AXES = {"x": 0, "y": 1, "z (depth)": 2}
 ROTATION_AXES = {"roll": 0, "pitch": 1, "yaw": 2}
 KINDS = {"translation": ("cm", TRANSLATION_AXES), "rotation": ("deg", ROTATION_AXES)}
-#: Columns of the table :func:`sweep_drifts` returns.
-COLUMNS = ("policy", "kind", "axis", "magnitude", "unit", "successes", "episodes", "success", "lo", "hi", "wall_s")
+#: Columns of the table :func:`sweep_drifts` returns. ``outcomes``: one character per episode in
+#: seed order, "1" success, "0" failure (the same episodes at every point: the pairing).
+COLUMNS = (
+    "policy",
+    "kind",
+    "axis",
+    "magnitude",
+    "unit",
+    "successes",
+    "episodes",
+    "success",
+    "lo",
+    "hi",
+    "wall_s",
+    "outcomes",
+)
+#: Columns of :func:`paired_drift_differences`: success at the point minus the reference's, on
+#: the same episodes, with its 95% bootstrap interval (fractions, not points).
+DIFFERENCE_COLUMNS = ("policy", "kind", "axis", "magnitude", "unit", "reference", "diff", "diff_lo", "diff_hi")
 
 
 @dataclass(frozen=True)
@@ -307,9 +324,99 @@ def sweep_drifts(
                 "lo": lo,
                 "hi": hi,
                 "wall_s": res.wall_s,
+                "outcomes": "".join("1" if e.success else "0" for e in sorted(res.episodes, key=lambda e: e.seed)),
             }
         )
     return pd.DataFrame(rows, columns=list(COLUMNS))
+
+
+def _outcomes(row: Any) -> np.ndarray:
+    text = str(row["outcomes"])
+    if not text or set(text) - {"0", "1"}:
+        raise GeoPropError(
+            f"{row['policy']} {row['kind']} {row['axis']} {row['magnitude']}: no per-episode outcomes in the table "
+            f"(a table from before the 'outcomes' column?), got {text[:20]!r}"
+        )
+    return np.frombuffer(text.encode(), dtype=np.uint8) - ord("0")
+
+
+def paired_drift_differences(
+    table: Any, policy: str = "GeoProp", reference: str | None = None, n_boot: int = 10_000
+) -> Any:
+    """Success of ``policy`` at every drift point minus a reference on the same episodes, with a
+    95% bootstrap interval over the episodes (:func:`~geoprop_fk.evaluation.stats.paired_difference`).
+
+    The reference is ``policy``'s own zero-drift row (``reference=None``: what the drift costs)
+    or another policy's zero-drift row (e.g. the better baseline: where GeoProp falls below it).
+    Every row of the table must have been evaluated on the same episodes (:func:`sweep_drifts`
+    uses the same seeds at every point). Returns a DataFrame with :data:`DIFFERENCE_COLUMNS`.
+    """
+    import pandas as pd
+
+    from .stats import paired_difference
+
+    ours = table[table["policy"] == policy]
+    if ours.empty:
+        raise GeoPropError(f"no rows for policy {policy!r}; policies in the table: {sorted(set(table['policy']))}")
+    ref_label = reference if reference is not None else policy
+    ref_rows = table[(table["policy"] == ref_label) & (table["magnitude"] == 0.0)]
+    if ref_rows.empty:
+        raise GeoPropError(
+            f"no zero-drift row for the reference {ref_label!r}; policies in the table: {sorted(set(table['policy']))}"
+        )
+    ref = _outcomes(ref_rows.iloc[0])
+    rows = []
+    for _, row in ours.iterrows():
+        at = _outcomes(row)
+        if at.shape != ref.shape:
+            raise GeoPropError(
+                f"{policy} {row['kind']} {row['axis']} {row['magnitude']}: {at.size} episodes against the reference's "
+                f"{ref.size}; paired differences need the same episodes"
+            )
+        d = paired_difference(at, ref, n_boot=n_boot)
+        rows.append(
+            {
+                "policy": policy,
+                "kind": row["kind"],
+                "axis": row["axis"],
+                "magnitude": row["magnitude"],
+                "unit": row["unit"],
+                "reference": f"{ref_label} at zero drift",
+                "diff": d.diff,
+                "diff_lo": d.low,
+                "diff_hi": d.high,
+            }
+        )
+    return pd.DataFrame(rows, columns=list(DIFFERENCE_COLUMNS))
+
+
+def crossings_with_intervals(differences: Any) -> Any:
+    """Per (kind, axis) of a :func:`paired_drift_differences` table against a baseline: the
+    smallest drift whose difference is below 0 (``below``, the point estimate) and the smallest
+    whose whole 95% interval is below 0 (``surely_below``), NaN where none is; with the
+    difference and interval at ``below``. -> DataFrame (kind, axis, unit, below, diff, diff_lo,
+    diff_hi, surely_below)."""
+    import pandas as pd
+
+    rows = []
+    for (kind, axis), group in differences.groupby(["kind", "axis"], sort=False):
+        group = group.sort_values("magnitude")
+        below = group[group["diff"] < 0]
+        surely = group[group["diff_hi"] < 0]
+        first = below.iloc[0] if not below.empty else None
+        rows.append(
+            {
+                "kind": kind,
+                "axis": axis,
+                "unit": group["unit"].iloc[0],
+                "below": float(first["magnitude"]) if first is not None else float("nan"),
+                "diff": float(first["diff"]) if first is not None else float("nan"),
+                "diff_lo": float(first["diff_lo"]) if first is not None else float("nan"),
+                "diff_hi": float(first["diff_hi"]) if first is not None else float("nan"),
+                "surely_below": float(surely["magnitude"].iloc[0]) if not surely.empty else float("nan"),
+            }
+        )
+    return pd.DataFrame(rows, columns=["kind", "axis", "unit", "below", "diff", "diff_lo", "diff_hi", "surely_below"])
 
 
 def nominal_success(table: Any, policy: str) -> float:
