@@ -23,33 +23,71 @@ UNITS = {kind: unit for kind, (unit, _) in KINDS.items()}
 
 
 def _rows(path: Path) -> list[dict[str, Any]]:
+    """The CSV's rows with the numbers as numbers (``cells``/``px`` and the differences' columns
+    where present)."""
     if not path.is_file():
         return []
+    numbers = {"magnitude": float, "successes": int, "episodes": int, "cells": float, "px": float}
+    numbers |= {"diff": float, "diff_lo": float, "diff_hi": float}
     with path.open(newline="") as f:
-        return [
-            {**r, "magnitude": float(r["magnitude"]), "successes": int(r["successes"]), "episodes": int(r["episodes"])}
-            for r in csv.DictReader(f)
-        ]
+        return [{k: numbers[k](v) if k in numbers and v != "" else v for k, v in r.items()} for r in csv.DictReader(f)]
 
 
 def _pct(rate: float, lo: float, hi: float) -> str:
     return f"{100 * rate:.0f}% [{100 * lo:.0f}, {100 * hi:.0f}]"
 
 
-def sweep_table(rows: list[dict[str, Any]], task: str, policy: str) -> list[str]:
-    """One markdown table per drift kind: successes/episodes of ``policy`` per axis and magnitude."""
+def _pp(d: dict[str, Any]) -> str:
+    return f"{100 * d['diff']:+.0f} [{100 * d['diff_lo']:+.0f}, {100 * d['diff_hi']:+.0f}]"
+
+
+def sweep_table(
+    rows: list[dict[str, Any]], task: str, policy: str, differences: list[dict[str, Any]] | None = None
+) -> list[str]:
+    """One markdown table per drift kind of ``policy``'s successes/episodes per axis and magnitude.
+
+    A sweep sized in feature cells (rows with ``cells``: each axis has its own magnitudes) gets one
+    column per point in order (nominal, then the targets), each entry the drift, the median shift
+    it gave in cells and the successes, with the paired difference from nominal in points [95%]
+    where ``differences`` (drift_differences.csv) has it. Older sweeps (one magnitude list for
+    every axis) get one column per magnitude."""
     lines: list[str] = []
     ours = [r for r in rows if r["task"] == task and r["policy"] == policy]
+    diff_of = {
+        (d["kind"], d["axis"], d["magnitude"]): d
+        for d in differences or []
+        if d["task"] == task and d["policy"] == policy
+    }
     for kind, unit in UNITS.items():
         of_kind = [r for r in ours if r["kind"] == kind]
         if not of_kind:
+            continue
+        axes = list(dict.fromkeys(r["axis"] for r in of_kind))
+        if all(isinstance(r.get("cells"), float) for r in of_kind):
+            by_axis = {a: sorted((r for r in of_kind if r["axis"] == a), key=lambda r: r["magnitude"]) for a in axes}
+            width = max(len(v) for v in by_axis.values())
+            lines += [
+                f"| {kind} | nominal | " + " | ".join(f"drift {i}" for i in range(1, width)) + " |",
+                "|---|" + "---|" * width,
+            ]
+            for axis, points in by_axis.items():
+                entries = []
+                for r in points:
+                    d = diff_of.get((kind, axis, r["magnitude"]))
+                    text = f"{r['successes']}/{r['episodes']}"
+                    if r["magnitude"] != 0.0:
+                        text = f"{r['magnitude']:g} {unit} ({r['cells']:.1f} cells): " + text
+                        text += f", {_pp(d)}" if d is not None else ""
+                    entries.append(text)
+                lines.append(f"| {axis} | " + " | ".join(entries + [""] * (width - len(entries))) + " |")
+            lines.append("")
             continue
         magnitudes = sorted({r["magnitude"] for r in of_kind})
         lines += [
             "| " + kind + " | " + " | ".join(f"{m:g} {unit}" for m in magnitudes) + " |",
             "|---|" + "---|" * len(magnitudes),
         ]
-        for axis in dict.fromkeys(r["axis"] for r in of_kind):
+        for axis in axes:
             by_m = {r["magnitude"]: r for r in of_kind if r["axis"] == axis}
             cells = [f"{by_m[m]['successes']}/{by_m[m]['episodes']}" if m in by_m else "" for m in magnitudes]
             lines.append(f"| {axis} | " + " | ".join(cells) + " |")
@@ -57,14 +95,36 @@ def sweep_table(rows: list[dict[str, Any]], task: str, policy: str) -> list[str]
     return lines
 
 
-def crossing_lines(records: list[dict[str, Any]]) -> list[str]:
-    """'kind: axis at m unit, ...' from the summary's crossing records (NaN: never below)."""
+def crossing_lines(records: list[dict[str, Any]], paired: list[dict[str, Any]] | None = None) -> list[str]:
+    """'kind: axis at m unit, ...' from the summary's crossing records (NaN: never below); with
+    the paired crossings (``crossings_with_intervals``), each with the paired difference from
+    the baseline there and the first drift whose interval is below 0."""
+
+    def missing(x: Any) -> bool:
+        return x is None or (isinstance(x, float) and math.isnan(x))
+
     lines = []
+    if paired:
+        for kind, unit in UNITS.items():
+            parts = []
+            for r in (r for r in paired if r["kind"] == kind):
+                if missing(r["below"]):
+                    parts.append(f"{r['axis']} never")
+                    continue
+                surely = (
+                    "its interval never entirely below 0"
+                    if missing(r["surely_below"])
+                    else f"interval below 0 from {r['surely_below']:g} {unit}"
+                )
+                parts.append(f"{r['axis']} at {r['below']:g} {unit} ({_pp(r)} points; {surely})")
+            if parts:
+                lines.append(f"  - {kind}: " + ", ".join(parts))
+        return lines
     for kind, unit in UNITS.items():
         of_kind = [r for r in records if r["kind"] == kind]
         if not of_kind:
             continue
-        hit = [r for r in of_kind if r["magnitude"] is not None and not math.isnan(r["magnitude"])]
+        hit = [r for r in of_kind if not missing(r["magnitude"])]
         never = [r["axis"] for r in of_kind if r not in hit]
         parts = [f"{r['axis']} at {r['magnitude']:g} {unit}" for r in hit] + [f"{a} never" for a in never]
         lines.append(f"  - {kind}: " + ", ".join(parts))
@@ -80,6 +140,8 @@ def drift_lines(drift_dir: Path, shown: Callable[[Path], str]) -> list[str]:
     if summary.get("mode") != "full":
         return []
     sweep, augmented = _rows(drift_dir / "drift_sweep.csv"), _rows(drift_dir / "drift_augmentation.csv")
+    differences = _rows(drift_dir / "drift_differences.csv")
+    seed = summary.get("training_seed")
     episodes = summary["episodes_per_point"]
     tasks = summary["tasks"]
     lines = [
@@ -88,10 +150,18 @@ def drift_lines(drift_dir: Path, shown: Callable[[Path], str]) -> list[str]:
         f"Made by `OMP_NUM_THREADS=2 .venv/bin/python benchmarks/drift_notebook.py --tasks {' '.join(tasks)}` "
         f"(resumable per drift point; its last run took {summary['wall_s'] / 60:.0f} min and reused the points saved "
         "by earlier runs, BENCHMARKS.md has the whole cost); the executed notebook is "
-        f"`{shown(drift_dir / 'drift_robustness_full.ipynb')}`. The study's saved policies (main table, 1000 steps) and "
-        f"evaluation seeds, {episodes} episodes per point; only the calibration given to the policy drifts, the "
-        "rendered images do not. Axes are the camera's OpenCV axes (z = depth; roll about z, pitch about x, yaw "
-        "about y).",
+        f"`{shown(drift_dir / 'drift_robustness_full.ipynb')}`. The study's saved policies (main table"
+        + (f", training seed {seed}" if seed is not None else "")
+        + f") and evaluation seeds, {episodes} episodes per point; only the calibration given to the policy drifts, "
+        "the rendered images do not. Axes are the camera's OpenCV axes (z = depth; roll about z, pitch about x, yaw "
+        "about y)."
+        + (
+            f" Each axis is swept to the drifts that move the projected EE by a median of "
+            f"{', '.join(f'{c:g}' for c in summary['drift_cells'])} cells of the grounding grid; every entry is "
+            "successes/episodes and the paired difference from nominal on the same episodes, in points [95% bootstrap]."
+            if summary.get("drift_cells")
+            else ""
+        ),
         "",
     ]
     if summary.get("pixel_shift_224"):
@@ -105,7 +175,7 @@ def drift_lines(drift_dir: Path, shown: Callable[[Path], str]) -> list[str]:
     lines += ["GeoProp's successes per drift point, per task:", ""]
     for task in tasks:
         lines += [f"### {task}", ""]
-        lines += sweep_table(sweep, task, "GeoProp")
+        lines += sweep_table(sweep, task, "GeoProp", differences)
         baselines = summary["baselines"].get(task, {})
         unaffected = all(v for k, v in summary["baselines_unaffected"].items() if k.startswith(f"{task}/"))
         nominal = [r for r in sweep if r["task"] == task and r["policy"] == "GeoProp" and r["magnitude"] == 0.0]
@@ -136,7 +206,7 @@ def drift_lines(drift_dir: Path, shown: Callable[[Path], str]) -> list[str]:
         lines.append(
             f"- Smallest swept drift at which GeoProp's success is below the better baseline ({100 * reference:.0f}%):"
         )
-        lines += crossing_lines(summary["crossings"].get(task, []))
+        lines += crossing_lines(summary["crossings"].get(task, []), summary.get("paired_crossings", {}).get(task))
         aug = [r for r in augmented if r["task"] == task]
         if aug:
             drift_cm, drift_deg = summary["augmentation_drift_cm_deg"]

@@ -63,16 +63,11 @@ def check_drift_outputs(out: Path) -> None:
     import json
     import math
 
+    import numpy as np
     import pandas as pd
 
     from geoprop_fk.evaluation import wilson_interval
-    from geoprop_fk.evaluation.drift_study import (
-        ROTATION_AXES,
-        ROTATIONS_DEG,
-        TRANSLATION_AXES,
-        TRANSLATIONS_CM,
-        first_drift_below,
-    )
+    from geoprop_fk.evaluation.drift_study import ROTATION_AXES, TRANSLATION_AXES, first_drift_below
 
     summary = json.loads((out / "drift_summary.json").read_text())
     assert summary["mode"] == "quick" and summary["tasks"] == ["press_button"]
@@ -80,11 +75,26 @@ def check_drift_outputs(out: Path) -> None:
         assert (out / png).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n", png
     sweep = pd.read_csv(out / "drift_sweep.csv")
     ours = sweep[sweep["policy"] == "GeoProp"]
-    expected = {("translation", a, m) for a in TRANSLATION_AXES for m in TRANSLATIONS_CM}
-    expected |= {("rotation", a, m) for a in ROTATION_AXES for m in ROTATIONS_DEG}
-    assert set(zip(ours["kind"], ours["axis"], ours["magnitude"], strict=True)) == expected and len(ours) == len(
-        expected
-    )
+    # every axis from zero to the drifts that move the grounded EE by the targeted cells (>= 2 cells), each
+    # point's median shift in pixels and cells measured, and per-episode outcomes kept for the pairing
+    targets = summary["drift_cells"]
+    assert max(targets) >= 2
+    for kind, axes in (("translation", TRANSLATION_AXES), ("rotation", ROTATION_AXES)):
+        for axis in axes:
+            rows = ours[(ours["kind"] == kind) & (ours["axis"] == axis)].sort_values("magnitude")
+            assert rows["magnitude"].iloc[0] == 0.0 and abs(rows["cells"].iloc[0]) < 1e-9, (kind, axis)
+            capped = rows["magnitude"].iloc[-1] in (50.0, 30.0)  # drift_grid_in_cells' caps (cm, deg)
+            assert capped or len(rows) == 1 + len(targets), (kind, axis, rows["magnitude"].tolist())
+            for target, cells in zip(targets, rows["cells"].iloc[1:], strict=False):
+                assert capped or cells == pytest.approx(target, rel=0.06), (kind, axis, target, cells)
+            np.testing.assert_allclose(rows["px"] / summary["grid_stride"]["press_button"], rows["cells"])
+    assert all(len(o) == n and set(o) <= {"S", "F"} for o, n in zip(sweep["outcomes"], sweep["episodes"], strict=True))
+    differences = pd.read_csv(out / "drift_differences.csv")
+    assert len(differences) == len(ours) and (differences["diff_lo"] <= differences["diff_hi"]).all()
+    paired = summary["paired_crossings"]["press_button"]
+    assert [(c["kind"], c["axis"]) for c in paired] == [
+        (c["kind"], c["axis"]) for c in summary["crossings"]["press_button"]
+    ]
     assert (sweep["episodes"] == summary["episodes_per_point"]).all()
     for row in sweep.itertuples():
         assert (row.lo, row.hi) == pytest.approx(wilson_interval(row.successes, row.episodes))

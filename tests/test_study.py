@@ -9,6 +9,7 @@ import sys
 from dataclasses import replace
 from pathlib import Path
 
+import numpy as np
 import pytest
 import torch
 
@@ -263,7 +264,10 @@ class _FakeEvaluation:
     """What sweep_drifts reads of an evaluation result."""
 
     def __init__(self, successes: int, n: int) -> None:
+        from geoprop_fk.evaluation import EpisodeResult
+
         self.successes, self.n_episodes, self.success_rate, self.wall_s = successes, n, successes / n, 1.0
+        self.episodes = [EpisodeResult(seed=10000 + i, success=i < successes, steps=10) for i in range(n)]
 
     def interval(self) -> tuple[float, float]:
         return wilson_interval(self.successes, self.n_episodes)
@@ -347,6 +351,91 @@ def test_drift_section_reports_the_notebooks_kept_full_mode_tables(tmp_path: Pat
     (drift_dir / "drift_summary.json").write_text(json.dumps({**summary, "mode": "quick"}, default=float))
     study_report.write_report(scale, cells, tmp_path, report, "cmd", study.result_status, drift_dir=drift_dir)
     assert "## Drift robustness" not in report.read_text()
+
+
+def test_drift_section_of_a_sweep_in_cells_gives_each_point_its_cells_and_paired_difference(tmp_path: Path) -> None:
+    """A sweep sized in feature cells (drift_grid_in_cells, as the notebook makes it): each entry is
+    the drift, its measured cells and successes with the paired difference from nominal; the
+    crossing with the baseline comes with its paired interval."""
+    import pandas as pd
+
+    from geoprop_fk.assets import CALIB_DIR
+    from geoprop_fk.camera import Camera
+    from geoprop_fk.evaluation.drift_study import (
+        DriftPoint,
+        crossings_with_intervals,
+        drift_grid_in_cells,
+        first_drift_below,
+        paired_drift_differences,
+        projection_shift,
+        sweep_drifts,
+    )
+
+    camera = Camera.from_file(CALIB_DIR / "panda_front.json")
+    ee = np.array([0.45, 0.0, 0.25]) + np.random.default_rng(0).uniform(-0.1, 0.1, (30, 3))
+    grid = drift_grid_in_cells(camera, ee, 8.0, (0.5, 1.0, 2.0, 3.0))
+
+    def evaluate(policy, env, task, n, drift, **kw):  # noqa: ANN001, ANN003, ANN202
+        depth_cm = 100 * drift.to_dict()["translation_m"][2]
+        return _FakeEvaluation(max(0, round(40 - 2 * depth_cm)), n)
+
+    geoprop = sweep_drifts(object(), "tabletop", "press_button", grid, 50, "GeoProp", evaluate=evaluate)
+    baseline = sweep_drifts(object(), "tabletop", "press_button", grid[:1], 50, "Vanilla", evaluate=evaluate)
+    baseline["successes"], baseline["success"], baseline["outcomes"] = 30, 0.6, "S" * 30 + "F" * 20
+    sweep = pd.concat([geoprop, baseline], ignore_index=True)
+    sweep["px"] = [
+        float(np.median(projection_shift(camera, ee, DriftPoint(r.kind, r.axis, r.magnitude))))
+        for r in sweep.itertuples()
+    ]
+    sweep["cells"] = sweep["px"] / 8.0
+    sweep.insert(0, "task", "press_button")
+    drift_dir = tmp_path / "drift"
+    drift_dir.mkdir()
+    sweep.to_csv(drift_dir / "drift_sweep.csv", index=False)
+    own = paired_drift_differences(sweep, "GeoProp")
+    own.insert(0, "task", "press_button")
+    own.to_csv(drift_dir / "drift_differences.csv", index=False)
+    paired = crossings_with_intervals(paired_drift_differences(sweep, "GeoProp", reference="Vanilla"))
+    summary = {
+        "mode": "full",
+        "tasks": ["press_button"],
+        "episodes_per_point": 50,
+        "training_seed": 1,
+        "drift_cells": [0.5, 1.0, 2.0, 3.0],
+        "baselines_unaffected": {"press_button/Vanilla": True},
+        "baselines": {"press_button": {"Vanilla": [0.6, 0.46, 0.72]}},
+        "crossings": {"press_button": first_drift_below(sweep, 0.6).to_dict(orient="records")},
+        "paired_crossings": {"press_button": paired.to_dict(orient="records")},
+        "augmentation_drift_cm_deg": [2.5, 1.5],
+        "recovery": {},
+        "wall_s": 60.0,
+    }
+    (drift_dir / "drift_summary.json").write_text(json.dumps(summary, default=float))
+    report = tmp_path / "R.md"
+    cells = sp.plan(sp.MINI, ("main",), ("sweep-into",))
+    study_report.write_report(sp.MINI, cells, tmp_path, report, "cmd", study.result_status, drift_dir=drift_dir)
+    text = report.read_text()
+    assert "training seed 1" in text and "median of 0.5, 1, 2, 3 cells" in text
+    depth = sweep[(sweep["policy"] == "GeoProp") & (sweep["axis"] == "z (depth)")].sort_values("magnitude")
+    d = own[own["axis"] == "z (depth)"].sort_values("magnitude")
+    entries = ["40/50"] + [
+        f"{m:g} cm ({c:.1f} cells): {k}/50, {100 * x:+.0f} [{100 * lo:+.0f}, {100 * hi:+.0f}]"
+        for m, c, k, x, lo, hi in zip(
+            depth["magnitude"][1:],
+            depth["cells"][1:],
+            depth["successes"][1:],
+            d["diff"][1:],
+            d["diff_lo"][1:],
+            d["diff_hi"][1:],
+            strict=True,
+        )
+    ]
+    assert "| z (depth) | " + " | ".join(entries) + " |" in text
+    assert "| pitch | 40/50 | " in text  # the fake's success does not move with rotation
+    # GeoProp 40/50 at nominal is above Vanilla's 30/50; depth drift takes it below, with its interval
+    z = paired[paired["axis"] == "z (depth)"].iloc[0]
+    assert f"z (depth) at {z['below']:g} cm ({100 * z['diff']:+.0f} [" in text
+    assert "rotation: roll never, pitch never, yaw never" in text
 
 
 # ---------------------------------------------------------------------------- end to end
