@@ -3,7 +3,8 @@
     OMP_NUM_THREADS=2 MUJOCO_GL=egl HF_HUB_OFFLINE=1 \\
         .venv/bin/python benchmarks/drift_notebook.py --tasks press_button
 
-The notebook saves every evaluated drift point under ``benchmarks/results/drift/<task>/<policy>/``
+The notebook saves every evaluated drift point under
+``benchmarks/results/drift/<task>/s<seed>/<policy>/`` (``--seed``: the study's training seed)
 as it goes, so a run cut off by the end of a session continues where it stopped when started again.
 When the notebook finishes, its executed copy and its figures, tables and summary are copied to
 ``benchmarks/results/drift/`` (tracked); scratch training runs stay in ``outputs/drift/``. The
@@ -33,6 +34,7 @@ def main(argv: list[str] | None = None) -> int:
         default=["push-wall", "press_button"],
         help="study tasks (must include press_button; default: %(default)s)",
     )
+    parser.add_argument("--seed", type=int, default=1, help="the study's training seed whose policies drift")
     parser.add_argument("--out", type=Path, default=REPO / "outputs" / "drift", help="scratch: training runs, figures")
     args = parser.parse_args(argv)
 
@@ -43,6 +45,7 @@ def main(argv: list[str] | None = None) -> int:
     os.environ.update(
         GEOPROP_DRIFT_MODE="full",
         GEOPROP_DRIFT_TASKS=",".join(args.tasks),
+        GEOPROP_DRIFT_SEED=str(args.seed),
         GEOPROP_NOTEBOOK_OUT=str(args.out.resolve()),
         MPLBACKEND="module://matplotlib_inline.backend_inline",
     )
