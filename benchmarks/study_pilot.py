@@ -80,7 +80,7 @@ def pilot_report(log: Path, geometry: Path | None, decision: Path | None, comman
         + "; the choice below it is written by hand.",
         "",
         "Training runs (seed 0, held-out episodes 10000 upwards; every option not listed is the CPU study's "
-        "setting; samples/s is the training throughput on this 2-core machine, load its 1-minute load average):",
+        "setting; samples/s is the training throughput on this 2-core machine, load the 1-, 5- and 15-minute load averages at the end):",
         "",
         "| setting | task | variant | success | steps | final train loss | final val loss | train min | "
         "eval min | samples/s | load | options |",
