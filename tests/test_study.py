@@ -416,6 +416,7 @@ def test_drift_section_of_a_sweep_in_cells_gives_each_point_its_cells_and_paired
     study_report.write_report(sp.MINI, cells, tmp_path, report, "cmd", study.result_status, drift_dir=drift_dir)
     text = report.read_text()
     assert "training seed 1" in text and "median of 0.5, 1, 2, 3 cells" in text
+    assert "drift_notebook.py --tasks press_button --seed 1`" in text
     depth = sweep[(sweep["policy"] == "GeoProp") & (sweep["axis"] == "z (depth)")].sort_values("magnitude")
     d = own[own["axis"] == "z (depth)"].sort_values("magnitude")
     entries = ["40/50"] + [
