@@ -166,7 +166,7 @@ def test_paired_drift_differences_and_crossings_with_intervals() -> None:
 
     n = 40
     table = sweep_drifts(object(), "tabletop", "press_button", drift_grid(), n, evaluate=FakeEvaluate())
-    assert all(len(o) == n and o.count("1") == k for o, k in zip(table["outcomes"], table["successes"], strict=True))
+    assert all(len(o) == n and o.count("S") == k for o, k in zip(table["outcomes"], table["successes"], strict=True))
     own = paired_drift_differences(table, "GeoProp")
     merged = own.merge(table[table["policy"] == "GeoProp"], on=["kind", "axis", "magnitude"])
     np.testing.assert_allclose(merged["diff"], (merged["successes"] - round(0.8 * n)) / n, atol=1e-12)
@@ -191,7 +191,7 @@ def test_paired_drift_differences_and_crossings_with_intervals() -> None:
                 "lo": 0.0,
                 "hi": 1.0,
                 "wall_s": 0.0,
-                "outcomes": "01" * (n // 2),
+                "outcomes": "FS" * (n // 2),
             }
         ]
     )
@@ -210,7 +210,7 @@ def test_paired_drift_differences_and_crossings_with_intervals() -> None:
     with pytest.raises(GeoPropError, match="no rows for policy 'Heatmap'"):
         paired_drift_differences(both, "Heatmap")
     short = both.copy()
-    short.loc[short["policy"] == "Vanilla", "outcomes"] = "01"
+    short.loc[short["policy"] == "Vanilla", "outcomes"] = "FS"
     with pytest.raises(GeoPropError, match="40 episodes against the reference's 2"):
         paired_drift_differences(short, "GeoProp", reference="Vanilla")
 

@@ -33,7 +33,8 @@ TRANSLATION_AXES = {"x": 0, "y": 1, "z (depth)": 2}
 ROTATION_AXES = {"roll": 0, "pitch": 1, "yaw": 2}
 KINDS = {"translation": ("cm", TRANSLATION_AXES), "rotation": ("deg", ROTATION_AXES)}
 #: Columns of the table :func:`sweep_drifts` returns. ``outcomes``: one character per episode in
-#: seed order, "1" success, "0" failure (the same episodes at every point: the pairing).
+#: seed order, "S" success, "F" failure (the same episodes at every point: the pairing; letters,
+#: so that a CSV reader does not take the string for a number).
 COLUMNS = (
     "policy",
     "kind",
@@ -324,7 +325,7 @@ def sweep_drifts(
                 "lo": lo,
                 "hi": hi,
                 "wall_s": res.wall_s,
-                "outcomes": "".join("1" if e.success else "0" for e in sorted(res.episodes, key=lambda e: e.seed)),
+                "outcomes": "".join("S" if e.success else "F" for e in sorted(res.episodes, key=lambda e: e.seed)),
             }
         )
     return pd.DataFrame(rows, columns=list(COLUMNS))
@@ -332,12 +333,12 @@ def sweep_drifts(
 
 def _outcomes(row: Any) -> np.ndarray:
     text = str(row["outcomes"])
-    if not text or set(text) - {"0", "1"}:
+    if not text or set(text) - {"S", "F"}:
         raise GeoPropError(
             f"{row['policy']} {row['kind']} {row['axis']} {row['magnitude']}: no per-episode outcomes in the table "
             f"(a table from before the 'outcomes' column?), got {text[:20]!r}"
         )
-    return np.frombuffer(text.encode(), dtype=np.uint8) - ord("0")
+    return np.frombuffer(text.encode(), dtype=np.uint8) == ord("S")
 
 
 def paired_drift_differences(
