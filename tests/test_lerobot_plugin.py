@@ -388,10 +388,15 @@ def test_lerobot_train_checkpoint_loads_and_gives_finite_actions(checkpoint: Pat
     policy.reset()
     action = post(policy.select_action(pre(obs)))
     assert action.shape == (1, 8) and torch.isfinite(action).all()
-    # the checkpoint clamps its targets to the URDF's joint limits (read here from the robot spec)
+    # the checkpoint clamps its targets to the URDF's joint limits (read here from the robot spec), kept in
+    # LeRobot's min-max action space: normalised here with the dataset's own action statistics
     urdf = RobotModel.from_spec("panda").position_limits.to(policy.relative.limit_high)
-    torch.testing.assert_close(policy.relative.limit_low, urdf[:, 0])
-    torch.testing.assert_close(policy.relative.limit_high, urdf[:, 1])
+    stats = made["dataset"].meta.stats["action"]
+    low, high = (torch.as_tensor(np.asarray(stats[k], dtype=np.float32)).reshape(-1) for k in ("min", "max"))
+    moving = high > low
+    expected = 2 * (urdf - low[:, None]) / torch.where(moving, high - low, 1.0)[:, None] - 1
+    torch.testing.assert_close(policy.relative.limit_low[moving], expected[moving, 0])
+    torch.testing.assert_close(policy.relative.limit_high[moving], expected[moving, 1])
 
 
 @pytest.mark.slow  # rolls 2 short episodes out (env start-up dominates)
