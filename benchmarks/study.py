@@ -481,6 +481,9 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     size.add_argument("--paper", action="store_true", help="the paper's protocol (GPU)")
     parser.add_argument("--tables", nargs="+", choices=TABLES, help="tables to run (default: all)")
     parser.add_argument("--tasks", nargs="+", help="task list of every selected table (default: the scale's)")
+    parser.add_argument(
+        "--seeds", nargs="+", type=int, help="only these training seeds' cells (default: every seed of the tables)"
+    )
     parser.add_argument("--out", help="demos, checkpoints and policies (default outputs/study/<scale>)")
     parser.add_argument(
         "--results",
@@ -539,7 +542,13 @@ def main(argv: list[str] | None = None) -> int:
     out = resolve_out(scale, args.out)
     results = resolve_results(scale, args.results, out)
     tables = tuple(args.tables) if args.tables else None
-    cells = plan(scale, tables, tuple(args.tasks) if args.tasks else None)
+    try:
+        cells = plan(
+            scale, tables, tuple(args.tasks) if args.tasks else None, tuple(args.seeds) if args.seeds else None
+        )
+    except StudyError as err:  # a bad table, task or seed name: one line, not a traceback
+        print(f"study: {err}", file=sys.stderr)
+        return 2
     command = "benchmarks/study.py " + " ".join(sys.argv[1:] if argv is None else argv)
     if args.list:
         for cell in cells:

@@ -295,10 +295,16 @@ def _run_name(task: str, variant: str, backbone: str, seed: int, scale: Scale, s
     return f"{task}/{name}"
 
 
-def plan(scale: Scale, tables: tuple[str, ...] | None = None, tasks: tuple[str, ...] | None = None) -> list[Cell]:
+def plan(
+    scale: Scale,
+    tables: tuple[str, ...] | None = None,
+    tasks: tuple[str, ...] | None = None,
+    seeds: tuple[int, ...] | None = None,
+) -> list[Cell]:
     """Every cell of the selected tables in run order: the main table's core tasks (seed by seed:
     all variants of seed 0, then seed 1, ...), the learning curve, the ablation, then the main
-    table's extra tasks. ``tasks`` replaces every selected table's task list."""
+    table's extra tasks. ``tasks`` replaces every selected table's task list; ``seeds`` keeps only
+    the cells of those training seeds (two processes can then share one task's cells)."""
     tables = tuple(tables or scale.default_tables)
     bad = sorted(set(tables) - set(TABLES))
     if bad:
@@ -336,6 +342,12 @@ def plan(scale: Scale, tables: tuple[str, ...] | None = None, tasks: tuple[str, 
     for task in {c.task for c in order}:
         if task not in TABLETOP_TASKS and "_" in task:
             raise StudyError(f"unknown task {task!r}: MetaWorld names use '-', tabletop tasks are {TABLETOP_TASKS}")
+    if seeds is not None:
+        planned = sorted({c.seed for c in order})
+        bad_seeds = sorted(set(seeds) - set(planned))
+        if bad_seeds:
+            raise StudyError(f"seeds {bad_seeds} are not in the selected tables; their seeds are {planned}")
+        order = [c for c in order if c.seed in seeds]
     return order
 
 

@@ -107,6 +107,23 @@ def test_tables_and_tasks_select_cells_and_bad_names_are_refused() -> None:
         sp.plan(sp.MINI, ("mian",))
     with pytest.raises(sp.StudyError, match="push_wall"):
         sp.plan(sp.MINI, ("main",), ("push_wall",))
+    s1, s3 = sp.MINI.seeds[0], sp.MINI.seeds[-1]
+    one_seed = sp.plan(sp.MINI, ("main",), ("push-wall",), (s3,))
+    assert [c.key for c in one_seed] == [c.key for c in cells if c.seed == s3] and len(one_seed) == 3
+    assert {c.seed for c in sp.plan(sp.MINI, ("main",), ("push-wall",), (s1, s3))} == {s1, s3}
+    with pytest.raises(sp.StudyError, match=r"seeds \[99\] are not in the selected tables"):
+        sp.plan(sp.MINI, ("main",), ("push-wall",), (99,))
+
+
+def test_cli_refuses_bad_tasks_and_seeds_in_one_line(capsys: pytest.CaptureFixture[str]) -> None:
+    assert study.main(["--tables", "main", "--tasks", "push_wall", "--list"]) == 2
+    assert capsys.readouterr().err.strip().startswith("study: unknown task 'push_wall'")
+    assert study.main(["--tables", "main", "--tasks", "push-wall", "--seeds", "99", "--list"]) == 2
+    assert "study: seeds [99] are not in the selected tables" in capsys.readouterr().err
+    assert study.main(["--tables", "main", "--tasks", "push-wall", "--seeds", "2", "--list"]) == 0
+    assert capsys.readouterr().out.splitlines() == [
+        f"main/push-wall/{v}#s2 -> push-wall/{v}-s2/result.json" for v in sp.MAIN_VARIANTS
+    ]
 
 
 def test_paper_scale_builds_its_cells_and_configs_without_training(tmp_path: Path) -> None:
