@@ -1,0 +1,11 @@
+# Franka Emika Panda, 7 DoF + parallel gripper (finger_joint2 mimics finger_joint1).
+name: panda
+urdf: example-robot-data://panda_description/urdf/panda.urdf
+joint_names: [panda_joint1, panda_joint2, panda_joint3, panda_joint4, panda_joint5, panda_joint6,
+              panda_joint7, panda_finger_joint1]
+home: [0.0, -0.785, 0.0, -2.356, 0.0, 1.571, 0.785, 0.04]   # optional: a ready pose, joint_names order
+base_pose: {position: [0.0, 0.0, 0.0], quat_wxyz: [1.0, 0.0, 0.0, 0.0]}
+arms:
+  - name: arm
+    ee_link: panda_hand_tcp
+    gripper: {joint: panda_finger_joint1, open: 0.04, closed: 0.0}
