@@ -26,3 +26,7 @@ class JointInputError(GeoPropError):
 
 class CameraError(GeoPropError):
     """A camera model, camera file or projection input is malformed."""
+
+
+class CalibrationError(GeoPropError):
+    """Calibration could not be done with the given images, board or joint states."""

@@ -10,13 +10,14 @@ from __future__ import annotations
 import importlib
 from typing import TYPE_CHECKING
 
-#: public name -> submodule that defines it (imported lazily by ``__getattr__``).
+#: public name -> module that defines it, relative to this package (imported lazily by ``__getattr__``;
+#: the boards live below both the calibration tools and the simulator).
 _LAZY = {
-    "Board": "boards",
-    "CalibrationError": "boards",
-    "CharucoSpec": "boards",
-    "CheckerBoard": "boards",
-    "parse_board": "boards",
+    "Board": "..boards",
+    "CalibrationError": "..exceptions",
+    "CharucoSpec": "..boards",
+    "CheckerBoard": "..boards",
+    "parse_board": "..boards",
     "detect_corners": "detect",
     "detect_in_files": "detect",
     "list_images": "detect",
@@ -40,7 +41,8 @@ _LAZY = {
 }
 
 if TYPE_CHECKING:  # for type checkers and IDEs
-    from .boards import Board, CalibrationError, CharucoSpec, CheckerBoard, parse_board
+    from ..boards import Board, CharucoSpec, CheckerBoard, parse_board
+    from ..exceptions import CalibrationError
     from .detect import detect_corners, detect_in_files, list_images, read_image
     from .extrinsics import (
         HandEyeResult,
@@ -65,7 +67,8 @@ if TYPE_CHECKING:  # for type checkers and IDEs
 def __getattr__(name: str) -> object:
     """Resolve a public name on first use (``from geoprop_fk.calibration import X`` works as usual)."""
     if name in _LAZY:
-        value = getattr(importlib.import_module(f"{__name__}.{_LAZY[name]}"), name)
+        module = _LAZY[name]
+        value = getattr(importlib.import_module(module if module.startswith(".") else f".{module}", __name__), name)
         globals()[name] = value
         return value
     raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

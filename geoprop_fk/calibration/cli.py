@@ -14,6 +14,8 @@ import json
 from pathlib import Path
 from typing import Any
 
+from ..exceptions import CalibrationError  # no dependencies: the parser stays light
+
 
 class DefaultsFormatter(argparse.ArgumentDefaultsHelpFormatter):
     """Shows every option's default; required options have none, unset ones say so."""
@@ -110,8 +112,6 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 
 # ---------------------------------------------------------------- validation (before any work)
 def _folder(path: str, option: str) -> Path:
-    from .boards import CalibrationError
-
     folder = Path(path).expanduser()
     if not folder.is_dir():
         raise CalibrationError(f"{option} {path}: folder not found")
@@ -119,8 +119,6 @@ def _folder(path: str, option: str) -> Path:
 
 
 def _file(path: str, option: str) -> Path:
-    from .boards import CalibrationError
-
     file = Path(path).expanduser()
     if not file.is_file():
         raise CalibrationError(f"{option} {path}: file not found")
@@ -128,21 +126,17 @@ def _file(path: str, option: str) -> Path:
 
 
 def _positive(value: float, option: str) -> None:
-    from .boards import CalibrationError
-
     if not value > 0:
         raise CalibrationError(f"{option} must be positive, got {value}")
 
 
 def _board(args: argparse.Namespace) -> Any:
-    from .boards import parse_board
+    from ..boards import parse_board
 
     return parse_board(args.board, args.square)
 
 
 def _out(path: str, option: str = "--out") -> Path:
-    from .boards import CalibrationError
-
     out = Path(path).expanduser()
     if out.is_dir():
         raise CalibrationError(f"{option} {path} is a folder; give a camera file path (e.g. calib/my_camera.json)")
@@ -191,7 +185,6 @@ def load_joint_states(path: str | Path, robot: Any, arm: int = 0) -> Any:
     """
     import numpy as np
 
-    from .boards import CalibrationError
     from .extrinsics import joint_states_by_name, joints_moving_link
 
     try:
@@ -220,8 +213,6 @@ def _handeye(args: argparse.Namespace) -> int:
     board = _board(args)
     out = _out(args.out)
     if args.no_refine and (args.refine_intrinsics or intrinsics_folder):
-        from .boards import CalibrationError
-
         raise CalibrationError("--no-refine cannot be combined with --refine-intrinsics or --intrinsics-images")
 
     import numpy as np
@@ -289,7 +280,6 @@ def _board_pose(args: argparse.Namespace) -> int:
     import numpy as np
 
     from ..camera import Camera
-    from .boards import CalibrationError
     from .extrinsics import extrinsics_from_board_pose
 
     try:
@@ -308,8 +298,6 @@ def _board_pose(args: argparse.Namespace) -> int:
 
 
 def _render(args: argparse.Namespace) -> int:
-    from .boards import CalibrationError
-
     if args.views < 1:
         raise CalibrationError(f"--views must be at least 1, got {args.views}")
     out = Path(args.out).expanduser()

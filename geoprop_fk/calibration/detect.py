@@ -7,7 +7,8 @@ from pathlib import Path
 
 import numpy as np
 
-from .boards import Board, CalibrationError, CharucoSpec, CheckerBoard
+from ..boards import Board, CharucoSpec, CheckerBoard
+from ..exceptions import CalibrationError
 
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff")
 

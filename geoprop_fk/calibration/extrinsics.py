@@ -11,10 +11,11 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from ..boards import Board
 from ..camera import Camera
 from ..camera.transforms import invert_T, make_T
+from ..exceptions import CalibrationError
 from ..kinematics import RobotModel
-from .boards import Board, CalibrationError
 from .detect import detect_corners, detect_in_files, read_image
 from .intrinsics import IntrinsicsResult
 from .refine import (

@@ -8,8 +8,9 @@ from pathlib import Path
 
 import numpy as np
 
+from ..boards import Board, CheckerBoard
 from ..camera import Camera
-from .boards import Board, CalibrationError, CheckerBoard
+from ..exceptions import CalibrationError
 from .detect import detect_corners, detect_in_files, list_images, read_image
 
 Detections = dict[str, tuple[np.ndarray, np.ndarray]]  # view name -> (corners (N, 2), ids (N,))

@@ -22,7 +22,7 @@ import mujoco
 import numpy as np
 import torch
 
-from ..calibration.boards import CheckerBoard
+from ..boards import CheckerBoard
 from ..camera import Camera
 from ..camera.transforms import make_T, rotation_about_axis
 from .ik import solve_ik
@@ -33,7 +33,7 @@ CALIB_CAMERA = CameraSpec((1.25, 0.15, 0.75), (0.45, 0.0, 0.3), 50.0)
 
 
 def add_board(body: mujoco.MjsBody, board: CheckerBoard, margin: float = 0.02, thickness: float = 0.004) -> None:
-    """Attach a checkerboard to ``body``: board frame = body frame (see ``calibration.boards``);
+    """Attach a checkerboard to ``body``: board frame = body frame (see ``geoprop_fk.boards``);
     the printed side faces -z."""
     s = board.square_m
     width, height = (board.cols + 1) * s + 2 * margin, (board.rows + 1) * s + 2 * margin

@@ -1,5 +1,7 @@
 """Calibration boards: a checkerboard (inner-corner count and square size) or a ChArUco board.
 
+Below both the calibration tools and the simulator (which renders boards with known poses).
+
 Board frame: origin at the first inner corner, x along the board's columns, y along its rows,
 z into the board (right-handed, so z points away from a camera that sees the printed side).
 Corner order is OpenCV's: row by row, ``cols`` corners per row.
@@ -13,11 +15,7 @@ from pathlib import Path
 import numpy as np
 import yaml
 
-from ..exceptions import GeoPropError
-
-
-class CalibrationError(GeoPropError):
-    """Calibration could not be done with the given images, board or joint states."""
+from .exceptions import CalibrationError
 
 
 @dataclass(frozen=True)
