@@ -14,6 +14,7 @@ import torch
 from ..camera import Camera, look_at
 from ..kinematics import RobotModel
 from .render import fast_renderer
+from .scene import mujoco_camera_quat
 from .urdf_import import urdf_to_mujoco_xml
 
 
@@ -33,16 +34,6 @@ class MarkerCheck:
     @property
     def max_px(self) -> float:
         return float(self.errors_px.max())
-
-
-def mujoco_camera_quat(T_cam_world: np.ndarray) -> np.ndarray:
-    """MuJoCo camera orientation (wxyz) for an OpenCV ``T_cam_world`` (MuJoCo looks along -z, y up)."""
-    import mujoco
-
-    xmat = T_cam_world[:3, :3].T @ np.diag([1.0, -1.0, -1.0])
-    quat = np.zeros(4)
-    mujoco.mju_mat2Quat(quat, xmat.reshape(-1))
-    return quat
 
 
 def panda_marker_check(

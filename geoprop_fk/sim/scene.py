@@ -28,11 +28,18 @@ import yaml
 from ..camera import look_at
 from ..exceptions import RobotSpecError
 from ..kinematics import RobotModel, load_spec
-from .marker_check import mujoco_camera_quat
 from .urdf_import import urdf_to_mujoco_xml
 
 ROBOT_CONTYPE, ROBOT_CONAFFINITY = 2, 1
 WORLD_CONTYPE, WORLD_CONAFFINITY = 1, 3
+
+
+def mujoco_camera_quat(T_cam_world: np.ndarray) -> np.ndarray:
+    """MuJoCo camera orientation (wxyz) for an OpenCV ``T_cam_world`` (MuJoCo looks along -z, y up)."""
+    xmat = T_cam_world[:3, :3].T @ np.diag([1.0, -1.0, -1.0])
+    quat = np.zeros(4)
+    mujoco.mju_mat2Quat(quat, xmat.reshape(-1))
+    return quat
 
 
 @dataclass(frozen=True)
