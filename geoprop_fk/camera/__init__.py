@@ -1,8 +1,8 @@
 """Calibrated cameras: projection, image transforms, feature-grid mapping, files and drift."""
 
-from .camera import Camera
+from .camera import Camera, read_camera
 from .drift import ExtrinsicDrift, sample_drifts
-from .files import read_camera, write_camera
+from .files import write_camera
 from .grid import FeatureGrid
 from .projection import project_points
 from .rig import CameraRig

@@ -18,6 +18,8 @@ import numpy as np
 import torch
 
 from ..exceptions import CameraError
+from .drift import ExtrinsicDrift
+from .files import CameraFields, camera_fields_from_dict, read_camera_fields, write_camera
 from .projection import DIST_SIZES, ProjectionConstants, constants_from, project_with
 
 ArrayLike = np.ndarray | torch.Tensor | Sequence[Any]
@@ -294,8 +296,6 @@ class Camera:
         frame: str = "camera",
     ) -> Camera:
         """A drifted copy of this camera; see :class:`geoprop_fk.camera.drift.ExtrinsicDrift`."""
-        from .drift import ExtrinsicDrift
-
         return ExtrinsicDrift.from_components(translation_m, rotation_deg, frame).apply(self)
 
     # ------------------------------------------------------------------ construction and files
@@ -334,27 +334,29 @@ class Camera:
         ``camera_matrix`` + ``distortion_coefficients``) give an intrinsics-only camera unless
         ``T_cam_world`` (4, 4) is given; a given ``T_cam_world`` replaces the file's.
         """
-        from .files import read_camera
-
-        camera = read_camera(path)
+        camera = cls._from_fields(read_camera_fields(path), Path(path).expanduser())
         return camera if T_cam_world is None else camera.with_extrinsics(T_cam_world)
 
     @classmethod
-    def from_dict(cls, data: dict[str, Any]) -> Camera:
-        """The camera that :meth:`to_dict` wrote (``T_cam_world`` may be None: intrinsics only).
+    def from_dict(cls, data: dict[str, Any], source: str | Path = "camera dict") -> Camera:
+        """The camera that :meth:`to_dict` wrote (``T_cam_world`` may be None: intrinsics only);
+        ``source`` names the dict in error messages (a file path, a dataset attribute).
 
         Raises:
             CameraError: a missing key or a malformed value, named.
         """
-        from .files import camera_from_dict
+        return cls._from_fields(camera_fields_from_dict(data, source), source)
 
-        return camera_from_dict(data)
+    @classmethod
+    def _from_fields(cls, fields: CameraFields, source: str | Path) -> Camera:
+        try:
+            return cls(**fields)
+        except CameraError as err:
+            raise CameraError(f"{source}: {err}") from err
 
     def save(self, path: str | Path, fmt: str | None = None) -> Path:
         """Write the camera (format from ``fmt`` or the suffix: .json, .yaml/.yml = OpenCV; use
         ``fmt="ros"`` for ROS camera_info). Atomic: an existing file is never half-overwritten."""
-        from .files import write_camera
-
         return write_camera(self, path, fmt)
 
     def to_dict(self) -> dict[str, Any]:
@@ -392,3 +394,8 @@ class Camera:
             f"cx={self.cx:.2f}, cy={self.cy:.2f}, dist={'none' if self.dist is None else self.dist.numel()}"
             f"{'' if self.has_extrinsics else ', intrinsics only'})"
         )
+
+
+def read_camera(path: str | Path) -> Camera:
+    """Read a camera file (OpenCV FileStorage YAML, ROS camera_info YAML or JSON): :meth:`Camera.from_file`."""
+    return Camera.from_file(path)

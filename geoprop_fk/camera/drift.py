@@ -18,12 +18,15 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from ..exceptions import CameraError
-from .camera import Camera
 from .transforms import invert_T, make_T, rotation_about_axis
+
+if TYPE_CHECKING:
+    from .camera import Camera
 
 FRAMES = ("camera", "world")
 

@@ -21,14 +21,21 @@ from __future__ import annotations
 
 import json
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import yaml
 
 from ..atomic_files import write_file_atomically, write_json_atomically, write_text_atomically
 from ..exceptions import CameraError
-from .camera import Camera
+
+if TYPE_CHECKING:
+    from .camera import Camera
+
+#: What a reader returns: the keyword arguments of ``Camera`` (K, T_cam_world, width, height, dist,
+#: name). :meth:`Camera.from_file` and :meth:`Camera.from_dict` build the camera from them; this
+#: module knows the file formats and nothing of the camera model (so it sits below ``camera.py``).
+CameraFields = dict[str, Any]
 
 JSON_FORMAT = "geoprop-camera/1"
 
@@ -68,24 +75,16 @@ def _need(data: dict[str, Any], key: str, path: str | Path) -> Any:
     return data[key]
 
 
-def _build(path: str | Path, **kwargs: Any) -> Camera:
-    try:
-        return Camera(**kwargs)
-    except CameraError as err:
-        raise CameraError(f"{path}: {err}") from err
-
-
 # ---------------------------------------------------------------- JSON and dicts
-def camera_from_dict(data: dict[str, Any], source: str | Path = "camera dict") -> Camera:
-    """The camera of a :meth:`Camera.to_dict` dict; ``T_cam_world`` None or absent = intrinsics only.
+def camera_fields_from_dict(data: dict[str, Any], source: str | Path = "camera dict") -> CameraFields:
+    """The camera fields of a :meth:`Camera.to_dict` dict; ``T_cam_world`` None or absent = intrinsics only.
 
     ``source`` names the dict in error messages (a file path, a dataset attribute).
     """
     if not isinstance(data, dict):
         raise CameraError(f"{source}: expected a mapping with K, width, height, got {type(data).__name__}")
     T = data.get("T_cam_world")
-    return _build(
-        source,
+    return dict(
         K=_matrix(_need(data, "K", source), (3, 3), "K", source),
         T_cam_world=None if T is None else _matrix(T, (4, 4), "T_cam_world", source),
         width=_size(data, "width", source),
@@ -104,14 +103,14 @@ def _dist(value: Any, key: str, path: str | Path) -> np.ndarray | None:
         raise CameraError(f"{path}: '{key}' must be a list of numbers, got {value!r}") from err
 
 
-def _read_json(path: Path, text: str) -> Camera:
+def _read_json(path: Path, text: str) -> CameraFields:
     try:
         data = json.loads(text)
     except json.JSONDecodeError as err:
         raise CameraError(f"{path}: invalid JSON: {err}") from err
     if not isinstance(data, dict):
         raise CameraError(f"{path}: expected a JSON object")
-    return camera_from_dict(data, path)
+    return camera_fields_from_dict(data, path)
 
 
 def _write_json(camera: Camera, path: Path) -> None:
@@ -120,7 +119,7 @@ def _write_json(camera: Camera, path: Path) -> None:
 
 
 # ---------------------------------------------------------------- OpenCV FileStorage
-def _read_opencv(path: Path) -> Camera:
+def _read_opencv(path: Path) -> CameraFields:
     import cv2
 
     fs = cv2.FileStorage(str(path), cv2.FILE_STORAGE_READ)
@@ -153,8 +152,8 @@ def _read_opencv(path: Path) -> Camera:
         dist = mat("distortion_coefficients", None)
         name_node = fs.getNode("camera_name")
         name = name_node.string() if not name_node.empty() else None
-        return _build(
-            path, K=K, T_cam_world=T, width=integer("image_width"), height=integer("image_height"), dist=dist, name=name
+        return dict(
+            K=K, T_cam_world=T, width=integer("image_width"), height=integer("image_height"), dist=dist, name=name
         )
     finally:
         fs.release()
@@ -191,7 +190,7 @@ def _ros_matrix(data: dict[str, Any], key: str, shape: tuple[int, int] | None, p
     return _matrix(node["data"], shape, key, path)
 
 
-def _read_ros(path: Path, data: dict[str, Any]) -> Camera:
+def _read_ros(path: Path, data: dict[str, Any]) -> CameraFields:
     K = _ros_matrix(data, "camera_matrix", (3, 3), path)
     dist = _ros_matrix(data, "distortion_coefficients", None, path) if "distortion_coefficients" in data else None
     model = data.get("distortion_model", "plumb_bob")
@@ -207,8 +206,7 @@ def _read_ros(path: Path, data: dict[str, Any]) -> Camera:
         if not isinstance(ext, dict):
             raise CameraError(f"{ext_path}: expected a mapping with 'T_cam_world'")
         T = _matrix(_need(ext, "T_cam_world", ext_path), (4, 4), "T_cam_world", ext_path)
-    return _build(
-        path,
+    return dict(
         K=K,
         T_cam_world=T,
         width=_size(data, "image_width", path),
@@ -249,11 +247,10 @@ def _write_ros(camera: Camera, path: Path) -> None:
     write_text_atomically(path, yaml.safe_dump(info, sort_keys=False))
 
 
-def _read_plain_yaml(path: Path, data: dict[str, Any]) -> Camera:
+def _read_plain_yaml(path: Path, data: dict[str, Any]) -> CameraFields:
     """OpenCV's keys written as plain YAML (nested lists), as many calibration scripts do."""
     T = data.get("T_cam_world")
-    return _build(
-        path,
+    return dict(
         K=_matrix(data["camera_matrix"], (3, 3), "camera_matrix", path),
         T_cam_world=None if T is None else _matrix(T, (4, 4), "T_cam_world", path),
         width=_size(data, "image_width", path),
@@ -264,8 +261,8 @@ def _read_plain_yaml(path: Path, data: dict[str, Any]) -> Camera:
 
 
 # ---------------------------------------------------------------- dispatch
-def read_camera(path: str | Path) -> Camera:
-    """Read a camera file, detecting the format from its content."""
+def read_camera_fields(path: str | Path) -> CameraFields:
+    """Read a camera file, detecting the format from its content (``Camera.from_file`` builds the camera)."""
     path = Path(path).expanduser()
     if not path.is_file():
         raise CameraError(f"camera file not found: {path}")

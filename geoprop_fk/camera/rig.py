@@ -68,10 +68,8 @@ class CameraRig(Mapping[str, Camera]):
             entries = data["cameras"]
         except (OSError, json.JSONDecodeError, KeyError, TypeError) as err:
             raise CameraError(f"{path}: not a camera rig file (JSON with a 'cameras' list): {err}") from err
-        from .files import camera_from_dict
-
         cams = []
         for i, entry in enumerate(entries):
             entry = {"name": f"cam{i}", **entry} if isinstance(entry, dict) else entry
-            cams.append(camera_from_dict(entry, f"{path}: cameras[{i}]"))
+            cams.append(Camera.from_dict(entry, f"{path}: cameras[{i}]"))
         return cls(cams)
