@@ -511,17 +511,31 @@ def test_paper_presets_build_with_resnet18_and_vit_b() -> None:
 
 
 # ---------------------------------------------------------------------------- train-time extrinsic drift
-def test_random_extrinsic_drifts_stay_within_their_magnitudes() -> None:
-    from geoprop_fk.training.loop import random_extrinsic_drifts
+def test_augmentation_drifts_stay_within_their_magnitudes_and_are_drawn_as_written() -> None:
+    import math
 
-    drifts = random_extrinsic_drifts(5, 0.05, 3.0, np.random.default_rng(0))
+    from geoprop_fk.camera import sample_drifts
+    from geoprop_fk.camera.transforms import rotation_about_axis
+
+    drifts = sample_drifts(5, 0.05, 3.0, np.random.default_rng(0), magnitudes="uniform")
     assert all(d.translation_norm_m <= 0.05 + 1e-12 and d.rotation_angle_deg <= 3.0 + 1e-9 for d in drifts)
     assert len({round(d.translation_norm_m, 9) for d in drifts}) == 5  # random magnitudes, not one
+    # the draws, written out: direction, axis, then the two sizes (training's augmentation order)
+    rng = np.random.default_rng(0)
+    for d in drifts:
+        t_dir, r_axis = rng.normal(size=3), rng.normal(size=3)
+        t = rng.uniform(0.0, 0.05) * t_dir / np.linalg.norm(t_dir)
+        R = rotation_about_axis(r_axis / np.linalg.norm(r_axis), math.radians(rng.uniform(0.0, 3.0)))
+        np.testing.assert_allclose(d.t, t, rtol=0, atol=1e-15)
+        np.testing.assert_allclose(d.R, R, rtol=0, atol=1e-15)
+    with pytest.raises(Exception, match="magnitudes must be 'exact' or 'uniform'"):
+        sample_drifts(2, 0.01, magnitudes="up to")
 
 
 def test_per_sample_extrinsics_project_each_sample_with_its_own_camera(dataset: Path, tmp_path: Path) -> None:
+    from geoprop_fk.camera import sample_drifts
     from geoprop_fk.exceptions import CameraError
-    from geoprop_fk.training.loop import extrinsic_drift_batch, random_extrinsic_drifts
+    from geoprop_fk.training.loop import extrinsic_drift_batch
 
     policy, train_ds, _ = build_policy(train_config(dataset, tmp_path))
     policy.eval()
@@ -539,7 +553,7 @@ def test_per_sample_extrinsics_project_each_sample_with_its_own_camera(dataset: 
     assert "T_cam_world" not in batch and drifted_batch["T_cam_world"].shape == (B, 4, 4)
     images_d, kwargs_d = policy.encoder_inputs(drifted_batch, train=False)
     drifted = policy.encoder(images_d, **kwargs_d).uv_px
-    drifts = random_extrinsic_drifts(B, 0.05, 3.0, np.random.default_rng(3))  # the same draws
+    drifts = sample_drifts(B, 0.05, 3.0, np.random.default_rng(3), magnitudes="uniform")  # the same draws
     for b, drift in enumerate(drifts):
         one = {k: (v[b : b + 1] if torch.is_tensor(v) else v) for k, v in kwargs.items()}
         alone = policy.encoder(images[b : b + 1], **{**one, "camera": drift.apply(policy.nominal_camera)}).uv_px

@@ -100,26 +100,37 @@ def sample_drifts(
     n: int,
     translation_m: float = 0.0,
     rotation_deg: float = 0.0,
-    seed: int = 0,
+    seed: int | np.random.Generator = 0,
     frame: str = "camera",
+    magnitudes: str = "exact",
 ) -> list[ExtrinsicDrift]:
-    """``n`` random drifts of exactly the given magnitudes, uniformly random directions.
+    """``n`` random drifts in uniformly random directions.
 
     Args:
-        translation_m: norm of every drift's translation (m).
-        rotation_deg: angle of every drift's rotation (degrees), about a uniformly random axis.
-        seed: the same seed gives the same drifts.
+        translation_m: norm of every drift's translation (m); with ``magnitudes="uniform"`` the
+            largest norm (each drawn uniformly in [0, translation_m]).
+        rotation_deg: angle of every drift's rotation (degrees) about a uniformly random axis;
+            the largest angle with ``magnitudes="uniform"``.
+        seed: the same seed gives the same drifts; a ``numpy`` Generator is drawn from (and advanced).
+        magnitudes: ``"exact"`` (every drift of the given size: a sweep point) or ``"uniform"``
+            (sizes up to them: train-time augmentation).
     """
     if n < 0 or translation_m < 0 or rotation_deg < 0:
         raise CameraError(
             f"sample_drifts needs n, translation_m, rotation_deg >= 0; got {n}, {translation_m}, {rotation_deg}"
         )
-    gen = np.random.default_rng(seed)
+    if magnitudes not in ("exact", "uniform"):
+        raise CameraError(f"sample_drifts: magnitudes must be 'exact' or 'uniform', got {magnitudes!r}")
+    gen = seed if isinstance(seed, np.random.Generator) else np.random.default_rng(seed)
     drifts = []
     for _ in range(n):
         t_dir = gen.normal(size=3)
         r_axis = gen.normal(size=3)
-        t = translation_m * t_dir / np.linalg.norm(t_dir)
-        R = rotation_about_axis(r_axis / np.linalg.norm(r_axis), math.radians(rotation_deg))
-        drifts.append(ExtrinsicDrift(R, t, frame))
+        norm, angle = (
+            (gen.uniform(0.0, translation_m), gen.uniform(0.0, rotation_deg))
+            if magnitudes == "uniform"
+            else (translation_m, rotation_deg)
+        )
+        R = rotation_about_axis(r_axis / np.linalg.norm(r_axis), math.radians(angle))
+        drifts.append(ExtrinsicDrift(R, norm * t_dir / np.linalg.norm(t_dir), frame))
     return drifts

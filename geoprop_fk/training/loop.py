@@ -33,8 +33,7 @@ from tqdm import tqdm
 
 from ..atomic_files import replace_folder, temporary_folder_beside, write_file_atomically, write_text_atomically
 from ..camera import Camera
-from ..camera.drift import ExtrinsicDrift
-from ..camera.transforms import rotation_about_axis
+from ..camera.drift import sample_drifts
 from ..data import DatasetError, DemoWindowDataset, EpisodeStore, normaliser_stats
 from ..data.lerobot_format import open_episode_source
 from ..exceptions import GeoPropError
@@ -189,21 +188,6 @@ def step_generator(seed: int, rank: int, step: int) -> torch.Generator:
     return torch.Generator().manual_seed((seed * 7919 + rank) * 1_000_033 + step)
 
 
-def random_extrinsic_drifts(
-    n: int, max_translation_m: float, max_rotation_deg: float, rng: np.random.Generator
-) -> list[ExtrinsicDrift]:
-    """``n`` camera-frame drifts: translation norm uniform in [0, max_translation_m] along a
-    uniformly random direction, rotation angle uniform in [0, max_rotation_deg] about a uniformly
-    random axis."""
-    drifts = []
-    for _ in range(n):
-        t_dir, r_axis = rng.normal(size=3), rng.normal(size=3)
-        t = rng.uniform(0.0, max_translation_m) * t_dir / np.linalg.norm(t_dir)
-        R = rotation_about_axis(r_axis / np.linalg.norm(r_axis), math.radians(rng.uniform(0.0, max_rotation_deg)))
-        drifts.append(ExtrinsicDrift(R, t, "camera"))
-    return drifts
-
-
 def extrinsic_drift_batch(
     policy: DiffusionPolicy, batch: dict[str, Any], drift_cm_deg: tuple[float, float] | None, rng: np.random.Generator
 ) -> dict[str, Any]:
@@ -213,7 +197,7 @@ def extrinsic_drift_batch(
     if drift_cm_deg is None or not policy.encoder.uses_camera or max(drift_cm_deg) <= 0:
         return batch
     camera = policy.nominal_camera
-    drifts = random_extrinsic_drifts(len(batch["action"]), drift_cm_deg[0] / 100.0, drift_cm_deg[1], rng)
+    drifts = sample_drifts(len(batch["action"]), drift_cm_deg[0] / 100.0, drift_cm_deg[1], rng, magnitudes="uniform")
     return {**batch, EXTRINSICS_KEY: torch.stack([d.apply(camera).T_cam_world.detach().double() for d in drifts])}
 
 
