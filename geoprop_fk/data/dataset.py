@@ -25,6 +25,7 @@ import numpy as np
 import torch
 from torch.utils.data import Dataset
 
+from .layout import camera_of_image_key
 from .store import DatasetError
 
 
@@ -141,4 +142,4 @@ class DemoWindowDataset(Dataset):
     def is_image_key(self, key: str) -> bool:
         """Images get ``obs_horizon`` frames; everything else the longer state window."""
         arr = self.data[key]
-        return key.startswith("img") or (arr.dtype == np.uint8 and arr.ndim >= 4)
+        return camera_of_image_key(key) is not None or (arr.dtype == np.uint8 and arr.ndim >= 4)

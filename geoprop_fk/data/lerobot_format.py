@@ -32,6 +32,7 @@ import numpy as np
 
 from ..atomic_files import replace_folder, temporary_folder_beside
 from ..exceptions import GeoPropError
+from .layout import camera_of_image_key, image_key
 from .lerobot_names import StateMappingError, StateNameMap
 from .store import DatasetError, EpisodeStore
 
@@ -158,8 +159,9 @@ def write_lerobot_dataset(
     for key in store.keys:
         arr = store.array(key)
         shape, dtype = list(arr.shape[1:]), str(arr.dtype)
-        if key.startswith("img_"):
-            feature, kind = IMAGE_FEATURE_PREFIX + key[len("img_") :], "video"
+        camera = camera_of_image_key(key)
+        if camera is not None:
+            feature, kind = IMAGE_FEATURE_PREFIX + camera, "video"
             if arr.dtype != np.uint8 or arr.ndim != 4 or arr.shape[-1] != 3:
                 raise DatasetError(
                     f"{store.path}: image key {key!r} must be uint8 (N, H, W, 3), got {arr.dtype} {arr.shape}"
@@ -342,7 +344,7 @@ class LeRobotEpisodeSource:
                 continue
             shape = list(ft["shape"])
             if ft["dtype"] in ("video", "image") and name.startswith(IMAGE_FEATURE_PREFIX):
-                keys["img_" + name[len(IMAGE_FEATURE_PREFIX) :]] = {
+                keys[image_key(name[len(IMAGE_FEATURE_PREFIX) :])] = {
                     "feature": name,
                     "shape": shape,
                     "dtype": "uint8",

@@ -92,7 +92,7 @@ class EvaluationEnv(gym.Env):
         self.observation_space = gym.spaces.Dict({k: _box_like(v) for k, v in self._flat(obs).items()})
 
     def _flat(self, obs: dict[str, Any]) -> dict[str, np.ndarray]:
-        from ..policy import observation_record
+        from ..data.layout import observation_record
 
         record = observation_record(obs)
         missing = [k for k in self.keys if k not in record]

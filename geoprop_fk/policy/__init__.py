@@ -1,7 +1,8 @@
 """Diffusion Policy around any geoprop-fk encoder: config, preprocessing, UNet, save/load."""
 
+from ..data.layout import image_key, observation_record  # the frame layout the policies take (data/layout.py)
 from .config import PolicyConfig
-from .diffusion import DiffusionPolicy, ObservationHistory, image_key, observation_record, stack_windows
+from .diffusion import DiffusionPolicy, ObservationHistory, stack_windows
 from .preprocess import ImagePreprocessor, policy_camera
 from .unet1d import ConditionalUnet1D
 

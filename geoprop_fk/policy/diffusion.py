@@ -30,6 +30,7 @@ import torch
 from torch import nn
 
 from ..camera import Camera
+from ..data.layout import image_key, observation_record
 from ..exceptions import GeoPropError
 from ..kinematics.robot import as_robot_model
 from ..nn import GeoPropAdapter, VanillaEncoder, build_encoder
@@ -52,19 +53,6 @@ _MIN_ACTION_HALF_RANGE = 1e-4
 #: Optional batch entry: per-sample camera extrinsics T_cam_world (B, 4, 4) of the images,
 #: passed to the encoder's ``extrinsics`` (the training loop's extrinsic-drift augmentation).
 EXTRINSICS_KEY = "T_cam_world"
-
-
-def image_key(camera: str) -> str:
-    """The dataset key of a camera's images (``img_<camera>``)."""
-    return f"img_{camera}"
-
-
-def observation_record(obs: Mapping[str, Any]) -> dict[str, np.ndarray]:
-    """An env observation ({"images": {cam: HWC}, "qpos": ..., ...}) as one dataset frame
-    ({"img_<cam>": HWC, "qpos": ..., ...}), the layout collection writes and training reads."""
-    record = {image_key(n): np.asarray(im) for n, im in obs.get("images", {}).items()}
-    record.update({k: np.asarray(v) for k, v in obs.items() if k != "images"})
-    return record
 
 
 class ObservationHistory:

@@ -14,6 +14,7 @@ import numpy as np
 from tqdm import tqdm
 
 from ..data import DatasetError, EpisodeWriter
+from ..data.layout import observation_record
 from ..data.store import APPEND_COMPATIBLE_ATTRS
 from ..exceptions import GeoPropError
 from .task_names import ENV_KINDS
@@ -70,8 +71,7 @@ def record_episode(kind: str, env: Any, seed: int) -> tuple[bool, dict[str, np.n
     success = False
     for _ in range(env.max_steps):
         action = np.asarray(act(), dtype=np.float64)
-        record = {f"img_{n}": im for n, im in obs["images"].items()}
-        record.update({k: np.asarray(v) for k, v in obs.items() if k != "images"})
+        record = observation_record(obs)
         record["action"] = action
         for k, v in record.items():
             steps.setdefault(k, []).append(v)
