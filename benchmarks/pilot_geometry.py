@@ -16,16 +16,13 @@ from __future__ import annotations
 
 import argparse
 import json
-import sys
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import torch
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-
-from study_plan import env_of  # noqa: E402
+from geoprop_fk.sim.task_names import env_kind_of
 
 
 def demos(task: str, image_size: int, n: int, out: Path) -> Path:
@@ -36,7 +33,7 @@ def demos(task: str, image_size: int, n: int, out: Path) -> Path:
     if path.exists() and EpisodeStore(path).n_episodes >= n:
         return path
     return collect_demos(
-        env_of(task), task, n, path, image_size=(image_size, image_size), progress=False, overwrite=True
+        env_kind_of(task), task, n, path, image_size=(image_size, image_size), progress=False, overwrite=True
     ).path
 
 
@@ -104,9 +101,9 @@ def main(argv: list[str] | None = None) -> int:
     for task in args.tasks:
         for size, crop in zip(args.image_sizes, args.crops, strict=True):
             store = EpisodeStore(demos(task, size, args.demos, out))
-            name = sorted(store.attrs["cameras"])[0] if env_of(task) == "metaworld" else "front"
+            name = sorted(store.attrs["cameras"])[0] if env_kind_of(task) == "metaworld" else "front"
             camera = policy_camera(Camera.from_dict(store.attrs["cameras"][name]), None, (crop, crop))
-            keys = [k for k in args.keys if k in store.keys] if env_of(task) == "metaworld" else ["ee_pos"]
+            keys = [k for k in args.keys if k in store.keys] if env_kind_of(task) == "metaworld" else ["ee_pos"]
             for key in keys:
                 data = store.array(key)
                 positions = [data[sl].reshape(sl.stop - sl.start, -1, 3) for sl in store.episode_slices()]

@@ -15,6 +15,7 @@ from pathlib import Path
 from typing import Any
 
 from geoprop_fk.exceptions import GeoPropError
+from geoprop_fk.sim.task_names import env_kind_of
 
 TABLES = ("main", "curve", "ablation")
 MAIN_VARIANTS = ("geoprop", "vanilla", "no_proprio")
@@ -42,10 +43,6 @@ DEMO_SEED_STRIDE = 1_000
 
 class StudyError(GeoPropError):
     """A study cell that cannot run or be reported as asked (e.g. its saved settings differ)."""
-
-
-def env_of(task: str) -> str:
-    return "tabletop" if task in TABLETOP_TASKS else "metaworld"
 
 
 @dataclass(frozen=True)
@@ -253,7 +250,7 @@ class Cell:
 
     @property
     def env(self) -> str:
-        return env_of(self.task)
+        return env_kind_of(self.task)
 
     @property
     def encoder(self) -> str:
@@ -342,6 +339,10 @@ def plan(
     for task in {c.task for c in order}:
         if task not in TABLETOP_TASKS and "_" in task:
             raise StudyError(f"unknown task {task!r}: MetaWorld names use '-', tabletop tasks are {TABLETOP_TASKS}")
+        try:
+            env_kind_of(task)
+        except GeoPropError as err:
+            raise StudyError(str(err)) from err
     if seeds is not None:
         planned = sorted({c.seed for c in order})
         bad_seeds = sorted(set(seeds) - set(planned))
@@ -366,11 +367,12 @@ def unique_results(cells: list[Cell]) -> list[Cell]:
 def policy_config(scale: Scale, cell: Cell, state_hidden: int | None = None) -> Any:
     """The cell's :class:`PolicyConfig` (state_hidden only for ``vanilla_matched``)."""
     from geoprop_fk.policy import PolicyConfig
+    from geoprop_fk.policy.config import STATE_MODE_OF_ENV
 
     env = scale.env(cell.env)
     common: dict[str, Any] = {
         "encoder": cell.encoder,
-        "state_mode": "joint" if cell.env == "tabletop" else "cartesian",
+        "state_mode": STATE_MODE_OF_ENV[cell.env],
         "camera": env.camera,
         "backbone": cell.backbone,
         "state_hidden": state_hidden,

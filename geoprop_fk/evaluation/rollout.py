@@ -31,14 +31,13 @@ import torch
 
 from ..camera import Camera
 from ..exceptions import GeoPropError
+from ..policy.config import STATE_MODE_OF_ENV
 from .drift import DriftSetting
 from .envs import EvaluationEnv, check_task
 from .result import EpisodeResult, EvaluationResult
 
 #: First evaluation seed (demonstrations are collected from seed 0 upwards).
 DEFAULT_START_SEED = 10_000
-#: The state mode a policy needs for each env kind.
-STATE_MODE_OF_ENV = {"tabletop": "joint", "metaworld": "cartesian"}
 
 
 @dataclass

@@ -14,6 +14,9 @@ from typing import Any
 from ..exceptions import GeoPropError
 
 STATE_MODES = ("joint", "cartesian")
+#: The state mode of the policies an environment kind runs: the tabletop's joint states through FK,
+#: MetaWorld's end-effector pose (its datasets record no joint states of a known robot).
+STATE_MODE_OF_ENV = {"tabletop": "joint", "metaworld": "cartesian"}
 #: what the UNet predicts from a noised chunk: the noise (Diffusion Policy's choice) or the clean chunk
 PREDICTION_TYPES = ("epsilon", "sample")
 

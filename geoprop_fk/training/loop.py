@@ -38,6 +38,7 @@ from ..data import DatasetError, DemoWindowDataset, EpisodeStore, normaliser_sta
 from ..data.lerobot_format import open_episode_source
 from ..exceptions import GeoPropError
 from ..policy import DiffusionPolicy, PolicyConfig
+from ..policy.config import STATE_MODE_OF_ENV
 from ..policy.diffusion import EXTRINSICS_KEY
 from .config import TrainConfig
 
@@ -81,7 +82,7 @@ def resolve_policy_config(config: PolicyConfig, store: EpisodeStore) -> PolicyCo
                 f"{store.path} is a MetaWorld dataset (EE-delta actions, Cartesian state) but the config asks for "
                 f"joint states of robot {config.robot!r}; use policy.state_mode=cartesian"
             )
-        updates.update(state_mode="cartesian", robot=None)
+        updates.update(state_mode=STATE_MODE_OF_ENV[env], robot=None)
         if "ee_quat_wxyz" not in store.keys:
             raise DatasetError(
                 f"{store.path} has no 'ee_quat_wxyz' (the hand orientation the proprio vector carries); "
