@@ -417,7 +417,7 @@ def test_geoprop_fk_evaluate_rolls_the_lerobot_checkpoint_out(checkpoint: Path, 
 def test_bridge_builds_the_batch_the_dataset_gives(made: dict[str, Any], demos: dict[str, Path]) -> None:
     """Our zarr window through the bridge equals LeRobot's dataset item for the same frames: the
     state exactly (radians -> dataset units), the images within the video codec's error."""
-    from geoprop_fk.evaluation.lerobot_policy import LeRobotPolicyBridge
+    from lerobot_policy_geoprop import LeRobotPolicyBridge
 
     bridge = LeRobotPolicyBridge(made["policy"], made["pre"], made["post"])
     store, th, t = EpisodeStore(demos["zarr"]), made["policy"].config.state_frames, 20

@@ -1,6 +1,7 @@
 """Policy evaluation: rollouts over fixed seeds in parallel envs, success with Wilson intervals,
-test-time camera drift, videos (``geoprop-fk evaluate``); policies saved by LeRobot's
-``lerobot-train`` with the ``geoprop_diffusion`` plugin roll out through ``LeRobotPolicyBridge``.
+test-time camera drift, videos (``geoprop-fk evaluate``). Any :class:`EvaluatedPolicy` rolls out;
+:func:`load_policy` also reads the folders of packages that register a loader (the LeRobot plugin's
+``lerobot-train`` checkpoints), without this package importing them.
 
 Names are imported lazily, so ``geoprop_fk.evaluation.cli`` (and ``geoprop-fk --help``) does not
 import torch.
@@ -23,9 +24,9 @@ _NAMES = {
     "paired_difference": "stats",
     "pooled_difference": "stats",
     "shared_configs": "heldout",
-    "LeRobotPolicyBridge": "lerobot_policy",
-    "is_lerobot_policy": "lerobot_policy",
-    "load_policy": "lerobot_policy",
+    "EvaluatedPolicy": "evaluated_policy",
+    "EvaluatedPolicyConfig": "evaluated_policy",
+    "load_policy": "evaluated_policy",
 }
 
 __all__ = sorted(_NAMES)

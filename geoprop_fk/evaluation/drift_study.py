@@ -277,7 +277,7 @@ def sweep_drifts(
     if n_episodes < 1:
         raise GeoPropError(f"n_episodes must be >= 1, got {n_episodes}")
     if isinstance(policy, (str, Path)):
-        from .lerobot_policy import load_policy
+        from .evaluated_policy import load_policy
 
         policy = load_policy(policy)
     request: dict[str, Any] = {}

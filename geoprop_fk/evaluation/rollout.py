@@ -140,7 +140,7 @@ def evaluate_policy(
     from tqdm import tqdm
 
     from ..policy import stack_windows
-    from .lerobot_policy import load_policy
+    from .evaluated_policy import load_policy
 
     t0 = time.perf_counter()
     if n_episodes < 1 or n_envs < 1:

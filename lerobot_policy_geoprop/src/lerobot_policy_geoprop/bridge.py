@@ -1,13 +1,15 @@
 """``LeRobotPolicyBridge``: a ``geoprop_diffusion`` policy saved by LeRobot (``lerobot-train``'s
 ``checkpoints/<step>/pretrained_model``, or ``save_pretrained`` of the plugin) behind the interface
-:func:`~geoprop_fk.evaluation.evaluate_policy` rolls out.
+geoprop-fk's rollout drives (``geoprop_fk.evaluation.EvaluatedPolicy``), so ``geoprop-fk evaluate``
+and ``evaluate_policy`` roll it out. :func:`load_for_geoprop` is the loader this package registers
+under geoprop-fk's entry-point group ``geoprop_fk.policy_loaders`` (pyproject.toml).
 
 One decision step: our env window (``img_<cam>`` (B, Th, H, W, 3) uint8, ``qpos`` (B, Th, J)
 radians, ``valid`` (B, Th)) -> LeRobot's batch (``observation.images.<cam>`` float (B, Th, 3, H, W)
 in [0, 1], ``observation.state`` (B, Th, S) in the dataset's units through the robot spec's name/unit
 map) -> the saved pre-processor -> the plugin's whole-chunk sampling -> the saved post-processor
 (un-normalised actions in dataset units) -> joint targets in radians (the same map, by the
-``action`` feature names). Needs ``lerobot`` and the ``lerobot_policy_geoprop`` plugin.
+``action`` feature names).
 """
 
 from __future__ import annotations
@@ -19,16 +21,19 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from ..exceptions import GeoPropError
+from geoprop_fk.data import image_key
+from geoprop_fk.exceptions import GeoPropError
+from geoprop_fk.policy import ObservationHistory
+
+from .state_map import joint_map
 
 if TYPE_CHECKING:
     import torch
 
-    from ..camera import Camera
+    from geoprop_fk.camera import Camera
 
 #: LeRobot's policy type of the plugin (``config.json`` ``type``).
 LEROBOT_POLICY_TYPE = "geoprop_diffusion"
-INSTALL_HINT = "pip install -e '.[lerobot]' -e ./lerobot_policy_geoprop"
 
 
 def is_lerobot_policy(directory: str | Path) -> bool:
@@ -67,8 +72,6 @@ class LeRobotPolicyBridge:
     """
 
     def __init__(self, policy: Any, preprocessor: Any, postprocessor: Any) -> None:
-        from lerobot_policy_geoprop.state_map import joint_map
-
         self.policy, self.preprocessor, self.postprocessor = policy, preprocessor, postprocessor
         cfg = policy.config
         if cfg.robot is None:
@@ -100,15 +103,10 @@ class LeRobotPolicyBridge:
     @classmethod
     def from_pretrained(cls, directory: str | Path, device: str = "cpu") -> LeRobotPolicyBridge:
         """Load the policy and the processors LeRobot saved in ``directory``."""
-        try:
-            from lerobot.policies.factory import make_pre_post_processors
-
-            from lerobot_policy_geoprop import GeopropDiffusionPolicy
-        except ImportError as err:
-            raise GeoPropError(
-                f"{directory} is a LeRobot policy; loading it needs lerobot and the plugin ({err}): {INSTALL_HINT}"
-            ) from err
         from lerobot.configs.policies import PreTrainedConfig
+        from lerobot.policies.factory import make_pre_post_processors
+
+        from .modeling_geoprop_diffusion import GeopropDiffusionPolicy
 
         config = PreTrainedConfig.from_pretrained(str(directory))
         config.device = device
@@ -131,7 +129,7 @@ class LeRobotPolicyBridge:
 
     @property
     def image_key(self) -> str:
-        return f"img_{self.config.camera}"
+        return image_key(self.config.camera)
 
     @property
     def observation_keys(self) -> list[str]:
@@ -141,13 +139,24 @@ class LeRobotPolicyBridge:
     def state_frames(self) -> int:
         return int(self.policy.diffusion.state_frames)
 
-    def new_history(self) -> Any:
-        from ..policy import ObservationHistory
-
+    def new_history(self) -> ObservationHistory:
         return ObservationHistory(self.state_frames, self.observation_keys)
 
     def eval(self) -> LeRobotPolicyBridge:
         self.policy.eval()
+        return self
+
+    def to(self, device: str | torch.device) -> LeRobotPolicyBridge:
+        """Move the policy, and the pre-processor's device step with it (a new step for ``device``)."""
+        from lerobot.processor import DeviceProcessorStep
+
+        self.policy.to(device)
+        self.preprocessor.steps = [
+            DeviceProcessorStep(device=str(device), float_dtype=step.float_dtype)
+            if isinstance(step, DeviceProcessorStep)
+            else step
+            for step in self.preprocessor.steps
+        ]
         return self
 
     def lerobot_batch(self, batch: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
@@ -207,10 +216,6 @@ class LeRobotPolicyBridge:
         return chunk[:, start : start + self.config.n_action_steps]
 
 
-def load_policy(directory: str | Path) -> Any:
-    """A saved policy directory -> our DiffusionPolicy, or the bridge for a LeRobot one."""
-    if is_lerobot_policy(directory):
-        return LeRobotPolicyBridge.from_pretrained(directory)
-    from ..policy import DiffusionPolicy
-
-    return DiffusionPolicy.from_pretrained(directory)
+def load_for_geoprop(directory: str | Path) -> LeRobotPolicyBridge | None:
+    """geoprop-fk's loader entry point: the bridge of a ``geoprop_diffusion`` folder, None for others."""
+    return LeRobotPolicyBridge.from_pretrained(directory) if is_lerobot_policy(directory) else None
