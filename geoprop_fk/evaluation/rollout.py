@@ -31,14 +31,13 @@ import torch
 
 from ..camera import Camera
 from ..exceptions import GeoPropError
+from ..policy.config import STATE_MODE_OF_ENV
 from .drift import DriftSetting
 from .envs import EvaluationEnv, check_task
 from .result import EpisodeResult, EvaluationResult
 
 #: First evaluation seed (demonstrations are collected from seed 0 upwards).
 DEFAULT_START_SEED = 10_000
-#: The state mode a policy needs for each env kind.
-STATE_MODE_OF_ENV = {"tabletop": "joint", "metaworld": "cartesian"}
 
 
 @dataclass
@@ -141,7 +140,7 @@ def evaluate_policy(
     from tqdm import tqdm
 
     from ..policy import stack_windows
-    from .lerobot_policy import load_policy
+    from .evaluated_policy import load_policy
 
     t0 = time.perf_counter()
     if n_episodes < 1 or n_envs < 1:

@@ -33,12 +33,12 @@ from tqdm import tqdm
 
 from ..atomic_files import replace_folder, temporary_folder_beside, write_file_atomically, write_text_atomically
 from ..camera import Camera
-from ..camera.drift import ExtrinsicDrift
-from ..camera.transforms import rotation_about_axis
+from ..camera.drift import sample_drifts
 from ..data import DatasetError, DemoWindowDataset, EpisodeStore, normaliser_stats
 from ..data.lerobot_format import open_episode_source
 from ..exceptions import GeoPropError
 from ..policy import DiffusionPolicy, PolicyConfig
+from ..policy.config import STATE_MODE_OF_ENV
 from ..policy.diffusion import EXTRINSICS_KEY
 from .config import TrainConfig
 
@@ -82,7 +82,7 @@ def resolve_policy_config(config: PolicyConfig, store: EpisodeStore) -> PolicyCo
                 f"{store.path} is a MetaWorld dataset (EE-delta actions, Cartesian state) but the config asks for "
                 f"joint states of robot {config.robot!r}; use policy.state_mode=cartesian"
             )
-        updates.update(state_mode="cartesian", robot=None)
+        updates.update(state_mode=STATE_MODE_OF_ENV[env], robot=None)
         if "ee_quat_wxyz" not in store.keys:
             raise DatasetError(
                 f"{store.path} has no 'ee_quat_wxyz' (the hand orientation the proprio vector carries); "
@@ -189,21 +189,6 @@ def step_generator(seed: int, rank: int, step: int) -> torch.Generator:
     return torch.Generator().manual_seed((seed * 7919 + rank) * 1_000_033 + step)
 
 
-def random_extrinsic_drifts(
-    n: int, max_translation_m: float, max_rotation_deg: float, rng: np.random.Generator
-) -> list[ExtrinsicDrift]:
-    """``n`` camera-frame drifts: translation norm uniform in [0, max_translation_m] along a
-    uniformly random direction, rotation angle uniform in [0, max_rotation_deg] about a uniformly
-    random axis."""
-    drifts = []
-    for _ in range(n):
-        t_dir, r_axis = rng.normal(size=3), rng.normal(size=3)
-        t = rng.uniform(0.0, max_translation_m) * t_dir / np.linalg.norm(t_dir)
-        R = rotation_about_axis(r_axis / np.linalg.norm(r_axis), math.radians(rng.uniform(0.0, max_rotation_deg)))
-        drifts.append(ExtrinsicDrift(R, t, "camera"))
-    return drifts
-
-
 def extrinsic_drift_batch(
     policy: DiffusionPolicy, batch: dict[str, Any], drift_cm_deg: tuple[float, float] | None, rng: np.random.Generator
 ) -> dict[str, Any]:
@@ -213,7 +198,7 @@ def extrinsic_drift_batch(
     if drift_cm_deg is None or not policy.encoder.uses_camera or max(drift_cm_deg) <= 0:
         return batch
     camera = policy.nominal_camera
-    drifts = random_extrinsic_drifts(len(batch["action"]), drift_cm_deg[0] / 100.0, drift_cm_deg[1], rng)
+    drifts = sample_drifts(len(batch["action"]), drift_cm_deg[0] / 100.0, drift_cm_deg[1], rng, magnitudes="uniform")
     return {**batch, EXTRINSICS_KEY: torch.stack([d.apply(camera).T_cam_world.detach().double() for d in drifts])}
 
 
