@@ -59,6 +59,8 @@ FLOOR, BAR = 0.15, 0.40
 #: The primary comparisons (pre-registered in benchmarks/study_preregistration.md).
 PRIMARY = (("geoprop", "vanilla"), ("geoprop", "no_proprio"))
 PREREGISTRATION = Path(__file__).resolve().parent / "study_preregistration.md"
+#: Beside the result files: the reading of the finished main table, written by hand (the report quotes it).
+READING_FILE = "READING.md"
 
 
 def pooled(results: list[dict[str, Any]]) -> dict[str, Any]:
@@ -453,6 +455,14 @@ def write_report(
                 tasks = list(dict.fromkeys(t for t, _ in rows))
                 comp, _ = comparison_lines(entries, backbone, tasks, scale.main_amount)
                 lines += ["", "Paired differences (same episodes for every variant and seed):", "", *comp]
+                reading = results / READING_FILE
+                if reading.is_file():  # what the numbers above say, written by hand once the table was done
+                    lines += [
+                        "",
+                        f"Reading of the table (written by hand after the runs, `{shown_path(reading)}`):",
+                        "",
+                    ]
+                    lines += reading.read_text().strip().splitlines()
                 for task in tasks:
                     png = loss_figure(entries, table, backbone, task, png_dir / f"study_loss_{task}.png")
                     if png is not None:

@@ -193,6 +193,11 @@ def test_report_lists_missing_cells_numbers_and_paired_differences(tmp_path: Pat
     assert "| push-wall | floor (6%)" in text and "Floor (every variant below 15%; in no mean): push-wall." in text
     assert "Pooled over the 1 tasks off the floor (sweep-into)" in text
     assert "press_button | incomplete" in text
+    assert "Reading of the table" not in text  # no reading written yet
+    (tmp_path / study_report.READING_FILE).write_text("GeoProp helps on sweep-into.\n")
+    study_report.write_report(scale, cells, tmp_path, report, "cmd", study.result_status)
+    text = report.read_text()
+    assert "Reading of the table (written by hand after the runs" in text and "GeoProp helps on sweep-into." in text
     assert f"## Missing cells ({len(cells) - 18})" in text and "main/sweep-into/geoprop (" not in text
     assert (tmp_path / "study_main.png").is_file() and "![study_main](study_main.png)" in text
     assert (
