@@ -12,7 +12,7 @@ Every cell (table, task, variant, seed, steps) is a resumable unit under ``outpu
 (``<task>/demos_s<seed>.zarr``, from env seed 1000 x seed), training resumes from its checkpoint,
 and ``result.json`` (with the per-episode ``eval.json``) is written atomically only when the cell
 is complete. The CPU study's result files go to ``benchmarks/results/study/mini/<task>/<run>/``,
-which git tracks: commit them and a fresh checkout (a later session) continues the study, while
+which git tracks: commit them and a fresh checkout continues the study, while
 the checkpoints under ``outputs/`` are only a cache (a half-trained cell lost with them starts
 again). A rerun skips complete cells and continues incomplete ones; a cell whose saved settings
 differ from the current ones is refused (never mixed into a table). Every learning-curve point
@@ -432,7 +432,7 @@ def run_study(
     t0 = time.perf_counter()
     todo = unique_results(cells)
     outcome: dict[str, list[str]] = {"done": [], "refused": [], "left": [], "skipped": []}
-    durations: list[float] = []  # minutes of the cells run in this session
+    durations: list[float] = []  # minutes of the cells this process ran
     for i, cell in enumerate(todo, 1):
         tag = f"[{i}/{len(todo)}] {cell.key}"
         elapsed = (time.perf_counter() - t0) / 60
@@ -494,7 +494,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser.add_argument(
         "--max-minutes",
         type=float,
-        help="time budget: no cell starts once it is used, or when the mean cell of this session would overrun it",
+        help="time budget: no cell starts once it is used, or when the mean cell of this run would overrun it",
     )
     parser.add_argument("--n-envs", type=int, help="parallel evaluation envs (default: the scale's)")
     parser.add_argument("--steps", type=int, help="override the scale's training steps (a different setting)")

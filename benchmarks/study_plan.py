@@ -512,8 +512,8 @@ def is_repository_report(path: str | Path) -> bool:
 
 def resolve_results(scale: Scale, results: str | Path | None, out: Path) -> Path:
     """Where the result files go: tracked in the repository for the CPU miniature
-    (``benchmarks/results/study/mini``, so the finished cells survive a fresh checkout and a
-    later session continues the study), next to the outputs for the other scales."""
+    (``benchmarks/results/study/mini``, so the finished cells survive a fresh checkout, where a
+    rerun continues the study), next to the outputs for the other scales."""
     if results is not None:
         return Path(results)
     if scale.name == "mini" and out == resolve_out(scale, None):

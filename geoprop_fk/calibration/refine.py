@@ -243,7 +243,7 @@ def refine_intrinsics_and_hand_eye(
         T_cam_base / T_ee_board: initial hand-eye estimates (4, 4).
         intrinsics_corners / intrinsics_ids / intrinsics_T_cam_board: the intrinsics session's
             detections and initial board poses (4, 4) per view (from the intrinsics calibration).
-        intrinsics_board_points: that session's board corners (default: ``board_points``).
+        intrinsics_board_points: the intrinsics capture's board corners (default: ``board_points``).
         sigma_px: (hand-eye, intrinsics) residual scales in px: each session's residuals are
             divided by its scale (maximum likelihood for Gaussian errors), so a session with noisy
             detections or joint readings cannot drag the intrinsics away from a clean board
