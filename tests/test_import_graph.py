@@ -10,6 +10,8 @@ from __future__ import annotations
 import ast
 from pathlib import Path
 
+import pytest
+
 PACKAGE = Path(__file__).resolve().parent.parent / "geoprop_fk"
 
 #: Lowest first: a room imports only rooms before it. The boards sit below both the calibration
@@ -137,15 +139,7 @@ def test_the_checks_see_a_circle_and_an_upward_import(tmp_path: Path, monkeypatc
     edges = graph()
     assert edges["geoprop_fk.camera.a"] == {"geoprop_fk.camera.b"}
     assert edges["geoprop_fk.camera.b"] == {"geoprop_fk.camera.a"} and edges["geoprop_fk.camera.c"] == set()
-    try:
+    with pytest.raises(AssertionError, match="geoprop_fk.camera.a -> geoprop_fk.camera.b -> geoprop_fk.camera.a"):
         test_no_module_imports_a_module_that_imports_it_back()
-    except AssertionError as err:
-        assert "geoprop_fk.camera.a -> geoprop_fk.camera.b -> geoprop_fk.camera.a" in str(err)
-    else:
-        raise AssertionError("the circle a -> b -> a was not found")
-    try:
+    with pytest.raises(AssertionError, match="geoprop_fk.exceptions -> geoprop_fk.camera.a"):
         test_every_import_points_down_the_rooms()
-    except AssertionError as err:
-        assert "geoprop_fk.exceptions -> geoprop_fk.camera.a" in str(err)
-    else:
-        raise AssertionError("the upward import exceptions -> camera was not found")
