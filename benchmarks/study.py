@@ -484,6 +484,9 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser.add_argument(
         "--seeds", nargs="+", type=int, help="only these training seeds' cells (default: every seed of the tables)"
     )
+    parser.add_argument(
+        "--variants", nargs="+", help="only these variants' cells, e.g. a reduced ablation (default: every variant)"
+    )
     parser.add_argument("--out", help="demos, checkpoints and policies (default outputs/study/<scale>)")
     parser.add_argument(
         "--results",
@@ -544,9 +547,13 @@ def main(argv: list[str] | None = None) -> int:
     tables = tuple(args.tables) if args.tables else None
     try:
         cells = plan(
-            scale, tables, tuple(args.tasks) if args.tasks else None, tuple(args.seeds) if args.seeds else None
+            scale,
+            tables,
+            tuple(args.tasks) if args.tasks else None,
+            tuple(args.seeds) if args.seeds else None,
+            tuple(args.variants) if args.variants else None,
         )
-    except StudyError as err:  # a bad table, task or seed name: one line, not a traceback
+    except StudyError as err:  # a bad table, task, seed or variant name: one line, not a traceback
         print(f"study: {err}", file=sys.stderr)
         return 2
     command = "benchmarks/study.py " + " ".join(sys.argv[1:] if argv is None else argv)

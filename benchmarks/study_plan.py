@@ -297,11 +297,13 @@ def plan(
     tables: tuple[str, ...] | None = None,
     tasks: tuple[str, ...] | None = None,
     seeds: tuple[int, ...] | None = None,
+    variants: tuple[str, ...] | None = None,
 ) -> list[Cell]:
     """Every cell of the selected tables in run order: the main table's core tasks (seed by seed:
     all variants of seed 0, then seed 1, ...), the learning curve, the ablation, then the main
     table's extra tasks. ``tasks`` replaces every selected table's task list; ``seeds`` keeps only
-    the cells of those training seeds (two processes can then share one task's cells)."""
+    the cells of those training seeds (two processes can then share one task's cells);
+    ``variants`` keeps only those variants' cells (a reduced ablation)."""
     tables = tuple(tables or scale.default_tables)
     bad = sorted(set(tables) - set(TABLES))
     if bad:
@@ -349,6 +351,14 @@ def plan(
         if bad_seeds:
             raise StudyError(f"seeds {bad_seeds} are not in the selected tables; their seeds are {planned}")
         order = [c for c in order if c.seed in seeds]
+    if variants is not None:
+        planned_variants = list(dict.fromkeys(c.variant for c in order))
+        bad_variants = sorted(set(variants) - set(planned_variants))
+        if bad_variants:
+            raise StudyError(
+                f"variants {bad_variants} are not in the selected tables; their variants are {planned_variants}"
+            )
+        order = [c for c in order if c.variant in variants]
     return order
 
 

@@ -113,6 +113,12 @@ def test_tables_and_tasks_select_cells_and_bad_names_are_refused() -> None:
     assert {c.seed for c in sp.plan(sp.MINI, ("main",), ("push-wall",), (s1, s3))} == {s1, s3}
     with pytest.raises(sp.StudyError, match=r"seeds \[99\] are not in the selected tables"):
         sp.plan(sp.MINI, ("main",), ("push-wall",), (99,))
+    ladder = ("geoprop_base", "vanilla_matched")
+    reduced = sp.plan(sp.MINI, ("ablation",), ("press_button",), None, ladder)
+    assert [c.variant for c in reduced] == list(ladder) * len(sp.MINI.ablation_seeds)
+    assert [c.seed for c in reduced[:2]] == [sp.MINI.ablation_seeds[0]] * 2  # still seed by seed
+    with pytest.raises(sp.StudyError, match=r"variants \['heatmapp'\] are not in the selected tables"):
+        sp.plan(sp.MINI, ("ablation",), ("press_button",), None, ("heatmapp",))
 
 
 def test_cli_refuses_bad_tasks_and_seeds_in_one_line(capsys: pytest.CaptureFixture[str]) -> None:
