@@ -316,6 +316,40 @@ def comparison_lines(
     return lines, {"regime": regimes, "pooled": pooled_out}
 
 
+#: The ablation's references: each of its variants against the full adapter and against the main table's Vanilla.
+ABLATION_REFERENCES = (("ablation", "geoprop"), ("main", "vanilla"))
+
+
+def ablation_comparison_lines(
+    entries: dict[tuple, dict[str, Any]], backbone: str, tasks: list[str], variants: list[str], steps: int
+) -> list[str]:
+    """Per ablation task and variant: its paired difference to GeoProp (Full) and to Vanilla (the
+    main table's run of the same seeds), with the two-level bootstrap interval, on the seeds both
+    entries have."""
+    head = ["task", "variant", "seeds"]
+    head += [f"- {VARIANT_LABEL[ref]} (pp) [95%]" for _, ref in ABLATION_REFERENCES] + ["detectable (pp)"]
+    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    for task in tasks:
+        for variant in variants:
+            entry = entries.get(("ablation", backbone, task, variant, steps))
+            if entry is None or variant == "geoprop":
+                continue
+            diffs, detectable, seeds = [], [], set(entry["seeds"])
+            for table, ref in ABLATION_REFERENCES:
+                other = entries.get((table, backbone, task, ref, steps))
+                pair = paired_outcomes(entry, other) if other is not None else None
+                if pair is None:
+                    diffs.append("-")
+                    continue
+                seeds &= set(other["seeds"])
+                d = paired_difference(*pair)
+                diffs.append(_fmt_diff(d))
+                detectable.append(f"{100 * d.detectable:.0f}")
+            row = [task, VARIANT_LABEL.get(variant, variant), ", ".join(map(str, sorted(seeds))) or "-"]
+            lines.append("| " + " | ".join(row + diffs + [", ".join(detectable) or "-"]) + " |")
+    return lines
+
+
 def settings_lines(scale: Scale, cells: list[Any]) -> list[str]:
     lines = [f"- scale `{scale.name}`{': ' + scale.notes if scale.notes else ''}"]
     for kind in ("tabletop", "metaworld"):
@@ -467,6 +501,12 @@ def write_report(
                     png = loss_figure(entries, table, backbone, task, png_dir / f"study_loss_{task}.png")
                     if png is not None:
                         lines += ["", f"![loss {task}]({linked_path(png)})"]
+            if table == "ablation":
+                tasks = list(dict.fromkeys(t for t, _ in rows))
+                comp = ablation_comparison_lines(entries, backbone, tasks, variants, scale.main_amount)
+                if len(comp) > 2:
+                    lines += ["", "Paired differences (same episodes and seeds; Vanilla is the main table's run):", ""]
+                    lines += comp
             done = {k: e for k, e in entries.items() if k[0] == table and k[1] == backbone}
             if done:
                 train_h = sum(e["train_s"] for e in done.values()) / 3600

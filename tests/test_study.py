@@ -218,6 +218,24 @@ def test_report_lists_missing_cells_numbers_and_paired_differences(tmp_path: Pat
     assert all(f"sweep-into ({n} steps)" in curve_section for n in scale.curve_steps)
 
 
+def test_ablation_report_pairs_each_variant_with_full_and_vanilla(tmp_path: Path) -> None:
+    scale = sp.MINI
+    main = sp.plan(scale, ("main",), ("press_button",))
+    ablation = sp.plan(scale, ("ablation",), ("press_button",), None, ("geoprop_base", "geoprop"))
+    k = {"geoprop": 30, "vanilla": 10, "no_proprio": 20, "geoprop_base": 25}
+    base_done = [c for c in ablation if c.variant == "geoprop_base" and c.seed != 3]  # Full: the main table's run
+    for cell in main + base_done:
+        fake_result(scale, cell, tmp_path, k[cell.variant], 50)
+    report = tmp_path / "R.md"
+    study_report.write_report(scale, main + ablation, tmp_path, report, "cmd", study.result_status)
+    section = report.read_text().split("## Ablation")[1].split("\n## ")[0]
+    rows = [line for line in section.splitlines() if line.startswith("| press_button | Base")]
+    # episodes 0..k-1 succeed on every seed: Base - Full = 25 - 30 of 50, Base - Vanilla = 25 - 10 of 50
+    assert len(rows) == 1 and "| 1, 2 |" in rows[0], rows
+    assert "-10.0 [" in rows[0] and "+30.0 [" in rows[0]
+    assert not [line for line in section.splitlines() if line.startswith("| press_button | GeoProp (Full) |")]
+
+
 def test_result_with_other_settings_is_refused_not_reported(tmp_path: Path) -> None:
     scale = sp.QUICK
     cells = sp.plan(scale, ("main",), ("sweep-into",))
