@@ -147,9 +147,8 @@ def drift_lines(drift_dir: Path, shown: Callable[[Path], str]) -> list[str]:
     lines = [
         "## Drift robustness (`notebooks/drift_robustness.ipynb`, full mode)",
         "",
-        f"Made by `OMP_NUM_THREADS=2 .venv/bin/python benchmarks/drift_notebook.py --tasks {' '.join(tasks)}"
-        + (f" --seed {seed}" if seed is not None else "")
-        + "` "
+        "Made by `MUJOCO_GL=egl HF_HUB_OFFLINE=1 OMP_NUM_THREADS=1 .venv/bin/python benchmarks/drift_notebook.py "
+        f"--tasks {' '.join(tasks)}" + (f" --seed {seed}" if seed is not None else "") + "` "
         f"(resumable per drift point; its last run took {summary['wall_s'] / 60:.0f} min and reused the points saved "
         "by earlier runs, BENCHMARKS.md has the whole cost); the executed notebook is "
         f"`{shown(drift_dir / 'drift_robustness_full.ipynb')}`. The study's saved policies (main table"

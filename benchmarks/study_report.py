@@ -39,6 +39,14 @@ VARIANT_LABEL = {
 }
 
 
+#: Where the first word of a label would name two variants (the per-seed column).
+SHORT_LABEL = {"vanilla_raw": "Vanilla-raw", "vanilla_matched": "Vanilla-matched"}
+
+
+def short_label(variant: str) -> str:
+    return SHORT_LABEL.get(variant) or VARIANT_LABEL.get(variant, variant).split(" ")[0]
+
+
 def paper_numbers() -> dict[str, dict[str, float]]:
     """{task: {column: success %}} from the paper's per-task MetaWorld table."""
     rows = [line for line in PAPER_CSV.read_text().splitlines() if line and not line.startswith("#")]
@@ -241,7 +249,7 @@ def table_lines(
                 cells.append("missing" + ref_text)
                 continue
             cells.append(_fmt_pct(e) + ref_text)
-            per_seed.append(f"{VARIANT_LABEL.get(v, v).split(' ')[0]} {', '.join(map(str, e['per_seed']))}")
+            per_seed.append(f"{short_label(v)} {', '.join(map(str, e['per_seed']))}")
             design.add(f"{len(e['seeds'])} x {e['n'] // max(1, len(e['seeds']))}")
             train_s += e["train_s"]
             eval_s += e["eval_s"]
@@ -265,7 +273,7 @@ def comparison_lines(
     the smallest detectable difference), the regime of every task, and the pooled estimate over
     the tasks off the floor. Returns (lines, {"regime": {task: ...}, "pooled": {pair: diff}})."""
     head = ["task", "regime (best variant)"]
-    head += [f"{VARIANT_LABEL[a].split(' ')[0]} - {VARIANT_LABEL[b]} (pp) [95%]" for a, b in PRIMARY]
+    head += [f"{short_label(a)} - {VARIANT_LABEL[b]} (pp) [95%]" for a, b in PRIMARY]
     head += ["detectable at 80% power (pp)"]
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     regimes, pooled_pairs = {}, {pair: [] for pair in PRIMARY}
