@@ -67,8 +67,9 @@ FLOOR, BAR = 0.15, 0.40
 #: The primary comparisons (pre-registered in benchmarks/study_preregistration.md).
 PRIMARY = (("geoprop", "vanilla"), ("geoprop", "no_proprio"))
 PREREGISTRATION = Path(__file__).resolve().parent / "study_preregistration.md"
-#: Beside the result files: the reading of the finished main table, written by hand (the report quotes it).
-READING_FILE = "READING.md"
+#: Beside the result files: the reading of a finished table, written by hand (the report quotes it).
+READING_FILES = {"main": "READING.md", "curve": "READING_curve.md", "ablation": "READING_ablation.md"}
+READING_FILE = READING_FILES["main"]
 
 
 def pooled(results: list[dict[str, Any]]) -> dict[str, Any]:
@@ -358,6 +359,14 @@ def ablation_comparison_lines(
     return lines
 
 
+def reading_lines(reading: Path, shown: Callable[[Path], str]) -> list[str]:
+    """A hand-written reading of a finished table or sweep, quoted as it is (nothing when absent)."""
+    if not reading.is_file():
+        return []
+    head = f"Reading (written by hand after the runs, `{shown(reading)}`):"
+    return ["", head, "", *reading.read_text().strip().splitlines()]
+
+
 def settings_lines(scale: Scale, cells: list[Any]) -> list[str]:
     lines = [f"- scale `{scale.name}`{': ' + scale.notes if scale.notes else ''}"]
     for kind in ("tabletop", "metaworld"):
@@ -497,14 +506,7 @@ def write_report(
                 tasks = list(dict.fromkeys(t for t, _ in rows))
                 comp, _ = comparison_lines(entries, backbone, tasks, scale.main_amount)
                 lines += ["", "Paired differences (same episodes for every variant and seed):", "", *comp]
-                reading = results / READING_FILE
-                if reading.is_file():  # what the numbers above say, written by hand once the table was done
-                    lines += [
-                        "",
-                        f"Reading of the table (written by hand after the runs, `{shown_path(reading)}`):",
-                        "",
-                    ]
-                    lines += reading.read_text().strip().splitlines()
+                lines += reading_lines(results / READING_FILES[table], shown_path)
                 for task in tasks:
                     png = loss_figure(entries, table, backbone, task, png_dir / f"study_loss_{task}.png")
                     if png is not None:
@@ -515,6 +517,8 @@ def write_report(
                 if len(comp) > 2:
                     lines += ["", "Paired differences (same episodes and seeds; Vanilla is the main table's run):", ""]
                     lines += comp
+            if table != "main":
+                lines += reading_lines(results / READING_FILES[table], shown_path)
             done = {k: e for k, e in entries.items() if k[0] == table and k[1] == backbone}
             if done:
                 train_h = sum(e["train_s"] for e in done.values()) / 3600

@@ -199,11 +199,11 @@ def test_report_lists_missing_cells_numbers_and_paired_differences(tmp_path: Pat
     assert "| push-wall | floor (6%)" in text and "Floor (every variant below 15%; in no mean): push-wall." in text
     assert "Pooled over the 1 tasks off the floor (sweep-into)" in text
     assert "press_button | incomplete" in text
-    assert "Reading of the table" not in text  # no reading written yet
+    assert "Reading (written by hand" not in text  # no reading written yet
     (tmp_path / study_report.READING_FILE).write_text("GeoProp helps on sweep-into.\n")
     study_report.write_report(scale, cells, tmp_path, report, "cmd", study.result_status)
     text = report.read_text()
-    assert "Reading of the table (written by hand after the runs" in text and "GeoProp helps on sweep-into." in text
+    assert "Reading (written by hand after the runs" in text and "GeoProp helps on sweep-into." in text
     assert f"## Missing cells ({len(cells) - 18})" in text and "main/sweep-into/geoprop (" not in text
     assert (tmp_path / "study_main.png").is_file() and "![study_main](study_main.png)" in text
     assert (
@@ -234,6 +234,10 @@ def test_ablation_report_pairs_each_variant_with_full_and_vanilla(tmp_path: Path
     assert len(rows) == 1 and "| 1, 2 |" in rows[0], rows
     assert "-10.0 [" in rows[0] and "+30.0 [" in rows[0]
     assert not [line for line in section.splitlines() if line.startswith("| press_button | GeoProp (Full) |")]
+    (tmp_path / study_report.READING_FILES["ablation"]).write_text("Base beats Full on seed 1.\n")
+    study_report.write_report(scale, main + ablation, tmp_path, report, "cmd", study.result_status)
+    section = report.read_text().split("## Ablation")[1].split("\n## ")[0]
+    assert "Reading (written by hand after the runs" in section and "Base beats Full on seed 1." in section
 
 
 def test_result_with_other_settings_is_refused_not_reported(tmp_path: Path) -> None:
@@ -393,6 +397,11 @@ def test_drift_section_reports_the_notebooks_kept_full_mode_tables(tmp_path: Pat
     # the pixel shifts are the tabletop camera's: said once, not under every task
     assert text.count("224 x 224 render of the tabletop's front camera") == 1
     assert "translation x 2.5 cm 5.7 px, rotation pitch 1.5 deg 6.3 px" in text
+    assert "Reading (written by hand" not in text
+    (drift_dir / "READING.md").write_text("Depth drift hurts first.\n")
+    study_report.write_report(scale, cells, tmp_path, report, "cmd", study.result_status, drift_dir=drift_dir)
+    drift_section = report.read_text().split("## Drift robustness")[1].split("\n## ")[0]
+    assert "Reading (written by hand after the runs" in drift_section and "Depth drift hurts first." in drift_section
     # a quick-mode summary is not the study's evidence: no section
     (drift_dir / "drift_summary.json").write_text(json.dumps({**summary, "mode": "quick"}, default=float))
     study_report.write_report(scale, cells, tmp_path, report, "cmd", study.result_status, drift_dir=drift_dir)
