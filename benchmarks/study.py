@@ -487,6 +487,9 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser.add_argument(
         "--variants", nargs="+", help="only these variants' cells, e.g. a reduced ablation (default: every variant)"
     )
+    parser.add_argument(
+        "--amounts", nargs="+", type=int, help="only the cells of these step counts, e.g. some curve points"
+    )
     parser.add_argument("--out", help="demos, checkpoints and policies (default outputs/study/<scale>)")
     parser.add_argument(
         "--results",
@@ -552,6 +555,7 @@ def main(argv: list[str] | None = None) -> int:
             tuple(args.tasks) if args.tasks else None,
             tuple(args.seeds) if args.seeds else None,
             tuple(args.variants) if args.variants else None,
+            tuple(args.amounts) if args.amounts else None,
         )
     except StudyError as err:  # a bad table, task, seed or variant name: one line, not a traceback
         print(f"study: {err}", file=sys.stderr)

@@ -298,12 +298,14 @@ def plan(
     tasks: tuple[str, ...] | None = None,
     seeds: tuple[int, ...] | None = None,
     variants: tuple[str, ...] | None = None,
+    amounts: tuple[int, ...] | None = None,
 ) -> list[Cell]:
     """Every cell of the selected tables in run order: the main table's core tasks (seed by seed:
     all variants of seed 0, then seed 1, ...), the learning curve, the ablation, then the main
     table's extra tasks. ``tasks`` replaces every selected table's task list; ``seeds`` keeps only
     the cells of those training seeds (two processes can then share one task's cells);
-    ``variants`` keeps only those variants' cells (a reduced ablation)."""
+    ``variants`` keeps only those variants' cells (a reduced ablation); ``amounts`` only the cells
+    of those step (or epoch) counts (some of the learning curve's points)."""
     tables = tuple(tables or scale.default_tables)
     bad = sorted(set(tables) - set(TABLES))
     if bad:
@@ -359,6 +361,12 @@ def plan(
                 f"variants {bad_variants} are not in the selected tables; their variants are {planned_variants}"
             )
         order = [c for c in order if c.variant in variants]
+    if amounts is not None:
+        planned_amounts = sorted({c.steps for c in order})
+        bad_amounts = sorted(set(amounts) - set(planned_amounts))
+        if bad_amounts:
+            raise StudyError(f"step counts {bad_amounts} are not in the selected tables; theirs are {planned_amounts}")
+        order = [c for c in order if c.steps in amounts]
     return order
 
 

@@ -119,6 +119,11 @@ def test_tables_and_tasks_select_cells_and_bad_names_are_refused() -> None:
     assert [c.seed for c in reduced[:2]] == [sp.MINI.ablation_seeds[0]] * 2  # still seed by seed
     with pytest.raises(sp.StudyError, match=r"variants \['heatmapp'\] are not in the selected tables"):
         sp.plan(sp.MINI, ("ablation",), ("press_button",), None, ("heatmapp",))
+    first = sp.MINI.curve_steps[0]
+    points = sp.plan(sp.MINI, ("curve",), ("press_button",), None, None, (first,))
+    assert [c.steps for c in points] == [first] * 3 and {c.variant for c in points} == set(sp.MAIN_VARIANTS)
+    with pytest.raises(sp.StudyError, match=r"step counts \[7\] are not in the selected tables"):
+        sp.plan(sp.MINI, ("curve",), ("press_button",), None, None, (7,))
 
 
 def test_cli_refuses_bad_tasks_and_seeds_in_one_line(capsys: pytest.CaptureFixture[str]) -> None:
