@@ -22,7 +22,7 @@ from common import interleaved_median_seconds, print_table  # noqa: E402
 
 from geoprop_fk.camera import Camera  # noqa: E402
 from geoprop_fk.kinematics import RobotModel  # noqa: E402
-from geoprop_fk.nn import build_encoder  # noqa: E402
+from geoprop_fk.nn import EncoderSettings, build_encoder  # noqa: E402
 from geoprop_fk.policy import ConditionalUnet1D  # noqa: E402
 
 CALIB = Path(__file__).resolve().parent.parent / "calib" / "panda_front.json"
@@ -49,7 +49,7 @@ def main() -> None:
     for backbone, d_model in [("resnet18", 128), (args.vit_params, 128), ("resnet18", 256), (args.vit_params, 256)]:
         counts = {}
         for name in ("vanilla", "geoprop"):
-            enc = build_encoder(name, robot, camera, backbone=backbone, d_model=d_model)
+            enc = build_encoder(name, robot, camera, settings=EncoderSettings(backbone=backbone, d_model=d_model))
             unet = ConditionalUnet1D(ACTION_DIM, enc.flat_dim(OBS_HORIZON))
             counts[name] = (n_params(enc), n_params(unet))
             del enc, unet
@@ -85,7 +85,10 @@ def main() -> None:
 
     lat_rows = []
     for backbone in ("resnet18", args.vit_latency):
-        encs = {name: build_encoder(name, robot, camera, backbone=backbone).eval() for name in ("vanilla", "geoprop")}
+        encs = {
+            name: build_encoder(name, robot, camera, settings=EncoderSettings(backbone=backbone)).eval()
+            for name in ("vanilla", "geoprop")
+        }
         for batch in args.batches:
             gen = torch.Generator().manual_seed(0)
             imgs = torch.randn(batch, 3, 224, 224, generator=gen)

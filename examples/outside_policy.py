@@ -28,7 +28,7 @@ import torch
 from torch import nn
 
 from geoprop_fk import Camera, RobotModel
-from geoprop_fk.nn import GeoPropAdapter
+from geoprop_fk.nn import EncoderSettings, GeoPropAdapter
 
 CALIB = Path(__file__).resolve().parent.parent / "calib" / "panda_front.json"
 TO, TH, TA = 2, 5, 8  # observation frames, state frames (To + 3 for the look-ahead), action chunk
@@ -161,7 +161,9 @@ def main(steps: int = 30) -> None:
     own = TransformerPolicy(OwnObsEncoder(robot.num_joints), robot.num_joints)
     train("own encoder", own, data, steps)
 
-    adapter = GeoPropAdapter(robot, camera, backbone_width=16, backbone_norm="group", d_model=D_MODEL)
+    adapter = GeoPropAdapter(
+        robot, camera, settings=EncoderSettings(backbone_width=16, backbone_norm="group", d_model=D_MODEL)
+    )
     geoprop = TransformerPolicy(GeoPropTokens(adapter), robot.num_joints)  # the only line that changes
     train("GeoPropAdapter", geoprop, data, steps)
 

@@ -40,13 +40,14 @@ _LAZY = {
     "FeatureGrid": "geoprop_fk.camera",
     "sample_drifts": "geoprop_fk.camera",
     "GeoPropAdapter": "geoprop_fk.nn",
+    "EncoderSettings": "geoprop_fk.nn",
     "build_encoder": "geoprop_fk.nn",
 }
 
 if TYPE_CHECKING:  # for type checkers and IDEs
     from .camera import Camera, CameraRig, ExtrinsicDrift, FeatureGrid, sample_drifts
     from .kinematics import EEPoses, RobotModel, RobotSpec, available_specs, load_spec
-    from .nn import GeoPropAdapter, build_encoder
+    from .nn import EncoderSettings, GeoPropAdapter, build_encoder
 
 
 def __getattr__(name: str) -> object:
@@ -67,6 +68,7 @@ __all__ = [
     "CameraError",
     "CameraRig",
     "EEPoses",
+    "EncoderSettings",
     "ExtrinsicDrift",
     "FeatureGrid",
     "GeoPropAdapter",

@@ -31,6 +31,9 @@ DEFAULT_CAMERA = CALIB_DIR / "panda_front.json"
 SUBCOMMAND_MODULES: list[str] = ["geoprop_fk.calibration.cli", "geoprop_fk.training.cli", "geoprop_fk.evaluation.cli"]
 #: Subcommands whose arguments another parser reads (draccus dataclass configs): ``run(argv)``.
 PASSTHROUGH_COMMANDS: dict[str, str] = {"train": "geoprop_fk.training.cli"}
+#: What a subcommand reports in one line (exit 2): the library's refusals of bad input and a
+#: path that does not exist. A plain ValueError or anything else is a bug and keeps its traceback.
+USER_ERRORS = (GeoPropError, FileNotFoundError)
 
 
 # ---------------------------------------------------------------- validation (before any work)
@@ -469,7 +472,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     if argv and argv[0] in PASSTHROUGH_COMMANDS:
         try:
             return int(importlib.import_module(PASSTHROUGH_COMMANDS[argv[0]]).run(argv[1:]))
-        except ValueError as err:
+        except USER_ERRORS as err:
             print(f"geoprop-fk {argv[0]}: error: {err}", file=sys.stderr)
             return 2
     args = build_parser().parse_args(argv)
@@ -478,7 +481,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         if validate is not None:
             validate(args)
         return int(args.func(args))
-    except ValueError as err:  # GeoPropError and friends: one clear line, no traceback
+    except USER_ERRORS as err:  # bad input: one clear line; any other exception is a bug and keeps its traceback
         print(f"geoprop-fk {args.command}: error: {err}", file=sys.stderr)
         return 2
 

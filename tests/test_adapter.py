@@ -10,7 +10,15 @@ import torch
 from geoprop_fk.camera import Camera
 from geoprop_fk.exceptions import GeoPropError, JointInputError
 from geoprop_fk.kinematics import RobotModel
-from geoprop_fk.nn import ENCODERS, GeoPropAdapter, LevelFusion, LocalFiLM, build_encoder, sample_at_pixels
+from geoprop_fk.nn import (
+    ENCODERS,
+    EncoderSettings,
+    GeoPropAdapter,
+    LevelFusion,
+    LocalFiLM,
+    build_encoder,
+    sample_at_pixels,
+)
 from geoprop_fk.nn.motion import QuadraticExtrapolator
 
 CALIB = Path(__file__).resolve().parent.parent / "calib" / "panda_front.json"
@@ -73,7 +81,7 @@ def randomise_film(adapter: GeoPropAdapter, seed: int = 1) -> None:
 # ---------------------------------------------------------------- sampling and aggregation
 @pytest.mark.parametrize("stride", [4, 8, 16])
 def test_sampling_at_a_cell_centre_returns_that_cell(stride: int, camera: Camera, robot: RobotModel) -> None:
-    adapter = GeoPropAdapter(robot, camera, sampling_stride=stride)
+    adapter = GeoPropAdapter(robot, camera, settings=EncoderSettings(sampling_stride=stride))
     grid = adapter.target_grid
     assert grid.stride == stride and grid.width == len(range(0, SIZE, stride))  # cell j centred on pixel s j
     feature = torch.randn(3, 16, grid.height, grid.width)
@@ -93,7 +101,7 @@ def test_every_level_reaches_the_grounded_token(
 ) -> None:
     """Perturbing the aligned cell of ANY level changes the token sampled at the EE, whichever
     level is the sampling grid (finer levels are pooled onto it, coarser ones interpolated)."""
-    adapter = GeoPropAdapter(robot, camera, backbone=backbone, sampling_stride=stride).eval()
+    adapter = GeoPropAdapter(robot, camera, settings=EncoderSettings(backbone=backbone, sampling_stride=stride)).eval()
     levels, _ = adapter.backbone(torch.randn(1, 3, SIZE, SIZE))
     gen = torch.Generator().manual_seed(0)
     for _ in range(8):
@@ -282,16 +290,18 @@ def test_cartesian_state_matches_joint_state(camera: Camera, robot: RobotModel) 
     from_q = adapter(imgs, q).tokens
     from_xyz = adapter(imgs, ee_positions=p[..., :3], proprio=p).tokens
     assert torch.allclose(from_q, from_xyz, atol=1e-6)
-    cartesian = GeoPropAdapter(None, camera, num_arms=1).eval()  # no robot model at all
+    cartesian = GeoPropAdapter(None, camera, settings=EncoderSettings(num_arms=1)).eval()  # no robot model at all
     assert cartesian(imgs, ee_positions=p[..., :3], proprio=p).tokens.shape == (2, 6, 128)
     with pytest.raises(JointInputError, match="reads the EE orientation and gripper opening: pass proprio"):
         cartesian(imgs, ee_positions=p[..., :3])  # no silent identity quaternion and g = 0
-    positions_only = GeoPropAdapter(None, camera, num_arms=1, variant="mot").eval()  # no FiLM: positions suffice
+    positions_only = GeoPropAdapter(
+        None, camera, variant="mot", settings=EncoderSettings(num_arms=1)
+    ).eval()  # no FiLM: positions suffice
     assert positions_only(imgs, ee_positions=p[..., :3]).tokens.shape == (2, 6, 128)
 
 
 def test_vit_backbone_levels_and_tokens(camera: Camera, robot: RobotModel) -> None:
-    adapter = GeoPropAdapter(robot, camera, backbone="vit_tiny_patch16_224").eval()
+    adapter = GeoPropAdapter(robot, camera, settings=EncoderSettings(backbone="vit_tiny_patch16_224")).eval()
     assert adapter.backbone.layers == (2, 5, 8, 11)
     levels, _ = adapter.backbone(torch.randn(1, 3, SIZE, SIZE))
     assert [tuple(x.shape) for x in levels] == [(1, 192, 6, 6)] * 4
@@ -301,7 +311,7 @@ def test_vit_backbone_levels_and_tokens(camera: Camera, robot: RobotModel) -> No
 def test_paper_grid_sizes_at_224(robot: RobotModel) -> None:
     cam = Camera.from_file(CALIB).for_policy_input(224)
     assert (GeoPropAdapter(robot, cam).target_grid.width, GeoPropAdapter(robot, cam).target_grid.height) == (14, 14)
-    vit = GeoPropAdapter(robot, cam, backbone="vit_tiny_patch16_224", variant="base")
+    vit = GeoPropAdapter(robot, cam, variant="base", settings=EncoderSettings(backbone="vit_tiny_patch16_224"))
     assert (vit.target_grid.width, vit.target_grid.height) == (14, 14)
 
 
@@ -368,9 +378,9 @@ def test_bad_inputs_are_explained(camera: Camera, robot: RobotModel) -> None:
     with pytest.raises(ValueError, match="unknown encoder"):
         build_encoder("transformer", robot, camera)
     with pytest.raises(GeoPropError, match="weights file not found"):
-        GeoPropAdapter(robot, camera, backbone_weights="/nonexistent/resnet18.pth")
+        GeoPropAdapter(robot, camera, settings=EncoderSettings(backbone_weights="/nonexistent/resnet18.pth"))
     with pytest.raises(GeoPropError, match="unknown backbone"):
-        GeoPropAdapter(robot, camera, backbone="alexnet")
+        GeoPropAdapter(robot, camera, settings=EncoderSettings(backbone="alexnet"))
 
 
 def test_local_backbone_weights_are_loaded(tmp_path: Path, camera: Camera, robot: RobotModel) -> None:
@@ -378,12 +388,12 @@ def test_local_backbone_weights_are_loaded(tmp_path: Path, camera: Camera, robot
 
     net = torchvision.models.resnet18(weights=None)
     torch.save(net.state_dict(), tmp_path / "r18.pth")
-    adapter = GeoPropAdapter(robot, camera, backbone_weights=tmp_path / "r18.pth")
+    adapter = GeoPropAdapter(robot, camera, settings=EncoderSettings(backbone_weights=tmp_path / "r18.pth"))
     assert torch.equal(adapter.backbone.stem[0].weight, net.conv1.weight)
 
 
 def test_adapter_accepts_spec_name_and_camera_file() -> None:
-    adapter = GeoPropAdapter("panda", CALIB, variant="base", image_size=None)
+    adapter = GeoPropAdapter("panda", CALIB, variant="base", settings=EncoderSettings(image_size=None))
     assert adapter.robot.name == "panda" and adapter.image_size == (640, 480)
 
 
@@ -392,7 +402,7 @@ def test_fast_film_path_equals_fusion_of_modulated_levels(
     backbone: str, stride: int | None, camera: Camera, robot: RobotModel
 ) -> None:
     """The adapter's F_mod (raw pre-activation + cell impulses) equals FPN(modulated levels)."""
-    adapter = GeoPropAdapter(robot, camera, backbone=backbone, sampling_stride=stride).eval()
+    adapter = GeoPropAdapter(robot, camera, settings=EncoderSettings(backbone=backbone, sampling_stride=stride)).eval()
     randomise_film(adapter)
     levels, _ = adapter.backbone(torch.randn(3, 3, SIZE, SIZE))
     uv = torch.tensor([[[40.3, 51.7]], [[0.2, 95.0]], [[70.0, 10.0]]])
@@ -461,17 +471,17 @@ def test_sampling_stride_must_be_a_level_of_the_backbone(camera: Camera, robot: 
     with pytest.raises(
         GeoPropError, match=r"sampling stride must be one of the ResNet's level strides \(4, 8, 16, 32\), got 6"
     ):
-        GeoPropAdapter(robot, camera, sampling_stride=6)
+        GeoPropAdapter(robot, camera, settings=EncoderSettings(sampling_stride=6))
     with pytest.raises(GeoPropError, match="16-pixel patch grid; got sampling stride 8"):
-        GeoPropAdapter(robot, camera, backbone="vit_tiny_patch16_224", sampling_stride=8)
+        GeoPropAdapter(robot, camera, settings=EncoderSettings(backbone="vit_tiny_patch16_224", sampling_stride=8))
     for name in sorted(ENCODERS):  # every encoder takes it (the baselines that sample use it)
-        assert build_encoder(name, robot, camera, sampling_stride=8).target_grid.stride == 8
+        assert build_encoder(name, robot, camera, settings=EncoderSettings(sampling_stride=8)).target_grid.stride == 8
 
 
 def test_camera_must_match_the_image_size_at_construction(robot: RobotModel) -> None:
     full = Camera.from_file(CALIB)  # 640x480
     with pytest.raises(GeoPropError, match="is 640x480 but the encoder takes 224x224"):
-        GeoPropAdapter(robot, full, image_size=(224, 224))
+        GeoPropAdapter(robot, full, settings=EncoderSettings(image_size=(224, 224)))
 
 
 def test_sampling_near_the_image_edge_keeps_the_edge_cells(camera: Camera, robot: RobotModel) -> None:

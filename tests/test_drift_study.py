@@ -293,12 +293,7 @@ def test_policy_fingerprint_names_the_weights() -> None:
     assert policy_fingerprint(a) != policy_fingerprint(b)
 
 
-def test_a_fingerprint_saved_before_a_config_field_existed_still_names_the_policy() -> None:
-    """A result saved before PolicyConfig.global_pool_level existed hashed a config without it;
-    the same weights loaded now (the field at -1) still match it, a changed field does not."""
-    import hashlib
-    import json
-
+def test_a_fingerprint_names_one_config_and_its_exact_weights() -> None:
     from geoprop_fk.evaluation.drift_study import fingerprint_matches, policy_fingerprint
     from geoprop_fk.policy import PolicyConfig
 
@@ -308,18 +303,16 @@ def test_a_fingerprint_saved_before_a_config_field_existed_still_names_the_polic
             self.config, self.head = config, torch.nn.Linear(3, 2)
 
     policy = Policy(PolicyConfig())
-    old_config = {k: v for k, v in policy.config.to_dict().items() if k != "global_pool_level"}
-    digest = hashlib.sha256(json.dumps(old_config, sort_keys=True, default=str).encode())
-    for name, tensor in sorted(policy.state_dict().items()):
-        digest.update(name.encode())
-        digest.update(tensor.detach().contiguous().view(torch.uint8).numpy().tobytes())
-    saved_before = digest.hexdigest()[:16]
-    assert policy_fingerprint(policy) != saved_before  # the config it hashes now has the field
-    assert fingerprint_matches(policy, saved_before) and fingerprint_matches(policy, policy_fingerprint(policy))
-    assert not fingerprint_matches(policy, None)
+    saved = policy_fingerprint(policy)
+    assert fingerprint_matches(policy, saved) and not fingerprint_matches(policy, None)
     other = Policy(PolicyConfig(global_pool_level=0))
     other.load_state_dict(policy.state_dict())
-    assert not fingerprint_matches(other, saved_before)  # pooling another level is another policy
+    assert not fingerprint_matches(other, saved)  # pooling another level is another policy
+    with torch.no_grad():
+        other = Policy(PolicyConfig())
+        other.load_state_dict(policy.state_dict())
+        other.head.bias[0] += 1e-7
+    assert not fingerprint_matches(other, saved)  # one weight off by one rounding step
 
 
 def test_first_drift_below_is_computed_from_the_table() -> None:

@@ -3,6 +3,7 @@ state normalisation, input checks and the configurable look-ahead."""
 
 from __future__ import annotations
 
+import dataclasses
 import inspect
 from pathlib import Path
 
@@ -12,7 +13,7 @@ import torch
 from geoprop_fk.camera import Camera, look_at
 from geoprop_fk.exceptions import GeoPropError, JointInputError
 from geoprop_fk.kinematics import RobotModel
-from geoprop_fk.nn import ENCODERS, GeoPropAdapter, RawStateEncoder, VanillaEncoder, build_encoder
+from geoprop_fk.nn import ENCODERS, EncoderSettings, GeoPropAdapter, RawStateEncoder, VanillaEncoder, build_encoder
 from geoprop_fk.nn.motion import QuadraticExtrapolator
 from tests.test_adapter import SIZE, home_history, images, randomise_film, reference_feature_mod
 
@@ -36,7 +37,21 @@ def test_every_encoder_has_an_explicit_signature(cls: type) -> None:
     assert [p.name for p in params[:2]] == ["urdf", "camera"]
     kinds = {p.kind for p in params}
     assert inspect.Parameter.VAR_POSITIONAL not in kinds and inspect.Parameter.VAR_KEYWORD not in kinds
-    assert {"backbone", "backbone_width", "backbone_norm", "d_model", "image_size"} <= {p.name for p in params}
+    # the shared settings are one keyword-only object; no encoder restates its fields
+    by_name = {p.name: p for p in params}
+    assert by_name["settings"].kind is inspect.Parameter.KEYWORD_ONLY and by_name["settings"].default is None
+    assert not {f.name for f in dataclasses.fields(EncoderSettings)} & set(by_name)
+
+
+def test_the_settings_object_reaches_every_encoder(camera: Camera, robot: RobotModel) -> None:
+    settings = EncoderSettings(backbone_width=16, backbone_norm="group", d_model=48, sampling_stride=8)
+    for name in ENCODERS:
+        enc = build_encoder(name, robot, camera, settings)
+        same = dataclasses.replace(enc.settings, num_arms=None) == settings  # no_proprio keeps the robot's arms
+        assert same and enc.d_model == 48 and enc.target_grid.stride == 8, name
+        assert enc.backbone.channels[0] == 16 and not any(isinstance(m, torch.nn.BatchNorm2d) for m in enc.modules())
+    with pytest.raises(GeoPropError, match="settings must be an EncoderSettings, got dict"):
+        GeoPropAdapter(robot, camera, settings={"d_model": 48})
 
 
 def test_camera_free_encoders_take_the_robot_and_camera_positionally(camera: Camera, robot: RobotModel) -> None:
@@ -94,7 +109,7 @@ def _two_arm_adapter() -> tuple[GeoPropAdapter, Camera]:
     K = torch.tensor([[80.0, 0, 47.5], [0, 80.0, 47.5], [0, 0, 1]], dtype=torch.float64)
     cam = Camera(K, look_at([2.0, 0.0, 0.5], [0.0, 0.0, 0.5]), SIZE, SIZE)
     torch.manual_seed(0)
-    adapter = GeoPropAdapter(None, cam, num_arms=2, variant="film").eval()
+    adapter = GeoPropAdapter(None, cam, variant="film", settings=EncoderSettings(num_arms=2)).eval()
     randomise_film(adapter)
     return adapter, cam
 
@@ -205,14 +220,14 @@ def test_lookahead_settings_set_the_state_history(camera: Camera, robot: RobotMo
 
 # ---------------------------------------------------------------- backbones
 def test_reduced_width_groupnorm_resnet(camera: Camera, robot: RobotModel) -> None:
-    enc = GeoPropAdapter(robot, camera, backbone_width=16, backbone_norm="group").eval()
+    enc = GeoPropAdapter(robot, camera, settings=EncoderSettings(backbone_width=16, backbone_norm="group")).eval()
     assert enc.backbone.channels == (16, 32, 64, 128)
     assert not any(isinstance(m, torch.nn.BatchNorm2d) for m in enc.modules())
     assert any(isinstance(m, torch.nn.GroupNorm) for m in enc.backbone.modules())
     assert enc(images(), home_history(robot)).tokens.shape == (2, 6, 128)
     assert enc.num_parameters() < 1_000_000
     with pytest.raises(GeoPropError, match="unknown backbone norm 'layer'"):
-        GeoPropAdapter(robot, camera, backbone_norm="layer")
+        GeoPropAdapter(robot, camera, settings=EncoderSettings(backbone_norm="layer"))
     with pytest.raises(JointInputError):
         enc(images())
 
@@ -270,7 +285,7 @@ def test_backbone_stage_cells_are_centred_on_stride_times_j(width: int) -> None:
 def test_geometry_stays_in_full_precision_under_bf16_autocast(camera: Camera, robot: RobotModel) -> None:
     """bf16 autocast (the training loop's option) must not run FK and projection in bf16: that
     moved the EE by up to 7 mm and its pixel by up to 0.9 px at 96 px."""
-    enc = GeoPropAdapter(robot, camera, backbone_width=16).eval()
+    enc = GeoPropAdapter(robot, camera, settings=EncoderSettings(backbone_width=16)).eval()
     q = home_history(robot, B=8, T=5, seed=3)
     exact = enc(images(B=8), q).uv_px
     with torch.autocast("cpu", dtype=torch.bfloat16):

@@ -30,7 +30,7 @@ PLUGIN_IMPORTS_FROM_CORE = {
     "geoprop_fk.nn.adapter": {"VARIANTS"},
     "geoprop_fk.nn.encoder_base": {"StateVisionEncoder"},
     "geoprop_fk.nn.motion": {"QuadraticExtrapolator"},
-    "geoprop_fk.policy": {"DiffusionPolicy", "ObservationHistory", "PolicyConfig"},
+    "geoprop_fk.policy": {"ObservationHistory", "PolicyConfig"},
     "geoprop_fk.policy.preprocess": {"ImagePreprocessor", "policy_camera"},
 }
 
@@ -44,6 +44,33 @@ def core_imports_of_plugin() -> dict[str, set[str]]:
             elif isinstance(node, ast.Import):
                 assert not any(a.name.startswith("geoprop_fk") for a in node.names), f"{path}: import geoprop_fk..."
     return found
+
+
+def private_uses_of_core_names() -> list[str]:
+    """``Name._private`` in the plugin where Name was imported from geoprop_fk (e.g. a private method)."""
+    uses = []
+    for path in sorted(PLUGIN.glob("*.py")):
+        tree = ast.parse(path.read_text())
+        core = {
+            a.asname or a.name
+            for node in ast.walk(tree)
+            if isinstance(node, ast.ImportFrom) and not node.level and (node.module or "").startswith("geoprop_fk")
+            for a in node.names
+        }
+        for node in ast.walk(tree):
+            if (
+                isinstance(node, ast.Attribute)
+                and isinstance(node.value, ast.Name)
+                and node.value.id in core
+                and node.attr.startswith("_")
+                and not node.attr.startswith("__")
+            ):
+                uses.append(f"{path.name}:{node.lineno}: {node.value.id}.{node.attr}")
+    return uses
+
+
+def test_the_plugin_reaches_no_private_attribute_of_a_core_name() -> None:
+    assert private_uses_of_core_names() == []
 
 
 def test_the_core_imports_nothing_of_the_plugin_in_a_fresh_interpreter() -> None:

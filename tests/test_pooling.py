@@ -9,7 +9,7 @@ import pytest
 import torch
 
 from geoprop_fk.exceptions import GeoPropError
-from geoprop_fk.nn import build_backbone, build_encoder
+from geoprop_fk.nn import EncoderSettings, build_backbone, build_encoder
 from geoprop_fk.nn.pooling import GlobalAveragePool, SpatialSoftmax
 from geoprop_fk.policy import PolicyConfig
 
@@ -75,12 +75,18 @@ def test_every_encoder_takes_the_option_and_policies_default_to_keypoints() -> N
 
     cam = Camera.from_file(CALIB).resized(64, 64)
     for name in ("geoprop", "no_proprio", "vanilla", "heatmap", "rc_pe"):
-        enc = build_encoder(name, "panda", cam, backbone_width=16, backbone_norm="group", spatial_softmax_keypoints=8)
+        enc = build_encoder(
+            name,
+            "panda",
+            cam,
+            settings=EncoderSettings(backbone_width=16, backbone_norm="group", spatial_softmax_keypoints=8),
+        )
         assert isinstance(enc.backbone.pool, SpatialSoftmax) and enc.global_proj.in_features == 16, name
     assert PolicyConfig().spatial_softmax_keypoints == 32
     legacy = PolicyConfig().to_dict()
     del legacy["spatial_softmax_keypoints"]  # a config.json written before the field existed
-    assert PolicyConfig.from_dict(legacy).spatial_softmax_keypoints is None
+    with pytest.raises(GeoPropError, match=r"misses \['spatial_softmax_keypoints'\]"):
+        PolicyConfig.from_dict(legacy)
 
 
 @pytest.mark.parametrize("level", [0, 1, -2])
@@ -110,12 +116,15 @@ def test_policies_pass_the_pool_level_to_every_encoder_and_save_it(tmp_path) -> 
 
     cam = Camera.from_file(CALIB).resized(64, 64)
     for name in ("geoprop", "no_proprio", "vanilla", "vanilla_raw", "heatmap", "rc_pe"):
-        enc = build_encoder(name, "panda", cam, backbone_width=16, backbone_norm="group", global_pool_level=0)
+        enc = build_encoder(
+            name, "panda", cam, settings=EncoderSettings(backbone_width=16, backbone_norm="group", global_pool_level=0)
+        )
         assert enc.backbone.pool_level == 0 and enc.global_proj.in_features == 16, name
     assert PolicyConfig().global_pool_level == -1
     legacy = PolicyConfig().to_dict()
-    del legacy["global_pool_level"]  # a config.json written before the field existed pooled the last level
-    assert PolicyConfig.from_dict(legacy).global_pool_level == -1
+    del legacy["global_pool_level"]  # a config.json written before the field existed
+    with pytest.raises(GeoPropError, match=r"misses \['global_pool_level'\]"):
+        PolicyConfig.from_dict(legacy)
     from geoprop_fk.policy import DiffusionPolicy
 
     policy = DiffusionPolicy(PolicyConfig(global_pool_level=0, crop_size=None, robot="panda", action_dim=7), cam)

@@ -318,7 +318,7 @@ def test_train_command_line(dataset: Path, tmp_path: Path, capsys: pytest.Captur
 def test_random_crops_keep_the_projected_ee_on_the_rendered_ee() -> None:
     """Render the EE marker, crop at random offsets as training does, and compare the marker's
     centroid in each crop with the adapter's projection through the per-sample intrinsics."""
-    from geoprop_fk.nn import GeoPropAdapter
+    from geoprop_fk.nn import EncoderSettings, GeoPropAdapter
     from geoprop_fk.policy import ImagePreprocessor, policy_camera
     from geoprop_fk.sim.marker_check import site_centroid
     from geoprop_fk.sim.tabletop import TabletopEnv
@@ -359,7 +359,7 @@ def test_random_crops_keep_the_projected_ee_on_the_rendered_ee() -> None:
         generator=torch.Generator().manual_seed(1),
     )
     assert K is not None and len({tuple(k[:2, 2].tolist()) for k in K}) > 1  # different crops
-    adapter = GeoPropAdapter("panda", nominal, variant="base", backbone_width=16).eval()
+    adapter = GeoPropAdapter("panda", nominal, variant="base", settings=EncoderSettings(backbone_width=16)).eval()
     out = adapter(images, q.expand(B, 1, -1), intrinsics=K)
     compared = 0
     for b in range(B):
@@ -488,10 +488,11 @@ def test_relative_actions_are_offsets_from_the_newest_joint_state(dataset: Path,
         (train_ds.stats["action"]["min"] + train_ds.stats["action"]["max"]) / 2,
         atol=1e-6,
     )
-    # a config saved before the field existed was trained on absolute targets
+    # a config saved without the field is refused (no default could say which targets it was trained on)
     saved = policy.config.to_dict()
     del saved["relative_actions"]
-    assert not PolicyConfig.from_dict(saved).uses_relative_actions
+    with pytest.raises(GeoPropError, match=r"policy config misses \['relative_actions'\]"):
+        PolicyConfig.from_dict(saved)
     with pytest.raises(GeoPropError, match="relative_actions=True needs state_mode='joint'"):
         tiny_policy_config(state_mode="cartesian", relative_actions=True)
     assert not tiny_policy_config(state_mode="cartesian").uses_relative_actions

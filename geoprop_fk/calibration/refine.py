@@ -23,6 +23,7 @@ import torch
 
 from ..camera import Camera
 from ..camera.projection import distort, project_points
+from ..exceptions import CalibrationError
 from ..kinematics import RobotModel
 
 
@@ -251,7 +252,7 @@ def refine_intrinsics_and_hand_eye(
     """
     dt = torch.float64
     if len(intrinsics_corners) != len(intrinsics_T_cam_board) or len(intrinsics_corners) != len(intrinsics_ids):
-        raise ValueError(
+        raise CalibrationError(
             f"intrinsics session: {len(intrinsics_corners)} corner sets, {len(intrinsics_ids)} id sets and "
             f"{len(intrinsics_T_cam_board)} board poses; they must pair one to one"
         )
@@ -312,7 +313,9 @@ def refine_intrinsics_and_hand_eye(
         rms_he0, rms_in0 = split_rms(raw_residual(torch.zeros(n, dtype=dt)))
     sigma_he, sigma_in = sigma_px if sigma_px is not None else (rms_he0, rms_in0)
     if not (sigma_he > 0 and sigma_in > 0):
-        raise ValueError(f"sigma_px must be positive (hand-eye, intrinsics) scales in px, got {(sigma_he, sigma_in)}")
+        raise CalibrationError(
+            f"sigma_px must be positive (hand-eye, intrinsics) scales in px, got {(sigma_he, sigma_in)}"
+        )
     scale = torch.cat(
         (torch.full((m_he,), 1.0 / sigma_he, dtype=dt), torch.full((2 * len(in_target),), 1.0 / sigma_in, dtype=dt))
     )

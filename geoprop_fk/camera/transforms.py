@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from ..exceptions import CameraError
+
 
 def rotation_about_axis(axis: np.ndarray, angle_rad: float) -> np.ndarray:
     """Rodrigues: rotation matrix (3, 3) of ``angle_rad`` about unit ``axis``."""
@@ -37,7 +39,7 @@ def look_at(eye: np.ndarray, target: np.ndarray, up: np.ndarray = (0.0, 0.0, 1.0
     z /= np.linalg.norm(z)
     x = np.cross(z, up)
     if np.linalg.norm(x) < 1e-9:
-        raise ValueError(f"look_at: viewing direction {z} is parallel to up {up}")
+        raise CameraError(f"look_at: viewing direction {z} is parallel to up {up}")
     x /= np.linalg.norm(x)
     y = np.cross(z, x)
     R_world_cam = np.stack((x, y, z), axis=1)

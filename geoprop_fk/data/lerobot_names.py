@@ -20,6 +20,7 @@ from typing import Any
 
 import numpy as np
 
+from ..exceptions import GeoPropError
 from .store import DatasetError
 
 
@@ -55,7 +56,7 @@ class StateNameMap:
         self.units = [str(u) for u in units]
         J = len(self.joint_names)
         if not (len(self.feature_names) == len(self.units) == J and self.scale.shape == self.shift.shape == (J,)):
-            raise ValueError(
+            raise GeoPropError(
                 f"StateNameMap needs one feature name, unit, scale and shift per joint ({J}: {self.joint_names}), "
                 f"got {len(self.feature_names)} names, {len(self.units)} units, scale {self.scale.shape}, "
                 f"shift {self.shift.shape}"

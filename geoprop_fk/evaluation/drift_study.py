@@ -163,26 +163,15 @@ def _setting_key(setting: DriftSetting) -> tuple[float, ...]:
     return (*np.round(np.asarray(t, dtype=float), 12), *np.round(np.asarray(r, dtype=float), 12))
 
 
-#: Policy config fields added after fingerprints were first saved (in the study's result files),
-#: with the value every earlier policy had. A fingerprint saved before a field existed hashed a
-#: config without it: :func:`fingerprint_matches` recomputes that one too.
-FIELDS_ADDED_LATER: dict[str, Any] = {"global_pool_level": -1}
-
-
-def policy_fingerprint(policy: Any, as_before_added_fields: bool = False) -> str:
+def policy_fingerprint(policy: Any) -> str:
     """SHA-256 (hex, 16 characters) of a policy's weights and config: names the exact policy a
-    saved drift result belongs to (a retrained policy gets another one unless it is bit-identical).
-    ``as_before_added_fields``: leave out the :data:`FIELDS_ADDED_LATER` at their earlier value,
-    as the fingerprint was computed before they existed."""
+    saved drift result belongs to (a retrained policy gets another one unless it is bit-identical)."""
     import torch
 
     digest = hashlib.sha256()
     config = getattr(policy, "config", None)
     if config is not None and hasattr(config, "to_dict"):
-        hashed = config.to_dict()
-        if as_before_added_fields:
-            hashed = {k: v for k, v in hashed.items() if FIELDS_ADDED_LATER.get(k, object()) != v}
-        digest.update(json.dumps(hashed, sort_keys=True, default=str).encode())
+        digest.update(json.dumps(config.to_dict(), sort_keys=True, default=str).encode())
     for name, tensor in sorted(policy.state_dict().items()):
         digest.update(name.encode())
         digest.update(tensor.detach().cpu().contiguous().view(torch.uint8).numpy().tobytes())  # any dtype
@@ -190,9 +179,8 @@ def policy_fingerprint(policy: Any, as_before_added_fields: bool = False) -> str
 
 
 def fingerprint_matches(policy: Any, saved: str | None) -> bool:
-    """Whether a saved fingerprint names ``policy``: its fingerprint now, or as computed before
-    the :data:`FIELDS_ADDED_LATER` existed (same weights, those fields at their earlier value)."""
-    return saved is not None and saved in (policy_fingerprint(policy), policy_fingerprint(policy, True))
+    """Whether a saved fingerprint names ``policy`` (same config and bit-identical weights)."""
+    return saved is not None and saved == policy_fingerprint(policy)
 
 
 def point_file_name(setting: DriftSetting) -> str:

@@ -3,7 +3,7 @@
 from .adapter import VARIANTS, GeoPropAdapter
 from .backbones import Backbone, ResNetBackbone, ViTBackbone, build_backbone
 from .baselines import HeatmapEncoder, NoProprioEncoder, RawStateEncoder, RCPEEncoder, VanillaEncoder
-from .encoder_base import EncoderOutput, StateVisionEncoder
+from .encoder_base import EncoderOutput, EncoderSettings, StateVisionEncoder
 from .encoders import ENCODERS, build_encoder
 from .film import LocalFiLM
 from .fusion import LevelFusion, resample_level
@@ -15,6 +15,7 @@ __all__ = [
     "VARIANTS",
     "Backbone",
     "EncoderOutput",
+    "EncoderSettings",
     "GeoPropAdapter",
     "HeatmapEncoder",
     "LevelFusion",

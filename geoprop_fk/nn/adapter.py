@@ -29,8 +29,9 @@ import torch
 from torch import nn
 
 from ..camera import Camera
+from ..exceptions import GeoPropError
 from ..kinematics import RobotModel
-from .encoder_base import EncoderInputs, EncoderOutput, StateVisionEncoder
+from .encoder_base import EncoderInputs, EncoderOutput, EncoderSettings, StateVisionEncoder
 from .film import LocalFiLM
 from .fusion import LevelFusion
 from .motion import QuadraticExtrapolator
@@ -69,9 +70,7 @@ class GeoPropAdapter(StateVisionEncoder):
         lookahead_steps: control steps between the newest frame and the look-ahead point (paper: 1).
         history_stride: control steps between the frames of the fit (paper: 1).
         film_hidden: hidden width of each level's FiLM MLP.
-        backbone, backbone_width, backbone_norm, d_model, image_size, num_arms, backbone_weights,
-        ee_links, spatial_softmax_keypoints, global_pool_level, sampling_stride: see
-            :class:`StateVisionEncoder`.
+        settings: backbone, token width and grid shared by every encoder (:class:`EncoderSettings`).
     """
 
     def __init__(
@@ -84,35 +83,12 @@ class GeoPropAdapter(StateVisionEncoder):
         lookahead_steps: int = 1,
         history_stride: int = 1,
         film_hidden: int = 64,
-        backbone: str = "resnet18",
-        backbone_width: int = 64,
-        backbone_norm: str = "batch",
-        d_model: int = 128,
-        image_size: tuple[int, int] | None = None,
-        num_arms: int | None = None,
-        backbone_weights: str | Path | None = None,
-        ee_links: list[str] | None = None,
-        spatial_softmax_keypoints: int | None = None,
-        global_pool_level: int = -1,
-        sampling_stride: int | None = None,
+        settings: EncoderSettings | None = None,
     ) -> None:
         if variant not in VARIANTS:
-            raise ValueError(f"unknown GeoProp variant {variant!r}; choose one of {sorted(VARIANTS)}")
-        super().__init__(
-            urdf,
-            camera,
-            backbone=backbone,
-            backbone_width=backbone_width,
-            backbone_norm=backbone_norm,
-            d_model=d_model,
-            image_size=image_size,
-            num_arms=num_arms,
-            backbone_weights=backbone_weights,
-            ee_links=ee_links,
-            spatial_softmax_keypoints=spatial_softmax_keypoints,
-            global_pool_level=global_pool_level,
-            sampling_stride=sampling_stride,
-        )
+            raise GeoPropError(f"unknown GeoProp variant {variant!r}; choose one of {sorted(VARIANTS)}")
+        super().__init__(urdf, camera, settings=settings)
+        d_model = self.d_model
         self.variant = variant
         self.parts = VARIANTS[variant]
         self.fusion = LevelFusion(self.backbone.channels, d_model)

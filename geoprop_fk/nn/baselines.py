@@ -23,8 +23,9 @@ import torch
 from torch import nn
 
 from ..camera import Camera
+from ..exceptions import GeoPropError
 from ..kinematics import RobotModel
-from .encoder_base import EncoderInputs, EncoderOutput, StateVisionEncoder
+from .encoder_base import EncoderInputs, EncoderOutput, EncoderSettings, StateVisionEncoder
 from .film import PROPRIO_DIM
 from .fusion import LevelFusion
 
@@ -52,35 +53,11 @@ class VanillaEncoder(StateVisionEncoder):
         camera: Camera | str | Path | None = None,
         *,
         state_hidden: int | None = None,
-        backbone: str = "resnet18",
-        backbone_width: int = 64,
-        backbone_norm: str = "batch",
-        d_model: int = 128,
-        image_size: tuple[int, int] | None = None,
-        num_arms: int | None = None,
-        backbone_weights: str | Path | None = None,
-        ee_links: list[str] | None = None,
-        spatial_softmax_keypoints: int | None = None,
-        global_pool_level: int = -1,
-        sampling_stride: int | None = None,
+        settings: EncoderSettings | None = None,
     ) -> None:
         """``state_hidden``: hidden width of the state MLP (default ``d_model``; larger values make
-        the parameter-matched control of the study). Other arguments: :class:`StateVisionEncoder`."""
-        super().__init__(
-            urdf,
-            camera,
-            backbone=backbone,
-            backbone_width=backbone_width,
-            backbone_norm=backbone_norm,
-            d_model=d_model,
-            image_size=image_size,
-            num_arms=num_arms,
-            backbone_weights=backbone_weights,
-            ee_links=ee_links,
-            spatial_softmax_keypoints=spatial_softmax_keypoints,
-            global_pool_level=global_pool_level,
-            sampling_stride=sampling_stride,
-        )
+        the parameter-matched control of the study); ``settings``: :class:`EncoderSettings`."""
+        super().__init__(urdf, camera, settings=settings)
         d, h = self.d_model, state_hidden or self.d_model
         self.state_mlp = nn.Sequential(nn.Linear(PROPRIO_DIM * self.num_arms, h), nn.ReLU(), nn.Linear(h, d))
 
@@ -104,35 +81,11 @@ class RawStateEncoder(StateVisionEncoder):
         urdf: RobotModel | str | Path | None = None,
         camera: Camera | str | Path | None = None,
         *,
-        backbone: str = "resnet18",
-        backbone_width: int = 64,
-        backbone_norm: str = "batch",
-        d_model: int = 128,
-        image_size: tuple[int, int] | None = None,
-        num_arms: int | None = None,
-        backbone_weights: str | Path | None = None,
-        ee_links: list[str] | None = None,
-        spatial_softmax_keypoints: int | None = None,
-        global_pool_level: int = -1,
-        sampling_stride: int | None = None,
+        settings: EncoderSettings | None = None,
     ) -> None:
-        super().__init__(
-            urdf,
-            camera,
-            backbone=backbone,
-            backbone_width=backbone_width,
-            backbone_norm=backbone_norm,
-            d_model=d_model,
-            image_size=image_size,
-            num_arms=num_arms,
-            backbone_weights=backbone_weights,
-            ee_links=ee_links,
-            spatial_softmax_keypoints=spatial_softmax_keypoints,
-            global_pool_level=global_pool_level,
-            sampling_stride=sampling_stride,
-        )
+        super().__init__(urdf, camera, settings=settings)
         if PROPRIO_DIM * self.num_arms > self.d_model:
-            raise ValueError(f"d_model={self.d_model} is smaller than the raw state ({PROPRIO_DIM * self.num_arms})")
+            raise GeoPropError(f"d_model={self.d_model} is smaller than the raw state ({PROPRIO_DIM * self.num_arms})")
 
     def tokens_per_frame(self) -> int:
         return 2
@@ -160,34 +113,10 @@ class HeatmapEncoder(StateVisionEncoder):
         camera: Camera | str | Path,
         *,
         sigma_px: float | None = None,
-        backbone: str = "resnet18",
-        backbone_width: int = 64,
-        backbone_norm: str = "batch",
-        d_model: int = 128,
-        image_size: tuple[int, int] | None = None,
-        num_arms: int | None = None,
-        backbone_weights: str | Path | None = None,
-        ee_links: list[str] | None = None,
-        spatial_softmax_keypoints: int | None = None,
-        global_pool_level: int = -1,
-        sampling_stride: int | None = None,
+        settings: EncoderSettings | None = None,
     ) -> None:
         """``sigma_px``: Gaussian width (default 4% of the shorter image side)."""
-        super().__init__(
-            urdf,
-            camera,
-            backbone=backbone,
-            backbone_width=backbone_width,
-            backbone_norm=backbone_norm,
-            d_model=d_model,
-            image_size=image_size,
-            num_arms=num_arms,
-            backbone_weights=backbone_weights,
-            ee_links=ee_links,
-            spatial_softmax_keypoints=spatial_softmax_keypoints,
-            global_pool_level=global_pool_level,
-            sampling_stride=sampling_stride,
-        )
+        super().__init__(urdf, camera, settings=settings)
         w, h = self.image_size
         self.sigma_px = float(sigma_px) if sigma_px is not None else 0.04 * min(w, h)
         ys, xs = torch.meshgrid(
@@ -231,34 +160,10 @@ class RCPEEncoder(StateVisionEncoder):
         camera: Camera | str | Path,
         *,
         n_freqs: int = 8,
-        backbone: str = "resnet18",
-        backbone_width: int = 64,
-        backbone_norm: str = "batch",
-        d_model: int = 128,
-        image_size: tuple[int, int] | None = None,
-        num_arms: int | None = None,
-        backbone_weights: str | Path | None = None,
-        ee_links: list[str] | None = None,
-        spatial_softmax_keypoints: int | None = None,
-        global_pool_level: int = -1,
-        sampling_stride: int | None = None,
+        settings: EncoderSettings | None = None,
     ) -> None:
         """``n_freqs``: sinusoidal frequencies per offset coordinate."""
-        super().__init__(
-            urdf,
-            camera,
-            backbone=backbone,
-            backbone_width=backbone_width,
-            backbone_norm=backbone_norm,
-            d_model=d_model,
-            image_size=image_size,
-            num_arms=num_arms,
-            backbone_weights=backbone_weights,
-            ee_links=ee_links,
-            spatial_softmax_keypoints=spatial_softmax_keypoints,
-            global_pool_level=global_pool_level,
-            sampling_stride=sampling_stride,
-        )
+        super().__init__(urdf, camera, settings=settings)
         self.n_freqs = n_freqs
         self.fusion = LevelFusion(self.backbone.channels, self.d_model)
         self.pe_proj = nn.Linear(2 * 2 * n_freqs * self.num_arms, self.d_model)

@@ -95,6 +95,42 @@ class EncoderInputs:
     extrinsic_motions: torch.Tensor | None = None
 
 
+@dataclass(frozen=True)
+class EncoderSettings:
+    """The settings every encoder shares (one object, so that no encoder restates them).
+
+    Attributes:
+        backbone: ``resnet18`` / ``resnet34`` or a timm ViT name.
+        backbone_width: ResNet stem width (64 = the standard ResNet; 16 gives 16-32-64-128).
+        backbone_norm: ResNet normalisation, ``"batch"`` or ``"group"`` (Diffusion Policy's
+            ``obs_encoder_group_norm``: BatchNorm and EMA weights do not mix).
+        d_model: token width D.
+        image_size: (W, H) of the images; None: the camera's size (else 224 x 224).
+        num_arms: arms for Cartesian state without a robot model.
+        backbone_weights: optional local state-dict file for the backbone.
+        ee_links: EE links when ``urdf`` is a URDF path or XML.
+        spatial_softmax_keypoints: pool a backbone level into this many spatial-softmax
+            keypoints for the global token (Diffusion Policy's pooling); None: its mean.
+        global_pool_level: the backbone level the global token pools (an index into its levels;
+            -1, the default: the last, as Diffusion Policy; 0: a ResNet's stride-4 level).
+        sampling_stride: stride in pixels of the level whose grid the levels are fused onto and
+            the EE is sampled from (None: 16, the paper's 14 x 14 cells at 224 px; a ResNet also
+            takes 4 or 8, which keep that cell density on small crops).
+    """
+
+    backbone: str = "resnet18"
+    backbone_width: int = 64
+    backbone_norm: str = "batch"
+    d_model: int = 128
+    image_size: tuple[int, int] | None = None
+    num_arms: int | None = None
+    backbone_weights: str | Path | None = None
+    ee_links: tuple[str, ...] | None = None
+    spatial_softmax_keypoints: int | None = None
+    global_pool_level: int = -1
+    sampling_stride: int | None = None
+
+
 def _full_precision(x: torch.Tensor) -> torch.autocast:
     """A context that switches autocast off for ``x``'s device (geometry stays in x's dtype)."""
     return torch.autocast(x.device.type, enabled=False)
@@ -108,25 +144,11 @@ class StateVisionEncoder(nn.Module):
     """Base class of every encoder; subclasses implement :meth:`encode`.
 
     Args:
-        urdf: RobotModel, spec name (``"panda"``), URDF path or XML (then pass ``ee_links``), or
-            None for Cartesian state (then give ``num_arms`` and pass ``ee_positions`` to forward).
+        urdf: RobotModel, spec name (``"panda"``), URDF path or XML (then set
+            ``settings.ee_links``), or None for Cartesian state (then set ``settings.num_arms``
+            and pass ``ee_positions`` to forward).
         camera: Camera or camera-file path; required by encoders that project.
-        backbone: ``resnet18`` / ``resnet34`` or a timm ViT name.
-        backbone_width: ResNet stem width (64 = the standard ResNet; 16 gives 16-32-64-128).
-        backbone_norm: ResNet normalisation, ``"batch"`` or ``"group"`` (Diffusion Policy's
-            ``obs_encoder_group_norm``: BatchNorm and EMA weights do not mix).
-        d_model: token width D.
-        image_size: (W, H) of the images; defaults to the camera's size (else 224 x 224).
-        num_arms: arms for Cartesian state without a robot model.
-        backbone_weights: optional local state-dict file for the backbone.
-        spatial_softmax_keypoints: pool a backbone level into this many spatial-softmax
-            keypoints for the global token (Diffusion Policy's pooling); None: its mean.
-        global_pool_level: the backbone level the global token pools (an index into its levels;
-            -1, the default: the last, as Diffusion Policy; 0: a ResNet's stride-4 level).
-        sampling_stride: stride in pixels of the level whose grid the levels are fused onto and
-            the EE is sampled from (None: 16, the paper's 14 x 14 cells at 224 px; a ResNet also
-            takes 4 or 8, which keep that cell density on small crops).
-        ee_links: EE links when ``urdf`` is a URDF path or XML.
+        settings: the backbone, token width and grid (:class:`EncoderSettings`; None: its defaults).
     """
 
     uses_state: bool = True
@@ -139,22 +161,16 @@ class StateVisionEncoder(nn.Module):
         urdf: RobotModel | str | Path | None = None,
         camera: Camera | str | Path | None = None,
         *,
-        backbone: str = "resnet18",
-        backbone_width: int = 64,
-        backbone_norm: str = "batch",
-        d_model: int = 128,
-        image_size: tuple[int, int] | None = None,
-        num_arms: int | None = None,
-        backbone_weights: str | Path | None = None,
-        ee_links: list[str] | None = None,
-        spatial_softmax_keypoints: int | None = None,
-        global_pool_level: int = -1,
-        sampling_stride: int | None = None,
+        settings: EncoderSettings | None = None,
     ) -> None:
+        settings = settings if settings is not None else EncoderSettings()
+        if not isinstance(settings, EncoderSettings):
+            raise GeoPropError(f"settings must be an EncoderSettings, got {type(settings).__name__}")
+        ee_links, num_arms, image_size = settings.ee_links, settings.num_arms, settings.image_size
         super().__init__()
         self.robot: RobotModel | None = None
         if urdf is not None:
-            self.robot = as_robot_model(urdf, **({"ee_links": ee_links} if ee_links else {}))
+            self.robot = as_robot_model(urdf, **({"ee_links": list(ee_links)} if ee_links else {}))
         if num_arms is not None and self.robot is not None and num_arms != self.robot.num_arms:
             raise GeoPropError(f"num_arms={num_arms} but robot {self.robot.name} has {self.robot.num_arms} arms")
         self.num_arms = self.robot.num_arms if self.robot is not None else int(num_arms or 1)
@@ -165,16 +181,17 @@ class StateVisionEncoder(nn.Module):
             image_size = cam.size if cam is not None else (224, 224)
         self.image_size = (int(image_size[0]), int(image_size[1]))
         self.camera: Camera | None = self._checked_camera(cam) if cam is not None else None
-        self.d_model = d_model
+        self.settings = settings
+        self.d_model = d_model = settings.d_model
         self.backbone: Backbone = build_backbone(
-            backbone,
+            settings.backbone,
             self.image_size,
-            backbone_weights,
-            width=backbone_width,
-            norm=backbone_norm,
-            spatial_softmax_keypoints=spatial_softmax_keypoints,
-            global_pool_level=global_pool_level,
-            sampling_stride=sampling_stride,
+            settings.backbone_weights,
+            width=settings.backbone_width,
+            norm=settings.backbone_norm,
+            spatial_softmax_keypoints=settings.spatial_softmax_keypoints,
+            global_pool_level=settings.global_pool_level,
+            sampling_stride=settings.sampling_stride,
         )
         if self.extra_input_channels():
             self.backbone.expand_input_channels(self.extra_input_channels())

@@ -17,6 +17,8 @@ from __future__ import annotations
 import torch
 from torch import nn
 
+from ..exceptions import GeoPropError
+
 
 def extrapolation_weights(k: int, order: int = 2, ahead: float = 1.0) -> torch.Tensor:
     """(k, k) float64: row n-1 holds the weights of the n most recent window frames (right-aligned,
@@ -46,7 +48,7 @@ class QuadraticExtrapolator(nn.Module):
         super().__init__()
         for name, value in (("history", history), ("steps_ahead", steps_ahead), ("stride", stride)):
             if not isinstance(value, int) or value < 1:
-                raise ValueError(f"{name} must be an integer >= 1, got {value!r}")
+                raise GeoPropError(f"{name} must be an integer >= 1, got {value!r}")
         self.history, self.order, self.steps_ahead, self.stride = history, order, steps_ahead, stride
         weights = extrapolation_weights(history, order, ahead=steps_ahead / stride)
         self.register_buffer("weights", weights.float(), persistent=False)

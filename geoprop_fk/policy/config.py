@@ -9,9 +9,12 @@ DDIM 10) and :func:`PolicyConfig.paper` (224 px, full ResNet-18, UNet 256-512-10
 from __future__ import annotations
 
 from dataclasses import asdict, dataclass, fields
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from ..exceptions import GeoPropError
+
+if TYPE_CHECKING:
+    from ..nn import EncoderSettings
 
 STATE_MODES = ("joint", "cartesian")
 #: The state mode of the policies an environment kind runs: the tabletop's joint states through FK,
@@ -150,6 +153,39 @@ class PolicyConfig:
         """Whether actions are offsets from the newest joint state (``relative_actions`` resolved)."""
         return self.state_mode == "joint" if self.relative_actions is None else bool(self.relative_actions)
 
+    # ------------------------------------------------------------------ the encoder
+    def encoder_settings(self) -> EncoderSettings:
+        """What every encoder shares, from this config (ResNet width and normalisation only for
+        a ResNet: a ViT keeps its own; one arm in Cartesian mode)."""
+        from ..nn import EncoderSettings
+        from ..nn.backbones import RESNETS
+
+        resnet = self.backbone in RESNETS
+        return EncoderSettings(
+            backbone=self.backbone,
+            d_model=self.d_model,
+            spatial_softmax_keypoints=self.spatial_softmax_keypoints,
+            global_pool_level=self.global_pool_level,
+            sampling_stride=self.sampling_stride,
+            num_arms=1 if self.state_mode == "cartesian" else None,
+            **({"backbone_width": self.backbone_width, "backbone_norm": self.backbone_norm} if resnet else {}),
+        )
+
+    def encoder_options(self) -> dict[str, Any]:
+        """The chosen encoder's own keywords: GeoProp's look-ahead fit, Vanilla's state width."""
+        from ..nn import ENCODERS, GeoPropAdapter, VanillaEncoder
+
+        cls = ENCODERS[self.encoder][0]
+        if cls is GeoPropAdapter:
+            return {
+                "history": self.history,
+                "lookahead_steps": self.lookahead_steps,
+                "history_stride": self.history_stride,
+            }
+        if cls is VanillaEncoder and self.state_hidden:
+            return {"state_hidden": self.state_hidden}
+        return {}
+
     # ------------------------------------------------------------------ presets
     @classmethod
     def cpu(cls, **overrides: Any) -> PolicyConfig:
@@ -186,11 +222,13 @@ class PolicyConfig:
         unknown = sorted(set(data) - known)
         if unknown:
             raise GeoPropError(f"unknown policy config keys {unknown}; known: {sorted(known)}")
+        missing = sorted(known - set(data))
+        if missing:  # a default here could silently change what an older policy does
+            raise GeoPropError(
+                f"policy config misses {missing}: it was written by another geoprop-fk version; "
+                "add them with the values that policy was trained with"
+            )
         values = dict(data)
-        # configs written before relative actions existed trained on absolute joint targets
-        values.setdefault("relative_actions", False)
-        # ... and before the spatial-softmax global pool existed pooled by the mean
-        values.setdefault("spatial_softmax_keypoints", None)
         for key in ("image_size", "crop_size", "down_dims"):
             if values.get(key) is not None:
                 values[key] = tuple(values[key])

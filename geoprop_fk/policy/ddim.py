@@ -1,9 +1,8 @@
 """``DDIMUpdate``: a configured ``diffusers.DDIMScheduler``'s deterministic step, coefficients precomputed.
 
-Why by hand: ``DDIMScheduler.step`` rebuilds its coefficients from 0-d tensors at every call:
-136-147 us at batch 1 on the 2-core CPU against 33-36 us for this update
-(``benchmarks/policy.py --sections kernels``), about 1 ms of a 10-step control step whose
-target is 50 ms. It covers what :class:`DiffusionPolicy`
+Why by hand: ``DDIMScheduler.step`` rebuilds its coefficients from 0-d tensors at every call,
+several times the cost of this update at batch 1 on a CPU (``benchmarks/policy.py --sections
+kernels`` measures both; BENCHMARKS.md keeps the figures). It covers what :class:`DiffusionPolicy`
 configures (eta = 0, ``clip_sample`` without thresholding, ``prediction_type`` epsilon or
 sample) and agrees with ``DDIMScheduler.step`` to float rounding (``tests/test_policy.py``).
 """

@@ -33,7 +33,7 @@ from ..camera import Camera
 from ..data.layout import image_key, observation_record
 from ..exceptions import GeoPropError
 from ..kinematics.robot import as_robot_model
-from ..nn import GeoPropAdapter, VanillaEncoder, build_encoder
+from ..nn import build_encoder
 from ..nn.backbones import ChannelsLastMaxPool2d
 from ..nn.encoder_base import StateVisionEncoder
 from .config import PolicyConfig
@@ -127,7 +127,8 @@ class DiffusionPolicy(nn.Module):
             config.encoder,
             self.robot_source if config.state_mode == "joint" else None,
             self.nominal_camera,
-            **self._encoder_options(config),
+            config.encoder_settings(),
+            **config.encoder_options(),
         )
         self.unet = ConditionalUnet1D(
             config.action_dim,
@@ -161,31 +162,6 @@ class DiffusionPolicy(nn.Module):
                 self.action_limits = robot.position_limits.detach().to("cpu", torch.float32).clone()
         self._history: ObservationHistory | None = None
         self._actions: deque[np.ndarray] = deque()
-
-    @staticmethod
-    def _encoder_options(config: PolicyConfig) -> dict[str, Any]:
-        from ..nn import ENCODERS
-        from ..nn.backbones import RESNETS
-
-        options: dict[str, Any] = {
-            "backbone": config.backbone,
-            "d_model": config.d_model,
-            "spatial_softmax_keypoints": config.spatial_softmax_keypoints,
-            "global_pool_level": config.global_pool_level,
-            "sampling_stride": config.sampling_stride,
-        }
-        if config.backbone in RESNETS:  # width and norm are ResNet settings (ViTs keep their own)
-            options.update(backbone_width=config.backbone_width, backbone_norm=config.backbone_norm)
-        cls = ENCODERS[config.encoder][0]
-        if config.state_mode == "cartesian":
-            options["num_arms"] = 1
-        if cls is GeoPropAdapter:
-            options.update(
-                history=config.history, lookahead_steps=config.lookahead_steps, history_stride=config.history_stride
-            )
-        if cls is VanillaEncoder and config.state_hidden:
-            options["state_hidden"] = config.state_hidden
-        return {k: v for k, v in options.items() if v is not None}
 
     # ------------------------------------------------------------------ sizes and keys
     @property

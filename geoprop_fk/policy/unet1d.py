@@ -17,6 +17,8 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from ..exceptions import GeoPropError
+
 
 class SinusoidalPosEmb(nn.Module):
     def __init__(self, dim: int) -> None:
@@ -37,10 +39,10 @@ class TemporalConv1d(nn.Conv1d):
     computed as ``linear(unfold(pad(x)), weight)``: the same sums, reordered (results agree to
     float rounding, about 1e-6). Why by hand: on CPU, PyTorch runs a Conv1d with few output
     positions (batch-1 sampling at the UNet's coarse levels) through
-    ``aten::_slow_conv2d_forward``, 2.2-3.0x slower than ``F.linear`` on the same weights for
-    the T = 4 layers that hold most of them (``benchmarks/policy.py --sections kernels``; the
-    small 8-64-channel layers at T = 16 are 0.6-1.0x, tens of microseconds); no library ships a
-    1D conv-as-matmul. Zero padding, dilation 1 and groups 1 only, which is what the UNet uses.
+    ``aten::_slow_conv2d_forward``, slower than ``F.linear`` on the same weights for the T = 4
+    layers that hold most of them (``benchmarks/policy.py --sections kernels`` measures both;
+    BENCHMARKS.md keeps the figures); no library ships a 1D conv-as-matmul. Zero padding,
+    dilation 1 and groups 1 only, which is what the UNet uses.
     """
 
     as_matmul: bool = False
@@ -65,11 +67,11 @@ class TemporalConvTranspose1d(nn.ConvTranspose1d):
     computed as ``z = x^T @ W`` (every input position times every tap, ``W`` viewed as
     (C_in, C_out * 4), no copy) followed by the overlap-add: output 2m is z[m, tap 1] +
     z[m - 1, tap 3], output 2m + 1 is z[m, tap 2] + z[m + 1, tap 0]. Why by hand: PyTorch's CPU
-    kernel (``aten::slow_conv_transpose2d``) took about 170 us per call at batch 1 inside the
-    compiled UNet, where inductor fuses the overlap-add; the compiled control step went from
-    63.5 to 58.5 ms with it (BENCHMARKS.md, 2026-12-17 seventh session). Eager, it is a wash
-    (``benchmarks/policy.py --sections kernels``: 0.65-1.33x). Other kernel sizes,
-    strides, paddings, output paddings, dilations or groups use PyTorch's kernel.
+    kernel (``aten::slow_conv_transpose2d``) is slow at batch 1 inside the compiled UNet, where
+    inductor fuses the overlap-add into the matmul; eager, the two are about even
+    (``benchmarks/policy.py --sections kernels latency``; BENCHMARKS.md keeps the figures).
+    Other kernel sizes, strides, paddings, output paddings, dilations or groups use PyTorch's
+    kernel.
     """
 
     as_matmul: bool = False
@@ -252,7 +254,7 @@ class ConditionalUnet1D(nn.Module):
             cond = torch.cat((self.diffusion_step_encoder(timestep), global_cond), -1)
         n_blocks = 4 * len(self.down_modules)  # 2 per down level, 2 per up level (one fewer), 2 in the middle
         if film is not None and len(film) != n_blocks:
-            raise ValueError(f"film must hold one term per conditioned block ({n_blocks}), got {len(film)}")
+            raise GeoPropError(f"film must hold one term per conditioned block ({n_blocks}), got {len(film)}")
         terms = iter(film if film is not None else [None] * n_blocks)
         skips = []
         for res1, res2, down in self.down_modules:

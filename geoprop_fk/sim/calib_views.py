@@ -25,6 +25,7 @@ import torch
 from ..boards import CheckerBoard
 from ..camera import Camera
 from ..camera.transforms import make_T, rotation_about_axis
+from ..exceptions import GeoPropError
 from .ik import solve_ik
 from .render import make_renderer
 from .scene import CameraSpec, build_scene
@@ -107,7 +108,7 @@ def render_capture(
     from tqdm import tqdm
 
     if kind not in ("intrinsics", "handeye"):
-        raise ValueError(f"kind must be 'intrinsics' or 'handeye', got {kind!r}")
+        raise GeoPropError(f"kind must be 'intrinsics' or 'handeye', got {kind!r}")
     board = board or CheckerBoard(9, 6, 0.025)
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)

@@ -38,7 +38,6 @@ from torch import Tensor
 from geoprop_fk.camera import Camera
 from geoprop_fk.nn import build_encoder
 from geoprop_fk.nn.encoder_base import StateVisionEncoder
-from geoprop_fk.policy import DiffusionPolicy as GeopropDP
 from geoprop_fk.policy import PolicyConfig
 from geoprop_fk.policy.preprocess import ImagePreprocessor, policy_camera
 
@@ -98,7 +97,7 @@ class GeopropDiffusionModel(DiffusionModel):
         self.nominal_camera = policy_camera(camera, ours.image_size, ours.crop_size)
         self.preprocess = ImagePreprocessor(ours.image_size, ours.crop_size)
         self.encoder: StateVisionEncoder = build_encoder(
-            config.encoder, config.robot, self.nominal_camera, **GeopropDP._encoder_options(ours)
+            config.encoder, config.robot, self.nominal_camera, ours.encoder_settings(), **ours.encoder_options()
         )
         #: Th, the state frames per sample (the dataset's window: config.observation_delta_indices)
         self.state_frames = self.encoder.state_frames_needed(config.n_obs_steps)
