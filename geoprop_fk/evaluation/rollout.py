@@ -8,7 +8,7 @@
   themselves) for ``n_envs >= 2``, ``SyncVectorEnv`` for 1; autoreset disabled; a finished env is
   reset with the next seed through ``reset(seed=..., options={"reset_mask": mask})``. One batched
   sampling call per decision step in the main process; per-env observation histories and action
-  queues (``n_action_steps`` actions per chunk, as :meth:`DiffusionPolicy.select_action`).
+  queues (``policy.control``'s, the ones :meth:`DiffusionPolicy.select_action` keeps).
 - Drift: ``camera=`` (a calibration of the raw env images, or several, episode ``i`` using
   ``cameras[i % K]``) or ``drift=`` (a :class:`DriftSetting` applied to the policy's camera) goes
   to the policy's encoder; the images stay the same. Encoders that take no camera ignore it.
@@ -19,7 +19,6 @@ from __future__ import annotations
 import json
 import time
 import warnings
-from collections import deque
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from functools import partial
@@ -32,6 +31,7 @@ import torch
 from ..camera import Camera
 from ..exceptions import GeoPropError
 from ..policy.config import STATE_MODE_OF_ENV
+from ..policy.control import ActionQueue
 from .drift import DriftSetting
 from .envs import EvaluationEnv, check_task
 from .result import EpisodeResult, EvaluationResult
@@ -47,7 +47,7 @@ class _Slot:
     episode: int | None  # index into the seeds, None when idle
     history: Any
     generator: torch.Generator | None = None
-    actions: deque[np.ndarray] = field(default_factory=deque)
+    actions: ActionQueue = field(default_factory=ActionQueue)
     steps: int = 0
     initial_config: dict[str, list[float]] | None = None
 
@@ -221,7 +221,7 @@ def evaluate_policy(
             if all(s.episode is None for s in slots):  # a guard: without it a lost episode loops forever
                 lost = sorted(set(range(n_episodes)) - set(results))
                 raise RuntimeError(f"evaluate_policy: episodes {lost} were started but no env runs them (a bug)")
-            need = [i for i, s in enumerate(slots) if s.episode is not None and not s.actions]
+            need = [i for i, s in enumerate(slots) if s.episode is not None and s.actions.empty]
             groups: dict[int, list[int]] = {}
             for i in need:
                 groups.setdefault(_drift_index(slots[i].episode, cameras), []).append(i)
@@ -233,11 +233,11 @@ def evaluate_policy(
                 chunk = policy.predict_action(batch, camera=cameras[k] if cameras else None, noise=noise)
                 executed = policy.executed_actions(chunk).cpu().numpy().astype(np.float64)
                 for j, i in enumerate(members):
-                    slots[i].actions.extend(executed[j])
+                    slots[i].actions.refill(executed[j])
             actions = np.empty((n_envs, len(low)))
             for i, slot in enumerate(slots):
                 if slot.episode is not None:
-                    last_action[i] = slot.actions.popleft()
+                    last_action[i] = slot.actions.pop()
                     actions[i] = last_action[i]
                 else:  # idle worker (no episodes left): hold still
                     actions[i] = last_action[i] if cfg.state_mode == "joint" else idle_action

@@ -20,7 +20,6 @@ from __future__ import annotations
 
 import json
 import shutil
-from collections import deque
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
@@ -30,13 +29,14 @@ import torch
 from torch import nn
 
 from ..camera import Camera
-from ..data.layout import image_key, observation_record
+from ..data.layout import image_key
 from ..exceptions import GeoPropError
 from ..kinematics.robot import as_robot_model
 from ..nn import build_encoder
 from ..nn.backbones import ChannelsLastMaxPool2d
 from ..nn.encoder_base import StateVisionEncoder
 from .config import PolicyConfig
+from .control import ActionQueue, ObservationHistory, stack_windows
 from .ddim import DDIMUpdate
 from .preprocess import ImagePreprocessor, policy_camera
 from .unet1d import ConditionalUnet1D
@@ -53,43 +53,6 @@ _MIN_ACTION_HALF_RANGE = 1e-4
 #: Optional batch entry: per-sample camera extrinsics T_cam_world (B, 4, 4) of the images,
 #: passed to the encoder's ``extrinsics`` (the training loop's extrinsic-drift augmentation).
 EXTRINSICS_KEY = "T_cam_world"
-
-
-class ObservationHistory:
-    """The last ``length`` frames of one env, as a dataset window (padded by repeating the first).
-
-    ``push(obs)`` adds an env observation; ``window()`` returns {key: (length, ...)} plus
-    ``valid`` (length,) bool, the format :meth:`DiffusionPolicy.predict_action` takes (batch it
-    with :func:`stack_windows`).
-    """
-
-    def __init__(self, length: int, keys: list[str]) -> None:
-        self.length, self.keys = length, list(keys)
-        self.frames: deque[dict[str, np.ndarray]] = deque(maxlen=length)
-
-    def reset(self) -> None:
-        self.frames.clear()
-
-    def push(self, obs: Mapping[str, Any]) -> None:
-        record = observation_record(obs)
-        missing = [k for k in self.keys if k not in record]
-        if missing:
-            raise GeoPropError(f"the observation lacks {missing} (it has {sorted(record)})")
-        self.frames.append({k: record[k] for k in self.keys})
-
-    def window(self) -> dict[str, np.ndarray]:
-        if not self.frames:
-            raise GeoPropError("no observation yet: push one first (after env.reset)")
-        pad = self.length - len(self.frames)
-        frames = [self.frames[0]] * pad + list(self.frames)
-        out = {k: np.stack([f[k] for f in frames]) for k in self.keys}
-        out["valid"] = np.arange(self.length) >= pad
-        return out
-
-
-def stack_windows(windows: list[dict[str, np.ndarray]]) -> dict[str, torch.Tensor]:
-    """A list of :meth:`ObservationHistory.window` results -> one batch of tensors."""
-    return {k: torch.as_tensor(np.stack([w[k] for w in windows])) for k in windows[0]}
 
 
 class DiffusionPolicy(nn.Module):
@@ -161,7 +124,7 @@ class DiffusionPolicy(nn.Module):
             if robot.num_joints == config.action_dim:  # else action_reference names the mismatch
                 self.action_limits = robot.position_limits.detach().to("cpu", torch.float32).clone()
         self._history: ObservationHistory | None = None
-        self._actions: deque[np.ndarray] = deque()
+        self._actions = ActionQueue()
 
     # ------------------------------------------------------------------ sizes and keys
     @property
@@ -414,10 +377,10 @@ class DiffusionPolicy(nn.Module):
             self.reset()
         assert self._history is not None
         self._history.push(obs)
-        if not self._actions:
+        if self._actions.empty:
             chunk = self.predict_action(stack_windows([self._history.window()]), camera=camera)
-            self._actions.extend(self.executed_actions(chunk)[0].cpu().numpy())
-        return self._actions.popleft()
+            self._actions.refill(self.executed_actions(chunk)[0].cpu().numpy())
+        return self._actions.pop()
 
     # ------------------------------------------------------------------ save / load
     def save_pretrained(self, directory: str | Path) -> Path:
