@@ -31,7 +31,7 @@ import torch
 from ..camera import Camera
 from ..exceptions import GeoPropError
 from ..policy.config import STATE_MODE_OF_ENV
-from ..policy.control import ActionQueue
+from ..policy.control import ActionQueue, stack_windows
 from .drift import DriftSetting
 from .envs import EvaluationEnv, check_task
 from .result import EpisodeResult, EvaluationResult
@@ -139,10 +139,69 @@ def evaluate_policy(
     """
     from tqdm import tqdm
 
-    from ..policy import stack_windows
+    t0 = time.perf_counter()
+    policy, source, task = _checked_policy(policy, env_kind, task, n_episodes, n_envs, max_steps)
+    cameras = _resolve_cameras(policy, camera, drift)
+    image_size = tuple(image_size) if image_size is not None else policy.camera.size
+    if tuple(image_size) != tuple(policy.camera.size):
+        raise GeoPropError(
+            f"image_size {image_size} differs from the policy's recorded images {policy.camera.size}; "
+            "its camera calibrates those (leave image_size out)"
+        )
+    if device is not None:
+        policy.to(device)
+    policy.eval()
+    n_envs = min(n_envs, n_episodes)
+    keys = list(dict.fromkeys([*policy.observation_keys, "ee_pos"]))
+    env_fn = partial(
+        env_class or EvaluationEnv,
+        env_kind,
+        task,
+        image_size,
+        _camera_name(policy),
+        keys,
+        robot or _robot_name(policy),
+        max_steps,
+    )
+    venv = _make_vector_env(env_fn, n_envs)
+    bar = tqdm(total=n_episodes, desc=f"evaluate {task}", unit="episode", disable=not progress)
+    try:
+        env_max_steps = int(venv.get_attr("max_steps")[0])
+        _warn_if_camera_differs(policy, venv)
+        rollout = _Rollout(policy, venv, [int(seed) + i for i in range(n_episodes)], cameras, video_path, bar)
+        rollout.start(np.ones(n_envs, dtype=bool))
+        startup_s = time.perf_counter() - t0  # policy load, worker start-up, first resets
+        episodes = rollout.run()
+    finally:
+        bar.close()
+        venv.close()
+    if video_path is not None and rollout.frames:
+        from .video import write_episode_video
+
+        used = cameras[0] if cameras else policy.camera
+        write_episode_video(video_path, rollout.frames, used, policy, fps=20 if env_kind == "tabletop" else 40)
+    label = drift.label() if drift is not None else ("custom camera" if cameras else "no drift")
+    return EvaluationResult(
+        env=env_kind,
+        task=task,
+        encoder=policy.config.encoder,
+        episodes=episodes,
+        n_envs=n_envs,
+        wall_s=time.perf_counter() - t0,
+        max_steps=env_max_steps,
+        drift=drift.to_dict() if drift is not None else None,
+        drift_label=label,
+        policy=source,
+        extra={"start_seed": int(seed), "startup_s": startup_s},
+    )
+
+
+def _checked_policy(
+    policy: Any, env_kind: str, task: str, n_episodes: int, n_envs: int, max_steps: int | None
+) -> tuple[Any, str | None, str]:
+    """(the policy, loaded when given as a folder; that folder or None; the checked task name)."""
     from .evaluated_policy import load_policy
 
-    t0 = time.perf_counter()
     if n_episodes < 1 or n_envs < 1:
         raise GeoPropError(f"n_episodes and n_envs must be >= 1, got {n_episodes} and {n_envs}")
     if max_steps is not None and max_steps < 1:
@@ -157,137 +216,128 @@ def evaluate_policy(
         raise GeoPropError(
             f"a {env_kind} env needs a policy with state_mode={wanted_mode!r}, this one has {policy.config.state_mode!r}"
         )
-    cameras = _resolve_cameras(policy, camera, drift)
-    image_size = tuple(image_size) if image_size is not None else policy.camera.size
-    if tuple(image_size) != tuple(policy.camera.size):
-        raise GeoPropError(
-            f"image_size {image_size} differs from the policy's recorded images {policy.camera.size}; "
-            "its camera calibrates those (leave image_size out)"
-        )
-    robot = robot or _robot_name(policy)
-    if device is not None:
-        policy.to(device)
-    policy.eval()
-    seeds = [int(seed) + i for i in range(n_episodes)]
-    n_envs = min(n_envs, n_episodes)
-    keys = list(dict.fromkeys([*policy.observation_keys, "ee_pos"]))
-    env_fn = partial(
-        env_class or EvaluationEnv, env_kind, task, image_size, _camera_name(policy), keys, robot, max_steps
-    )
-    venv = _make_vector_env(env_fn, n_envs)
-    cfg = policy.config
-    low, high = venv.single_action_space.low, venv.single_action_space.high
-    idle_action = (low + high) / 2.0
-    last_action = np.tile(idle_action, (n_envs, 1))
-    results: dict[int, EpisodeResult] = {}
-    frames: list[tuple[np.ndarray, np.ndarray]] = []
-    image_key = policy.image_key
-    bar = tqdm(total=n_episodes, desc=f"evaluate {task}", unit="episode", disable=not progress)
-    try:
-        env_max_steps = int(venv.get_attr("max_steps")[0])
-        _warn_if_camera_differs(policy, venv)
-        slots = [_Slot(None, policy.new_history()) for _ in range(n_envs)]
-        next_episode = 0
+    return policy, source, task
 
-        def start(mask: np.ndarray, obs: dict[str, np.ndarray] | None = None) -> dict[str, np.ndarray]:
-            """Reset the masked envs with the next seeds (idle ones re-use their last seed)."""
-            nonlocal next_episode
-            reset_seeds: list[int | None] = [None] * n_envs
-            for i in np.flatnonzero(mask):
-                slot = slots[i]
-                if next_episode < n_episodes:
-                    slot.episode, next_episode = next_episode, next_episode + 1
-                    slot.generator = torch.Generator().manual_seed(seeds[slot.episode])
-                else:
-                    slot.episode, slot.generator = None, None
-                reset_seeds[i] = seeds[slot.episode] if slot.episode is not None else seeds[-1]
-                slot.history.reset()
-                slot.actions.clear()
-                slot.steps = 0
-            options = None if mask.all() else {"reset_mask": mask}
-            new_obs, reset_info = venv.reset(seed=reset_seeds, options=options)
-            configs = reset_info.get("initial_config")
-            for i in np.flatnonzero(mask):
-                if slots[i].episode is not None:
-                    slots[i].initial_config = json.loads(configs[i]) if configs is not None else None
-                    slots[i].history.push({k: v[i] for k, v in new_obs.items()})
-                    if slots[i].episode == 0 and video_path is not None:
-                        frames.append((new_obs[image_key][i].copy(), new_obs["ee_pos"][i].copy()))
-            return new_obs
 
-        start(np.ones(n_envs, dtype=bool))
-        startup_s = time.perf_counter() - t0  # policy load, worker start-up, first resets
-        while len(results) < n_episodes:
-            if all(s.episode is None for s in slots):  # a guard: without it a lost episode loops forever
-                lost = sorted(set(range(n_episodes)) - set(results))
+class _Rollout:
+    """Episodes ``seeds`` over the workers of ``venv``: each worker runs one episode at a time
+    (its :class:`_Slot`), a finished worker starts the next seed, an idle one holds still."""
+
+    def __init__(
+        self,
+        policy: Any,
+        venv: Any,
+        seeds: list[int],
+        cameras: list[Camera] | None,
+        video_path: str | Path | None,
+        bar: Any,
+    ) -> None:
+        self.policy, self.venv, self.seeds, self.cameras, self.bar = policy, venv, seeds, cameras, bar
+        self.record_video = video_path is not None
+        self.n_envs = venv.num_envs
+        low, high = venv.single_action_space.low, venv.single_action_space.high
+        self.idle_action = (low + high) / 2.0
+        self.last_action = np.tile(self.idle_action, (self.n_envs, 1))
+        self.slots = [_Slot(None, policy.new_history()) for _ in range(self.n_envs)]
+        self.next_episode = 0
+        self.results: dict[int, EpisodeResult] = {}
+        self.frames: list[tuple[np.ndarray, np.ndarray]] = []
+
+    def start(self, mask: np.ndarray) -> None:
+        """Reset the masked envs with the next seeds (idle ones re-use their last seed)."""
+        reset_seeds: list[int | None] = [None] * self.n_envs
+        for i in np.flatnonzero(mask):
+            slot = self.slots[i]
+            if self.next_episode < len(self.seeds):
+                slot.episode, self.next_episode = self.next_episode, self.next_episode + 1
+                slot.generator = torch.Generator().manual_seed(self.seeds[slot.episode])
+            else:
+                slot.episode, slot.generator = None, None
+            reset_seeds[i] = self.seeds[slot.episode] if slot.episode is not None else self.seeds[-1]
+            slot.history.reset()
+            slot.actions.clear()
+            slot.steps = 0
+        options = None if mask.all() else {"reset_mask": mask}
+        new_obs, reset_info = self.venv.reset(seed=reset_seeds, options=options)
+        configs = reset_info.get("initial_config")
+        for i in np.flatnonzero(mask):
+            slot = self.slots[i]
+            if slot.episode is not None:
+                slot.initial_config = json.loads(configs[i]) if configs is not None else None
+                slot.history.push({k: v[i] for k, v in new_obs.items()})
+                self._keep_frame(slot, new_obs, i)
+
+    def _keep_frame(self, slot: _Slot, obs: dict[str, np.ndarray], i: int) -> None:
+        if slot.episode == 0 and self.record_video:
+            self.frames.append((obs[self.policy.image_key][i].copy(), obs["ee_pos"][i].copy()))
+
+    def refill_queues(self) -> None:
+        """One batched sampling call per camera for the workers whose action queue ran empty."""
+        cfg = self.policy.config
+        groups: dict[int, list[int]] = {}
+        for i, slot in enumerate(self.slots):
+            if slot.episode is not None and slot.actions.empty:
+                groups.setdefault(_drift_index(slot.episode, self.cameras), []).append(i)
+        for k, members in groups.items():
+            batch = stack_windows([self.slots[i].history.window() for i in members])
+            noise = torch.stack(
+                [torch.randn(cfg.action_horizon, cfg.action_dim, generator=self.slots[i].generator) for i in members]
+            )
+            camera = self.cameras[k] if self.cameras else None
+            chunk = self.policy.predict_action(batch, camera=camera, noise=noise)
+            executed = self.policy.executed_actions(chunk).cpu().numpy().astype(np.float64)
+            for j, i in enumerate(members):
+                self.slots[i].actions.refill(executed[j])
+
+    def next_actions(self) -> np.ndarray:
+        """(n_envs, action_dim): each running worker's next action; idle ones hold still."""
+        actions = np.empty(self.last_action.shape)  # float64; the queued actions pass through last_action's dtype
+        for i, slot in enumerate(self.slots):
+            if slot.episode is not None:
+                self.last_action[i] = slot.actions.pop()
+                actions[i] = self.last_action[i]
+            else:
+                joint = self.policy.config.state_mode == "joint"
+                actions[i] = self.last_action[i] if joint else self.idle_action
+        return actions
+
+    def record_step(self, obs: dict[str, np.ndarray], terminated: Any, truncated: Any, info: dict) -> np.ndarray:
+        """Count the step, finish the episodes that ended; returns which workers are done."""
+        done = np.zeros(self.n_envs, dtype=bool)
+        for i, slot in enumerate(self.slots):
+            slot.steps += 1
+            finished = bool(terminated[i] or truncated[i])
+            if slot.episode is None:
+                done[i] = finished
+                continue
+            self._keep_frame(slot, obs, i)
+            if not finished:
+                slot.history.push({k: v[i] for k, v in obs.items()})
+                continue
+            success = bool(terminated[i]) or bool(np.asarray(info.get("success", [False] * self.n_envs))[i])
+            e = slot.episode
+            final = np.asarray(obs["ee_pos"][i], dtype=np.float64).reshape(-1, 3).tolist()
+            self.results[e] = EpisodeResult(
+                self.seeds[e], success, slot.steps, _drift_index(e, self.cameras), final, slot.initial_config
+            )
+            self.bar.update(1)
+            self.bar.set_postfix(success=sum(r.success for r in self.results.values()))
+            done[i] = True
+        return done
+
+    def run(self) -> list[EpisodeResult]:
+        """Step until every episode has finished (after :meth:`start` of every worker)."""
+        n_episodes = len(self.seeds)
+        while len(self.results) < n_episodes:
+            if all(s.episode is None for s in self.slots):  # a guard: without it a lost episode loops forever
+                lost = sorted(set(range(n_episodes)) - set(self.results))
                 raise RuntimeError(f"evaluate_policy: episodes {lost} were started but no env runs them (a bug)")
-            need = [i for i, s in enumerate(slots) if s.episode is not None and s.actions.empty]
-            groups: dict[int, list[int]] = {}
-            for i in need:
-                groups.setdefault(_drift_index(slots[i].episode, cameras), []).append(i)
-            for k, members in groups.items():
-                batch = stack_windows([slots[i].history.window() for i in members])
-                noise = torch.stack(
-                    [torch.randn(cfg.action_horizon, cfg.action_dim, generator=slots[i].generator) for i in members]
-                )
-                chunk = policy.predict_action(batch, camera=cameras[k] if cameras else None, noise=noise)
-                executed = policy.executed_actions(chunk).cpu().numpy().astype(np.float64)
-                for j, i in enumerate(members):
-                    slots[i].actions.refill(executed[j])
-            actions = np.empty((n_envs, len(low)))
-            for i, slot in enumerate(slots):
-                if slot.episode is not None:
-                    last_action[i] = slot.actions.pop()
-                    actions[i] = last_action[i]
-                else:  # idle worker (no episodes left): hold still
-                    actions[i] = last_action[i] if cfg.state_mode == "joint" else idle_action
-            obs, _, terminated, truncated, info = venv.step(actions)
-            done = np.zeros(n_envs, dtype=bool)
-            for i, slot in enumerate(slots):
-                slot.steps += 1
-                finished = bool(terminated[i] or truncated[i])
-                if slot.episode is None:
-                    done[i] = finished
-                    continue
-                if slot.episode == 0 and video_path is not None:
-                    frames.append((obs[image_key][i].copy(), obs["ee_pos"][i].copy()))
-                if finished:
-                    success = bool(terminated[i]) or bool(np.asarray(info.get("success", [False] * n_envs))[i])
-                    e = slot.episode
-                    final = np.asarray(obs["ee_pos"][i], dtype=np.float64).reshape(-1, 3).tolist()
-                    results[e] = EpisodeResult(
-                        seeds[e], success, slot.steps, _drift_index(e, cameras), final, slot.initial_config
-                    )
-                    bar.update(1)
-                    bar.set_postfix(success=sum(r.success for r in results.values()))
-                    done[i] = True
-                else:
-                    slot.history.push({k: v[i] for k, v in obs.items()})
-            if done.any() and len(results) < n_episodes:
-                start(done)
-    finally:
-        bar.close()
-        venv.close()
-    episodes = [results[e] for e in range(n_episodes)]
-    if video_path is not None and frames:
-        from .video import write_episode_video
-
-        used = cameras[0] if cameras else policy.camera
-        write_episode_video(video_path, frames, used, policy, fps=20 if env_kind == "tabletop" else 40)
-    label = drift.label() if drift is not None else ("custom camera" if cameras else "no drift")
-    return EvaluationResult(
-        env=env_kind,
-        task=task,
-        encoder=cfg.encoder,
-        episodes=episodes,
-        n_envs=n_envs,
-        wall_s=time.perf_counter() - t0,
-        max_steps=env_max_steps,
-        drift=drift.to_dict() if drift is not None else None,
-        drift_label=label,
-        policy=source,
-        extra={"start_seed": int(seed), "startup_s": startup_s},
-    )
+            self.refill_queues()
+            obs, _, terminated, truncated, info = self.venv.step(self.next_actions())
+            done = self.record_step(obs, terminated, truncated, info)
+            if done.any() and len(self.results) < n_episodes:
+                self.start(done)
+        return [self.results[e] for e in range(n_episodes)]
 
 
 def _drift_index(episode: int | None, cameras: list[Camera] | None) -> int:
