@@ -136,40 +136,10 @@ def _print_fk(robot_name: str, camera_path: str, n: int, seed: int) -> None:
             )
 
 
-def write_overlay(
-    kind: str, task: str, out: Path, size: int, seed: int, robot: str = "panda", steps: int = 0, scale: int = 2
-) -> Path:
-    """Render a frame, project the EE and draw the grounded cell (stride-16 grid)."""
-    import torch
-
-    from .camera import FeatureGrid
-    from .sim.collect import make_env
-    from .viz import overlay_for_camera, save_png
-
-    env = make_env(kind, task, (size, size), robot)
-    try:
-        obs, info = env.reset(seed=seed)
-        if steps:
-            from .sim.collect import expert_actor
-
-            act, reset = expert_actor(kind, env)
-            reset()
-            for _ in range(steps):
-                obs, _, _, _, info = env.step(act())
-        name, camera = next(iter(info["cameras"].items()))
-        image = obs["images"][name]
-        grid = FeatureGrid.resnet(16, size, size)
-        uv, _, visible = camera.project(obs["ee_pos"])
-        print(
-            f"{kind}/{task}: camera {name!r}, EE pixel(s) {uv.round(2).tolist()}, visible {visible.tolist()}, cell {grid.aligned_cell(torch.as_tensor(uv)).tolist()}"
-        )
-        return save_png(out, overlay_for_camera(image, camera, obs["ee_pos"], grid, scale))
-    finally:
-        env.close()
-
-
 def _demo(args: argparse.Namespace) -> int:
     _print_fk(args.robot, args.camera, args.n, args.seed)
+    from .sim.overlay import write_overlay
+
     path = write_overlay("tabletop", args.task, Path(args.out), args.size, args.seed, args.robot, steps=args.steps)
     print(f"wrote {path}")
     if args.no_policy:
@@ -219,6 +189,8 @@ def _collect(args: argparse.Namespace) -> int:
 
 
 def _overlay(args: argparse.Namespace) -> int:
+    from .sim.overlay import write_overlay
+
     path = write_overlay(args.env, args.task, Path(args.out), args.size, args.seed, args.robot, steps=args.steps)
     print(f"wrote {path}")
     return 0
