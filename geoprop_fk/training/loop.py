@@ -23,6 +23,7 @@ import math
 import shutil
 import time
 from collections.abc import Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
@@ -349,6 +350,37 @@ def validation_loss(
     return float(np.mean(losses))
 
 
+def _checked_checkpoint(cfg: TrainConfig, total: int, world: int, windows: int) -> dict[str, Any]:
+    """The checkpoint to resume from, refused when resuming would not repeat its run."""
+    ckpt = torch.load(cfg.checkpoint_path, map_location="cpu", weights_only=False)
+    if ckpt["total_steps"] != total:
+        raise GeoPropError(
+            f"{cfg.checkpoint_path} was written for a {ckpt['total_steps']}-step schedule, this config has {total} steps"
+        )
+    changed = resume_mismatches(ckpt["train_config"], config_dict(cfg))
+    if ckpt.get("world", world) != world:
+        changed.append(f"processes: {ckpt['world']} -> {world}")
+    if ckpt.get("dataset_windows", windows) != windows:
+        changed.append(f"training windows: {ckpt['dataset_windows']} -> {windows} (the dataset changed)")
+    if changed:
+        raise GeoPropError(
+            f"--resume: {cfg.checkpoint_path} is from a different run; resuming would not repeat it: "
+            + "; ".join(changed)
+        )
+    return ckpt
+
+
+@contextmanager
+def _ema_weights(ema: Any, policy: DiffusionPolicy) -> Iterator[None]:
+    """The policy holds the EMA weights inside the block, its training weights again after it."""
+    ema.store(policy.parameters())
+    ema.copy_to(policy.parameters())
+    try:
+        yield
+    finally:
+        ema.restore(policy.parameters())
+
+
 def train(cfg: TrainConfig) -> TrainResult:
     """Train a policy as ``cfg`` says; resumable (``cfg.resume``) and interruptible
     (``cfg.stop_after_steps``). Launch with ``accelerate launch`` / ``torchrun`` for several
@@ -377,21 +409,7 @@ def train(cfg: TrainConfig) -> TrainResult:
     ema = EMAModel(policy.parameters(), decay=cfg.ema_max_decay, use_ema_warmup=True, power=cfg.ema_power)
     step = 0
     if cfg.resume:
-        ckpt = torch.load(cfg.checkpoint_path, map_location="cpu", weights_only=False)
-        if ckpt["total_steps"] != total:
-            raise GeoPropError(
-                f"{cfg.checkpoint_path} was written for a {ckpt['total_steps']}-step schedule, this config has {total} steps"
-            )
-        changed = resume_mismatches(ckpt["train_config"], config_dict(cfg))
-        if ckpt.get("world", world) != world:
-            changed.append(f"processes: {ckpt['world']} -> {world}")
-        if ckpt.get("dataset_windows", len(train_ds)) != len(train_ds):
-            changed.append(f"training windows: {ckpt['dataset_windows']} -> {len(train_ds)} (the dataset changed)")
-        if changed:
-            raise GeoPropError(
-                f"--resume: {cfg.checkpoint_path} is from a different run; resuming would not repeat it: "
-                + "; ".join(changed)
-            )
+        ckpt = _checked_checkpoint(cfg, total, world, len(train_ds))
         policy.load_state_dict(ckpt["policy"])
         optimizer.load_state_dict(ckpt["optimizer"])
         scheduler.load_state_dict(ckpt["scheduler"])
@@ -415,18 +433,10 @@ def train(cfg: TrainConfig) -> TrainResult:
 
     def checkpoint() -> None:
         if main:
-            saved = {
-                "policy": unwrapped.state_dict(),
-                "optimizer": optimizer.state_dict(),
-                "scheduler": scheduler.state_dict(),
-                "ema": ema.state_dict(),
-                "step": step,
-                "total_steps": total,
-                "train_config": config_dict(cfg),
-                "policy_config": unwrapped.config.to_dict(),
-                "world": world,
-                "dataset_windows": len(train_ds),
-            }
+            state = {"policy": unwrapped, "optimizer": optimizer, "scheduler": scheduler, "ema": ema}
+            saved = {name: part.state_dict() for name, part in state.items()}
+            saved.update(step=step, total_steps=total, train_config=config_dict(cfg), world=world)
+            saved.update(policy_config=unwrapped.config.to_dict(), dataset_windows=len(train_ds))
             write_file_atomically(cfg.checkpoint_path, lambda tmp: torch.save(saved, tmp))
         accelerator.wait_for_everyone()
 
@@ -462,10 +472,8 @@ def train(cfg: TrainConfig) -> TrainResult:
                     "samples_per_s": rate,
                 }
             if main and val_ds is not None and (step % cfg.val_every == 0 or step == total):
-                ema.store(unwrapped.parameters())
-                ema.copy_to(unwrapped.parameters())
-                val = validation_loss(unwrapped, val_ds, cfg.batch_size, cfg.seed, autocast)
-                ema.restore(unwrapped.parameters())
+                with _ema_weights(ema, unwrapped):
+                    val = validation_loss(unwrapped, val_ds, cfg.batch_size, cfg.seed, autocast)
                 row = {**(row or {"step": step, "epoch": epoch}), "val_loss": val}
             if row:
                 metrics.log(row)
@@ -479,11 +487,9 @@ def train(cfg: TrainConfig) -> TrainResult:
     finished = step >= total
     policy_dir = None
     if main:
-        ema.store(unwrapped.parameters())
-        ema.copy_to(unwrapped.parameters())
         policy_dir = cfg.policy_dir
-        _save_policy_atomically(unwrapped, policy_dir)
-        ema.restore(unwrapped.parameters())
+        with _ema_weights(ema, unwrapped):
+            _save_policy_atomically(unwrapped, policy_dir)
         write_loss_plot(metrics.path, out / "loss.png", cfg.policy.prediction_type)
     metrics.close()
     accelerator.wait_for_everyone()
