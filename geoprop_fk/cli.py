@@ -31,6 +31,9 @@ DEFAULT_CAMERA = CALIB_DIR / "panda_front.json"
 SUBCOMMAND_MODULES: list[str] = ["geoprop_fk.calibration.cli", "geoprop_fk.training.cli", "geoprop_fk.evaluation.cli"]
 #: Subcommands whose arguments another parser reads (draccus dataclass configs): ``run(argv)``.
 PASSTHROUGH_COMMANDS: dict[str, str] = {"train": "geoprop_fk.training.cli"}
+#: What a subcommand reports in one line (exit 2): the library's refusals of bad input and a
+#: path that does not exist. A plain ValueError or anything else is a bug and keeps its traceback.
+USER_ERRORS = (GeoPropError, FileNotFoundError)
 
 
 # ---------------------------------------------------------------- validation (before any work)
@@ -133,40 +136,10 @@ def _print_fk(robot_name: str, camera_path: str, n: int, seed: int) -> None:
             )
 
 
-def write_overlay(
-    kind: str, task: str, out: Path, size: int, seed: int, robot: str = "panda", steps: int = 0, scale: int = 2
-) -> Path:
-    """Render a frame, project the EE and draw the grounded cell (stride-16 grid)."""
-    import torch
-
-    from .camera import FeatureGrid
-    from .sim.collect import make_env
-    from .viz import overlay_for_camera, save_png
-
-    env = make_env(kind, task, (size, size), robot)
-    try:
-        obs, info = env.reset(seed=seed)
-        if steps:
-            from .sim.collect import expert_actor
-
-            act, reset = expert_actor(kind, env)
-            reset()
-            for _ in range(steps):
-                obs, _, _, _, info = env.step(act())
-        name, camera = next(iter(info["cameras"].items()))
-        image = obs["images"][name]
-        grid = FeatureGrid.resnet(16, size, size)
-        uv, _, visible = camera.project(obs["ee_pos"])
-        print(
-            f"{kind}/{task}: camera {name!r}, EE pixel(s) {uv.round(2).tolist()}, visible {visible.tolist()}, cell {grid.aligned_cell(torch.as_tensor(uv)).tolist()}"
-        )
-        return save_png(out, overlay_for_camera(image, camera, obs["ee_pos"], grid, scale))
-    finally:
-        env.close()
-
-
 def _demo(args: argparse.Namespace) -> int:
     _print_fk(args.robot, args.camera, args.n, args.seed)
+    from .sim.overlay import write_overlay
+
     path = write_overlay("tabletop", args.task, Path(args.out), args.size, args.seed, args.robot, steps=args.steps)
     print(f"wrote {path}")
     if args.no_policy:
@@ -216,6 +189,8 @@ def _collect(args: argparse.Namespace) -> int:
 
 
 def _overlay(args: argparse.Namespace) -> int:
+    from .sim.overlay import write_overlay
+
     path = write_overlay(args.env, args.task, Path(args.out), args.size, args.seed, args.robot, steps=args.steps)
     print(f"wrote {path}")
     return 0
@@ -469,7 +444,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     if argv and argv[0] in PASSTHROUGH_COMMANDS:
         try:
             return int(importlib.import_module(PASSTHROUGH_COMMANDS[argv[0]]).run(argv[1:]))
-        except ValueError as err:
+        except USER_ERRORS as err:
             print(f"geoprop-fk {argv[0]}: error: {err}", file=sys.stderr)
             return 2
     args = build_parser().parse_args(argv)
@@ -478,7 +453,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         if validate is not None:
             validate(args)
         return int(args.func(args))
-    except ValueError as err:  # GeoPropError and friends: one clear line, no traceback
+    except USER_ERRORS as err:  # bad input: one clear line; any other exception is a bug and keeps its traceback
         print(f"geoprop-fk {args.command}: error: {err}", file=sys.stderr)
         return 2
 
