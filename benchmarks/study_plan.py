@@ -347,27 +347,21 @@ def plan(
             env_kind_of(task)
         except GeoPropError as err:
             raise StudyError(str(err)) from err
-    if seeds is not None:
-        planned = sorted({c.seed for c in order})
-        bad_seeds = sorted(set(seeds) - set(planned))
-        if bad_seeds:
-            raise StudyError(f"seeds {bad_seeds} are not in the selected tables; their seeds are {planned}")
-        order = [c for c in order if c.seed in seeds]
-    if variants is not None:
-        planned_variants = list(dict.fromkeys(c.variant for c in order))
-        bad_variants = sorted(set(variants) - set(planned_variants))
-        if bad_variants:
-            raise StudyError(
-                f"variants {bad_variants} are not in the selected tables; their variants are {planned_variants}"
-            )
-        order = [c for c in order if c.variant in variants]
-    if amounts is not None:
-        planned_amounts = sorted({c.steps for c in order})
-        bad_amounts = sorted(set(amounts) - set(planned_amounts))
-        if bad_amounts:
-            raise StudyError(f"step counts {bad_amounts} are not in the selected tables; theirs are {planned_amounts}")
-        order = [c for c in order if c.steps in amounts]
-    return order
+    order = _only(order, "seed", seeds, "seeds")
+    order = _only(order, "variant", variants, "variants")
+    return _only(order, "steps", amounts, "step counts")
+
+
+def _only(cells: list[Cell], field: str, wanted: tuple | None, what: str) -> list[Cell]:
+    """The cells whose ``field`` is one of ``wanted`` (all when None); a wanted value no cell has
+    is refused by name."""
+    if wanted is None:
+        return cells
+    planned = list(dict.fromkeys(getattr(c, field) for c in cells))
+    bad = sorted(set(wanted) - set(planned))
+    if bad:
+        raise StudyError(f"{what} {bad} are not in the selected tables; theirs are {planned}")
+    return [c for c in cells if getattr(c, field) in wanted]
 
 
 def unique_results(cells: list[Cell]) -> list[Cell]:
