@@ -238,6 +238,8 @@ class _Rollout:
         low, high = venv.single_action_space.low, venv.single_action_space.high
         self.idle_action = (low + high) / 2.0
         self.last_action = np.tile(self.idle_action, (self.n_envs, 1))
+        #: an idle worker repeats its last joint target; a Cartesian (delta) one sends the idle action
+        self.hold_last = policy.config.state_mode == "joint"
         self.slots = [_Slot(None, policy.new_history()) for _ in range(self.n_envs)]
         self.next_episode = 0
         self.results: dict[int, EpisodeResult] = {}
@@ -297,8 +299,7 @@ class _Rollout:
                 self.last_action[i] = slot.actions.pop()
                 actions[i] = self.last_action[i]
             else:
-                joint = self.policy.config.state_mode == "joint"
-                actions[i] = self.last_action[i] if joint else self.idle_action
+                actions[i] = self.last_action[i] if self.hold_last else self.idle_action
         return actions
 
     def record_step(self, obs: dict[str, np.ndarray], terminated: Any, truncated: Any, info: dict) -> np.ndarray:
