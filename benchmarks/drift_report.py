@@ -131,10 +131,6 @@ def crossing_lines(records: list[dict[str, Any]], paired: list[dict[str, Any]] |
     return lines
 
 
-#: Beside the kept results: the reading of the finished sweep, written by hand (quoted in the section).
-READING_FILE = "READING.md"
-
-
 def drift_lines(drift_dir: Path, shown: Callable[[Path], str]) -> list[str]:
     """The RESULTS.md section (empty when the notebook's full mode has not been kept in ``drift_dir``)."""
     summary_path = drift_dir / "drift_summary.json"
@@ -258,8 +254,4 @@ def drift_lines(drift_dir: Path, shown: Callable[[Path], str]) -> list[str]:
     for name in ("drift_augmentation.png", "drift_recovery.png", "drift_qualitative.png"):
         if (drift_dir / name).is_file():
             lines += [f"![{name[:-4]}]({shown(drift_dir / name)})", ""]
-    reading = drift_dir / READING_FILE
-    if reading.is_file():  # what the sweep says, written by hand once it was done
-        lines += [f"Reading (written by hand after the runs, `{shown(reading)}`):", ""]
-        lines += [*reading.read_text().strip().splitlines(), ""]
     return lines

@@ -68,7 +68,12 @@ FLOOR, BAR = 0.15, 0.40
 PRIMARY = (("geoprop", "vanilla"), ("geoprop", "no_proprio"))
 PREREGISTRATION = Path(__file__).resolve().parent / "study_preregistration.md"
 #: Beside the result files: the reading of a finished table, written by hand (the report quotes it).
-READING_FILES = {"main": "READING.md", "curve": "READING_curve.md", "ablation": "READING_ablation.md"}
+READING_FILES = {
+    "main": "READING.md",
+    "curve": "READING_curve.md",
+    "ablation": "READING_ablation.md",
+    "drift": "READING.md",  # beside the drift notebook's kept results
+}
 READING_FILE = READING_FILES["main"]
 
 
@@ -549,7 +554,10 @@ def write_report(
     if drift_dir is not None:
         from drift_report import drift_lines
 
-        lines += drift_lines(drift_dir, linked_path)
+        drift = drift_lines(drift_dir, linked_path)
+        lines += drift
+        if drift:
+            lines += [*reading_lines(drift_dir / READING_FILES["drift"], shown_path)[1:], ""]  # after a blank
     lines += ["## Settings", "", *settings_lines(scale, cells), ""]
     if pilot is not None and pilot.is_file():
         lines += [f"How the pilot chose them (`{shown_path(pilot)}`, written by the pilot's scripts):", ""]
