@@ -229,7 +229,7 @@ def test_sweep_with_results_dir_resumes_and_refuses_other_policies(tmp_path: Pat
     files = sorted(tmp_path.glob("drift_*.json"))
     assert len(files) == len(first.calls) == len(points) - 5  # one file per distinct drift, zero once
     assert (tmp_path / "drift_t0_0_50mm_r0_0_0mdeg.json").is_file()  # 5 cm along depth
-    # a rerun (a later session) evaluates nothing and gives the same table
+    # a rerun (e.g. the same command started again later) evaluates nothing and gives the same table
     again = FakeEvaluate()
     same = sweep(again, progress=False)
     assert again.calls == [] and same.drop(columns="wall_s").equals(table.drop(columns="wall_s"))
