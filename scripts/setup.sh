@@ -26,7 +26,9 @@ plugin=()
 case ",$EXTRAS," in *,lerobot,*) plugin=(-e ./lerobot_policy_geoprop) ;; esac
 if [ "$(cat "$stamp" 2>/dev/null)" != "$want" ]; then
   echo "[setup] installing python packages (extras: $EXTRAS)"
-  "$VENV/bin/python" -m pip install -q --upgrade pip
-  "$VENV/bin/python" -m pip install -q -c constraints.txt -e ".[$EXTRAS]" "${plugin[@]}"
+  # No wheel cache: torch's CUDA libraries alone are several GB, and the venv already holds them
+  # unpacked (a cache would double the disk the set-up needs; CI once ran out of space here).
+  "$VENV/bin/python" -m pip install -q --no-cache-dir --upgrade pip
+  "$VENV/bin/python" -m pip install -q --no-cache-dir -c constraints.txt -e ".[$EXTRAS]" "${plugin[@]}"
   echo "$want" > "$stamp"
 fi

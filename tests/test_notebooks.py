@@ -20,10 +20,14 @@ def test_notebook_executes(name: str, tmp_path: Path, monkeypatch: pytest.Monkey
     monkeypatch.setenv("GEOPROP_NOTEBOOK_OUT", str(tmp_path / "out"))  # figures and files, not into outputs/
     monkeypatch.setenv("MPLBACKEND", "module://matplotlib_inline.backend_inline")
     monkeypatch.setenv("GEOPROP_DRIFT_MODE", "quick")  # the drift notebook trains its own tiny policies
+    scratch = tmp_path / "tmp"  # the kernel's temporary folder: what a notebook leaves there is seen below
+    scratch.mkdir()
+    monkeypatch.setenv("TMPDIR", str(scratch))
     nb = nbformat.read(NOTEBOOKS / name, as_version=4)
     NotebookClient(nb, timeout=600, kernel_name="python3", resources={"metadata": {"path": str(NOTEBOOKS)}}).execute()
     errors = [o for c in nb.cells if c.cell_type == "code" for o in c.get("outputs", []) if o.output_type == "error"]
     assert not errors
+    assert not list(scratch.glob("geoprop_*")), "the notebook left its scratch folder behind"
     if name == "calibrate_camera.ipynb":
         assert (tmp_path / "sim_calib_camera.json").is_file()
     if name == "quickstart.ipynb":
