@@ -206,6 +206,21 @@ def test_policy_takes_names_calibration_and_proprio_range_from_the_dataset(made:
     np.testing.assert_allclose(policy.encoder.proprio_half_range.flatten().numpy(), half, atol=1e-4)
 
 
+def test_the_model_sets_up_all_that_lerobots_constructor_would(made: dict[str, Any]) -> None:
+    """GeopropDiffusionModel skips DiffusionModel.__init__ (it would build LeRobot's RGB encoder):
+    every attribute and submodule that constructor sets, but that encoder, is set, with LeRobot's
+    values for the shared ones."""
+    from lerobot.policies.diffusion.modeling_diffusion import DiffusionModel
+
+    ours = made["policy"].diffusion
+    theirs = DiffusionModel(copy.deepcopy(ours.config))
+    expected = (set(vars(theirs)) | set(theirs._modules)) - {"rgb_encoder"}
+    assert expected - (set(vars(ours)) | set(ours._modules)) == set()
+    assert ours.num_inference_steps == theirs.num_inference_steps
+    assert ours.noise_scheduler.config == theirs.noise_scheduler.config
+    assert type(ours.unet) is type(theirs.unet)
+
+
 def test_loss_goes_down_on_a_fixed_batch(made: dict[str, Any]) -> None:
     policy = made["policy"]
     fresh = copy.deepcopy(policy).train()
@@ -491,7 +506,7 @@ def test_so101_state_in_degrees_reaches_the_encoder_as_radians(
     batch = policy._windows(torch.utils.data.default_collate([loaded[i] for i in (5, 17)]))
     cond = policy.diffusion.global_condition(batch)
     th, to = config.state_frames, config.n_obs_steps
-    images, _ = policy.diffusion.preprocess(
+    images, _ = policy.diffusion.view.preprocess(
         batch["observation.images.front"][:, -to:], policy.diffusion.nominal_camera, False
     )
     index = batch["index"][:, None] + torch.arange(1 - th, 1)  # the window's frames (inside each episode here)

@@ -30,8 +30,15 @@ PLUGIN_IMPORTS_FROM_CORE = {
     "geoprop_fk.nn.adapter": {"VARIANTS"},
     "geoprop_fk.nn.encoder_base": {"StateVisionEncoder"},
     "geoprop_fk.nn.motion": {"QuadraticExtrapolator"},
-    "geoprop_fk.policy": {"ObservationHistory", "PolicyConfig"},
-    "geoprop_fk.policy.preprocess": {"ImagePreprocessor", "policy_camera"},
+    "geoprop_fk.policy": {
+        "NormalisedOffsets",
+        "ObservationHistory",
+        "PolicyConfig",
+        "PolicyView",
+        "executed_actions",
+        "proprio_range",
+        "state_tail",
+    },
 }
 
 

@@ -35,10 +35,11 @@ from ..kinematics.robot import as_robot_model
 from ..nn import build_encoder
 from ..nn.backbones import ChannelsLastMaxPool2d
 from ..nn.encoder_base import StateVisionEncoder
+from .actions import clamp_to_limits, executed_actions
 from .config import PolicyConfig
 from .control import ActionQueue, ObservationHistory, stack_windows
 from .ddim import DDIMUpdate
-from .preprocess import ImagePreprocessor, policy_camera
+from .observation import PolicyView, cartesian_proprio, state_tail
 from .unet1d import ConditionalUnet1D
 
 CONFIG_FILE, WEIGHTS_FILE, CAMERA_FILE, ROBOT_FILE, STATS_FILE = (
@@ -80,9 +81,8 @@ class DiffusionPolicy(nn.Module):
         if config.action_dim is None or config.action_dim < 1:
             raise GeoPropError(f"config.action_dim must be set from the dataset, got {config.action_dim}")
         self.config = config
-        self.camera = camera
-        self.nominal_camera = policy_camera(camera, config.image_size, config.crop_size)
-        self.preprocess = ImagePreprocessor(config.image_size, config.crop_size)
+        self.view = PolicyView(camera, config.image_size, config.crop_size)
+        self.camera, self.nominal_camera = camera, self.view.nominal_camera
         self.robot_source = robot if robot is not None else config.robot
         if config.state_mode == "joint" and self.robot_source is None:
             raise GeoPropError("state_mode='joint' needs a robot spec (config.robot or robot=...)")
@@ -199,10 +199,8 @@ class DiffusionPolicy(nn.Module):
         key = self.image_key
         if key not in batch:
             raise GeoPropError(f"the batch has no images {key!r} (keys: {sorted(batch)})")
-        nominal = self.nominal_camera if camera is None else policy_camera(camera, cfg.image_size, cfg.crop_size)
         device = self.action_centre.device
-        images = torch.as_tensor(batch[key])[:, -cfg.obs_horizon :].to(device)  # uint8 moves, not float
-        images, K = self.preprocess(images, nominal, train, generator)
+        images, kwargs = self.view.encoder_images(batch[key], cfg.obs_horizon, train, camera, generator, device)
         th = self.state_frames
 
         def state(name: str) -> torch.Tensor:
@@ -210,15 +208,9 @@ class DiffusionPolicy(nn.Module):
                 raise GeoPropError(
                     f"the batch lacks {name!r} for state_mode={cfg.state_mode!r} (keys: {sorted(batch)})"
                 )
-            x = torch.as_tensor(batch[name])
-            if x.shape[1] < th:
-                raise GeoPropError(
-                    f"{name!r} has {x.shape[1]} frames per sample but the policy needs {th} "
-                    f"(DemoWindowDataset(state_history={self.state_history}))"
-                )
-            return x[:, -th:].to(device=device, dtype=torch.float32)
+            hint = f" (DemoWindowDataset(state_history={self.state_history}))"
+            return state_tail(batch[name], th, name, hint).to(device)
 
-        kwargs: dict[str, Any] = {"camera": nominal if camera is not None else None, "intrinsics": K}
         if EXTRINSICS_KEY in batch:  # per-sample T_cam_world (B, 4, 4), e.g. train-time extrinsic drifts
             kwargs["extrinsics"] = torch.as_tensor(batch[EXTRINSICS_KEY])  # the encoder keeps them beside the camera
         if "valid" in batch:
@@ -228,11 +220,9 @@ class DiffusionPolicy(nn.Module):
                 kwargs["q"] = state("qpos")
             else:
                 pos, quat, grip = state(cfg.ee_position_key), state("ee_quat_wxyz"), state("gripper")
-                B = pos.shape[0]  # (B, Th, [A,] ...) -> (B, Th, A, ...)
-                pos, quat, grip = pos.reshape(B, th, -1, 3), quat.reshape(B, th, -1, 4), grip.reshape(B, th, -1, 1)
-                kwargs["ee_positions"] = pos
-                kwargs["proprio"] = torch.cat((pos, quat, grip), -1)
-        return images.to(device), kwargs
+                kwargs["proprio"] = cartesian_proprio(pos, quat, grip, batch_dims=2)
+                kwargs["ee_positions"] = kwargs["proprio"][..., :3]
+        return images, kwargs
 
     def condition(
         self,
@@ -350,14 +340,11 @@ class DiffusionPolicy(nn.Module):
         if not self.config.uses_relative_actions:
             return actions  # within the dataset's range: the sampler clips to [-1, 1]
         # offsets from q_t can add up past the joint limits (an untrained policy's do): clamp the targets
-        low, high = self.action_limits.to(actions.device).unbind(-1)
-        return torch.clamp(actions + self.action_reference(batch), low, high)
+        return clamp_to_limits(actions + self.action_reference(batch), *self.action_limits.unbind(-1))
 
     def executed_actions(self, chunk: torch.Tensor) -> torch.Tensor:
-        """The actions of a chunk that a control loop executes: (B, n_action_steps, action_dim)
-        starting at the current step (index To - 1 of the chunk)."""
-        start = self.config.obs_horizon - 1
-        return chunk[:, start : start + self.config.n_action_steps]
+        """The actions (B, n_action_steps, action_dim) of a chunk that a control loop executes."""
+        return executed_actions(chunk, self.config.obs_horizon, self.config.n_action_steps)
 
     def new_history(self) -> ObservationHistory:
         return ObservationHistory(self.state_frames, self.observation_keys)

@@ -41,6 +41,7 @@ from ..exceptions import GeoPropError
 from ..policy import DiffusionPolicy, PolicyConfig
 from ..policy.config import STATE_MODE_OF_ENV
 from ..policy.diffusion import EXTRINSICS_KEY
+from ..policy.observation import cartesian_proprio, proprio_range
 from .config import TrainConfig
 
 
@@ -121,17 +122,15 @@ def proprio_stats(policy: DiffusionPolicy, dataset: DemoWindowDataset, rows: np.
     """Min/max of the proprio vector (A*8,) over the training frames."""
     if policy.config.state_mode == "joint":
         assert policy.encoder.robot is not None
-        q = torch.as_tensor(dataset.data["qpos"][rows], dtype=torch.float32)
-        p = policy.encoder.robot.proprio(q)  # (N, A, 8)
+        p = policy.encoder.robot.proprio(torch.as_tensor(dataset.data["qpos"][rows], dtype=torch.float32))
     else:
-        pos = torch.as_tensor(dataset.data[policy.config.ee_position_key][rows], dtype=torch.float32)
-        quat = torch.as_tensor(dataset.data["ee_quat_wxyz"][rows], dtype=torch.float32)
-        grip = torch.as_tensor(dataset.data["gripper"][rows], dtype=torch.float32)
-        p = torch.cat(
-            (pos.reshape(len(rows), -1, 3), quat.reshape(len(rows), -1, 4), grip.reshape(len(rows), -1, 1)), -1
+        pos, quat, grip = (
+            torch.as_tensor(dataset.data[key][rows], dtype=torch.float32)
+            for key in (policy.config.ee_position_key, "ee_quat_wxyz", "gripper")
         )
-    flat = p.reshape(len(rows), -1)
-    return {"min": flat.amin(0).numpy(), "max": flat.amax(0).numpy()}
+        p = cartesian_proprio(pos, quat, grip, batch_dims=1)
+    low, high = proprio_range(p)
+    return {"min": low.numpy(), "max": high.numpy()}
 
 
 def build_policy(cfg: TrainConfig) -> tuple[DiffusionPolicy, DemoWindowDataset, DemoWindowDataset | None]:

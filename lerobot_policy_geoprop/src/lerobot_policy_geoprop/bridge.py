@@ -23,7 +23,7 @@ from typing import TYPE_CHECKING, Any
 
 from geoprop_fk.data import image_key
 from geoprop_fk.exceptions import GeoPropError
-from geoprop_fk.policy import ObservationHistory
+from geoprop_fk.policy import ObservationHistory, executed_actions
 
 from .state_map import joint_map
 
@@ -212,8 +212,7 @@ class LeRobotPolicyBridge:
 
     def executed_actions(self, chunk: torch.Tensor) -> torch.Tensor:
         """(B, n_action_steps, J): the chunk from the current step on (index To - 1)."""
-        start = self.config.obs_horizon - 1
-        return chunk[:, start : start + self.config.n_action_steps]
+        return executed_actions(chunk, self.config.obs_horizon, self.config.n_action_steps)
 
 
 def load_for_geoprop(directory: str | Path) -> LeRobotPolicyBridge | None:

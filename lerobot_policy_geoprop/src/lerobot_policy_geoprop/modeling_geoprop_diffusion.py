@@ -38,8 +38,7 @@ from torch import Tensor
 from geoprop_fk.camera import Camera
 from geoprop_fk.nn import build_encoder
 from geoprop_fk.nn.encoder_base import StateVisionEncoder
-from geoprop_fk.policy import PolicyConfig
-from geoprop_fk.policy.preprocess import ImagePreprocessor, policy_camera
+from geoprop_fk.policy import NormalisedOffsets, PolicyConfig, PolicyView, executed_actions, proprio_range, state_tail
 
 from .configuration_geoprop_diffusion import GeopropDiffusionConfig
 from .state_map import dataset_camera, dataset_robot, joint_map
@@ -93,9 +92,8 @@ class GeopropDiffusionModel(DiffusionModel):
         torch.nn.Module.__init__(self)  # DiffusionModel.__init__ would build LeRobot's RGB encoder
         self.config = config
         ours = _geoprop_policy_config(config)
-        self.camera = camera
-        self.nominal_camera = policy_camera(camera, ours.image_size, ours.crop_size)
-        self.preprocess = ImagePreprocessor(ours.image_size, ours.crop_size)
+        self.view = PolicyView(camera, ours.image_size, ours.crop_size)
+        self.camera, self.nominal_camera = camera, self.view.nominal_camera
         self.encoder: StateVisionEncoder = build_encoder(
             config.encoder, config.robot, self.nominal_camera, ours.encoder_settings(), **ours.encoder_options()
         )
@@ -144,24 +142,17 @@ class GeopropDiffusionModel(DiffusionModel):
         """
         cfg = self.config
         if cfg.image_key in batch:
-            images = batch[cfg.image_key][:, -cfg.n_obs_steps :]
+            images = batch[cfg.image_key]
         else:  # LeRobot's stack of every camera (B, T, n_cams, 3, H, W)
-            images = batch[OBS_IMAGES][:, -cfg.n_obs_steps :, list(cfg.image_features).index(cfg.image_key)]
-        nominal = (
-            self.nominal_camera
-            if camera is None
-            else policy_camera(camera, self.preprocess.image_size, self.preprocess.crop_size)
-        )
-        images, K = self.preprocess(images, nominal, train=self.training and cfg.crop_is_random)
-        kwargs: dict[str, Any] = {"camera": nominal if camera is not None else None, "intrinsics": K}
+            images = batch[OBS_IMAGES][:, :, list(cfg.image_features).index(cfg.image_key)]
+        train = self.training and cfg.crop_is_random
+        images, kwargs = self.view.encoder_images(images, cfg.n_obs_steps, train, camera)
         if self.encoder.uses_state:
-            window = batch.get(STATE_WINDOW, batch[OBS_STATE])
-            th = self.state_frames
-            if window.shape[1] < th:
-                raise ValueError(f"the state window has {window.shape[1]} frames, the encoder needs {th}")
-            kwargs["q"] = self.joint_angles(window[:, -th:])
+            kwargs["q"] = self.joint_angles(
+                state_tail(batch.get(STATE_WINDOW, batch[OBS_STATE]), self.state_frames, "state")
+            )
             if STATE_VALID in batch:
-                kwargs["valid"] = batch[STATE_VALID][:, -th:]
+                kwargs["valid"] = batch[STATE_VALID][:, -self.state_frames :]
         return self.encoder(images, **kwargs).flat
 
     def _prepare_global_conditioning(self, batch: dict[str, Tensor]) -> Tensor:
@@ -206,15 +197,30 @@ class GeopropDiffusionPolicy(DiffusionPolicy):
         self._queues: dict[str, deque] | None = None
         self._observed = 0
         self.diffusion = GeopropDiffusionModel(config, camera)
-        self.relative = RelativeActions(config, self.diffusion)
+        self.relative = NormalisedOffsets(config.action_feature.shape[0])
         if dataset_meta is not None:
-            columns = dataset_columns(dataset_meta)
-            if self.diffusion.encoder.uses_state:
-                low, high = proprio_range(self.diffusion, columns[OBS_STATE])
-                self.diffusion.encoder.set_state_normalisation(low, high)
-            if config.relative_actions:
-                self.relative.fit(columns, dataset_stats if dataset_stats is not None else dataset_meta.stats)
+            self._fit_statistics(
+                dataset_columns(dataset_meta), dataset_stats if dataset_stats is not None else dataset_meta.stats
+            )
         self.reset()
+
+    def _fit_statistics(self, columns: dict[str, np.ndarray], stats: dict[str, Any]) -> None:
+        """The proprio range and the relative actions' statistics from the dataset's frames."""
+        model = self.diffusion
+        robot = model.encoder.robot
+        q = model.joint_angles(torch.from_numpy(columns[OBS_STATE])) if model.state_map is not None else None
+        if model.encoder.uses_state and robot is not None and q is not None:
+            with torch.no_grad():
+                model.encoder.set_state_normalisation(*proprio_range(robot.proprio(q.to(robot.position_limits.device))))
+        if not self.config.relative_actions:
+            return
+        low, high = (np.asarray(stats[ACTION][k], dtype=np.float32).reshape(-1) for k in ("min", "max"))
+        self.relative.fit(
+            columns[OBS_STATE], columns[ACTION], columns["episode_index"], self.config.action_delta_indices, low, high
+        )
+        if robot is not None and model.state_map is not None and len(robot.joint_names) == len(low):
+            limits = robot.position_limits.detach().double().cpu()  # (J, 2) radians
+            self.relative.set_limits(torch.as_tensor(model.state_map.from_robot(limits.T)).float())
 
     @property
     def encoder(self) -> StateVisionEncoder:
@@ -264,9 +270,8 @@ class GeopropDiffusionPolicy(DiffusionPolicy):
         th = self.diffusion.state_frames
         valid = torch.arange(th, device=window[OBS_STATE].device) >= th - min(self._observed, th)
         window[STATE_VALID] = valid.expand(window[OBS_STATE].shape[0], th)
-        window = self._windows(window)
-        actions = self.diffusion.generate_actions(window, noise=noise)
-        return self._absolute(actions, window)
+        chunk = self.predict_window_chunk(window, noise=noise)
+        return executed_actions(chunk, self.config.n_obs_steps, self.config.n_action_steps)
 
     @torch.no_grad()
     def select_action(self, batch: dict[str, Tensor], noise: Tensor | None = None) -> Tensor:
@@ -356,78 +361,3 @@ def dataset_columns(meta: Any) -> dict[str, np.ndarray]:
     keys = [k for k in (OBS_STATE, ACTION, "episode_index") if k in meta.features]
     table = LeRobotDataset(meta.repo_id, root=meta.root).hf_dataset.with_format("numpy", columns=keys)
     return {k: np.asarray(table[k]) for k in keys}
-
-
-def proprio_range(model: GeopropDiffusionModel, states: np.ndarray) -> tuple[Tensor, Tensor]:
-    """Min/max (A*8,) of the proprio vector (EE pose + gripper) over the dataset's states (N, S)."""
-    q = model.joint_angles(torch.from_numpy(np.asarray(states, dtype=np.float32)))
-    robot = model.encoder.robot
-    assert robot is not None
-    with torch.no_grad():
-        flat = robot.proprio(q.to(robot.position_limits.device)).reshape(len(q), -1)
-    return flat.amin(0), flat.amax(0)
-
-
-class RelativeActions(torch.nn.Module):
-    """Action chunks as offsets from the newest state, inside LeRobot's min-max action space.
-
-    With n(x) = 2 (x - min) / (max - min) - 1 the processor's normalisation (dataset action
-    statistics), the model's target is (n(a) - n(s_t)) / scale: the offset of each action from the
-    newest state in normalised units, divided by the largest such offset in the dataset (per
-    dimension) so that it spans about [-1, 1]. Dimensions whose actions never change keep their
-    absolute value. Sampled offsets are added back and clamped to the joint limits.
-    """
-
-    def __init__(self, config: GeopropDiffusionConfig, model: GeopropDiffusionModel) -> None:
-        super().__init__()
-        A = config.action_feature.shape[0]
-        self.config = config
-        self.register_buffer("action_min", torch.zeros(A))
-        self.register_buffer("action_max", torch.ones(A))
-        self.register_buffer("offset_scale", torch.ones(A))
-        self.register_buffer("limit_low", torch.full((A,), -torch.inf))
-        self.register_buffer("limit_high", torch.full((A,), torch.inf))
-        self.model = [model]  # not a submodule: the weights stay where DiffusionPolicy keeps them
-
-    def _normalised(self, x: Tensor) -> Tensor:
-        span = self.action_max - self.action_min
-        moving = span > 0
-        n = 2 * (x - self.action_min) / torch.where(moving, span, 1.0) - 1
-        return torch.where(moving, n, torch.zeros_like(n))  # constant dimensions: no reference
-
-    def fit(self, columns: dict[str, np.ndarray], stats: dict[str, Any]) -> None:
-        """Set the statistics from the dataset's frames and LeRobot's action statistics."""
-        low = torch.as_tensor(np.asarray(stats[ACTION]["min"], dtype=np.float32)).reshape(-1)
-        high = torch.as_tensor(np.asarray(stats[ACTION]["max"], dtype=np.float32)).reshape(-1)
-        with torch.no_grad():
-            self.action_min.copy_(low)
-            self.action_max.copy_(high)
-            state = self._normalised(torch.from_numpy(columns[OBS_STATE].astype(np.float32)))
-            action = self._normalised(torch.from_numpy(columns[ACTION].astype(np.float32)))
-            episode = torch.from_numpy(columns["episode_index"].astype(np.int64))
-            frames = torch.arange(len(episode))
-            first = torch.searchsorted(episode, episode, side="left")  # frames are stored by episode
-            last = torch.searchsorted(episode, episode, side="right") - 1
-            largest = torch.zeros_like(self.offset_scale)
-            for k in self.config.action_delta_indices:  # LeRobot pads past an episode's ends by clamping
-                rows = torch.minimum(torch.maximum(frames + k, first), last)
-                largest = torch.maximum(largest, (action[rows] - state).abs().amax(0))
-            # constant dimensions keep their absolute value (LeRobot normalises them to -1): scale 1
-            self.offset_scale.copy_(torch.where(high > low, largest.clamp_min(1e-3), 1.0))
-            robot = self.model[0].encoder.robot
-            state_map = self.model[0].state_map
-            if robot is not None and state_map is not None and len(robot.joint_names) == len(low):
-                limits = robot.position_limits.detach().double().cpu()  # (J, 2) radians
-                ends = torch.as_tensor(state_map.from_robot(limits.T)).float()  # (2, A) dataset units
-                ends = 2 * (ends - low) / torch.where(high > low, high - low, 1.0) - 1
-                self.limit_low.copy_(ends.amin(0))
-                self.limit_high.copy_(ends.amax(0))
-
-    def to_offsets(self, actions: Tensor, state: Tensor) -> Tensor:
-        """Normalised absolute actions (B, T, A), newest state (B, S) in dataset units -> targets."""
-        return (actions - self._normalised(state)[:, None]) / self.offset_scale
-
-    def from_offsets(self, offsets: Tensor, state: Tensor) -> Tensor:
-        """Model outputs (B, T, A) -> normalised absolute actions, clamped to the joint limits."""
-        actions = offsets * self.offset_scale + self._normalised(state)[:, None]
-        return torch.clamp(actions, self.limit_low, self.limit_high)
