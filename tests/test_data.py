@@ -38,13 +38,13 @@ def test_store_layout_and_attributes(demo_path: Path) -> None:
 
 
 def test_windows_pad_at_episode_edges(demo_path: Path) -> None:
-    ds = DemoWindowDataset(demo_path, obs_horizon=3, action_horizon=8, state_history=1)
+    ds = DemoWindowDataset(demo_path, obs_horizon=3, action_horizon=8)
     store = EpisodeStore(demo_path)
     first = ds[0]
     assert first["img_front"].shape == (3, 32, 32, 3) and first["qpos"].shape == (3, 8)
     assert first["valid"].tolist() == [False, False, True]
     assert torch.equal(first["qpos"][0], first["qpos"][2])  # padded with the first frame
-    long = DemoWindowDataset(demo_path, obs_horizon=2, action_horizon=4)  # state_history=4 (paper)
+    long = DemoWindowDataset(demo_path, obs_horizon=2, action_horizon=4, state_frames=5)  # the look-ahead's
     later = long[10]
     assert later["img_front"].shape == (2, 32, 32, 3) and later["qpos"].shape == (5, 8) and later["valid"].all()
     assert torch.equal(later["qpos"][-1], torch.as_tensor(store.array("qpos")[10]))

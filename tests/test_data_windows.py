@@ -47,7 +47,7 @@ EXPECTED = [
 def test_window_alignment_at_episode_edges(
     frame_store: Path, t: int, state: list[int], image: list[int], action: list[int], valid: list[bool]
 ) -> None:
-    ds = DemoWindowDataset(frame_store, obs_horizon=2, action_horizon=4, state_history=2)
+    ds = DemoWindowDataset(frame_store, obs_horizon=2, action_horizon=4, state_frames=3)
     sample = ds[t]
     assert sample["qpos"][:, 0].tolist() == state and sample["qpos"].shape == (3, 3)
     assert sample["img_front"][:, 0, 0, 0].tolist() == image and sample["img_front"].shape == (2, 4, 4, 3)
@@ -58,7 +58,7 @@ def test_window_alignment_at_episode_edges(
 
 def test_first_action_is_the_oldest_observation_frame(frame_store: Path) -> None:
     for to in (1, 2, 3):
-        ds = DemoWindowDataset(frame_store, obs_horizon=to, action_horizon=3, state_history=1)
+        ds = DemoWindowDataset(frame_store, obs_horizon=to, action_horizon=3, state_frames=to)
         for i in range(len(ds)):
             sample = ds[i]
             # The oldest observation frame and the first action are the same frame (both clipped alike).

@@ -15,6 +15,7 @@ from geoprop_fk.exceptions import GeoPropError, JointInputError
 from geoprop_fk.kinematics import RobotModel
 from geoprop_fk.nn import ENCODERS, EncoderSettings, GeoPropAdapter, RawStateEncoder, VanillaEncoder, build_encoder
 from geoprop_fk.nn.motion import QuadraticExtrapolator
+from geoprop_fk.policy import PolicyConfig
 from tests.test_adapter import SIZE, home_history, images, randomise_film, reference_feature_mod
 
 CALIB = Path(__file__).resolve().parent.parent / "calib" / "panda_front.json"
@@ -210,10 +211,15 @@ def test_lookahead_is_exact_on_quadratics_for_any_horizon_and_stride(ahead: int,
     assert torch.allclose(pred[0, :, 0], at(t[-2:] + ahead), atol=1e-10)
 
 
-def test_lookahead_settings_set_the_state_history(camera: Camera, robot: RobotModel) -> None:
+def test_lookahead_settings_set_the_state_window(camera: Camera, robot: RobotModel) -> None:
     enc = GeoPropAdapter(robot, camera, lookahead_steps=4, history_stride=2)
     assert enc.state_frames_needed(2) == 2 + 3 * 2
     assert build_encoder("vanilla", robot, camera).state_frames_needed(2) == 2
+    # the config knows the window without building the encoder, for every encoder
+    for name in ENCODERS:
+        config = PolicyConfig(encoder=name, obs_horizon=3, history=5, lookahead_steps=2, history_stride=2)
+        built = build_encoder(name, robot, camera, config.encoder_settings(), **config.encoder_options())
+        assert config.state_frames == built.state_frames_needed(3), name
     with pytest.raises(ValueError, match="stride must be an integer >= 1, got 0"):
         GeoPropAdapter(robot, camera, history_stride=0)
 

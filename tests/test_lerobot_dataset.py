@@ -50,7 +50,7 @@ def lerobot_demos(zarr_demos: Path, tmp_path_factory: pytest.TempPathFactory) ->
 
 
 def test_training_windows_equal_the_zarr_windows(zarr_demos: Path, lerobot_demos: Path) -> None:
-    kwargs = {"obs_horizon": 2, "action_horizon": 8, "state_history": 4}
+    kwargs = {"obs_horizon": 2, "action_horizon": 8, "state_frames": 5}
     ours, theirs = DemoWindowDataset(zarr_demos, **kwargs), DemoWindowDataset(lerobot_demos, **kwargs)
     assert isinstance(theirs.store, LeRobotEpisodeSource)
     assert len(ours) == len(theirs) and ours.obs_keys == theirs.obs_keys

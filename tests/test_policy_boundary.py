@@ -26,10 +26,8 @@ PLUGIN_IMPORTS_FROM_CORE = {
     "geoprop_fk.data.lerobot_format": {"METADATA_FILE"},
     "geoprop_fk.data.lerobot_names": {"StateNameMap"},
     "geoprop_fk.exceptions": {"GeoPropError"},
-    "geoprop_fk.nn": {"ENCODERS", "GeoPropAdapter", "build_encoder"},
-    "geoprop_fk.nn.adapter": {"VARIANTS"},
+    "geoprop_fk.nn": {"ENCODERS", "build_encoder"},
     "geoprop_fk.nn.encoder_base": {"StateVisionEncoder"},
-    "geoprop_fk.nn.motion": {"QuadraticExtrapolator"},
     "geoprop_fk.policy": {
         "NormalisedOffsets",
         "ObservationHistory",

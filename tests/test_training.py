@@ -416,7 +416,7 @@ def test_evaluation_env_observations_reach_the_policy_as_the_recorded_frames(dat
         obs_horizon=policy.config.obs_horizon,
         action_horizon=policy.config.action_horizon,
         obs_keys=policy.observation_keys,
-        state_history=policy.state_history,
+        state_frames=policy.state_frames,
     )
     recorded = windows.data  # the episode store's arrays, read once by the dataset
     env = EvaluationEnv("tabletop", "press_button", (SIZE, SIZE), "front", policy.observation_keys)

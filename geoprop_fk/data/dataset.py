@@ -1,7 +1,7 @@
 """Training windows from a demonstration store, as Diffusion Policy samples them.
 
 Sample ``i`` is a time step t (the newest observation frame) of some episode, with To =
-``obs_horizon``, Ta = ``action_horizon`` and H = ``state_history``:
+``obs_horizon``, Ta = ``action_horizon`` and Th = ``state_frames``:
 
 - images: frames t-To+1 .. t, (To, H_img, W_img, 3) uint8;
 - low-dimensional keys (joint states, EE positions): frames t-To-H+2 .. t, (To + H - 1, ...)
@@ -45,7 +45,9 @@ class DemoWindowDataset(Dataset):
         action_horizon: Ta, actions per sample.
         obs_keys: data keys returned per observation frame (images are uint8 (To, H, W, 3)).
         action_key: the action key.
-        state_history: H, low-dimensional frames per observation frame (look-ahead history).
+        state_frames: Th >= To, the low-dimensional frames per sample ending at the newest
+            observation (a policy's ``state_frames``: GeoProp's look-ahead fits more frames than
+            To); None: To.
         episode_indices: episode numbers to use (e.g. a train/validation split); all by default.
 
     Attributes:
@@ -59,14 +61,16 @@ class DemoWindowDataset(Dataset):
         action_horizon: int = 16,
         obs_keys: Sequence[str] | None = None,
         action_key: str = "action",
-        state_history: int = 4,
+        state_frames: int | None = None,
         episode_indices: Sequence[int] | None = None,
     ) -> None:
-        if obs_horizon < 1 or action_horizon < 1 or state_history < 1:
+        state_frames = obs_horizon if state_frames is None else state_frames
+        if obs_horizon < 1 or action_horizon < 1 or state_frames < obs_horizon:
             raise DatasetError(
-                f"horizons must be >= 1, got obs_horizon={obs_horizon}, action_horizon={action_horizon}, state_history={state_history}"
+                f"horizons must be >= 1 and state_frames >= obs_horizon, got obs_horizon={obs_horizon}, "
+                f"action_horizon={action_horizon}, state_frames={state_frames}"
             )
-        self.state_history = state_history
+        self.state_frames = state_frames
         from .lerobot_format import open_episode_source
 
         self.store = open_episode_source(path)
@@ -101,10 +105,10 @@ class DemoWindowDataset(Dataset):
         return self.index[i][3]
 
     def indices(self, i: int) -> dict[str, np.ndarray]:
-        """Global frame indices of sample ``i``: ``state`` (To + H - 1,), ``image`` (To,),
+        """Global frame indices of sample ``i``: ``state`` (Th,), ``image`` (To,),
         ``action`` (Ta,), after padding at the episode's edges."""
         t, start, end, _ = self.index[i]
-        state_t = np.arange(t - self.obs_horizon - self.state_history + 2, t + 1)
+        state_t = np.arange(t - self.state_frames + 1, t + 1)
         first_obs = t - self.obs_horizon + 1
         action_t = np.arange(first_obs, first_obs + self.action_horizon)
         return {

@@ -117,6 +117,19 @@ class GeoPropAdapter(StateVisionEncoder):
     def state_frames_needed(self, obs_horizon: int) -> int:
         return obs_horizon + (self.extrapolator.span - 1 if self.extrapolator is not None else 0)
 
+    @classmethod
+    def state_frames_for(
+        cls,
+        obs_horizon: int,
+        variant: str = "full",
+        history: int = 4,
+        lookahead_steps: int = 1,
+        history_stride: int = 1,
+    ) -> int:
+        if not VARIANTS[variant].motion:
+            return obs_horizon
+        return obs_horizon + QuadraticExtrapolator(history, steps_ahead=lookahead_steps, stride=history_stride).span - 1
+
     def film_change(
         self, levels: list[torch.Tensor], uv_px: torch.Tensor, proprio: torch.Tensor, visible: torch.Tensor
     ) -> torch.Tensor:
@@ -148,7 +161,7 @@ class GeoPropAdapter(StateVisionEncoder):
                 "short_history",
                 f"the look-ahead fit wants {self.extrapolator.history} frames of EE history per observation frame "
                 f"({needed} state frames for {To} observation frames) but got {inputs.positions.shape[1]}; it falls "
-                "back to a lower order (hold / linear). Pass a longer q history (DemoWindowDataset(state_history=...)).",
+                "back to a lower order (hold / linear). Pass a longer q history (DemoWindowDataset(state_frames=...)).",
                 depth=3,
             )
         return self.extrapolator(inputs.positions, inputs.valid, frames=To)

@@ -35,6 +35,7 @@ from __future__ import annotations
 import warnings
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import torch
 from torch import nn
@@ -266,6 +267,11 @@ class StateVisionEncoder(nn.Module):
 
     def state_frames_needed(self, obs_horizon: int) -> int:
         """State frames per sample the encoder uses for ``obs_horizon`` observation frames."""
+        return obs_horizon
+
+    @classmethod
+    def state_frames_for(cls, obs_horizon: int, **options: Any) -> int:
+        """:meth:`state_frames_needed` of an encoder built with ``options``, without building it."""
         return obs_horizon
 
     def num_parameters(self, trainable_only: bool = False) -> int:

@@ -8,6 +8,7 @@ DDIM 10) and :func:`PolicyConfig.paper` (224 px, full ResNet-18, UNet 256-512-10
 
 from __future__ import annotations
 
+import inspect
 from dataclasses import asdict, dataclass, fields
 from typing import TYPE_CHECKING, Any
 
@@ -172,19 +173,26 @@ class PolicyConfig:
         )
 
     def encoder_options(self) -> dict[str, Any]:
-        """The chosen encoder's own keywords: GeoProp's look-ahead fit, Vanilla's state width."""
-        from ..nn import ENCODERS, GeoPropAdapter, VanillaEncoder
+        """The chosen encoder's own keywords, those of its constructor's that this config holds
+        (GeoProp's look-ahead fit, Vanilla's state width)."""
+        from ..nn import ENCODERS
 
-        cls = ENCODERS[self.encoder][0]
-        if cls is GeoPropAdapter:
-            return {
-                "history": self.history,
-                "lookahead_steps": self.lookahead_steps,
-                "history_stride": self.history_stride,
-            }
-        if cls is VanillaEncoder and self.state_hidden:
-            return {"state_hidden": self.state_hidden}
-        return {}
+        own = {
+            "history": self.history,
+            "lookahead_steps": self.lookahead_steps,
+            "history_stride": self.history_stride,
+            "state_hidden": self.state_hidden,
+        }
+        taken = inspect.signature(ENCODERS[self.encoder][0]).parameters
+        return {name: value for name, value in own.items() if name in taken and value is not None}
+
+    @property
+    def state_frames(self) -> int:
+        """Th, the state window: state frames per sample, To plus the look-ahead fit's extra history."""
+        from ..nn import ENCODERS
+
+        cls, defaults = ENCODERS[self.encoder]
+        return cls.state_frames_for(self.obs_horizon, **{**defaults, **self.encoder_options()})
 
     # ------------------------------------------------------------------ presets
     @classmethod

@@ -129,13 +129,8 @@ class DiffusionPolicy(nn.Module):
     # ------------------------------------------------------------------ sizes and keys
     @property
     def state_frames(self) -> int:
-        """State frames per sample: To plus the look-ahead fit's extra history."""
-        return self.encoder.state_frames_needed(self.config.obs_horizon)
-
-    @property
-    def state_history(self) -> int:
-        """The ``state_history`` argument of :class:`DemoWindowDataset` for this policy."""
-        return self.state_frames - self.config.obs_horizon + 1
+        """Th, the state window (:attr:`PolicyConfig.state_frames`)."""
+        return self.config.state_frames
 
     @property
     def image_key(self) -> str:
@@ -208,7 +203,7 @@ class DiffusionPolicy(nn.Module):
                 raise GeoPropError(
                     f"the batch lacks {name!r} for state_mode={cfg.state_mode!r} (keys: {sorted(batch)})"
                 )
-            hint = f" (DemoWindowDataset(state_history={self.state_history}))"
+            hint = f" (DemoWindowDataset(state_frames={th}))"
             return state_tail(batch[name], th, name, hint).to(device)
 
         if EXTRINSICS_KEY in batch:  # per-sample T_cam_world (B, 4, 4), e.g. train-time extrinsic drifts

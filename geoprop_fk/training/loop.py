@@ -156,7 +156,7 @@ def build_policy(cfg: TrainConfig) -> tuple[DiffusionPolicy, DemoWindowDataset, 
             obs_horizon=pcfg.obs_horizon,
             action_horizon=pcfg.action_horizon,
             obs_keys=policy.observation_keys,
-            state_history=policy.state_history,
+            state_frames=policy.state_frames,
             episode_indices=episodes,
         )
 

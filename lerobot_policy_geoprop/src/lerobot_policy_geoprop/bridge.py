@@ -17,7 +17,7 @@ from __future__ import annotations
 import contextlib
 import io
 import json
-from dataclasses import dataclass
+from dataclasses import replace
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -47,22 +47,6 @@ def is_lerobot_policy(directory: str | Path) -> bool:
         return False
 
 
-@dataclass(frozen=True)
-class BridgeConfig:
-    """The fields of our PolicyConfig that the evaluation reads."""
-
-    encoder: str
-    robot: str | None
-    camera: str
-    obs_horizon: int
-    action_horizon: int
-    n_action_steps: int
-    action_dim: int
-    image_size: tuple[int, int] | None
-    crop_size: tuple[int, int] | None
-    state_mode: str = "joint"
-
-
 class LeRobotPolicyBridge:
     """A LeRobot ``GeopropDiffusionPolicy`` with its processors, as evaluate_policy's policy.
 
@@ -80,25 +64,17 @@ class LeRobotPolicyBridge:
         if cfg.action_names is None:
             raise GeoPropError("the LeRobot policy stores no action names; cannot map its actions to joint targets")
         self.action_map = joint_map(cfg.robot, cfg.action_names)
-
-        def wh(hw: Any) -> tuple[int, int] | None:
-            return None if hw is None else (int(hw[1]), int(hw[0]))
-
-        self.config = BridgeConfig(
-            encoder=cfg.encoder,
-            robot=str(cfg.robot),
-            camera=cfg.camera_name,
-            obs_horizon=cfg.n_obs_steps,
-            action_horizon=cfg.horizon,
-            n_action_steps=cfg.n_action_steps,
-            action_dim=len(self.action_map.joint_names),
-            image_size=wh(cfg.resize_shape),
-            crop_size=wh(cfg.crop_shape),
-        )
         if len(cfg.action_names) != cfg.action_feature.shape[0]:
             raise GeoPropError(
                 f"action names {cfg.action_names} do not match the action size {cfg.action_feature.shape}"
             )
+        #: what the evaluation reads, as our PolicyConfig (actions: joint targets, one per joint)
+        self.config = replace(
+            cfg.policy_config(),
+            robot=str(cfg.robot),
+            camera=cfg.camera_name,
+            action_dim=len(self.action_map.joint_names),
+        )
 
     @classmethod
     def from_pretrained(cls, directory: str | Path, device: str = "cpu") -> LeRobotPolicyBridge:

@@ -23,6 +23,8 @@ from lerobot.configs.types import NormalizationMode
 from lerobot.policies.diffusion.configuration_diffusion import DiffusionConfig
 from lerobot.utils.constants import OBS_IMAGES, OBS_STATE
 
+from geoprop_fk.policy import PolicyConfig
+
 
 @PreTrainedConfig.register_subclass("geoprop_diffusion")
 @dataclass
@@ -96,20 +98,40 @@ class GeopropDiffusionConfig(DiffusionConfig):
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
 
     # ------------------------------------------------------------------ geometry of the windows
+    def policy_config(self) -> PolicyConfig:
+        """The geoprop-fk PolicyConfig whose encoder options equal this config's (LeRobot's (H, W)
+        ``resize_shape`` / ``crop_shape`` become our (W, H) ``image_size`` / ``crop_size``)."""
+
+        def wh(hw: tuple[int, int] | None) -> tuple[int, int] | None:
+            return None if hw is None else (int(hw[1]), int(hw[0]))
+
+        return PolicyConfig(
+            encoder=self.encoder,
+            robot=self.robot,
+            camera=self.camera,
+            image_size=wh(self.resize_shape),
+            crop_size=wh(self.crop_shape),
+            backbone=self.vision_backbone,
+            backbone_width=self.backbone_width,
+            backbone_norm="group" if self.use_group_norm else "batch",
+            d_model=self.d_model,
+            spatial_softmax_keypoints=self.spatial_softmax_num_keypoints,  # LeRobot's own field (32)
+            global_pool_level=self.global_pool_level,
+            history=self.history,
+            lookahead_steps=self.lookahead_steps,
+            history_stride=self.history_stride,
+            state_hidden=self.state_hidden,
+            obs_horizon=self.n_obs_steps,
+            action_horizon=self.horizon,
+            n_action_steps=self.n_action_steps,
+            down_dims=self.down_dims,
+            action_dim=self.action_feature.shape[0] if self.action_feature is not None else None,
+        )
+
     @property
     def state_frames(self) -> int:
-        """State frames per sample: ``n_obs_steps`` plus the look-ahead fit's extra history."""
-        from geoprop_fk.nn import ENCODERS, GeoPropAdapter
-        from geoprop_fk.nn.adapter import VARIANTS
-        from geoprop_fk.nn.motion import QuadraticExtrapolator
-
-        cls, defaults = ENCODERS[self.encoder]
-        if cls is GeoPropAdapter and VARIANTS[defaults["variant"]].motion:
-            span = QuadraticExtrapolator(
-                self.history, steps_ahead=self.lookahead_steps, stride=self.history_stride
-            ).span
-            return self.n_obs_steps + span - 1
-        return self.n_obs_steps
+        """Th, the state window: ``n_obs_steps`` plus the look-ahead fit's extra history."""
+        return self.policy_config().state_frames
 
     @property
     def observation_delta_indices(self) -> list:

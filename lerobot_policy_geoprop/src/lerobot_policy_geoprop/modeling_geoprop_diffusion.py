@@ -38,7 +38,7 @@ from torch import Tensor
 from geoprop_fk.camera import Camera
 from geoprop_fk.nn import build_encoder
 from geoprop_fk.nn.encoder_base import StateVisionEncoder
-from geoprop_fk.policy import NormalisedOffsets, PolicyConfig, PolicyView, executed_actions, proprio_range, state_tail
+from geoprop_fk.policy import NormalisedOffsets, PolicyView, executed_actions, proprio_range, state_tail
 
 from .configuration_geoprop_diffusion import GeopropDiffusionConfig
 from .state_map import dataset_camera, dataset_robot, joint_map
@@ -48,36 +48,6 @@ STATE_WINDOW = "observation.state_window"
 #: Batch key of the window's validity (B, Th) bool (False: copies padding an episode's start).
 STATE_VALID = "observation.state_valid"
 CAMERA_FILE, ROBOT_FILE = "camera.json", "robot.yaml"
-
-
-def _geoprop_policy_config(config: GeopropDiffusionConfig) -> PolicyConfig:
-    """The geoprop-fk PolicyConfig whose encoder options equal this config's (LeRobot's (H, W)
-    ``resize_shape`` / ``crop_shape`` become our (W, H) ``image_size`` / ``crop_size``)."""
-
-    def wh(hw: tuple[int, int] | None) -> tuple[int, int] | None:
-        return None if hw is None else (int(hw[1]), int(hw[0]))
-
-    return PolicyConfig(
-        encoder=config.encoder,
-        robot=config.robot,
-        image_size=wh(config.resize_shape),
-        crop_size=wh(config.crop_shape),
-        backbone=config.vision_backbone,
-        backbone_width=config.backbone_width,
-        backbone_norm="group" if config.use_group_norm else "batch",
-        d_model=config.d_model,
-        spatial_softmax_keypoints=config.spatial_softmax_num_keypoints,  # LeRobot's own field (32)
-        global_pool_level=config.global_pool_level,
-        history=config.history,
-        lookahead_steps=config.lookahead_steps,
-        history_stride=config.history_stride,
-        state_hidden=config.state_hidden,
-        obs_horizon=config.n_obs_steps,
-        action_horizon=config.horizon,
-        n_action_steps=config.n_action_steps,
-        down_dims=config.down_dims,
-        action_dim=config.action_feature.shape[0],
-    )
 
 
 class GeopropDiffusionModel(DiffusionModel):
@@ -91,7 +61,7 @@ class GeopropDiffusionModel(DiffusionModel):
     def __init__(self, config: GeopropDiffusionConfig, camera: Camera) -> None:
         torch.nn.Module.__init__(self)  # DiffusionModel.__init__ would build LeRobot's RGB encoder
         self.config = config
-        ours = _geoprop_policy_config(config)
+        ours = config.policy_config()
         self.view = PolicyView(camera, ours.image_size, ours.crop_size)
         self.camera, self.nominal_camera = camera, self.view.nominal_camera
         self.encoder: StateVisionEncoder = build_encoder(
