@@ -62,6 +62,8 @@ from study_plan import (  # noqa: E402
     unique_results,
 )
 
+from geoprop_fk.exceptions import GeoPropError  # noqa: E402
+
 REPO = Path(__file__).resolve().parents[1]
 
 
@@ -128,58 +130,11 @@ def settings_diff(saved: Any, current: Any, prefix: str = "") -> list[str]:
 # ---------------------------------------------------------------------------- demos
 def ensure_demos(scale: Scale, out: Path, task: str, env: str, seed: int = 0) -> Path:
     """``<out>/<task>/demos[_s<seed>].zarr``, training seed ``seed``'s demonstrations: reused when
-    complete and matching, collected otherwise."""
-    from geoprop_fk.data import DatasetError, EpisodeStore
-    from geoprop_fk.sim.collect import collect_demos
+    complete and matching, collected otherwise (a dataset of other settings is refused)."""
+    from geoprop_fk.experiment import ensure_demos as ensure
 
     path = out / task / demo_name(scale, seed)
-    size = [scale.env(env).image_size] * 2
-    first = demo_seed(scale, seed)
-    if path.exists():
-        try:
-            store = EpisodeStore(path)
-            attrs = store.attrs
-            if attrs.get("task") != task or list(attrs.get("image_size", [])) != size or attrs.get("seed") != first:
-                raise StudyError(
-                    f"{path} holds {attrs.get('task')!r} demos at {attrs.get('image_size')} px from seed "
-                    f"{attrs.get('seed')}, this scale wants {task!r} at {size} from seed {first}: use another --out "
-                    "or remove it"
-                )
-            if store.n_episodes == scale.demos:
-                return path
-            if store.n_episodes > scale.demos:
-                raise StudyError(
-                    f"{path} holds {store.n_episodes} demos, this scale trains on {scale.demos}: use another --out"
-                )
-            print(f"study: {path} has {store.n_episodes} of {scale.demos} demos; collecting again", flush=True)
-        except DatasetError as err:
-            print(f"study: {path} is not usable ({err}); collecting again", flush=True)
-    t0 = time.perf_counter()
-    report = collect_demos(
-        env, task, scale.demos, path, image_size=tuple(size), seed=first, progress=False, overwrite=True
-    )
-    if report.succeeded < scale.demos:
-        raise StudyError(f"the {task} expert gave {report.succeeded} of {scale.demos} demos ({report.failed} failed)")
-    print(
-        f"study: {task}: {report.succeeded} demos from seed {first} ({report.steps} steps) in "
-        f"{time.perf_counter() - t0:.0f} s",
-        flush=True,
-    )
-    return path
-
-
-def check_held_out(cell: Cell, dataset: Path, evaluation: Any) -> None:
-    """Refuse a cell whose evaluation shares an initial configuration (object and goal positions,
-    not seed labels) with a demonstration of its training data."""
-    from geoprop_fk.data import EpisodeStore
-    from geoprop_fk.evaluation.heldout import shared_configs
-
-    store = EpisodeStore(dataset)
-    shared = shared_configs(store.episode_configs, [e.initial_config for e in evaluation.episodes])
-    if shared:
-        seeds = store.episode_seeds
-        pairs = ", ".join(f"demo seed {seeds[d]} = eval seed {evaluation.episodes[e].seed}" for d, e in shared[:5])
-        raise StudyError(f"{cell.key}: {len(shared)} evaluation episodes start where a demonstration did ({pairs})")
+    return ensure(path, env, task, scale.demos, scale.env(env).image_size, demo_seed(scale, seed), refuse_other=True)
 
 
 # ---------------------------------------------------------------------------- training
@@ -218,13 +173,12 @@ def checkpoint_step(cfg: Any) -> int | None:
 def train_run(cfg: Any, run_dir: Path) -> None:
     """Train (resuming a cut-off run) to the end of its schedule; one line per session in
     sessions.jsonl."""
-    from geoprop_fk.training import train
+    from geoprop_fk.experiment import train_to_end
 
-    done = checkpoint_step(cfg)
-    if done is not None and (cfg.policy_dir / "config.json").is_file() and _finished(cfg):
+    start = checkpoint_step(cfg) or 0
+    result = train_to_end(cfg, refuse_other=True)
+    if result is None:  # finished before
         return
-    start = done or 0
-    result = train(replace(cfg, resume=done is not None))
     with (run_dir / "sessions.jsonl").open("a") as f:
         f.write(
             json.dumps(
@@ -240,13 +194,6 @@ def train_run(cfg: Any, run_dir: Path) -> None:
             )
             + "\n"
         )
-
-
-def _finished(cfg: Any) -> bool:
-    import torch
-
-    ckpt = torch.load(cfg.checkpoint_path, map_location="cpu", weights_only=False)
-    return int(ckpt["step"]) >= int(ckpt["total_steps"])
 
 
 def train_time(run_dir: Path) -> tuple[float, float, int]:
@@ -311,6 +258,7 @@ def run_cell(scale: Scale, cell: Cell, out: Path, results: Path, n_envs: int, co
 
     from geoprop_fk.evaluation import evaluate_policy, load_policy
     from geoprop_fk.evaluation.drift_study import policy_fingerprint
+    from geoprop_fk.experiment import check_held_out
 
     run_dir, settings, dataset, cfg = prepare_run(scale, cell, out)
     train_run(cfg, run_dir)
@@ -326,7 +274,7 @@ def run_cell(scale: Scale, cell: Cell, out: Path, results: Path, n_envs: int, co
         progress=False,
         device="cuda" if torch.cuda.is_available() else None,
     )
-    check_held_out(cell, dataset, res)
+    check_held_out(dataset, res, cell.key)
     result_dir = results / cell.run
     result_dir.mkdir(parents=True, exist_ok=True)
     res.to_json(results / cell.eval_path)
@@ -457,7 +405,7 @@ def run_study(
         started = time.perf_counter()
         try:
             result = run_cell(scale, cell, out, results, n_envs, command)
-        except StudyError as err:
+        except GeoPropError as err:  # its data, checkpoint or evaluation is of other settings (StudyError too)
             outcome["refused"].append(cell.key)
             print(f"{tag}: REFUSED: {err}", flush=True)
             continue

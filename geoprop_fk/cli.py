@@ -59,7 +59,7 @@ def _check_robot(robot: str) -> None:
 
 def _validate_demo(args: argparse.Namespace) -> None:
     _positive(args, "n", "size", "envs")
-    for name in ("demos", "train_steps", "episodes", "policy_size", "policy_crop", "batch_size"):
+    for name in ("demos", "train_steps", "episodes", "image_size", "crop", "batch_size"):
         value = getattr(args, name)
         if value is not None and value < 1:
             raise GeoPropError(f"--{name.replace('_', '-')} must be >= 1, got {value}")
@@ -146,20 +146,11 @@ def _demo(args: argparse.Namespace) -> int:
         return 0
     from dataclasses import replace
 
-    from .main_job import FULL, QUICK, run_main_job
+    from .main_job import FULL, QUICK, SETTING_FLAGS, run_main_job
 
     settings = replace(FULL if args.full else QUICK, task=args.task, robot=args.robot, seed=args.seed)
-    overrides = {
-        "demos": args.demos,
-        "train_steps": args.train_steps,
-        "episodes": args.episodes,
-        "image_size": args.policy_size,
-        "crop": args.policy_crop,
-        "batch_size": args.batch_size,
-        "global_pool_level": args.global_pool_level,
-        "prediction_type": args.prediction_type,
-    }
-    settings = replace(settings, **{k: v for k, v in overrides.items() if v is not None})
+    overrides = {name: getattr(args, name) for name in SETTING_FLAGS if getattr(args, name) is not None}
+    settings = replace(settings, **overrides)
     run_main_job(settings, args.out_dir, n_envs=args.envs, progress=not args.quiet)
     return 0
 
@@ -258,7 +249,7 @@ def _inspect_lerobot(args: argparse.Namespace) -> int:
 
 # ---------------------------------------------------------------- parser
 def _add_demo(sub: argparse._SubParsersAction) -> None:
-    from .main_job import FULL, QUICK  # plain settings, no heavy imports
+    from .main_job import FULL, QUICK, SETTING_FLAGS  # plain settings, no heavy imports
 
     demo = sub.add_parser("demo", help="run the main job on the built-in default (MuJoCo tabletop, Panda)")
     demo.add_argument("--robot", default="panda", help="robot spec name or path (default: %(default)s)")
@@ -296,55 +287,16 @@ def _add_demo(sub: argparse._SubParsersAction) -> None:
     demo.add_argument(
         "--out-dir", default="outputs", help="folder of the demos, the run and the results (default: %(default)s)"
     )
-    demo.add_argument(
-        "--demos",
-        type=int,
-        default=None,
-        help=f"demonstrations to collect (default: {QUICK.demos}; --full: {FULL.demos})",
-    )
-    demo.add_argument(
-        "--train-steps",
-        type=int,
-        default=None,
-        help=f"optimiser steps (default: {QUICK.train_steps}; --full: {FULL.train_steps})",
-    )
-    demo.add_argument(
-        "--batch-size",
-        type=int,
-        default=None,
-        help=f"training batch (default: {QUICK.batch_size}; --full: {FULL.batch_size})",
-    )
-    demo.add_argument(
-        "--global-pool-level",
-        type=int,
-        default=None,
-        help="backbone level the global token's keypoints pool, 0 (stride 4) to -1 (the last) "
-        f"(default: {QUICK.global_pool_level})",
-    )
-    demo.add_argument(
-        "--prediction-type",
-        default=None,
-        help="what the UNet predicts: epsilon (the noise) or sample (the clean action chunk) "
-        f"(default: {QUICK.prediction_type}; --full: {FULL.prediction_type})",
-    )
-    demo.add_argument(
-        "--episodes",
-        type=int,
-        default=None,
-        help=f"evaluation episodes per policy (default: {QUICK.episodes}; --full: {FULL.episodes})",
-    )
-    demo.add_argument(
-        "--policy-size",
-        type=int,
-        default=None,
-        help=f"recorded image size for the policy (default: {QUICK.image_size}; --full: {FULL.image_size})",
-    )
-    demo.add_argument(
-        "--policy-crop",
-        type=int,
-        default=None,
-        help=f"random/centre crop of the policy images (default: {QUICK.crop}; --full: {FULL.crop})",
-    )
+    for name, (older, text) in SETTING_FLAGS.items():
+        quick, full = getattr(QUICK, name), getattr(FULL, name)
+        demo.add_argument(
+            f"--{name.replace('_', '-')}",
+            *older,
+            dest=name,
+            type=type(quick),
+            default=None,
+            help=f"{text} (default: {quick}" + (f"; --full: {full})" if full != quick else ")"),
+        )
     demo.add_argument("--envs", type=int, default=2, help="parallel evaluation envs (default: %(default)s)")
     demo.add_argument("--quiet", action="store_true", help="no progress bars (default: off)")
     demo.set_defaults(func=_demo, validate=_validate_demo)

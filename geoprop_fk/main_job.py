@@ -48,6 +48,18 @@ class MainJobSettings:
     seed: int = 0
 
 
+#: ``geoprop-fk demo``'s flags for the settings (``--train-steps`` for ``train_steps``, ...):
+#: field -> (older names of the flag, help).
+SETTING_FLAGS: dict[str, tuple[tuple[str, ...], str]] = {
+    "demos": ((), "demonstrations to collect"),
+    "train_steps": ((), "optimiser steps"),
+    "batch_size": ((), "training batch"),
+    "global_pool_level": ((), "backbone level the global token's keypoints pool, 0 (stride 4) to -1 (the last)"),
+    "prediction_type": ((), "what the UNet predicts: epsilon (the noise) or sample (the clean action chunk)"),
+    "episodes": ((), "evaluation episodes per policy"),
+    "image_size": (("--policy-size",), "recorded image size of the policy's demos, square"),
+    "crop": (("--policy-crop",), "random/centre crop of the policy images"),
+}
 QUICK = MainJobSettings()
 FULL = MainJobSettings(
     demos=50, image_size=96, crop=84, train_steps=6000, batch_size=64, episodes=50, lr=1e-4, prediction_type="epsilon"
@@ -61,41 +73,6 @@ class MainJobReport:
     train_seconds: float
     policy_dir: Path
     loss_png: Path
-
-
-def _demos(settings: MainJobSettings, path: Path, progress: bool) -> Path:
-    """Collect the demonstrations unless a matching complete dataset is already there."""
-    from .data import DatasetError, EpisodeStore
-    from .sim.collect import collect_demos
-
-    size = [settings.image_size, settings.image_size]
-    if path.exists():
-        try:
-            store = EpisodeStore(path)
-            attrs = store.attrs
-            if (
-                attrs.get("task") == settings.task
-                and attrs.get("robot") == settings.robot
-                and list(attrs.get("image_size", [])) == size
-                and store.n_episodes >= settings.demos
-            ):
-                print(f"main job: reusing {path} ({store.n_episodes} demos)")
-                return path
-        except DatasetError as err:
-            print(f"main job: {path} is not usable ({err}); collecting again")
-    report = collect_demos(
-        "tabletop",
-        settings.task,
-        settings.demos,
-        path,
-        image_size=(settings.image_size, settings.image_size),
-        seed=settings.seed,
-        robot=settings.robot,
-        progress=progress,
-        overwrite=True,
-    )
-    print(f"main job: {report.succeeded} demos ({report.steps} steps) in {report.seconds:.0f} s -> {report.path}")
-    return report.path
 
 
 def train_config(settings: MainJobSettings, dataset: Path, out: Path, progress: bool) -> Any:
@@ -143,80 +120,55 @@ def run_main_job(
 ) -> MainJobReport:
     """Collect, train, evaluate (trained vs untrained); resumable; prints the comparison."""
     from .evaluation import evaluate_policy
+    from .experiment import check_held_out, ensure_demos, train_to_end, untrained_twin
     from .policy import DiffusionPolicy
-    from .training import build_policy, train
-    from .training.loop import config_dict, resume_mismatches
 
     if settings.crop > settings.image_size:
         raise GeoPropError(f"crop {settings.crop} is larger than the image size {settings.image_size}")
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    dataset = _demos(settings, out / "demos.zarr", progress)
+    s = settings
+    dataset = ensure_demos(
+        out / "demos.zarr", "tabletop", s.task, s.demos, s.image_size, s.seed, s.robot, progress=progress
+    )
     cfg = train_config(settings, dataset, out / "train", progress)
-    done = cfg.policy_dir / "config.json"
-    if cfg.checkpoint_path.is_file():
-        import torch
-
-        ckpt = torch.load(cfg.checkpoint_path, map_location="cpu", weights_only=False)
-        changed = resume_mismatches(ckpt["train_config"], config_dict(cfg))
-        if changed:  # another setting's run: train afresh rather than reuse or resume it
-            print(f"main job: {cfg.checkpoint_path} is from other settings ({'; '.join(changed)}); training afresh")
-        same = not changed and ckpt["total_steps"] == settings.train_steps
-        finished = same and ckpt["step"] >= ckpt["total_steps"] and done.is_file()
-        cfg = replace(cfg, resume=same and not finished)
-    else:
-        finished = False
-    if finished:
+    result = train_to_end(cfg)
+    seconds = float("nan") if result is None else result.seconds
+    if result is None:
         print(f"main job: reusing the trained policy in {cfg.policy_dir}")
-        seconds = float("nan")
     else:
-        result = train(cfg)
-        seconds = result.seconds
         print(f"main job: trained {result.steps} steps in {seconds:.0f} s ({result.samples_per_s:.1f} samples/s)")
-    trained = DiffusionPolicy.from_pretrained(cfg.policy_dir)
-    import torch
-
-    torch.manual_seed(settings.seed)  # the training run's initial weights
-    untrained, _, val_ds = build_policy(replace(cfg, resume=False))  # same config and statistics, untrained
-    untrained.eval()
-    action_error = {}
-    if val_ds is not None:  # open loop on the held-out demonstrations: how far from the expert's actions
-        action_error = {
-            "untrained": heldout_action_error(untrained, val_ds),
-            "trained": heldout_action_error(trained, val_ds),
-        }
+    policies = {"untrained": untrained_twin(cfg), "trained": DiffusionPolicy.from_pretrained(cfg.policy_dir)}
     results = {}
-    for name, policy in (("untrained", untrained), ("trained", trained)):
-        res = evaluate_policy(
-            policy, "tabletop", settings.task, settings.episodes, n_envs=n_envs, robot=settings.robot, progress=progress
-        )
+    for name, policy in policies.items():
+        res = evaluate_policy(policy, "tabletop", s.task, s.episodes, n_envs=n_envs, robot=s.robot, progress=progress)
+        check_held_out(dataset, res, f"main job ({name})")
         res.to_json(out / f"eval_{name}.json")
         results[name] = res
-    report = MainJobReport(results["trained"], results["untrained"], seconds, cfg.policy_dir, cfg.out_dir / "loss.png")
-    for name in ("untrained", "trained"):
-        res = results[name]
         lo, hi = res.interval()
         print(
-            f"main job: {name:9s} GeoProp policy on {settings.task}: {res.successes}/{res.n_episodes} = "
+            f"main job: {name:9s} GeoProp policy on {s.task}: {res.successes}/{res.n_episodes} = "
             f"{100 * res.success_rate:.1f}% [{100 * lo:.1f}, {100 * hi:.1f}] (95% Wilson)"
         )
-    if action_error:
-        print(
-            f"main job: executed-action error on the held-out demo episode (mean |a - a_expert|, joint units): "
-            f"untrained {action_error['untrained']:.4f}, trained {action_error['trained']:.4f}"
-        )
+    action_error = _action_errors(cfg, policies)
+    report = MainJobReport(results["trained"], results["untrained"], seconds, cfg.policy_dir, cfg.out_dir / "loss.png")
     print(f"main job: loss curve {report.loss_png}, policy {report.policy_dir}")
-    (out / "main_job.json").write_text(
-        json.dumps(
-            {
-                "settings": settings.__dict__,
-                "train_seconds": seconds,
-                "heldout_action_error": action_error,
-                "trained": results["trained"].to_dict(),
-                "untrained": results["untrained"].to_dict(),
-            },
-            indent=2,
-        )
-        + "\n"
-    )
+    summary = {"settings": settings.__dict__, "train_seconds": seconds, "heldout_action_error": action_error}
+    summary.update({name: res.to_dict() for name, res in results.items()})
+    (out / "main_job.json").write_text(json.dumps(summary, indent=2) + "\n")
     return report
+
+
+def _action_errors(cfg: Any, policies: dict[str, Any]) -> dict[str, float]:
+    """Open loop on the held-out demonstration episodes: each policy's executed-action error."""
+    from .training import build_policy
+
+    _, _, val_ds = build_policy(replace(cfg, resume=False))
+    if val_ds is None:
+        return {}
+    errors = {name: heldout_action_error(policy, val_ds) for name, policy in policies.items()}
+    print(
+        "main job: executed-action error on the held-out demo episode (mean |a - a_expert|, joint units): "
+        + ", ".join(f"{name} {error:.4f}" for name, error in errors.items())
+    )
+    return errors

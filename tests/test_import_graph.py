@@ -32,6 +32,7 @@ ROOMS = (
     "calibration",
     "training",
     "evaluation",
+    "experiment",
     "main_job",
     "cli",
     "",  # the package's __init__

@@ -553,6 +553,8 @@ def test_quick_study_end_to_end_resumes_skips_and_refuses(tmp_path: Path, capsys
     # an evaluation that starts where a demonstration did is refused (checked on the positions)
     from geoprop_fk.data import EpisodeStore
     from geoprop_fk.evaluation import EvaluationResult
+    from geoprop_fk.exceptions import GeoPropError
+    from geoprop_fk.experiment import check_held_out
     from geoprop_fk.sim.collect import collect_demos
 
     evaluation = EvaluationResult.from_json(results / first.eval_path)
@@ -562,8 +564,8 @@ def test_quick_study_end_to_end_resumes_skips_and_refuses(tmp_path: Path, capsys
     # the scripted demo of seed 10000 may fail and be replaced by the next seed: name the one recorded
     (replayed,) = (int(s) for s in EpisodeStore(replay.path).episode_seeds)
     expected = rf"1 evaluation episodes start where a demonstration did \(demo seed {replayed} = eval seed {replayed}\)"
-    with pytest.raises(sp.StudyError, match=expected):
-        study.check_held_out(first, replay.path, evaluation)
+    with pytest.raises(GeoPropError, match=expected):
+        check_held_out(replay.path, evaluation, first.key)
 
     # rerun: every cell complete, nothing trains or evaluates
     assert study.main(args) == 0
