@@ -294,6 +294,7 @@ def run_cell(scale: Scale, cell: Cell, out: Path, results: Path, n_envs: int, co
         "success_rate": res.success_rate,
         "interval": [lo, hi],
         "episode_success": [bool(e.success) for e in res.episodes],
+        "metrics": res.metrics(),
         "train_wall_s": train_s,
         "eval_wall_s": res.wall_s,
         "steps": cell.steps,

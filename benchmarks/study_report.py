@@ -18,6 +18,7 @@ from typing import Any
 import numpy as np
 from study_plan import EVAL_SEED_START, REPOSITORY_REPORT, Scale, is_repository_report, policy_config
 
+from geoprop_fk.evaluation.result import EvaluationResult
 from geoprop_fk.evaluation.stats import paired_difference, pooled_difference, wilson_interval
 
 RUN_FLAG = {"quick": " --quick", "paper": " --paper"}
@@ -95,6 +96,11 @@ def pooled(results: list[dict[str, Any]]) -> dict[str, Any]:
         "seeds": [r["seed"] for r in results],
         "per_seed": [r["success"] for r in results],
         "outcomes": {r["seed"]: [bool(x) for x in r.get("episode_success", [])] for r in results},
+        "metrics": {  # the evaluation's METRICS, mean over seeds (numbers only)
+            name: float(np.mean([r["metrics"][name] for r in results]))
+            for name, value in results[0].get("metrics", {}).items()
+            if isinstance(value, (int, float)) and all(name in r.get("metrics", {}) for r in results)
+        },
         "loss_curves": {r["seed"]: r.get("loss_curve") for r in results},
         "commits": sorted({((r.get("git") or {}).get("commit") or "?")[:7] for r in results}),
     }
@@ -137,12 +143,31 @@ def collect(
         key = (cell.table, cell.backbone, cell.task, cell.variant, cell.steps)
         groups.setdefault(key, [])
         if state == "done":
+            if "metrics" not in result and (results / cell.eval_path).is_file():  # a cell run before METRICS
+                result["metrics"] = EvaluationResult.from_json(results / cell.eval_path).metrics()
             groups[key].append(result)
         elif state == "missing":
             missing.append(f"{cell.key} ({cell.result_path})")
         else:
             refused.append(f"{cell.key} ({cell.result_path}): {why}")
     return {k: pooled(v) for k, v in groups.items() if v}, missing, refused
+
+
+#: METRICS the success table shows already (the metrics table lists the others).
+IN_SUCCESS_TABLE = {"successes", "episodes", "success", "lo", "hi", "wall_s"}
+
+
+def metric_lines(entries: dict[tuple, dict[str, Any]], table: str, backbone: str, variants: list[str]) -> list[str]:
+    """A markdown table of the evaluations' other metrics (geoprop_fk.evaluation.METRICS), mean over seeds."""
+    chosen = [(k, e) for k, e in entries.items() if k[0] == table and k[1] == backbone and k[3] in variants]
+    names = sorted({n for _, e in chosen for n in e["metrics"]} - IN_SUCCESS_TABLE)
+    if not names:
+        return []
+    lines = ["| task | variant | " + " | ".join(names) + " |", "|" + "---|" * (len(names) + 2)]
+    for (_, _, task, variant, steps), e in sorted(chosen, key=lambda x: (x[0][2], x[0][4], variants.index(x[0][3]))):
+        values = [f"{e['metrics'][n]:.3g}" if n in e["metrics"] else "-" for n in names]
+        lines.append(f"| {task} ({steps}) | {VARIANT_LABEL.get(variant, variant)} | " + " | ".join(values) + " |")
+    return ["", "Other episode metrics (mean over seeds):", "", *lines]
 
 
 def _row_label(table: str, task: str, steps: int, unit: str) -> str:
@@ -507,6 +532,7 @@ def write_report(
                 "",
             ]
             lines += table_lines(entries, table, backbone, rows, variants, paper=table == "main", unit=scale.unit)
+            lines += metric_lines(entries, table, backbone, variants)
             if table == "main":
                 tasks = list(dict.fromkeys(t for t, _ in rows))
                 comp, _ = comparison_lines(entries, backbone, tasks, scale.main_amount)

@@ -363,3 +363,44 @@ def test_qualitative_overlay_colours_cells_and_dots() -> None:
     assert tuple(apart[2 * 20, 2 * 20]) == NOMINAL_DOT and tuple(apart[2 * 40, 2 * 50]) == DRIFTED_DOT
     with pytest.raises(GeoPropError, match="uint8"):
         draw_drift_comparison(image.astype(float), np.zeros(2), np.zeros(2), grid)
+
+
+def test_a_metric_added_in_one_place_reaches_every_table(monkeypatch: pytest.MonkeyPatch, tmp_path: Path) -> None:
+    """One entry in METRICS reaches eval.json, the drift table, and the study's pooled entries and
+    report (through the result files' ``metrics``, or the cell's eval.json for older files)."""
+    from geoprop_fk.evaluation import METRICS
+
+    monkeypatch.syspath_prepend(str(Path(__file__).resolve().parent.parent / "benchmarks"))
+    import study_report
+
+    monkeypatch.setitem(METRICS, "first_seed", lambda r: float(min(e.seed for e in r.episodes)))
+    res = FakeEvaluate()(object(), "tabletop", "press_button", 4, DriftSetting())
+    assert res.to_dict()["metrics"]["first_seed"] == 0.0
+    assert EvaluationResult.from_dict(res.to_dict()).metrics() == res.metrics()
+    table = sweep_drifts(
+        object(), "tabletop", "press_button", [DriftPoint("translation", "x", 0.0)], 4, evaluate=res_of(res)
+    )
+    assert table["first_seed"].tolist() == [0.0] and table["mean_steps"].tolist() == [10.0]
+    rows = [
+        {
+            "seed": s,
+            "success": 1,
+            "n": 4,
+            "train_wall_s": 1,
+            "eval_wall_s": 1,
+            "steps": 8,
+            "samples_per_s": 1,
+            "metrics": {**res.metrics(), "first_seed": float(s)},
+        }
+        for s in (1, 3)
+    ]
+    entry = study_report.pooled(rows)
+    assert entry["metrics"]["first_seed"] == 2.0 and "outcomes" not in entry["metrics"]
+    lines = study_report.metric_lines(
+        {("main", "rn18", "press_button", "geoprop", 8): entry}, "main", "rn18", ["geoprop"]
+    )
+    assert "first_seed" in lines[3] and "| press_button (8) | GeoProp (Full) | 2 | 10 |" in lines[-1]
+
+
+def res_of(result: EvaluationResult):  # an evaluate function that returns ``result`` at every point
+    return lambda *args, **kwargs: result

@@ -315,17 +315,12 @@ def test_a_limited_run_reports_the_whole_study_in_the_repos_results_but_only_its
     assert study.report_cells(mini, limited, tmp_path / "RESULTS_mini.md") == limited
 
 
-class _FakeEvaluation:
-    """What sweep_drifts reads of an evaluation result."""
+def _fake_evaluation(successes: int, n: int) -> object:
+    """An evaluation result with ``successes`` of ``n`` episodes (seeds from 10000)."""
+    from geoprop_fk.evaluation import EpisodeResult, EvaluationResult
 
-    def __init__(self, successes: int, n: int) -> None:
-        from geoprop_fk.evaluation import EpisodeResult
-
-        self.successes, self.n_episodes, self.success_rate, self.wall_s = successes, n, successes / n, 1.0
-        self.episodes = [EpisodeResult(seed=10000 + i, success=i < successes, steps=10) for i in range(n)]
-
-    def interval(self) -> tuple[float, float]:
-        return wilson_interval(self.successes, self.n_episodes)
+    episodes = [EpisodeResult(seed=10000 + i, success=i < successes, steps=10) for i in range(n)]
+    return EvaluationResult("tabletop", "press_button", "geoprop", episodes, 1, 1.0, 10)
 
 
 def test_drift_section_reports_the_notebooks_kept_full_mode_tables(tmp_path: Path) -> None:
@@ -343,7 +338,7 @@ def test_drift_section_reports_the_notebooks_kept_full_mode_tables(tmp_path: Pat
 
     def evaluate(policy, env, task, n, drift, **kw):  # noqa: ANN001, ANN003, ANN202
         depth_cm = 100 * drift.to_dict()["translation_m"][2]
-        return _FakeEvaluation(round(20 - 4 * depth_cm), n)
+        return _fake_evaluation(round(20 - 4 * depth_cm), n)
 
     drift_dir = tmp_path / "drift"
     drift_dir.mkdir()
@@ -362,7 +357,7 @@ def test_drift_section_reports_the_notebooks_kept_full_mode_tables(tmp_path: Pat
         compared,
         50,
         "GeoProp + drift aug",
-        evaluate=lambda *a, **k: _FakeEvaluation(20, 50),
+        evaluate=lambda *a, **k: _fake_evaluation(20, 50),
     )
     augmented.insert(0, "task", "press_button")
     augmented.to_csv(drift_dir / "drift_augmentation.csv", index=False)
@@ -437,7 +432,7 @@ def test_drift_section_of_a_sweep_in_cells_gives_each_point_its_cells_and_paired
 
     def evaluate(policy, env, task, n, drift, **kw):  # noqa: ANN001, ANN003, ANN202
         depth_cm = 100 * drift.to_dict()["translation_m"][2]
-        return _FakeEvaluation(max(0, round(40 - 2 * depth_cm)), n)
+        return _fake_evaluation(max(0, round(40 - 2 * depth_cm)), n)
 
     geoprop = sweep_drifts(object(), "tabletop", "press_button", grid, 50, "GeoProp", evaluate=evaluate)
     baseline = sweep_drifts(object(), "tabletop", "press_button", grid[:1], 50, "Vanilla", evaluate=evaluate)

@@ -19,6 +19,7 @@ _NAMES = {
     "parse_triple": "drift",
     "EpisodeResult": "result",
     "EvaluationResult": "result",
+    "METRICS": "result",
     "wilson_interval": "stats",
     "PairedDifference": "stats",
     "paired_difference": "stats",

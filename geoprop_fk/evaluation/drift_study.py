@@ -24,6 +24,7 @@ from ..atomic_files import write_json_atomically
 from ..camera import FeatureGrid
 from ..exceptions import GeoPropError
 from .drift import DriftSetting
+from .result import METRICS
 
 #: The paper's sweep: translation per camera axis (cm) and rotation per axis (degrees).
 TRANSLATIONS_CM = (0.0, 0.5, 1.0, 1.5, 2.5, 5.0)
@@ -32,23 +33,10 @@ ROTATIONS_DEG = (0.0, 0.5, 1.0, 1.5, 3.0)
 TRANSLATION_AXES = {"x": 0, "y": 1, "z (depth)": 2}
 ROTATION_AXES = {"roll": 0, "pitch": 1, "yaw": 2}
 KINDS = {"translation": ("cm", TRANSLATION_AXES), "rotation": ("deg", ROTATION_AXES)}
-#: Columns of the table :func:`sweep_drifts` returns. ``outcomes``: one character per episode in
-#: seed order, "S" success, "F" failure (the same episodes at every point: the pairing; letters,
-#: so that a CSV reader does not take the string for a number).
-COLUMNS = (
-    "policy",
-    "kind",
-    "axis",
-    "magnitude",
-    "unit",
-    "successes",
-    "episodes",
-    "success",
-    "lo",
-    "hi",
-    "wall_s",
-    "outcomes",
-)
+#: The first columns of the table :func:`sweep_drifts` returns, the point; the evaluation's
+#: :data:`~geoprop_fk.evaluation.result.METRICS` follow (``outcomes``: "S"/"F" per episode in seed
+#: order, the same episodes at every point: the pairing; letters, so a CSV reader keeps a string).
+POINT_COLUMNS = ("policy", "kind", "axis", "magnitude", "unit")
 #: Columns of :func:`paired_drift_differences`: success at the point minus the reference's, on
 #: the same episodes, with its 95% bootstrap interval (fractions, not points).
 DIFFERENCE_COLUMNS = ("policy", "kind", "axis", "magnitude", "unit", "reference", "diff", "diff_lo", "diff_hi")
@@ -234,7 +222,7 @@ def sweep_drifts(
     fingerprint: str | None = None,
     **evaluate_kwargs: Any,
 ) -> Any:
-    """Evaluate ``policy`` at every drift point -> a pandas DataFrame with :data:`COLUMNS`.
+    """Evaluate ``policy`` at every drift point -> a DataFrame of :data:`POINT_COLUMNS` and ``METRICS``.
 
     Identical drifts (every axis's zero) are evaluated once and share their row values. Every
     point uses the same evaluation seeds, so differences are the drift's, not the episodes'.
@@ -299,24 +287,9 @@ def sweep_drifts(
                     _save_point(path, point_request, saved)
             cache[key] = saved
         res = cache[key]
-        lo, hi = res.interval()
-        rows.append(
-            {
-                "policy": label,
-                "kind": point.kind,
-                "axis": point.axis,
-                "magnitude": point.magnitude,
-                "unit": point.unit,
-                "successes": res.successes,
-                "episodes": res.n_episodes,
-                "success": res.success_rate,
-                "lo": lo,
-                "hi": hi,
-                "wall_s": res.wall_s,
-                "outcomes": "".join("S" if e.success else "F" for e in sorted(res.episodes, key=lambda e: e.seed)),
-            }
-        )
-    return pd.DataFrame(rows, columns=list(COLUMNS))
+        where = {"policy": label, "kind": point.kind, "axis": point.axis, "magnitude": point.magnitude}
+        rows.append({**where, "unit": point.unit, **res.metrics()})
+    return pd.DataFrame(rows, columns=[*POINT_COLUMNS, *METRICS])
 
 
 def _outcomes(row: Any) -> np.ndarray:

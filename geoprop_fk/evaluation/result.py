@@ -3,9 +3,12 @@
 from __future__ import annotations
 
 import json
+from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
+
+import numpy as np
 
 from ..atomic_files import write_json_atomically
 from ..exceptions import GeoPropError
@@ -82,6 +85,10 @@ class EvaluationResult:
             f"{self.wall_s:.0f} s, {self.drift_label}"
         )
 
+    def metrics(self) -> dict[str, Any]:
+        """:data:`METRICS` of this evaluation (name -> value)."""
+        return {name: value(self) for name, value in METRICS.items()}
+
     # ------------------------------------------------------------------ JSON
     def to_dict(self) -> dict[str, Any]:
         low, high = self.interval()
@@ -92,6 +99,7 @@ class EvaluationResult:
             success_rate=self.success_rate,
             wilson_95=[low, high],
             summary=self.summary(),
+            metrics=self.metrics(),
         )
         return out
 
@@ -124,3 +132,22 @@ class EvaluationResult:
         if not path.is_file():
             raise GeoPropError(f"evaluation result not found: {path}")
         return cls.from_dict(json.loads(path.read_text()))
+
+
+def _outcomes(result: EvaluationResult) -> str:
+    return "".join("S" if e.success else "F" for e in sorted(result.episodes, key=lambda e: e.seed))
+
+
+#: What the tables of an evaluation show, name -> its value: eval.json (``metrics``), the drift
+#: tables' columns (after :data:`~geoprop_fk.evaluation.drift_study.POINT_COLUMNS`), the study's result files
+#: and its report all take them from here, so a metric added here reaches every one of them.
+METRICS: dict[str, Callable[[EvaluationResult], Any]] = {
+    "successes": lambda r: r.successes,
+    "episodes": lambda r: r.n_episodes,
+    "success": lambda r: r.success_rate,
+    "lo": lambda r: r.interval()[0],
+    "hi": lambda r: r.interval()[1],
+    "mean_steps": lambda r: float(np.mean([e.steps for e in r.episodes])) if r.episodes else float("nan"),
+    "wall_s": lambda r: r.wall_s,
+    "outcomes": _outcomes,  # "SF..." per episode in seed order (paired comparisons read it)
+}
