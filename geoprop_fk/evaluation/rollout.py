@@ -140,30 +140,15 @@ def evaluate_policy(
     from tqdm import tqdm
 
     t0 = time.perf_counter()
-    policy, source, task = _checked_policy(policy, env_kind, task, n_episodes, n_envs, max_steps)
+    policy, source, task = _checked_policy(policy, env_kind, task, n_episodes, n_envs, max_steps, image_size)
     cameras = _resolve_cameras(policy, camera, drift)
-    image_size = tuple(image_size) if image_size is not None else policy.camera.size
-    if tuple(image_size) != tuple(policy.camera.size):
-        raise GeoPropError(
-            f"image_size {image_size} differs from the policy's recorded images {policy.camera.size}; "
-            "its camera calibrates those (leave image_size out)"
-        )
     if device is not None:
         policy.to(device)
     policy.eval()
     n_envs = min(n_envs, n_episodes)
     keys = list(dict.fromkeys([*policy.observation_keys, "ee_pos"]))
-    env_fn = partial(
-        env_class or EvaluationEnv,
-        env_kind,
-        task,
-        image_size,
-        _camera_name(policy),
-        keys,
-        robot or _robot_name(policy),
-        max_steps,
-    )
-    venv = _make_vector_env(env_fn, n_envs)
+    where = (env_kind, task, policy.camera.size, _camera_name(policy), keys, robot or _robot_name(policy))
+    venv = _make_vector_env(partial(env_class or EvaluationEnv, *where, max_steps), n_envs)
     bar = tqdm(total=n_episodes, desc=f"evaluate {task}", unit="episode", disable=not progress)
     try:
         env_max_steps = int(venv.get_attr("max_steps")[0])
@@ -197,7 +182,13 @@ def evaluate_policy(
 
 
 def _checked_policy(
-    policy: Any, env_kind: str, task: str, n_episodes: int, n_envs: int, max_steps: int | None
+    policy: Any,
+    env_kind: str,
+    task: str,
+    n_episodes: int,
+    n_envs: int,
+    max_steps: int | None,
+    image_size: tuple[int, int] | None,
 ) -> tuple[Any, str | None, str]:
     """(the policy, loaded when given as a folder; that folder or None; the checked task name)."""
     from .evaluated_policy import load_policy
@@ -215,6 +206,11 @@ def _checked_policy(
     if policy.config.state_mode != wanted_mode:
         raise GeoPropError(
             f"a {env_kind} env needs a policy with state_mode={wanted_mode!r}, this one has {policy.config.state_mode!r}"
+        )
+    if image_size is not None and tuple(image_size) != tuple(policy.camera.size):
+        raise GeoPropError(
+            f"image_size {tuple(image_size)} differs from the policy's recorded images {policy.camera.size}; "
+            "its camera calibrates those (leave image_size out)"
         )
     return policy, source, task
 

@@ -25,6 +25,7 @@ import time
 from collections.abc import Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass, replace
+from functools import partial
 from pathlib import Path
 from typing import Any
 
@@ -380,19 +381,49 @@ def _ema_weights(ema: Any, policy: DiffusionPolicy) -> Iterator[None]:
         ema.restore(policy.parameters())
 
 
-def train(cfg: TrainConfig) -> TrainResult:
-    """Train a policy as ``cfg`` says; resumable (``cfg.resume``) and interruptible
-    (``cfg.stop_after_steps``). Launch with ``accelerate launch`` / ``torchrun`` for several
-    processes (DDP; gloo on CPUs)."""
-    from accelerate import Accelerator, DistributedDataParallelKwargs
+def _optimisation(cfg: TrainConfig, policy: DiffusionPolicy, total: int) -> dict[str, Any]:
+    """AdamW, diffusers' cosine schedule with warm-up and EMA of the weights, by checkpoint name."""
     from diffusers.optimization import get_scheduler
     from diffusers.training_utils import EMAModel
 
-    accelerator = Accelerator(
-        cpu=not torch.cuda.is_available(), kwargs_handlers=[DistributedDataParallelKwargs(find_unused_parameters=True)]
+    optimizer = torch.optim.AdamW(policy.parameters(), lr=cfg.lr, betas=cfg.betas, weight_decay=cfg.weight_decay)
+    scheduler = get_scheduler(
+        "cosine", optimizer, num_warmup_steps=int(cfg.warmup_ratio * total), num_training_steps=total
     )
-    rank, world, main = accelerator.process_index, accelerator.num_processes, accelerator.is_main_process
-    out = cfg.out_dir
+    ema = EMAModel(policy.parameters(), decay=cfg.ema_max_decay, use_ema_warmup=True, power=cfg.ema_power)
+    return {"optimizer": optimizer, "scheduler": scheduler, "ema": ema}
+
+
+def _write_train_config(cfg: TrainConfig) -> None:
+    import draccus
+
+    cfg.out_dir.mkdir(parents=True, exist_ok=True)
+    with (cfg.out_dir / "train_config.yaml").open("w") as f:
+        draccus.dump(cfg, f)
+
+
+def _log_row(cfg: TrainConfig, step: int, epoch: int, stop_at: int, loss: float, lr: float, rate: float) -> dict:
+    """The metrics.jsonl row of ``step`` (empty between ``log_every`` steps)."""
+    if step % cfg.log_every and step != stop_at:
+        return {}
+    return {"step": step, "epoch": epoch, "loss": loss, "lr": lr, "samples_per_s": rate}
+
+
+@dataclass
+class _Run:
+    """A run about to train: its policy, data, schedule, optimisation state and first step."""
+
+    policy: DiffusionPolicy
+    train_ds: DemoWindowDataset
+    val_ds: DemoWindowDataset | None
+    parts: dict[str, Any]  # what a checkpoint holds, by name: policy, optimizer, scheduler, ema
+    total: int
+    steps_per_epoch: int
+    step: int
+
+
+def _start_run(cfg: TrainConfig, world: int, rank: int) -> _Run:
+    """Build the policy and its optimisation (seed ``cfg.seed``), resuming from the checkpoint."""
     if cfg.resume and not cfg.checkpoint_path.is_file():
         raise GeoPropError(f"--resume: no checkpoint at {cfg.checkpoint_path} (train without --resume first)")
     torch.manual_seed(cfg.seed)
@@ -401,39 +432,42 @@ def train(cfg: TrainConfig) -> TrainResult:
         policy.encoder.backbone.to(memory_format=torch.channels_last)
     steps_per_epoch = len(epoch_batches(len(train_ds), cfg.batch_size, world, rank, cfg.seed, 0))
     total = cfg.steps if cfg.steps > 0 else cfg.epochs * steps_per_epoch
-    optimizer = torch.optim.AdamW(policy.parameters(), lr=cfg.lr, betas=cfg.betas, weight_decay=cfg.weight_decay)
-    scheduler = get_scheduler(
-        "cosine", optimizer, num_warmup_steps=int(cfg.warmup_ratio * total), num_training_steps=total
-    )
-    ema = EMAModel(policy.parameters(), decay=cfg.ema_max_decay, use_ema_warmup=True, power=cfg.ema_power)
+    parts: dict[str, Any] = {"policy": policy, **_optimisation(cfg, policy, total)}
     step = 0
     if cfg.resume:
         ckpt = _checked_checkpoint(cfg, total, world, len(train_ds))
-        policy.load_state_dict(ckpt["policy"])
-        optimizer.load_state_dict(ckpt["optimizer"])
-        scheduler.load_state_dict(ckpt["scheduler"])
-        ema.load_state_dict(ckpt["ema"])
+        for name, part in parts.items():
+            part.load_state_dict(ckpt[name])
         step = int(ckpt["step"])
+    return _Run(policy, train_ds, val_ds, parts, total, steps_per_epoch, step)
+
+
+def train(cfg: TrainConfig) -> TrainResult:
+    """Train a policy as ``cfg`` says; resumable (``cfg.resume``) and interruptible
+    (``cfg.stop_after_steps``). Launch with ``accelerate launch`` / ``torchrun`` for several
+    processes (DDP; gloo on CPUs)."""
+    from accelerate import Accelerator, DistributedDataParallelKwargs
+
+    accelerator = Accelerator(
+        cpu=not torch.cuda.is_available(), kwargs_handlers=[DistributedDataParallelKwargs(find_unused_parameters=True)]
+    )
+    rank, world, main = accelerator.process_index, accelerator.num_processes, accelerator.is_main_process
+    out = cfg.out_dir
+    run = _start_run(cfg, world, rank)
+    train_ds, val_ds, total, step = run.train_ds, run.val_ds, run.total, run.step
+    scheduler, ema = run.parts["scheduler"], run.parts["ema"]
     ema.to(accelerator.device)
-    model, optimizer = accelerator.prepare(policy, optimizer)
+    model, optimizer = accelerator.prepare(run.policy, run.parts["optimizer"])
     unwrapped: DiffusionPolicy = accelerator.unwrap_model(model)
-    device_type = accelerator.device.type
-
-    def autocast() -> Any:
-        return torch.autocast(device_type, dtype=torch.bfloat16, enabled=cfg.precision == "bf16")
-
+    parts = {**run.parts, "policy": unwrapped, "optimizer": optimizer}  # what a checkpoint saves
+    autocast = partial(torch.autocast, accelerator.device.type, dtype=torch.bfloat16, enabled=cfg.precision == "bf16")
     metrics = _Metrics(out, step if cfg.resume else None, main)
     if main:
-        import draccus
-
-        out.mkdir(parents=True, exist_ok=True)
-        with (out / "train_config.yaml").open("w") as f:
-            draccus.dump(cfg, f)
+        _write_train_config(cfg)
 
     def checkpoint() -> None:
         if main:
-            state = {"policy": unwrapped, "optimizer": optimizer, "scheduler": scheduler, "ema": ema}
-            saved = {name: part.state_dict() for name, part in state.items()}
+            saved = {name: part.state_dict() for name, part in parts.items()}
             saved.update(step=step, total_steps=total, train_config=config_dict(cfg), world=world)
             saved.update(policy_config=unwrapped.config.to_dict(), dataset_windows=len(train_ds))
             write_file_atomically(cfg.checkpoint_path, lambda tmp: torch.save(saved, tmp))
@@ -444,7 +478,7 @@ def train(cfg: TrainConfig) -> TrainResult:
     t0, samples, last_loss, val = time.perf_counter(), 0, float("nan"), None
     model.train()
     while step < stop_at:
-        epoch, offset = divmod(step, steps_per_epoch)
+        epoch, offset = divmod(step, run.steps_per_epoch)
         batches = epoch_batches(len(train_ds), cfg.batch_size, world, rank, cfg.seed, epoch)[offset:]
         for batch in _batches(train_ds, batches, cfg.num_workers):
             batch = extrinsic_drift_batch(unwrapped, batch, cfg.extrinsic_drift_cm_deg, drift_rng(cfg.seed, rank, step))
@@ -461,15 +495,7 @@ def train(cfg: TrainConfig) -> TrainResult:
             rate = samples / max(time.perf_counter() - t0, 1e-9)
             bar.update(1)
             bar.set_postfix(loss=f"{last_loss:.4f}", samples_s=f"{rate:.1f}")
-            row: dict[str, Any] = {}
-            if step % cfg.log_every == 0 or step == stop_at:
-                row = {
-                    "step": step,
-                    "epoch": epoch,
-                    "loss": last_loss,
-                    "lr": scheduler.get_last_lr()[0],
-                    "samples_per_s": rate,
-                }
+            row = _log_row(cfg, step, epoch, stop_at, last_loss, scheduler.get_last_lr()[0], rate)
             if main and val_ds is not None and (step % cfg.val_every == 0 or step == total):
                 with _ema_weights(ema, unwrapped):
                     val = validation_loss(unwrapped, val_ds, cfg.batch_size, cfg.seed, autocast)
@@ -483,15 +509,11 @@ def train(cfg: TrainConfig) -> TrainResult:
     bar.close()
     checkpoint()
     seconds = time.perf_counter() - t0
-    finished = step >= total
-    policy_dir = None
     if main:
-        policy_dir = cfg.policy_dir
         with _ema_weights(ema, unwrapped):
-            _save_policy_atomically(unwrapped, policy_dir)
+            _save_policy_atomically(unwrapped, cfg.policy_dir)
         write_loss_plot(metrics.path, out / "loss.png", cfg.policy.prediction_type)
     metrics.close()
     accelerator.wait_for_everyone()
-    return TrainResult(
-        policy_dir, step, total, last_loss, val, seconds, samples / max(seconds, 1e-9), finished, unwrapped
-    )
+    policy_dir, rate = cfg.policy_dir if main else None, samples / max(seconds, 1e-9)
+    return TrainResult(policy_dir, step, total, last_loss, val, seconds, rate, step >= total, unwrapped)
