@@ -183,7 +183,7 @@ class Camera:
         R, t = self.T_cam_world[:3, :3], self.T_cam_world[:3, 3]
         return -R.T @ t
 
-    def _constants(self, dtype: torch.dtype, device: torch.device) -> ProjectionConstants:
+    def projection_constants(self, dtype: torch.dtype, device: torch.device) -> ProjectionConstants:
         """Projection constants in (dtype, device); cached unless the camera is being differentiated."""
         T_cam_world = self.T_cam_world  # raises for an intrinsics-only camera
         differentiable = (
@@ -225,7 +225,7 @@ class Camera:
             raise CameraError(f"camera {self.name!r}: points must have shape (..., 3), got {tuple(points.shape)}")
         if not points.is_floating_point():
             points = points.to(torch.float64)
-        uv, depth, visible = project_with(points, self._constants(points.dtype, points.device))
+        uv, depth, visible = project_with(points, self.projection_constants(points.dtype, points.device))
         if as_numpy:
             return uv.numpy(), depth.numpy(), visible.numpy()
         return uv, depth, visible

@@ -283,7 +283,7 @@ class DiffusionPolicy(nn.Module):
         if compile_step:
             if self.encoder.uses_camera:  # cache the projection constants as floats now, so that the
                 # compiled encode finds them cached rather than breaking its graph at Tensor.item()
-                self.encoder.camera._constants(torch.float32, self.action_centre.device)
+                self.encoder.camera.projection_constants(torch.float32, self.action_centre.device)
             self.encoder.encode = torch.compile(self.encoder.encode, dynamic=False)
             self._compiled_denoise = torch.compile(self._denoise, dynamic=False)
         elif compile_unet:
