@@ -34,6 +34,8 @@ RMS_WARNING_RATIO = 3.0
 #: residual in mm is no criterion: PnP depth moves by millimetres with sub-pixel noise).
 HOPELESS_RMS_PX = 10.0
 HOPELESS_RESIDUAL_DEG = 5.0
+#: OpenCV's closed-form hand-eye solvers (cv2.CALIB_HAND_EYE_<NAME>).
+HAND_EYE_METHODS = ("tsai", "park", "horaud", "daniilidis")
 HINT = (
     "check the joint order (joint_names in the joints file must name the values in each row) and the intrinsics "
     "(a camera file calibrated for this camera at this image size)"
@@ -275,20 +277,14 @@ def hand_eye_from_detections(
     T_cam_board, rms_views = [T for T, _ in pnp], [rms for _, rms in pnp]
     # Eye-to-hand: feed base->gripper (inverse FK) as "gripper2base"; the result is cam->base.
     T_ee_base = [invert_T(T) for T in T_base_ee]
-    methods = {
-        "tsai": cv2.CALIB_HAND_EYE_TSAI,
-        "park": cv2.CALIB_HAND_EYE_PARK,
-        "horaud": cv2.CALIB_HAND_EYE_HORAUD,
-        "daniilidis": cv2.CALIB_HAND_EYE_DANIILIDIS,
-    }
-    if method not in methods:
-        raise CalibrationError(f"unknown hand-eye method {method!r}; choose one of {sorted(methods)}")
+    if method not in HAND_EYE_METHODS:
+        raise CalibrationError(f"unknown hand-eye method {method!r}; choose one of {sorted(HAND_EYE_METHODS)}")
     R_cam2base, t_cam2base = cv2.calibrateHandEye(
         [T[:3, :3] for T in T_ee_base],
         [T[:3, 3] for T in T_ee_base],
         [T[:3, :3] for T in T_cam_board],
         [T[:3, 3] for T in T_cam_board],
-        method=methods[method],
+        method=getattr(cv2, f"CALIB_HAND_EYE_{method.upper()}"),
     )
     R_cam2base = np.asarray(R_cam2base, dtype=np.float64)
     if not np.all(np.isfinite(R_cam2base)) or np.linalg.det(R_cam2base) < 0.5:
@@ -302,7 +298,8 @@ def hand_eye_from_detections(
     opencv_camera = camera.with_extrinsics(T_cam_base)
     result_camera, result_board = opencv_camera, T_ee_board
     refinement: RefinementResult | JointRefinementResult | None = None
-    rms_cv = hand_eye_rms_px(robot, q, corners, ids, board.object_points(), opencv_camera, T_ee_board, arm)
+    views = (robot, q, corners, ids, board.object_points())  # the hand-eye views, as the refinements take them
+    rms_cv = hand_eye_rms_px(*views, opencv_camera, T_ee_board, arm)
     rms_result = rms_cv
     if refine and intrinsics_session is not None:
         names = intrinsics_session.used
@@ -311,17 +308,11 @@ def hand_eye_from_detections(
             raise CalibrationError(f"intrinsics session: no detections/board poses for views {missing}")
         # Extrinsics first (fixed intrinsics): a start close to the optimum, and the hand-eye
         # residual scale (detection plus joint-reading noise) that weighs the two sessions.
-        start = refine_hand_eye(
-            robot, q, corners, ids, board.object_points(), camera, T_cam_base, T_ee_board, False, arm, verbose=verbose
-        )
+        start = refine_hand_eye(*views, camera, T_cam_base, T_ee_board, False, arm, verbose=verbose)
         if start.rms_after_px > start.rms_before_px:
             start = RefinementResult(T_cam_base, T_ee_board, camera.K.numpy(), rms_cv, rms_cv, 0)
         refinement = refine_intrinsics_and_hand_eye(
-            robot,
-            q,
-            corners,
-            ids,
-            board.object_points(),
+            *views,
             camera,
             start.T_cam_base,
             start.T_ee_board,
@@ -336,19 +327,7 @@ def hand_eye_from_detections(
             result_camera, result_board = refinement.camera, refinement.T_ee_board
             rms_result = refinement.rms_after_px
     elif refine:
-        refinement = refine_hand_eye(
-            robot,
-            q,
-            corners,
-            ids,
-            board.object_points(),
-            camera,
-            T_cam_base,
-            T_ee_board,
-            refine_intrinsics,
-            arm,
-            verbose=verbose,
-        )
+        refinement = refine_hand_eye(*views, camera, T_cam_base, T_ee_board, refine_intrinsics, arm, verbose=verbose)
         if refinement.rms_after_px <= refinement.rms_before_px:  # never worse than OpenCV's answer
             K = refinement.K if refine_intrinsics else camera.K.numpy()
             result_camera = Camera(K, refinement.T_cam_base, camera.width, camera.height, camera.dist, camera.name)

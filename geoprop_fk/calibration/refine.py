@@ -46,25 +46,15 @@ def _rotvec_to_matrix(w: torch.Tensor) -> torch.Tensor:
     return torch.eye(3, dtype=w.dtype) + A * K + B * (K @ K)
 
 
-def _rotvec_to_matrices(w: torch.Tensor) -> torch.Tensor:
-    """:func:`_rotvec_to_matrix` for a batch of rotation vectors (N, 3) -> (N, 3, 3)."""
-    th2 = (w * w).sum(-1)
-    small = th2 < 1e-8
-    th2_safe = torch.where(small, torch.ones_like(th2), th2)
-    th = torch.sqrt(th2_safe)
-    A = torch.where(small, 1 - th2 / 6 + th2 * th2 / 120, torch.sin(th) / th)
-    B = torch.where(small, 0.5 - th2 / 24 + th2 * th2 / 720, (1 - torch.cos(th)) / th2_safe)
-    zero = torch.zeros_like(w[:, 0])
-    K = torch.stack(
-        (
-            torch.stack((zero, -w[:, 2], w[:, 1]), -1),
-            torch.stack((w[:, 2], zero, -w[:, 0]), -1),
-            torch.stack((-w[:, 1], w[:, 0], zero), -1),
-        ),
-        -2,
-    )
-    eye = torch.eye(3, dtype=w.dtype).expand_as(K)
-    return eye + A[:, None, None] * K + B[:, None, None] * (K @ K)
+#: :func:`_rotvec_to_matrix` for a batch of rotation vectors (N, 3) -> (N, 3, 3) (the same values per row).
+_rotvec_to_matrices = torch.func.vmap(_rotvec_to_matrix)
+
+
+def _shifted_K(K0: torch.Tensor, d: torch.Tensor) -> torch.Tensor:
+    """``K0`` (3, 3) with fx, fy, cx, cy moved by ``d`` (4,) (differentiable in ``d``)."""
+    row0 = torch.stack((K0[0, 0] + d[0], K0[0, 1], K0[0, 2] + d[2]))
+    row1 = torch.stack((K0[1, 0], K0[1, 1] + d[1], K0[1, 2] + d[3]))
+    return torch.stack((row0, row1, K0[2]))
 
 
 def _update(T0: torch.Tensor, xi: torch.Tensor) -> torch.Tensor:
@@ -123,15 +113,7 @@ def refine_hand_eye(
     def residual(theta: torch.Tensor) -> torch.Tensor:
         T_cam = _update(T_cam0, theta[:6])
         T_board = _update(T_board0, theta[6:12])
-        K = K0
-        if refine_intrinsics:
-            K = torch.stack(
-                (
-                    torch.stack((K0[0, 0] + theta[12], K0[0, 1], K0[0, 2] + theta[14])),
-                    torch.stack((K0[1, 0], K0[1, 1] + theta[13], K0[1, 2] + theta[15])),
-                    K0[2],
-                )
-            )
+        K = _shifted_K(K0, theta[12:16]) if refine_intrinsics else K0
         world = (T_ee[view_idx] @ (T_board @ p_board.T).T[..., None])[..., 0]  # (M, 4)
         uv, _, _ = project_points(world[:, :3], K, T_cam, camera.width, camera.height, dist)
         return (uv - target).reshape(-1)
@@ -141,12 +123,7 @@ def refine_hand_eye(
     with torch.no_grad():
         T_cam = _update(T_cam0, theta[:6]).numpy()
         T_board = _update(T_board0, theta[6:12]).numpy()
-        K = K0.clone()
-        if refine_intrinsics:
-            K[0, 0] += theta[12]
-            K[1, 1] += theta[13]
-            K[0, 2] += theta[14]
-            K[1, 2] += theta[15]
+        K = _shifted_K(K0, theta[12:16]) if refine_intrinsics else K0.clone()
     return RefinementResult(T_cam, T_board, K.numpy(), rms_before, float(np.sqrt(cost / len(target))), it)
 
 
@@ -230,7 +207,6 @@ def refine_intrinsics_and_hand_eye(
     arm: int = 0,
     max_iterations: int = 50,
     verbose: bool = False,
-    intrinsics_board_points: np.ndarray | None = None,
     sigma_px: tuple[float, float] | None = None,
 ) -> JointRefinementResult:
     """LM over both sessions: fx, fy, cx, cy, the estimated distortion terms, ``T_cam_base``,
@@ -244,7 +220,6 @@ def refine_intrinsics_and_hand_eye(
         T_cam_base / T_ee_board: initial hand-eye estimates (4, 4).
         intrinsics_corners / intrinsics_ids / intrinsics_T_cam_board: the intrinsics session's
             detections and initial board poses (4, 4) per view (from the intrinsics calibration).
-        intrinsics_board_points: the intrinsics capture's board corners (default: ``board_points``).
         sigma_px: (hand-eye, intrinsics) residual scales in px: each session's residuals are
             divided by its scale (maximum likelihood for Gaussian errors), so a session with noisy
             detections or joint readings cannot drag the intrinsics away from a clean board
@@ -261,9 +236,8 @@ def refine_intrinsics_and_hand_eye(
     he_view = torch.cat([torch.full((len(i),), v, dtype=torch.long) for v, i in enumerate(ids)])
     he_p = he_pts[torch.as_tensor(np.concatenate(ids), dtype=torch.long)]  # (M, 3)
     he_target = torch.as_tensor(np.concatenate(corners), dtype=dt)
-    in_pts = torch.as_tensor(board_points if intrinsics_board_points is None else intrinsics_board_points, dtype=dt)
     in_view = torch.cat([torch.full((len(i),), v, dtype=torch.long) for v, i in enumerate(intrinsics_ids)])
-    in_p = in_pts[torch.as_tensor(np.concatenate(intrinsics_ids), dtype=torch.long)]
+    in_p = he_pts[torch.as_tensor(np.concatenate(intrinsics_ids), dtype=torch.long)]
     in_target = torch.as_tensor(np.concatenate(intrinsics_corners), dtype=dt)
     n_views = len(intrinsics_T_cam_board)
     T_in0 = torch.as_tensor(np.asarray(intrinsics_T_cam_board, dtype=np.float64))  # (W, 4, 4)
@@ -275,13 +249,7 @@ def refine_intrinsics_and_hand_eye(
     n = o_in + 6 * n_views
 
     def intrinsics(theta: torch.Tensor) -> tuple[torch.Tensor, list[torch.Tensor]]:
-        K = torch.stack(
-            (
-                torch.stack((K0[0, 0] + theta[o_K], K0[0, 1], K0[0, 2] + theta[o_K + 2])),
-                torch.stack((K0[1, 0], K0[1, 1] + theta[o_K + 1], K0[1, 2] + theta[o_K + 3])),
-                K0[2],
-            )
-        )
+        K = _shifted_K(K0, theta[o_K : o_K + 4])
         coeffs = list(dist0.unbind())
         for j, i in enumerate(free):
             coeffs[i] = dist0[i] + theta[o_d + j]
