@@ -39,7 +39,7 @@ KINDS = {"translation": ("cm", TRANSLATION_AXES), "rotation": ("deg", ROTATION_A
 POINT_COLUMNS = ("policy", "kind", "axis", "magnitude", "unit")
 #: Columns of :func:`paired_drift_differences`: success at the point minus the reference's, on
 #: the same episodes, with its 95% bootstrap interval (fractions, not points).
-DIFFERENCE_COLUMNS = ("policy", "kind", "axis", "magnitude", "unit", "reference", "diff", "diff_lo", "diff_hi")
+DIFFERENCE_COLUMNS = (*POINT_COLUMNS, "reference", "diff", "diff_lo", "diff_hi")
 
 
 @dataclass(frozen=True)
@@ -100,10 +100,6 @@ def projection_shift(camera: Any, points_world: Any, point: DriftPoint) -> np.nd
     return (uv1 - uv0).norm(dim=-1).numpy()
 
 
-def _round_sig(x: float, digits: int = 2) -> float:
-    return float(f"{x:.{digits}g}")
-
-
 def drift_grid_in_cells(
     camera: Any,
     points_world: Any,
@@ -141,14 +137,9 @@ def drift_grid_in_cells(
                 for _ in range(40):
                     mid = (lo + hi) / 2
                     lo, hi = (mid, hi) if median_cells(mid) < target else (lo, mid)
-                magnitudes.append(_round_sig(hi))
+                magnitudes.append(float(f"{hi:.2g}"))  # two significant digits
             out += [DriftPoint(kind, axis, m) for m in dict.fromkeys(magnitudes)]
     return out
-
-
-def _setting_key(setting: DriftSetting) -> tuple[float, ...]:
-    t, r = setting.translation_m, setting.rotation_deg
-    return (*np.round(np.asarray(t, dtype=float), 12), *np.round(np.asarray(r, dtype=float), 12))
 
 
 def policy_fingerprint(policy: Any) -> str:
@@ -204,10 +195,6 @@ def _load_point(path: Path, request: dict[str, Any]) -> Any | None:
             "Use another results_dir, or remove the file to evaluate the point again"
         )
     return result
-
-
-def _save_point(path: Path, request: dict[str, Any], result: Any) -> None:
-    write_json_atomically(path, {"request": request, "result": result.to_dict()})
 
 
 def sweep_drifts(
@@ -276,7 +263,10 @@ def sweep_drifts(
     rows = []
     for point in points:
         setting = point.setting()
-        key = _setting_key(setting)
+        key = (
+            *np.round(np.asarray(setting.translation_m, float), 12),
+            *np.round(np.asarray(setting.rotation_deg, float), 12),
+        )
         if key not in cache:
             path = Path(results_dir) / point_file_name(setting) if results_dir is not None else None
             point_request = {**request, "drift": setting.to_dict()}  # two drifts sharing a rounded name differ here
@@ -284,7 +274,7 @@ def sweep_drifts(
             if saved is None:
                 saved = evaluate(policy, env_kind, task, n_episodes, drift=setting, **evaluate_kwargs)
                 if path is not None:
-                    _save_point(path, point_request, saved)
+                    write_json_atomically(path, {"request": point_request, "result": saved.to_dict()})
             cache[key] = saved
         res = cache[key]
         where = {"policy": label, "kind": point.kind, "axis": point.axis, "magnitude": point.magnitude}
@@ -336,18 +326,9 @@ def paired_drift_differences(
                 f"{ref.size}; paired differences need the same episodes"
             )
         d = paired_difference(at, ref, n_boot=n_boot)
+        where = {c: row[c] for c in POINT_COLUMNS}  # "policy" is ``policy``: ``ours`` holds its rows only
         rows.append(
-            {
-                "policy": policy,
-                "kind": row["kind"],
-                "axis": row["axis"],
-                "magnitude": row["magnitude"],
-                "unit": row["unit"],
-                "reference": f"{ref_label} at zero drift",
-                "diff": d.diff,
-                "diff_lo": d.low,
-                "diff_hi": d.high,
-            }
+            {**where, "reference": f"{ref_label} at zero drift", "diff": d.diff, "diff_lo": d.low, "diff_hi": d.high}
         )
     return pd.DataFrame(rows, columns=list(DIFFERENCE_COLUMNS))
 

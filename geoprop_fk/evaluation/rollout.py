@@ -140,6 +140,10 @@ def evaluate_policy(
     from tqdm import tqdm
 
     t0 = time.perf_counter()
+    if video_path is not None:
+        from .video import check_video_path
+
+        video_path = check_video_path(video_path)  # before the episodes, not after them
     policy, source, task = _checked_policy(policy, env_kind, task, n_episodes, n_envs, max_steps, image_size)
     cameras = _resolve_cameras(policy, camera, drift)
     if device is not None:

@@ -43,21 +43,6 @@ def policy_view(image_rgb: np.ndarray, raw_camera: Camera, policy: Any) -> tuple
     return np.ascontiguousarray(img), policy_camera(raw_camera, cfg.image_size, cfg.crop_size)
 
 
-def annotated_frames(
-    frames: list[tuple[np.ndarray, np.ndarray]], raw_camera: Camera, policy: Any, scale: int = 4
-) -> list[np.ndarray]:
-    """(raw image (H, W, 3), EE positions (A, 3)) per step -> overlay images at ``scale``."""
-    from ..viz import overlay_for_camera
-
-    out = []
-    grid: FeatureGrid | None = getattr(policy.encoder, "target_grid", None)
-    for image, ee_world in frames:
-        view, camera = policy_view(image, raw_camera, policy)
-        g = grid or FeatureGrid.resnet(16, view.shape[1], view.shape[0])
-        out.append(overlay_for_camera(view, camera, ee_world, g, scale))
-    return out
-
-
 def write_episode_video(
     path: str | Path,
     frames: list[tuple[np.ndarray, np.ndarray]],
@@ -66,13 +51,20 @@ def write_episode_video(
     fps: int = 20,
     scale: int = 4,
 ) -> Path:
-    """Write ``.mp4``/``.gif`` (every frame) or ``.png`` (a strip of 8 frames, evenly spaced)."""
+    """Write ``.mp4``/``.gif`` (every frame) or ``.png`` (a strip of 8 frames, evenly spaced) of
+    (raw image (H, W, 3), EE positions (A, 3)) per step, drawn at ``scale``."""
+    from ..viz import overlay_for_camera, save_png
+
     path = check_video_path(path)
-    images = annotated_frames(frames, raw_camera, policy, scale)
+    grid: FeatureGrid | None = getattr(policy.encoder, "target_grid", None)
+    images = []
+    for image, ee_world in frames:
+        view, camera = policy_view(image, raw_camera, policy)
+        images.append(
+            overlay_for_camera(view, camera, ee_world, grid or FeatureGrid.resnet(16, *view.shape[1::-1]), scale)
+        )
     path.parent.mkdir(parents=True, exist_ok=True)
     if path.suffix.lower() == ".png":
-        from ..viz import save_png
-
         idx = np.unique(np.linspace(0, len(images) - 1, min(STRIP_FRAMES, len(images))).round().astype(int))
         return save_png(path, np.concatenate([images[i] for i in idx], axis=1))
     import imageio.v2 as imageio
