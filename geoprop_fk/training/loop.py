@@ -114,13 +114,9 @@ def _check_joint_order(policy: DiffusionPolicy, store: EpisodeStore) -> None:
         )
 
 
-def _rows(store: EpisodeStore, episodes: list[int]) -> np.ndarray:
-    slices = store.episode_slices()
-    return np.concatenate([np.arange(slices[e].start, slices[e].stop) for e in episodes])
-
-
-def proprio_stats(policy: DiffusionPolicy, dataset: DemoWindowDataset, rows: np.ndarray) -> dict[str, np.ndarray]:
-    """Min/max of the proprio vector (A*8,) over the training frames."""
+def proprio_stats(policy: DiffusionPolicy, dataset: DemoWindowDataset) -> dict[str, np.ndarray]:
+    """Min/max of the proprio vector (A*8,) over the dataset's frames."""
+    rows = np.array([t for t, *_ in dataset.index])  # one sample per frame of its episodes
     if policy.config.state_mode == "joint":
         assert policy.encoder.robot is not None
         p = policy.encoder.robot.proprio(torch.as_tensor(dataset.data["qpos"][rows], dtype=torch.float32))
@@ -168,7 +164,7 @@ def build_policy(cfg: TrainConfig) -> tuple[DiffusionPolicy, DemoWindowDataset, 
     else:
         policy.set_action_stats(train_ds.stats["action"])
     if policy.encoder.uses_state:
-        stats = proprio_stats(policy, train_ds, _rows(store, train_eps))
+        stats = proprio_stats(policy, train_ds)
         policy.encoder.set_state_normalisation(stats["min"], stats["max"])
     return policy, train_ds, val_ds
 
@@ -324,14 +320,6 @@ class _Metrics:
 
 
 # ---------------------------------------------------------------------------- the loop
-def _batches(dataset: DemoWindowDataset, batches: list[list[int]], workers: int) -> Iterator[dict[str, torch.Tensor]]:
-    # pinned host memory makes the copies to a GPU asynchronous; on a CPU-only machine it is moot
-    loader = torch.utils.data.DataLoader(
-        dataset, batch_sampler=batches, num_workers=workers, pin_memory=torch.cuda.is_available()
-    )
-    yield from loader
-
-
 @torch.no_grad()
 def validation_loss(
     policy: DiffusionPolicy, dataset: DemoWindowDataset, batch_size: int, seed: int, autocast: Any
@@ -480,7 +468,11 @@ def train(cfg: TrainConfig) -> TrainResult:
     while step < stop_at:
         epoch, offset = divmod(step, run.steps_per_epoch)
         batches = epoch_batches(len(train_ds), cfg.batch_size, world, rank, cfg.seed, epoch)[offset:]
-        for batch in _batches(train_ds, batches, cfg.num_workers):
+        # pinned host memory makes the copies to a GPU asynchronous; on a CPU-only machine it is moot
+        pin = torch.cuda.is_available()
+        for batch in torch.utils.data.DataLoader(
+            train_ds, batch_sampler=batches, num_workers=cfg.num_workers, pin_memory=pin
+        ):
             batch = extrinsic_drift_batch(unwrapped, batch, cfg.extrinsic_drift_cm_deg, drift_rng(cfg.seed, rank, step))
             with autocast():
                 loss = model(batch, step_generator(cfg.seed, rank, step))
