@@ -7,6 +7,8 @@ import it themselves through ``register_third_party_plugins`` once the distribut
 finds the checkpoints through the loader this distribution registers (``bridge.load_for_geoprop``).
 """
 
+import importlib
+
 from .configuration_geoprop_diffusion import GeopropDiffusionConfig
 
 __all__ = [
@@ -18,17 +20,16 @@ __all__ = [
 ]
 
 
-def __getattr__(name: str):  # the policy and processors load on first use (the config is enough to register)
-    if name == "GeopropDiffusionPolicy":
-        from .modeling_geoprop_diffusion import GeopropDiffusionPolicy
+#: name -> module of what loads on first use (the config alone registers the policy type)
+_LAZY = {
+    "GeopropDiffusionPolicy": ".modeling_geoprop_diffusion",
+    "LeRobotPolicyBridge": ".bridge",
+    "load_for_geoprop": ".bridge",
+    "make_geoprop_diffusion_pre_post_processors": ".processor_geoprop_diffusion",
+}
 
-        return GeopropDiffusionPolicy
-    if name in ("LeRobotPolicyBridge", "load_for_geoprop"):
-        from . import bridge
 
-        return getattr(bridge, name)
-    if name == "make_geoprop_diffusion_pre_post_processors":
-        from .processor_geoprop_diffusion import make_geoprop_diffusion_pre_post_processors
-
-        return make_geoprop_diffusion_pre_post_processors
+def __getattr__(name: str) -> object:
+    if name in _LAZY:
+        return getattr(importlib.import_module(_LAZY[name], __name__), name)
     raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

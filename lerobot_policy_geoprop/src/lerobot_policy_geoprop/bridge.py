@@ -25,7 +25,7 @@ from geoprop_fk.data import image_key
 from geoprop_fk.exceptions import GeoPropError
 from geoprop_fk.policy import ObservationHistory, executed_actions
 
-from .state_map import joint_map
+from .state_map import BoundStateMap
 
 if TYPE_CHECKING:
     import torch
@@ -60,10 +60,10 @@ class LeRobotPolicyBridge:
         cfg = policy.config
         if cfg.robot is None:
             raise GeoPropError("the LeRobot policy names no robot spec (config.robot); the tabletop needs one")
-        self.state_map = joint_map(cfg.robot, cfg.state_names)
+        self.state_map = BoundStateMap(cfg.robot, cfg.state_names)
         if cfg.action_names is None:
             raise GeoPropError("the LeRobot policy stores no action names; cannot map its actions to joint targets")
-        self.action_map = joint_map(cfg.robot, cfg.action_names)
+        self.action_map = BoundStateMap(cfg.robot, cfg.action_names)
         if len(cfg.action_names) != cfg.action_feature.shape[0]:
             raise GeoPropError(
                 f"action names {cfg.action_names} do not match the action size {cfg.action_feature.shape}"
@@ -162,28 +162,15 @@ class LeRobotPolicyBridge:
         import torch
 
         with torch.no_grad():
-            return self._predict_action(batch, camera, generator, noise)
-
-    def _predict_action(
-        self,
-        batch: dict[str, torch.Tensor],
-        camera: Camera | None,
-        generator: torch.Generator | None,
-        noise: torch.Tensor | None,
-    ) -> torch.Tensor:
-        import torch
-
-        observation = self.preprocessor(self.lerobot_batch(batch))
-        if "valid" in batch:
-            observation["observation.state_valid"] = torch.as_tensor(batch["valid"]).to(
-                observation["observation.state"].device
-            )
-        if noise is None:
-            B = len(batch["qpos"])
-            noise = torch.randn(B, self.config.action_horizon, self.config.action_dim, generator=generator)
-        device = observation["observation.state"].device
-        chunk = self.policy.predict_window_chunk(observation, noise=noise.to(device), camera=camera)
-        actions = self.postprocessor(chunk)
+            observation = self.preprocessor(self.lerobot_batch(batch))
+            device = observation["observation.state"].device
+            if "valid" in batch:
+                observation["observation.state_valid"] = torch.as_tensor(batch["valid"]).to(device)
+            if noise is None:
+                B = len(batch["qpos"])
+                noise = torch.randn(B, self.config.action_horizon, self.config.action_dim, generator=generator)
+            chunk = self.policy.predict_window_chunk(observation, noise=noise.to(device), camera=camera)
+            actions = self.postprocessor(chunk)
         return torch.as_tensor(self.action_map.to_robot(actions.double()), dtype=torch.float32)
 
     def executed_actions(self, chunk: torch.Tensor) -> torch.Tensor:

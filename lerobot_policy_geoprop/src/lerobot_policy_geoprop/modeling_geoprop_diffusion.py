@@ -41,7 +41,7 @@ from geoprop_fk.nn.encoder_base import StateVisionEncoder
 from geoprop_fk.policy import NormalisedOffsets, PolicyView, executed_actions, proprio_range, state_tail
 
 from .configuration_geoprop_diffusion import GeopropDiffusionConfig
-from .state_map import dataset_camera, dataset_robot, joint_map
+from .state_map import BoundStateMap, dataset_camera, dataset_robot
 
 #: Batch key of the full state window (B, Th, S) the encoder reads (``observation.state`` keeps To).
 STATE_WINDOW = "observation.state_window"
@@ -79,7 +79,7 @@ class GeopropDiffusionModel(DiffusionModel):
             raise ValueError("config.state_names (the dataset's observation.state names) must be set")
         if config.robot is None and self.encoder.uses_state:
             raise ValueError(f"encoder {config.encoder!r} needs a robot spec: set robot (a spec name or YAML path)")
-        self.state_map = joint_map(config.robot, names) if config.robot is not None else None
+        self.state_map = BoundStateMap(config.robot, names) if config.robot is not None else None
         self.unet = DiffusionConditionalUnet1d(config, global_cond_dim=self.encoder.flat_dim(config.n_obs_steps))
         if config.compile_model:
             self.unet = torch.compile(self.unet, mode=config.compile_mode)
@@ -265,13 +265,9 @@ class GeopropDiffusionPolicy(DiffusionPolicy):
         batch = self._windows(batch)
         cond = self.diffusion.global_condition(batch, camera=camera)
         chunk = self.diffusion.conditional_sample(cond.shape[0], global_cond=cond, noise=noise)
-        return self._absolute(chunk, batch)
-
-    def _absolute(self, actions: Tensor, batch: dict[str, Tensor]) -> Tensor:
-        """Model output (B, T, A) -> normalised absolute actions (what the post-processor takes)."""
-        if not self.config.relative_actions:
-            return actions
-        return self.relative.from_offsets(actions, batch[OBS_STATE][:, -1])
+        if not self.config.relative_actions:  # else the offsets -> normalised absolute actions
+            return chunk
+        return self.relative.from_offsets(chunk, batch[OBS_STATE][:, -1])
 
     # ------------------------------------------------------------------ save / load
     def _save_pretrained(self, save_directory: Path) -> None:

@@ -9,32 +9,9 @@ builds these same pipelines through LeRobot's diffusion factory; this module is 
 that LeRobot's naming convention (``make_<type>_pre_post_processors`` in ``processor_*.py``) names.
 """
 
-from __future__ import annotations
-
-from typing import Any
-
-import torch
 from lerobot.policies.diffusion.processor_diffusion import make_diffusion_pre_post_processors
-from lerobot.processor import PolicyAction, PolicyProcessorPipeline
 
-from .configuration_geoprop_diffusion import GeopropDiffusionConfig
-
-
-def make_geoprop_diffusion_pre_post_processors(
-    config: GeopropDiffusionConfig,
-    dataset_stats: dict[str, dict[str, torch.Tensor]] | None = None,
-) -> tuple[
-    PolicyProcessorPipeline[dict[str, Any], dict[str, Any]],
-    PolicyProcessorPipeline[PolicyAction, PolicyAction],
-]:
-    """(pre-processor, post-processor) of a ``geoprop_diffusion`` policy.
-
-    Args:
-        config: the policy config (features and ``normalization_mapping`` set).
-        dataset_stats: LeRobot's dataset statistics (``dataset.meta.stats``).
-
-    Returns:
-        LeRobot's diffusion pipelines: rename, batch, device, normalise (actions only) / un-normalise
-        actions, to CPU.
-    """
-    return make_diffusion_pre_post_processors(config, dataset_stats=dataset_stats)
+#: (pre-processor, post-processor) of a ``geoprop_diffusion`` policy from ``(config,
+#: dataset_stats=...)``: LeRobot's diffusion pipelines (rename, batch, device, normalise the actions
+#: only, un-normalise them, to CPU), under the name LeRobot's plugin convention looks up.
+make_geoprop_diffusion_pre_post_processors = make_diffusion_pre_post_processors

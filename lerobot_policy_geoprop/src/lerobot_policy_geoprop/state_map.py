@@ -44,10 +44,6 @@ class BoundStateMap:
         return values[..., columns]
 
 
-def joint_map(robot: str | Path, names: Sequence[str]) -> BoundStateMap:
-    return BoundStateMap(robot, names)
-
-
 def dataset_metadata(meta: Any) -> dict[str, Any] | None:
     """geoprop-fk's ``meta/geoprop.json`` of a LeRobotDatasetMetadata (None when absent)."""
     root = getattr(meta, "root", None)
