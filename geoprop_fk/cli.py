@@ -37,18 +37,12 @@ USER_ERRORS = (GeoPropError, FileNotFoundError)
 
 
 # ---------------------------------------------------------------- validation (before any work)
-def _positive(args: argparse.Namespace, *names: str) -> None:
+def _at_least(args: argparse.Namespace, low: int, *names: str) -> None:
+    """Refuse a flag below ``low`` (a flag left out, None, passes)."""
     for name in names:
         value = getattr(args, name)
-        if value < 1:
-            raise GeoPropError(f"--{name} must be >= 1, got {value}")
-
-
-def _non_negative(args: argparse.Namespace, *names: str) -> None:
-    for name in names:
-        value = getattr(args, name)
-        if value < 0:
-            raise GeoPropError(f"--{name} must be >= 0, got {value}")
+        if value is not None and value < low:
+            raise GeoPropError(f"--{name.replace('_', '-')} must be >= {low}, got {value}")
 
 
 def _check_robot(robot: str) -> None:
@@ -58,12 +52,8 @@ def _check_robot(robot: str) -> None:
 
 
 def _validate_demo(args: argparse.Namespace) -> None:
-    _positive(args, "n", "size", "envs")
-    for name in ("demos", "train_steps", "episodes", "image_size", "crop", "batch_size"):
-        value = getattr(args, name)
-        if value is not None and value < 1:
-            raise GeoPropError(f"--{name.replace('_', '-')} must be >= 1, got {value}")
-    _non_negative(args, "steps")
+    _at_least(args, 1, "n", "size", "envs", "demos", "train_steps", "episodes", "image_size", "crop", "batch_size")
+    _at_least(args, 0, "steps")
     _check_robot(args.robot)
     check_task("tabletop", args.task)
     from .policy.config import PREDICTION_TYPES
@@ -76,7 +66,7 @@ def _validate_demo(args: argparse.Namespace) -> None:
 
 
 def _validate_collect(args: argparse.Namespace) -> None:
-    _positive(args, "n", "size")
+    _at_least(args, 1, "n", "size")
     if args.overwrite and args.append:
         raise GeoPropError("--overwrite and --append exclude each other: replace the dataset or add to it")
     if args.env == "tabletop":
@@ -92,8 +82,8 @@ def _validate_collect(args: argparse.Namespace) -> None:
 
 
 def _validate_overlay(args: argparse.Namespace) -> None:
-    _positive(args, "size")
-    _non_negative(args, "steps")
+    _at_least(args, 1, "size")
+    _at_least(args, 0, "steps")
     if args.env == "tabletop":
         _check_robot(args.robot)
     check_task(args.env, args.task)

@@ -92,11 +92,6 @@ class Backbone(nn.Module):
         """Feature grid of every level for an input image size."""
         raise NotImplementedError
 
-    @property
-    def sampling_stride(self) -> int:
-        """Stride in pixels of the sampling level's cells."""
-        raise NotImplementedError
-
     def set_sampling_stride(self, stride: int | None) -> None:
         """Sample (and aggregate onto) the level of stride ``stride`` (None: the default)."""
         raise NotImplementedError
@@ -208,10 +203,6 @@ class ResNetBackbone(Backbone):
         self.sampling_level = 2
         self.set_global_pool(None)
 
-    @property
-    def sampling_stride(self) -> int:
-        return self.strides[self.sampling_level]
-
     def set_sampling_stride(self, stride: int | None) -> None:
         """The paper samples stride 16 (14 x 14 cells at 224 px, the default); a small crop keeps
         that cell density at stride 8 or 4 (14 x 14 cells at 56 px with stride 4)."""
@@ -270,10 +261,6 @@ class ViTBackbone(Backbone):
         self.channels = (dim,) * len(self.layers)
         self.sampling_level = len(self.layers) - 1
         self.set_global_pool(None)
-
-    @property
-    def sampling_stride(self) -> int:
-        return self.patch
 
     def set_sampling_stride(self, stride: int | None) -> None:
         if stride is not None and stride != self.patch:
