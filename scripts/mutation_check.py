@@ -45,7 +45,7 @@ MUTATIONS = (
     Mutation(
         "drop-the-success-count",
         "geoprop_fk/evaluation/rollout.py",
-        'success = bool(terminated[i]) or bool(np.asarray(info.get("success", [False] * n_envs))[i])',
+        'success = bool(terminated[i]) or bool(np.asarray(info.get("success", [False] * self.n_envs))[i])',
         "success = False",
         ("tests/test_evaluation.py",),
     ),
@@ -72,16 +72,16 @@ MUTATIONS = (
     ),
     Mutation(
         "swap-the-plugin-clamp",
-        "lerobot_policy_geoprop/src/lerobot_policy_geoprop/modeling_geoprop_diffusion.py",
-        "return torch.clamp(actions, self.limit_low, self.limit_high)",
-        "return torch.clamp(actions, self.limit_high, self.limit_low)",
+        "geoprop_fk/policy/actions.py",
+        "return clamp_to_limits(actions, self.limit_low, self.limit_high)",
+        "return clamp_to_limits(actions, self.limit_high, self.limit_low)",
         ("tests/test_lerobot_plugin.py",),
     ),
     Mutation(
         "swap-the-policy-clamp",
         "geoprop_fk/policy/diffusion.py",
-        "return torch.clamp(actions + self.action_reference(batch), low, high)",
-        "return torch.clamp(actions + self.action_reference(batch), high, low)",
+        "return clamp_to_limits(actions + self.action_reference(batch), *self.action_limits.unbind(-1))",
+        "return clamp_to_limits(actions + self.action_reference(batch), *self.action_limits.flip(-1).unbind(-1))",
         ("tests/test_policy.py", "tests/test_training.py", "-k", "relative or clamp or limit"),
     ),
 )
