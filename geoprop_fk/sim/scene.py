@@ -182,72 +182,46 @@ def add_robot(spec: mujoco.MjSpec, robot: RobotModel, gains: ActuatorGains) -> N
         joint.armature = gains.armature
         grip = name in gripper_joints
         kp, kv = (gains.kp_gripper, gains.kv_gripper) if grip else (gains.kp_arm, gains.kv_arm)
-        act = spec.add_actuator()
-        act.name = f"act_{name}"
-        act.target = name
-        act.trntype = mujoco.mjtTrn.mjTRN_JOINT
-        act.gaintype = mujoco.mjtGain.mjGAIN_FIXED
-        act.biastype = mujoco.mjtBias.mjBIAS_AFFINE
-        gain = np.zeros(10)
-        gain[0] = kp
-        bias = np.zeros(10)
-        bias[1], bias[2] = -kp, -kv
-        act.gainprm = gain
-        act.biasprm = bias
-        act.ctrllimited = True
-        act.ctrlrange = limits[i]
+        spec.add_actuator(  # a position servo: force = kp (target - q) - kv dq
+            name=f"act_{name}",
+            target=name,
+            trntype=mujoco.mjtTrn.mjTRN_JOINT,
+            gaintype=mujoco.mjtGain.mjGAIN_FIXED,
+            biastype=mujoco.mjtBias.mjBIAS_AFFINE,
+            gainprm=[kp] + [0.0] * 9,
+            biasprm=[0.0, -kp, -kv] + [0.0] * 7,
+            ctrllimited=True,
+            ctrlrange=limits[i],
+        )
     for name, (master, mult, offset) in robot.tree.mimics.items():
         if master in robot.joint_names:
-            eq = spec.add_equality()
-            eq.type = mujoco.mjtEq.mjEQ_JOINT
-            eq.name1, eq.name2 = name, master
-            data = np.zeros(11)
-            data[0], data[1] = offset, mult
-            eq.data = data
+            data = [offset, mult] + [0.0] * 9  # q = offset + mult q_master
+            spec.add_equality(type=mujoco.mjtEq.mjEQ_JOINT, name1=name, name2=master, data=data)
     for body in spec.bodies:
         if body.name and body.name != "world":
             body.gravcomp = 1.0
     for geom in spec.geoms:
         geom.contype, geom.conaffinity = ROBOT_CONTYPE, ROBOT_CONAFFINITY
     for link in robot.ee_links:  # the EE site: a small marker sphere, hidden by default (group 4)
-        site = spec.body(link).add_site()
-        site.name = "ee_marker" if robot.num_arms == 1 else f"ee_marker_{link}"
-        site.type = mujoco.mjtGeom.mjGEOM_SPHERE
-        site.size = [0.006, 0, 0]
-        site.rgba = [1, 0, 0, 1]
-        site.group = 4
+        site_name = "ee_marker" if robot.num_arms == 1 else f"ee_marker_{link}"
+        sphere = mujoco.mjtGeom.mjGEOM_SPHERE
+        spec.body(link).add_site(name=site_name, type=sphere, size=[0.006, 0, 0], rgba=[1, 0, 0, 1], group=4)
 
 
 def add_world(spec: mujoco.MjSpec, cameras: dict[str, CameraSpec]) -> None:
     """Table, floor, lights and cameras."""
     world = spec.worldbody
-    table = world.add_geom()
-    table.name = "table"
-    table.type = mujoco.mjtGeom.mjGEOM_BOX
-    table.size = [0.45, 0.6, 0.02]
-    table.pos = [0.45, 0.0, -0.02]
-    table.rgba = [0.62, 0.55, 0.45, 1.0]
-    table.friction = [1.0, 0.005, 0.0001]
+    table = world.add_geom(name="table", type=mujoco.mjtGeom.mjGEOM_BOX, size=[0.45, 0.6, 0.02], pos=[0.45, 0.0, -0.02])
+    table.rgba, table.friction = [0.62, 0.55, 0.45, 1.0], [1.0, 0.005, 0.0001]
     table.contype, table.conaffinity = WORLD_CONTYPE, WORLD_CONAFFINITY
-    floor = world.add_geom()
-    floor.name = "floor"
-    floor.type = mujoco.mjtGeom.mjGEOM_PLANE
-    floor.size = [3.0, 3.0, 0.1]
-    floor.pos = [0.0, 0.0, -0.75]
+    floor = world.add_geom(name="floor", type=mujoco.mjtGeom.mjGEOM_PLANE, size=[3.0, 3.0, 0.1], pos=[0.0, 0.0, -0.75])
     floor.rgba = [0.3, 0.32, 0.35, 1.0]
     for pos, diffuse in (([0.4, 0.0, 2.0], 0.7), ([1.5, -1.0, 1.5], 0.4)):
-        light = world.add_light()
-        light.pos = pos
-        light.dir = -np.asarray(pos) / np.linalg.norm(pos)
-        light.diffuse = [diffuse] * 3
-        light.castshadow = False
+        direction = -np.asarray(pos) / np.linalg.norm(pos)
+        world.add_light(pos=pos, dir=direction, diffuse=[diffuse] * 3, castshadow=False)
     for name, cam in cameras.items():
-        T = look_at(cam.eye, cam.target)
-        c = world.add_camera()
-        c.name = name
-        c.pos = list(cam.eye)
-        c.quat = mujoco_camera_quat(T).tolist()
-        c.fovy = cam.fovy_deg
+        quat = mujoco_camera_quat(look_at(cam.eye, cam.target)).tolist()
+        world.add_camera(name=name, pos=list(cam.eye), quat=quat, fovy=cam.fovy_deg)
 
 
 def build_scene(
@@ -282,10 +256,7 @@ def add_home_keyframe(spec: mujoco.MjSpec, compiled: mujoco.MjModel, robot: Robo
     for name, (master, mult, offset) in robot.tree.mimics.items():
         if master in robot.joint_names:
             qpos[compiled.joint(name).qposadr[0]] = mult * home[robot.joint_names.index(master)] + offset
-    key = spec.add_key()
-    key.name = "home"
-    key.qpos = qpos.tolist()
-    key.ctrl = home.tolist()
+    spec.add_key(name="home", qpos=qpos.tolist(), ctrl=home.tolist())
 
 
 def scene_info(model: mujoco.MjModel, robot: RobotModel, camera_names: list[str]) -> SceneInfo:

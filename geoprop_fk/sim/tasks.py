@@ -37,19 +37,14 @@ def _geom(
     pos: list[float] | None = None,
     collide: bool = True,
 ) -> mujoco.MjsGeom:
-    g = body.add_geom()
-    g.name, g.type, g.size, g.rgba = name, kind, size, rgba
-    if pos is not None:
-        g.pos = pos
+    g = body.add_geom(name=name, type=kind, size=size, rgba=rgba, pos=[0.0, 0.0, 0.0] if pos is None else pos)
     g.contype, g.conaffinity = (WORLD_CONTYPE, WORLD_CONAFFINITY) if collide else (0, 0)
     return g
 
 
 def _free_body(spec: mujoco.MjSpec, name: str, height: float) -> mujoco.MjsBody:
     """A body with a free joint ``<name>_free`` resting at ``height`` on the table."""
-    body = spec.worldbody.add_body()
-    body.name = name
-    body.pos = [0.5, 0.0, height]
+    body = spec.worldbody.add_body(name=name, pos=[0.5, 0.0, height])
     body.add_freejoint().name = f"{name}_free"
     return body
 
@@ -107,22 +102,14 @@ class PressButton(Task):
         super().__init__("press_button", 120)
 
     def build(self, spec: mujoco.MjSpec) -> None:
-        base = spec.worldbody.add_body()
-        base.name = "button_base"
+        base = spec.worldbody.add_body(name="button_base")
         _geom(
             base, "button_housing", mujoco.mjtGeom.mjGEOM_BOX, [0.035, 0.035, 0.01], [0.2, 0.2, 0.22, 1], [0, 0, 0.01]
         )
-        cap = base.add_body()
-        cap.name = "button_cap"
-        cap.pos = [0, 0, 0.02]
-        joint = cap.add_joint()
-        joint.name = "button_press"
-        joint.type = mujoco.mjtJoint.mjJNT_SLIDE
-        joint.axis = [0, 0, 1]
-        joint.range = [-0.012, 0.0]
-        joint.limited = True
-        joint.stiffness = 40.0
-        joint.damping = 1.0
+        cap = base.add_body(name="button_cap", pos=[0, 0, 0.02])
+        slide = mujoco.mjtJoint.mjJNT_SLIDE
+        joint = cap.add_joint(name="button_press", type=slide, axis=[0, 0, 1], range=[-0.012, 0.0])
+        joint.limited, joint.stiffness, joint.damping = True, 40.0, 1.0
         g = _geom(cap, "button", mujoco.mjtGeom.mjGEOM_CYLINDER, [0.015, 0.008, 0], [0.85, 0.1, 0.1, 1], [0, 0, 0.008])
         g.mass = 0.02
 
@@ -145,8 +132,7 @@ class PushPuck(Task):
         g = _geom(puck, "puck", mujoco.mjtGeom.mjGEOM_CYLINDER, [0.02, 0.01, 0], [0.1, 0.35, 0.85, 1])
         g.mass = 0.05
         g.friction = [0.4, 0.005, 0.0001]
-        target = spec.worldbody.add_body()
-        target.name = "target"
+        target = spec.worldbody.add_body(name="target")
         _geom(
             target,
             "target",
@@ -182,8 +168,7 @@ class PickPlace(Task):
         g.mass = 0.03
         g.friction = [1.5, 0.01, 0.001]
         g.condim = 4
-        bowl = spec.worldbody.add_body()
-        bowl.name = "bowl"
+        bowl = spec.worldbody.add_body(name="bowl")
         _geom(
             bowl,
             "bowl_bottom",
