@@ -28,7 +28,7 @@ from ..camera.transforms import make_T, rotation_about_axis
 from ..exceptions import GeoPropError
 from .ik import solve_ik
 from .render import make_renderer
-from .scene import CameraSpec, build_scene
+from .scene import CameraSpec, build_scene, mat_to_quat
 
 CALIB_CAMERA = CameraSpec((1.25, 0.15, 0.75), (0.45, 0.0, 0.3), 50.0)
 
@@ -38,22 +38,15 @@ def add_board(body: mujoco.MjsBody, board: CheckerBoard, margin: float = 0.02, t
     the printed side faces -z."""
     s = board.square_m
     width, height = (board.cols + 1) * s + 2 * margin, (board.rows + 1) * s + 2 * margin
-    plate = body.add_geom()
-    plate.type = mujoco.mjtGeom.mjGEOM_BOX
-    plate.size = [width / 2, height / 2, thickness / 2]
-    plate.pos = [(board.cols - 1) * s / 2, (board.rows - 1) * s / 2, thickness / 2]
-    plate.rgba = [0.95, 0.95, 0.95, 1]
-    plate.contype = plate.conaffinity = 0
+    box = mujoco.mjtGeom.mjGEOM_BOX
+    centre = [(board.cols - 1) * s / 2, (board.rows - 1) * s / 2, thickness / 2]
+    size = [width / 2, height / 2, thickness / 2]
+    body.add_geom(type=box, size=size, pos=centre, rgba=[0.95, 0.95, 0.95, 1], contype=0, conaffinity=0)
     for i in range(board.cols + 1):
         for j in range(board.rows + 1):
-            if (i + j) % 2:
-                continue
-            tile = body.add_geom()
-            tile.type = mujoco.mjtGeom.mjGEOM_BOX
-            tile.size = [s / 2, s / 2, 0.0002]
-            tile.pos = [(i - 0.5) * s, (j - 0.5) * s, -0.0002]
-            tile.rgba = [0.05, 0.05, 0.05, 1]
-            tile.contype = tile.conaffinity = 0
+            if (i + j) % 2 == 0:  # the dark squares
+                pos, dark = [(i - 0.5) * s, (j - 0.5) * s, -0.0002], [0.05, 0.05, 0.05, 1]
+                body.add_geom(type=box, size=[s / 2, s / 2, 0.0002], pos=pos, rgba=dark, contype=0, conaffinity=0)
 
 
 @dataclass
@@ -83,13 +76,8 @@ def _facing_rotation(normal_to_camera: np.ndarray, rng: np.random.Generator, til
 
 def _all_visible(camera: Camera, corners_world: np.ndarray, margin_px: float = 10.0) -> bool:
     uv, _, vis = camera.project(corners_world)
-    inside = (
-        (uv[:, 0] > margin_px)
-        & (uv[:, 0] < camera.width - margin_px)
-        & (uv[:, 1] > margin_px)
-        & (uv[:, 1] < camera.height - margin_px)
-    )
-    return bool(vis.all() and inside.all())
+    upper = np.array([camera.width - margin_px, camera.height - margin_px])
+    return bool(vis.all() and (uv > margin_px).all() and (np.asarray(uv) < upper).all())
 
 
 def render_capture(
@@ -116,23 +104,15 @@ def render_capture(
     spec, robot = build_scene("panda", {"calib": camera_spec})
     T_ee_board = None
     if kind == "intrinsics":
-        holder = spec.worldbody.add_body()
-        holder.name = "board"
-        holder.mocap = True
-        add_board(holder, board)
+        add_board(spec.worldbody.add_body(name="board", mocap=True), board)
     else:
         # Mounted 6 cm in front of the fingers, printed side facing along the TCP's x axis (so it
         # faces the camera while the gripper points down): board x = TCP y, y = -TCP z, z = -TCP x.
         R_ee_board = np.array([[0.0, 0.0, -1.0], [1.0, 0.0, 0.0], [0.0, -1.0, 0.0]])
         centre_b = board.object_points().mean(0)
         T_ee_board = make_T(R_ee_board, np.array([0.06, 0.0, -0.02]) - R_ee_board @ centre_b)
-        mount = spec.body(robot.ee_links[0]).add_body()
-        mount.name = "board"
-        mount.pos = T_ee_board[:3, 3].tolist()
-        quat = np.zeros(4)
-        mujoco.mju_mat2Quat(quat, T_ee_board[:3, :3].reshape(-1))
-        mount.quat = quat.tolist()
-        add_board(mount, board)
+        pose = {"pos": T_ee_board[:3, 3].tolist(), "quat": mat_to_quat(T_ee_board[:3, :3]).tolist()}
+        add_board(spec.body(robot.ee_links[0]).add_body(name="board", **pose), board)
     model = spec.compile()
     data = mujoco.MjData(model)
     mujoco.mj_forward(model, data)
@@ -159,9 +139,7 @@ def render_capture(
                 if not _all_visible(camera, (T_world_board @ np.c_[obj, np.ones(len(obj))].T).T[:, :3]):
                     continue
                 data.mocap_pos[0] = T_world_board[:3, 3]
-                quat = np.zeros(4)
-                mujoco.mju_mat2Quat(quat, T_world_board[:3, :3].reshape(-1))
-                data.mocap_quat[0] = quat
+                data.mocap_quat[0] = mat_to_quat(T_world_board[:3, :3])
             else:
                 # Gripper pointing down, its x axis (the board's normal) towards the camera, then
                 # random yaw, pitch and roll so that the motions rotate about several axes.

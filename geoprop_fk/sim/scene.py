@@ -34,12 +34,16 @@ ROBOT_CONTYPE, ROBOT_CONAFFINITY = 2, 1
 WORLD_CONTYPE, WORLD_CONAFFINITY = 1, 3
 
 
+def mat_to_quat(R: np.ndarray) -> np.ndarray:
+    """A rotation matrix (3, 3) -> MuJoCo's unit quaternion (4,) wxyz (``mju_mat2Quat``)."""
+    quat = np.zeros(4)
+    mujoco.mju_mat2Quat(quat, np.asarray(R, dtype=np.float64).reshape(-1))
+    return quat
+
+
 def mujoco_camera_quat(T_cam_world: np.ndarray) -> np.ndarray:
     """MuJoCo camera orientation (wxyz) for an OpenCV ``T_cam_world`` (MuJoCo looks along -z, y up)."""
-    xmat = T_cam_world[:3, :3].T @ np.diag([1.0, -1.0, -1.0])
-    quat = np.zeros(4)
-    mujoco.mju_mat2Quat(quat, xmat.reshape(-1))
-    return quat
+    return mat_to_quat(T_cam_world[:3, :3].T @ np.diag([1.0, -1.0, -1.0]))
 
 
 @dataclass(frozen=True)
