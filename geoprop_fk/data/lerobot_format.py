@@ -34,7 +34,7 @@ from ..atomic_files import replace_folder, temporary_folder_beside
 from ..exceptions import GeoPropError
 from .layout import camera_of_image_key, image_key
 from .lerobot_names import StateMappingError, StateNameMap
-from .store import DatasetError, EpisodeStore
+from .store import DatasetError, EpisodeStore, EpisodeTable
 
 #: Our metadata file inside a LeRobotDataset (relative to its root).
 METADATA_FILE = "meta/geoprop.json"
@@ -65,16 +65,11 @@ def video_backend(requested: str | None = None) -> str:
     else ``pyav`` (torchcodec needs the system's FFmpeg libraries; PyAV ships its own)."""
     if requested is not None:
         return requested
-    import importlib.util
-
-    if importlib.util.find_spec("torchcodec") is not None:
-        try:
-            import torchcodec.decoders  # noqa: F401  (loads the FFmpeg libraries)
-
-            return "torchcodec"
-        except Exception:  # RuntimeError "Could not load libtorchcodec" without system FFmpeg
-            pass
-    return "pyav"
+    try:
+        import torchcodec.decoders  # noqa: F401  (loads the FFmpeg libraries)
+    except Exception:  # not installed, or RuntimeError "Could not load libtorchcodec" without system FFmpeg
+        return "pyav"
+    return "torchcodec"
 
 
 def is_lerobot_dataset(path: str | Path) -> bool:
@@ -114,10 +109,6 @@ def _spec_record(robot: str | None) -> dict[str, Any] | None:
         "ee_links": [arm.ee_link for arm in spec.arms],
         "yaml": Path(spec.source).read_text() if spec.source else None,
     }
-
-
-def _actions_are_joint_targets(attrs: Mapping[str, Any], action: np.ndarray, n_joints: int) -> bool:
-    return str(attrs.get("action", "")).startswith("joint targets") and action.shape[1:] == (n_joints,)
 
 
 def write_lerobot_dataset(
@@ -176,7 +167,8 @@ def write_lerobot_dataset(
             }
         elif key == "action":
             feature = ACTION_FEATURE
-            if _actions_are_joint_targets(attrs, arr, len(state_map.joint_names)):
+            joint_targets = str(attrs.get("action", "")).startswith("joint targets")
+            if joint_targets and arr.shape[1:] == (len(state_map.joint_names),):
                 kind, names = "joint_state", state_map.feature_names
             else:
                 kind, names = "raw", [f"action_{i}" for i in range(int(np.prod(shape)))]
@@ -240,7 +232,7 @@ def write_lerobot_dataset(
     return out_dir
 
 
-class LeRobotEpisodeSource:
+class LeRobotEpisodeSource(EpisodeTable):
     """A local LeRobotDataset behind the interface :class:`EpisodeStore` offers the training code.
 
     ``keys``, ``array(key)`` (images decoded once into uint8 (N, H, W, 3), joint states and
@@ -301,10 +293,7 @@ class LeRobotEpisodeSource:
         if self.metadata is not None:
             if robot is not None and Path(str(robot)).stem != self.attrs.get("robot"):
                 raise DatasetError(f"{self.path} was written for robot {self.attrs.get('robot')!r}, not {robot!r}")
-            sm = self.metadata["state_map"]
-            self.state_map = StateNameMap(
-                sm["robot"], sm["joint_names"], sm["feature_names"], sm["scale"], sm["shift"], sm["units"]
-            )
+            self.state_map = StateNameMap(**self.metadata["state_map"])  # as StateNameMap.to_dict wrote it
             if cameras:
                 self.attrs["cameras"] = {**self.attrs.get("cameras", {}), **_camera_dicts(cameras)}
             return dict(self.metadata["keys"])
@@ -374,29 +363,10 @@ class LeRobotEpisodeSource:
         return sorted(self._keys)
 
     @property
-    def n_episodes(self) -> int:
-        return len(self.episode_ends)
-
-    @property
-    def n_steps(self) -> int:
-        return int(self.episode_ends[-1])
-
-    @property
     def episode_seeds(self) -> np.ndarray:
         """(E,) int64 seed of every episode; -1 where unknown."""
         seeds = (self.metadata or {}).get("episode_seeds")
         return np.asarray(seeds if seeds is not None else [-1] * self.n_episodes, dtype=np.int64)
-
-    def episode_slices(self) -> list[slice]:
-        starts = np.r_[0, self.episode_ends[:-1]]
-        return [slice(int(s), int(e)) for s, e in zip(starts, self.episode_ends, strict=True)]
-
-    def robot_model(self) -> Any:
-        """The dataset's robot (a shipped spec), or None."""
-        from ..kinematics import RobotModel, available_specs
-
-        name = self.attrs.get("robot")
-        return RobotModel.from_spec(name) if name in available_specs() else None
 
     def check_joint_limits(self, margin: float = 0.1) -> None:
         """Raise JointInputError when joint states lie more than ``margin`` outside the limits."""
@@ -458,11 +428,10 @@ def _feature_names(feature: Mapping[str, Any], name: str, path: Path) -> list[st
 def _camera_dicts(cameras: Mapping[str, Any]) -> dict[str, dict[str, Any]]:
     from ..camera import Camera
 
-    out = {}
-    for name, cam in cameras.items():
-        camera = cam if isinstance(cam, Camera) else Camera.from_file(cam)
-        out[str(name)] = camera.to_dict()
-    return out
+    return {
+        str(name): (cam if isinstance(cam, Camera) else Camera.from_file(cam)).to_dict()
+        for name, cam in cameras.items()
+    }
 
 
 def open_episode_source(path: str | Path | Any, **kwargs: Any) -> Any:

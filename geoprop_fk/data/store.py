@@ -157,7 +157,33 @@ class EpisodeWriter:
         return self.path
 
 
-class EpisodeStore:
+class EpisodeTable:
+    """What every episode source derives from its ``episode_ends`` (E,) and ``attrs``."""
+
+    episode_ends: np.ndarray
+    attrs: dict[str, Any]
+
+    @property
+    def n_episodes(self) -> int:
+        return len(self.episode_ends)
+
+    @property
+    def n_steps(self) -> int:
+        return int(self.episode_ends[-1])
+
+    def episode_slices(self) -> list[slice]:
+        starts = np.r_[0, self.episode_ends[:-1]]
+        return [slice(int(s), int(e)) for s, e in zip(starts, self.episode_ends, strict=True)]
+
+    def robot_model(self) -> Any:
+        """The dataset's robot (``attrs["robot"]``, a shipped spec), or None when it is not one."""
+        from ..kinematics import RobotModel, available_specs
+
+        name = self.attrs.get("robot")
+        return RobotModel.from_spec(name) if name in available_specs() else None
+
+
+class EpisodeStore(EpisodeTable):
     """Read a dataset written by :class:`EpisodeWriter` (arrays are loaded on demand).
 
     Args:
@@ -277,15 +303,6 @@ class EpisodeStore:
             )
 
     # ------------------------------------------------------------------ joint limits
-    def robot_model(self) -> Any:
-        """The dataset's robot (``attrs["robot"]`` spec), or None when it is not a shipped spec."""
-        from ..kinematics import RobotModel, available_specs
-
-        name = self.attrs.get("robot")
-        if name not in available_specs():
-            return None
-        return RobotModel.from_spec(name)
-
     def _joint_states(self, robot: Any) -> list[tuple[str, Any]]:
         """[(key, q (N, J) numpy, in ``robot.joint_names`` order)] for the joint-state keys present."""
         stored = list(self.attrs.get("joint_names", robot.joint_names))
@@ -350,14 +367,6 @@ class EpisodeStore:
         return self._arrays[key]
 
     @property
-    def n_episodes(self) -> int:
-        return len(self.episode_ends)
-
-    @property
-    def n_steps(self) -> int:
-        return int(self.episode_ends[-1])
-
-    @property
     def episode_seeds(self) -> np.ndarray:
         """(E,) int64 seed of every episode; -1 where unknown (format-1 stores)."""
         if "episode_seeds" in self.root["meta"]:
@@ -379,7 +388,3 @@ class EpisodeStore:
             first = int(self.attrs["seed"])
             used.update(range(first, first + int(self.attrs.get("n_attempts", self.n_episodes))))
         return used
-
-    def episode_slices(self) -> list[slice]:
-        starts = np.r_[0, self.episode_ends[:-1]]
-        return [slice(int(s), int(e)) for s, e in zip(starts, self.episode_ends, strict=True)]
