@@ -280,16 +280,12 @@ class RobotModel(torch.nn.Module):
             "T_world_base": T_world_base,
             "eye3": np.eye(3),
         }
-        grip_idx, grip_open, grip_closed, grip_mask = [], [], [], []
-        for g in self.grippers:
-            grip_idx.append(user[g.joint] if g is not None else 0)
-            grip_open.append(g.open if g is not None else 1.0)
-            grip_closed.append(g.closed if g is not None else 0.0)
-            grip_mask.append(1.0 if g is not None else 0.0)
+        grips = self.grippers  # per arm; an arm without a gripper: index 0, open 1, closed 0, mask 0
+        grip_idx = [user[g.joint] if g is not None else 0 for g in grips]
         self._masters.update(
-            gripper_open=np.array(grip_open),
-            gripper_closed=np.array(grip_closed),
-            gripper_mask=np.array(grip_mask),
+            gripper_open=np.array([g.open if g is not None else 1.0 for g in grips]),
+            gripper_closed=np.array([g.closed if g is not None else 0.0 for g in grips]),
+            gripper_mask=np.array([1.0 if g is not None else 0.0 for g in grips]),
         )
         self.register_buffer("src_index", torch.tensor(src, dtype=torch.long), persistent=False)
         self.register_buffer("gripper_index", torch.tensor(grip_idx, dtype=torch.long), persistent=False)

@@ -51,9 +51,6 @@ class JointInfo:
     T_parent_origin: np.ndarray  # (4, 4)
     axis: np.ndarray  # (3,), unit
     pivot: np.ndarray  # (3,)
-    lower: float
-    upper: float
-    mimic: tuple[str, float, float] | None = None  # (master joint, multiplier, offset)
     q_offset: float = 0.0  # added to the joint value before the motion (MJCF: -qpos0, the joint's ref)
 
 
@@ -219,7 +216,6 @@ def urdf_tree(urdf: str | Path, frames: list[str]) -> KinematicTree:
                         stacklevel=3,
                     )
                 axis = joint.axis if joint.axis is not None else np.array([1.0, 0.0, 0.0])
-                lo, hi = limits[joint.name]
                 joint_index[joint.name] = len(joints)
                 joints.append(
                     JointInfo(
@@ -229,9 +225,6 @@ def urdf_tree(urdf: str | Path, frames: list[str]) -> KinematicTree:
                         T_parent_origin=T_acc @ origin,
                         axis=_unit(np.asarray(axis, dtype=np.float64), joint.name, source),
                         pivot=np.zeros(3),
-                        lower=lo,
-                        upper=hi,
-                        mimic=mimics.get(joint.name),
                     )
                 )
             parent_idx, T_acc = joint_index[joint.name], np.eye(4)
@@ -339,7 +332,6 @@ def mjcf_tree_from_model(model: object, frames: list[str], source: str = "<MjMod
                         "joint; supported: hinge, slide"
                     )
                 if j not in joint_index:
-                    lo, hi = limits[jname]
                     joint_index[j] = len(joints)
                     joints.append(
                         JointInfo(
@@ -350,8 +342,6 @@ def mjcf_tree_from_model(model: object, frames: list[str], source: str = "<MjMod
                             axis=_unit(np.array(model.jnt_axis[j], dtype=np.float64), jname, source),
                             pivot=np.array(model.jnt_pos[j], dtype=np.float64),
                             q_offset=-float(model.qpos0[model.jnt_qposadr[j]]),
-                            lower=lo,
-                            upper=hi,
                         )
                     )
                 parent_idx, T_acc = joint_index[j], np.eye(4)
