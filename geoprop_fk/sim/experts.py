@@ -23,17 +23,10 @@ class Expert:
     max_step_m = 0.02
 
     def __init__(self) -> None:
-        self.phase = 0
-        self.timer = 0
+        self.reset()
 
     def reset(self) -> None:
         self.phase, self.timer = 0, 0
-
-    def gripper_value(self, env: TabletopEnv, open_: bool) -> float | None:
-        g = env.robot.grippers[0]
-        if g is None:
-            return None
-        return g.open if open_ else g.closed
 
     def move(self, env: TabletopEnv, target: np.ndarray, open_: bool = True) -> np.ndarray:
         q = env.qpos
@@ -43,9 +36,9 @@ class Expert:
         waypoint = ee + delta * min(1.0, self.max_step_m / max(dist, 1e-9))
         down = DOWN if env.layout.down_yaw_deg == 0.0 else env.layout.tool_down()
         q_t = solve_ik(env.robot, q, waypoint, down)
-        g = self.gripper_value(env, open_)
+        g = env.robot.grippers[0]
         if g is not None:
-            q_t[env.robot.joint_names.index(env.robot.grippers[0].joint)] = g
+            q_t[env.robot.joint_names.index(g.joint)] = g.open if open_ else g.closed
         return q_t
 
     def ee(self, env: TabletopEnv) -> np.ndarray:

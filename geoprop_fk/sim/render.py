@@ -53,18 +53,11 @@ def make_renderer(model: Any, height: int, width: int, quality: bool = False) ->
         renderer = mujoco.Renderer(model, height, width)
     except Exception as err:  # mujoco.FatalError / OpenGL errors when no GL backend works
         raise GeoPropError(_GL_HELP.format(gl=os.environ.get("MUJOCO_GL"), err=err)) from err
-    fast_scene_flags(renderer.scene)
+    renderer.scene.flags[mujoco.mjtRndFlag.mjRND_SHADOW] = False  # shadows and reflections off:
+    renderer.scene.flags[mujoco.mjtRndFlag.mjRND_REFLECTION] = False  # ~10x faster on Mesa's CPU rasteriser
     return renderer
 
 
 def fast_renderer(model: Any, height: int, width: int) -> Any:
     """A fast ``mujoco.Renderer``: no anti-aliasing, shadows or reflections."""
     return make_renderer(model, height, width, quality=False)
-
-
-def fast_scene_flags(scene: Any) -> None:
-    """Shadows and reflections off (about 10x faster on Mesa's CPU rasteriser)."""
-    import mujoco
-
-    scene.flags[mujoco.mjtRndFlag.mjRND_SHADOW] = False
-    scene.flags[mujoco.mjtRndFlag.mjRND_REFLECTION] = False

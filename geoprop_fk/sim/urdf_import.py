@@ -43,13 +43,9 @@ def urdf_to_mujoco_xml(urdf: str | Path, kinematics_only: bool = True) -> str:
     for elem in root.findall("mujoco"):
         root.remove(elem)
     mj = etree.SubElement(root, "mujoco")
-    compiler = etree.SubElement(mj, "compiler")
-    compiler.set("strippath", "false")
-    compiler.set("discardvisual", "true")
-    compiler.set("fusestatic", "false")
+    compiler = etree.SubElement(mj, "compiler", strippath="false", discardvisual="true", fusestatic="false")
     if kinematics_only:
-        compiler.set("boundmass", "0.001")
-        compiler.set("boundinertia", "0.000001")
+        compiler.attrib.update({"boundmass": "0.001", "boundinertia": "0.000001"})
     return etree.tostring(root, encoding="unicode")
 
 
