@@ -83,14 +83,27 @@ def camera_fields_from_dict(data: dict[str, Any], source: str | Path = "camera d
     """
     if not isinstance(data, dict):
         raise CameraError(f"{source}: expected a mapping with K, width, height, got {type(data).__name__}")
+    return _fields(data, source)
+
+
+def _fields(
+    data: dict[str, Any],
+    source: str | Path,
+    K: str = "K",
+    width: str = "width",
+    height: str = "height",
+    dist: str = "dist",
+    name: str = "name",
+) -> CameraFields:
+    """The camera fields of ``data``, whose keys for them are the arguments (ours, or OpenCV's)."""
     T = data.get("T_cam_world")
     return dict(
-        K=_matrix(_need(data, "K", source), (3, 3), "K", source),
+        K=_matrix(_need(data, K, source), (3, 3), K, source),
         T_cam_world=None if T is None else _matrix(T, (4, 4), "T_cam_world", source),
-        width=_size(data, "width", source),
-        height=_size(data, "height", source),
-        dist=_dist(data.get("dist"), "dist", source),
-        name=data.get("name"),
+        width=_size(data, width, source),
+        height=_size(data, height, source),
+        dist=_dist(data.get(dist), dist, source),
+        name=data.get(name),
     )
 
 
@@ -249,15 +262,7 @@ def _write_ros(camera: Camera, path: Path) -> None:
 
 def _read_plain_yaml(path: Path, data: dict[str, Any]) -> CameraFields:
     """OpenCV's keys written as plain YAML (nested lists), as many calibration scripts do."""
-    T = data.get("T_cam_world")
-    return dict(
-        K=_matrix(data["camera_matrix"], (3, 3), "camera_matrix", path),
-        T_cam_world=None if T is None else _matrix(T, (4, 4), "T_cam_world", path),
-        width=_size(data, "image_width", path),
-        height=_size(data, "image_height", path),
-        dist=_dist(data.get("distortion_coefficients"), "distortion_coefficients", path),
-        name=data.get("camera_name"),
-    )
+    return _fields(data, path, "camera_matrix", "image_width", "image_height", "distortion_coefficients", "camera_name")
 
 
 # ---------------------------------------------------------------- dispatch

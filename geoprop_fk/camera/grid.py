@@ -59,12 +59,8 @@ class FeatureGrid:
     def inside(self, uv_px: torch.Tensor) -> torch.Tensor:
         """Whether the pixel lies on the grid's covered area (cell edges), (...) bool."""
         c = self.to_cells(uv_px)
-        return (
-            (c[..., 0] >= -0.5)
-            & (c[..., 0] <= self.width - 0.5)
-            & (c[..., 1] >= -0.5)
-            & (c[..., 1] <= self.height - 0.5)
-        )
+        upper = torch.tensor([self.width - 0.5, self.height - 0.5], dtype=c.dtype, device=c.device)
+        return ((c >= -0.5) & (c <= upper)).all(-1)
 
     def to_grid_sample(self, uv_px: torch.Tensor) -> torch.Tensor:
         """Pixel coordinates (..., 2) -> ``grid_sample`` coordinates in [-1, 1] (align_corners=False)."""
