@@ -39,9 +39,10 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         )
         p.add_argument("--square", type=float, default=None, help="square size in metres (with COLSxROWS)")
 
-    intr = csub.add_parser(
-        "intrinsics", help="intrinsics from a folder of board images", formatter_class=DefaultsFormatter
-    )
+    def command(name: str, text: str) -> argparse.ArgumentParser:
+        return csub.add_parser(name, help=text, formatter_class=DefaultsFormatter)
+
+    intr = command("intrinsics", "intrinsics from a folder of board images")
     intr.add_argument("--images", required=True, help="folder of board images")
     board_args(intr)
     intr.add_argument("--out", required=True, help="camera file to write (e.g. calib/my_camera.json)")
@@ -52,9 +53,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     intr.add_argument("--png", default=None, help="write detected/reprojected corners of the worst view")
     intr.set_defaults(func=_intrinsics)
 
-    he = csub.add_parser(
-        "handeye", help="eye-to-hand extrinsics: board on the gripper, camera fixed", formatter_class=DefaultsFormatter
-    )
+    he = command("handeye", "eye-to-hand extrinsics: board on the gripper, camera fixed")
     he.add_argument("--images", required=True, help="folder of board images (sorted by name)")
     he.add_argument(
         "--joints",
@@ -83,11 +82,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     he.add_argument("--quiet", action="store_true", help="no progress output")
     he.set_defaults(func=_handeye)
 
-    bp = csub.add_parser(
-        "board-pose",
-        help="extrinsics from one image of a board at a known pose in the base frame",
-        formatter_class=DefaultsFormatter,
-    )
+    bp = command("board-pose", "extrinsics from one image of a board at a known pose in the base frame")
     bp.add_argument("--image", required=True, help="image of the board")
     bp.add_argument(
         "--intrinsics", required=True, help="camera file with the intrinsics (JSON, OpenCV YAML or ROS camera_info)"
@@ -97,11 +92,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     bp.add_argument("--out", required=True, help="camera file to write")
     bp.set_defaults(func=_board_pose)
 
-    ren = csub.add_parser(
-        "render",
-        help="render a capture session in the simulator (with ground truth)",
-        formatter_class=DefaultsFormatter,
-    )
+    ren = command("render", "render a capture session in the simulator (with ground truth)")
     ren.add_argument("--kind", choices=["intrinsics", "handeye"], default="intrinsics", help="kind of session")
     ren.add_argument("--out", required=True, help="folder for images, joints.json and truth.json")
     ren.add_argument("--views", type=int, default=20, help="number of views")

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import json
 from collections.abc import Callable
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
 from typing import Any
 
@@ -105,20 +105,11 @@ class EvaluationResult:
 
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> EvaluationResult:
+        """The result :meth:`to_dict` wrote (its derived entries are ignored)."""
+        given = {f.name: data[f.name] for f in fields(cls) if f.name in data}
         try:
-            return cls(
-                env=data["env"],
-                task=data["task"],
-                encoder=data["encoder"],
-                episodes=[EpisodeResult(**e) for e in data["episodes"]],
-                n_envs=int(data["n_envs"]),
-                wall_s=float(data["wall_s"]),
-                max_steps=int(data["max_steps"]),
-                drift=data.get("drift"),
-                drift_label=data.get("drift_label", "no drift"),
-                policy=data.get("policy"),
-                extra=data.get("extra", {}),
-            )
+            given.update(n_envs=int(data["n_envs"]), wall_s=float(data["wall_s"]), max_steps=int(data["max_steps"]))
+            return cls(**{**given, "episodes": [EpisodeResult(**e) for e in data["episodes"]]})
         except (KeyError, TypeError) as err:
             raise GeoPropError(f"not an evaluation result: {err}") from err
 
