@@ -22,6 +22,7 @@ from collections.abc import Callable, Sequence
 from pathlib import Path
 
 from .assets import CALIB_DIR
+from .cli_options import REQUIRED, add_options
 from .exceptions import GeoPropError
 from .sim.task_names import ENV_KINDS, check_task
 
@@ -242,108 +243,67 @@ def _add_demo(sub: argparse._SubParsersAction) -> None:
     from .main_job import FULL, QUICK, SETTING_FLAGS  # plain settings, no heavy imports
 
     demo = sub.add_parser("demo", help="run the main job on the built-in default (MuJoCo tabletop, Panda)")
-    demo.add_argument("--robot", default="panda", help="robot spec name or path (default: %(default)s)")
-    demo.add_argument(
-        "--task",
-        default="press_button",
-        help="tabletop task: press_button, push_puck, pick_place (default: %(default)s)",
-    )
-    demo.add_argument(
-        "--camera",
-        default=str(DEFAULT_CAMERA),
-        help="camera file for the FK printout (default: %(default)s)",
-    )
-    demo.add_argument("--n", type=int, default=4, help="number of configurations to print (default: %(default)s)")
-    demo.add_argument(
-        "--size", type=int, default=224, help="rendered image size in pixels, square (default: %(default)s)"
-    )
-    demo.add_argument(
-        "--steps", type=int, default=40, help="expert steps before the overlay frame (default: %(default)s)"
-    )
-    demo.add_argument("--out", default="outputs/overlay.png", help="overlay PNG path (default: %(default)s)")
-    demo.add_argument(
-        "--seed", type=int, default=0, help="seed of the configurations and the scene (default: %(default)s)"
-    )
-    demo.add_argument(
-        "--no-policy",
-        action="store_true",
-        help="only the FK printout and the overlay, no collect/train/evaluate (default: off)",
-    )
-    demo.add_argument(
-        "--full",
-        action="store_true",
-        help=f"the full setting ({FULL.demos} demos, {FULL.image_size} px, {FULL.train_steps} steps, {FULL.episodes} episodes) instead of the quick one (default: off)",
-    )
-    demo.add_argument(
-        "--out-dir", default="outputs", help="folder of the demos, the run and the results (default: %(default)s)"
+    full = f"{FULL.demos} demos, {FULL.image_size} px, {FULL.train_steps} steps, {FULL.episodes} episodes"
+    add_options(
+        demo,
+        ("--robot", "panda", "robot spec name or path"),
+        ("--task", "press_button", "tabletop task: press_button, push_puck, pick_place"),
+        ("--camera", str(DEFAULT_CAMERA), "camera file for the FK printout"),
+        ("--n", 4, "number of configurations to print"),
+        ("--size", 224, "rendered image size in pixels, square"),
+        ("--steps", 40, "expert steps before the overlay frame"),
+        ("--out", "outputs/overlay.png", "overlay PNG path"),
+        ("--seed", 0, "seed of the configurations and the scene"),
+        ("--no-policy", False, "only the FK printout and the overlay, no collect/train/evaluate"),
+        ("--full", False, f"the full setting ({full}) instead of the quick one"),
+        ("--out-dir", "outputs", "folder of the demos, the run and the results"),
     )
     for name, (older, text) in SETTING_FLAGS.items():
-        quick, full = getattr(QUICK, name), getattr(FULL, name)
+        quick, full_value = getattr(QUICK, name), getattr(FULL, name)
         demo.add_argument(
             f"--{name.replace('_', '-')}",
             *older,
             dest=name,
             type=type(quick),
             default=None,
-            help=f"{text} (default: {quick}" + (f"; --full: {full})" if full != quick else ")"),
+            help=f"{text} (default: {quick}" + (f"; --full: {full_value})" if full_value != quick else ")"),
         )
-    demo.add_argument("--envs", type=int, default=2, help="parallel evaluation envs (default: %(default)s)")
-    demo.add_argument("--quiet", action="store_true", help="no progress bars (default: off)")
+    add_options(demo, ("--envs", 2, "parallel evaluation envs"), ("--quiet", False, "no progress bars"))
     demo.set_defaults(func=_demo, validate=_validate_demo)
 
 
 def _add_collect(sub: argparse._SubParsersAction) -> None:
     col = sub.add_parser("collect", help="collect scripted demonstrations into a zarr dataset or a LeRobotDataset")
-    col.add_argument("--env", default="tabletop", choices=ENV_KINDS, help="environment kind (default: %(default)s)")
-    col.add_argument(
-        "--task",
-        required=True,
-        help="tabletop: press_button, push_puck, pick_place; metaworld: e.g. pick-place (required, no default)",
-    )
-    col.add_argument("--n", type=int, default=25, help="successful demos to collect (default: %(default)s)")
-    col.add_argument(
-        "--out",
-        required=True,
-        help="dataset path: <name>.zarr, or the LeRobotDataset folder with --format lerobot (required, no default)",
-    )
-    col.add_argument(
-        "--format",
-        default="zarr",
-        choices=("zarr", "lerobot"),
-        help="zarr store, or LeRobotDataset (videos; cameras and robot spec in meta/geoprop.json; needs "
-        "pip install -e '.[lerobot]') (default: %(default)s)",
-    )
-    col.add_argument("--size", type=int, default=96, help="image size in pixels, square (default: %(default)s)")
-    col.add_argument("--robot", default="panda", help="tabletop robot spec (default: %(default)s)")
-    col.add_argument(
-        "--seed",
-        type=int,
-        default=0,
-        help="first episode seed; with --append, seeds already in the dataset are skipped (default: %(default)s)",
-    )
-    col.add_argument("--quiet", action="store_true", help="no progress bar (default: off)")
-    col.add_argument(
-        "--overwrite", action="store_true", help="replace an existing dataset at --out, atomically (default: off)"
-    )
-    col.add_argument(
-        "--append",
-        action="store_true",
-        help="add episodes to the existing compatible dataset at --out, atomically (default: off)",
+    lerobot = "LeRobotDataset (videos; cameras and robot spec in meta/geoprop.json; needs pip install -e '.[lerobot]')"
+    add_options(
+        col,
+        ("--env", "tabletop", "environment kind", {"choices": ENV_KINDS}),
+        ("--task", REQUIRED, "tabletop: press_button, push_puck, pick_place; metaworld: e.g. pick-place"),
+        ("--n", 25, "successful demos to collect"),
+        ("--out", REQUIRED, "dataset path: <name>.zarr, or the LeRobotDataset folder with --format lerobot"),
+        ("--format", "zarr", f"zarr store, or {lerobot}", {"choices": ("zarr", "lerobot")}),
+        ("--size", 96, "image size in pixels, square"),
+        ("--robot", "panda", "tabletop robot spec"),
+        ("--seed", 0, "first episode seed; with --append, seeds already in the dataset are skipped"),
+        ("--quiet", False, "no progress bar"),
+        ("--overwrite", False, "replace an existing dataset at --out, atomically"),
+        ("--append", False, "add episodes to the existing compatible dataset at --out, atomically"),
     )
     col.set_defaults(func=_collect, validate=_validate_collect)
 
 
 def _add_overlay(sub: argparse._SubParsersAction) -> None:
     ov = sub.add_parser("overlay", help="PNG of a frame with the projected EE (red) and grounded cell (orange)")
-    ov.add_argument("--env", default="tabletop", choices=ENV_KINDS, help="environment kind (default: %(default)s)")
-    ov.add_argument("--task", default="pick_place", help="task of the environment (default: %(default)s)")
-    ov.add_argument("--out", default="outputs/overlay.png", help="overlay PNG path (default: %(default)s)")
-    ov.add_argument(
-        "--size", type=int, default=224, help="rendered image size in pixels, square (default: %(default)s)"
+    add_options(
+        ov,
+        ("--env", "tabletop", "environment kind", {"choices": ENV_KINDS}),
+        ("--task", "pick_place", "task of the environment"),
+        ("--out", "outputs/overlay.png", "overlay PNG path"),
+        ("--size", 224, "rendered image size in pixels, square"),
+        ("--robot", "panda", "tabletop robot spec"),
+        ("--steps", 0, "expert steps before the frame"),
+        ("--seed", 0, "scene seed"),
     )
-    ov.add_argument("--robot", default="panda", help="tabletop robot spec (default: %(default)s)")
-    ov.add_argument("--steps", type=int, default=0, help="expert steps before the frame (default: %(default)s)")
-    ov.add_argument("--seed", type=int, default=0, help="scene seed (default: %(default)s)")
     ov.set_defaults(func=_overlay, validate=_validate_overlay)
 
 

@@ -18,6 +18,7 @@ PACKAGE = Path(__file__).resolve().parent.parent / "geoprop_fk"
 #: tools and the simulator that renders them; the camera model below everything that projects.
 ROOMS = (
     "exceptions",
+    "cli_options",
     "atomic_files",
     "_gl",
     "assets",

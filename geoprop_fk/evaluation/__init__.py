@@ -13,7 +13,7 @@ import importlib
 from typing import Any
 
 _NAMES = {
-    "DEFAULT_START_SEED": "rollout",
+    "DEFAULT_START_SEED": "heldout",
     "evaluate_policy": "rollout",
     "DriftSetting": "drift",
     "parse_triple": "drift",

@@ -11,10 +11,11 @@ import argparse
 from pathlib import Path
 from typing import Any
 
+from ..cli_options import REQUIRED, add_options
 from ..exceptions import GeoPropError
+from ..sim.task_names import ENV_KINDS
+from .heldout import DEFAULT_START_SEED  # numpy only: --help stays fast
 
-ENV_KINDS = ("tabletop", "metaworld")  # mirrors geoprop_fk.evaluation.envs.ENV_KINDS (fast --help)
-DEFAULT_START_SEED = 10_000  # mirrors geoprop_fk.evaluation.rollout.DEFAULT_START_SEED
 POLICY_FILES = ("config.json", "model.safetensors", "camera.json")
 VIDEO_SUFFIXES = (".mp4", ".gif", ".png")
 
@@ -27,66 +28,28 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         "--envs parallel envs. Test-time drift: the policy gets a perturbed camera while the rendered images "
         "stay the same (camera axes: x right, y down, z forward = depth; roll about z, pitch about x, yaw about y).",
     )
-    ev.add_argument("--policy", required=True, help="saved policy directory (save_pretrained) (required)")
-    ev.add_argument("--env", default="tabletop", choices=ENV_KINDS, help="environment kind (default: %(default)s)")
-    ev.add_argument(
-        "--task", required=True, help="tabletop: press_button, push_puck, pick_place; metaworld: e.g. pick-place"
+    video = "MP4/GIF video or PNG strip of the first episode with the projected EE (red) and grounding cell (orange)"
+    seed = "first env seed; episode i runs seed + i, its diffusion noise is seeded the same"
+    add_options(
+        ev,
+        ("--policy", REQUIRED, "saved policy directory (save_pretrained)"),
+        ("--env", "tabletop", "environment kind", {"choices": ENV_KINDS}),
+        ("--task", REQUIRED, "tabletop: press_button, push_puck, pick_place; metaworld: e.g. pick-place"),
+        ("--episodes", 50, "episodes to roll out"),
+        ("--seed", DEFAULT_START_SEED, seed, {"shown": f"{DEFAULT_START_SEED}, away from the demo seeds 0, 1, ..."}),
+        ("--envs", 2, "parallel envs (subprocess workers when >= 2)"),
+        ("--max-steps", None, "episode length limit", {"type": int, "shown": "the task's"}),
+        ("--robot", None, "tabletop robot spec", {"shown": "the policy's"}),
+        ("--drift-translation", None, "fixed drift of the policy's camera along its axes, m", {"metavar": "DX,DY,DZ"}),
+        ("--drift-rotation", None, "fixed drift of the policy's camera, degrees", {"metavar": "ROLL,PITCH,YAW"}),
+        ("--drift-random-translation", None, "random drifts: translation norm, m", {"type": float, "metavar": "M"}),
+        ("--drift-random-rotation", None, "random drifts: degrees about a random axis", {"type": float}),
+        ("--drift-samples", None, "random drifts; episode i uses drift i %% K", {"type": int, "metavar": "K"}),
+        ("--drift-seed", 0, "seed of the random drifts"),
+        ("--video", None, f"{video}, drawn with the camera the policy used"),
+        ("--out", None, "results JSON path"),
+        ("--quiet", False, "no progress bar"),
     )
-    ev.add_argument("--episodes", type=int, default=50, help="episodes to roll out (default: %(default)s)")
-    ev.add_argument(
-        "--seed",
-        type=int,
-        default=DEFAULT_START_SEED,
-        help="first env seed; episode i runs seed + i, its diffusion noise is seeded the same "
-        "(default: %(default)s, away from the demonstration seeds 0, 1, ...)",
-    )
-    ev.add_argument(
-        "--envs", type=int, default=2, help="parallel envs (subprocess workers when >= 2) (default: %(default)s)"
-    )
-    ev.add_argument("--max-steps", type=int, default=None, help="episode length limit (default: the task's)")
-    ev.add_argument("--robot", default=None, help="tabletop robot spec (default: the policy's)")
-    ev.add_argument(
-        "--drift-translation",
-        default=None,
-        metavar="DX,DY,DZ",
-        help="fixed drift of the policy's camera along its axes, metres (default: none)",
-    )
-    ev.add_argument(
-        "--drift-rotation",
-        default=None,
-        metavar="ROLL,PITCH,YAW",
-        help="fixed drift of the policy's camera, degrees (default: none)",
-    )
-    ev.add_argument(
-        "--drift-random-translation",
-        type=float,
-        default=None,
-        metavar="M",
-        help="random drifts: translation norm in metres (with --drift-samples) (default: none)",
-    )
-    ev.add_argument(
-        "--drift-random-rotation",
-        type=float,
-        default=None,
-        metavar="DEG",
-        help="random drifts: rotation angle in degrees about a random axis (default: none)",
-    )
-    ev.add_argument(
-        "--drift-samples",
-        type=int,
-        default=None,
-        metavar="K",
-        help="number of random drifts; episode i uses drift i %% K (default: 1 with random drifts)",
-    )
-    ev.add_argument("--drift-seed", type=int, default=0, help="seed of the random drifts (default: %(default)s)")
-    ev.add_argument(
-        "--video",
-        default=None,
-        help="MP4/GIF video or PNG strip of the first episode with the projected EE (red) and grounding cell "
-        "(orange), drawn with the camera the policy used (default: none)",
-    )
-    ev.add_argument("--out", default=None, help="results JSON path (default: none)")
-    ev.add_argument("--quiet", action="store_true", help="no progress bar (default: off)")
     ev.set_defaults(func=_evaluate, validate=_validate)
 
 
@@ -95,10 +58,8 @@ def drift_setting(args: argparse.Namespace) -> Any:
     from .drift import DriftSetting, parse_triple
 
     fixed = args.drift_translation is not None or args.drift_rotation is not None
-    random_ = (
-        args.drift_random_translation is not None
-        or args.drift_random_rotation is not None
-        or args.drift_samples is not None
+    random_ = any(
+        getattr(args, k) is not None for k in ("drift_random_translation", "drift_random_rotation", "drift_samples")
     )
     if fixed and random_:
         raise GeoPropError(

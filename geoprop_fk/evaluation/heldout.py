@@ -16,6 +16,8 @@ import numpy as np
 
 from ..exceptions import GeoPropError
 
+#: First evaluation seed: episode i runs seed 10_000 + i, away from the demonstrations' 0, 1, ...
+DEFAULT_START_SEED = 10_000
 #: Two configurations closer than this (metres, largest coordinate difference) are the same.
 SAME_CONFIG_ATOL = 1e-6
 
