@@ -197,6 +197,21 @@ def _load_point(path: Path, request: dict[str, Any]) -> Any | None:
     return result
 
 
+def _point_request(
+    label: str, fingerprint: str, env_kind: str, task: str, n_episodes: int, evaluate_kwargs: dict[str, Any]
+) -> dict[str, Any]:
+    """What a saved point was made for (refused when it differs), as JSON values."""
+    kwargs = {k: v for k, v in sorted(evaluate_kwargs.items()) if k != "progress"}
+    request = {"label": label, "policy": fingerprint, "env": env_kind, "task": task, "n_episodes": n_episodes, **kwargs}
+    try:
+        json.dumps(request)
+    except TypeError as err:
+        raise GeoPropError(
+            f"with results_dir, the evaluation arguments must be JSON values (they are saved with each point): {err}"
+        ) from err
+    return request
+
+
 def sweep_drifts(
     policy: Any,
     env_kind: str,
@@ -245,20 +260,8 @@ def sweep_drifts(
         policy = load_policy(policy)
     request: dict[str, Any] = {}
     if results_dir is not None:
-        request = {
-            "label": label,
-            "policy": fingerprint if fingerprint is not None else policy_fingerprint(policy),
-            "env": env_kind,
-            "task": task,
-            "n_episodes": n_episodes,
-            **{k: v for k, v in sorted(evaluate_kwargs.items()) if k != "progress"},
-        }
-        try:
-            json.dumps(request)
-        except TypeError as err:
-            raise GeoPropError(
-                f"with results_dir, the evaluation arguments must be JSON values (they are saved with each point): {err}"
-            ) from err
+        fingerprint = fingerprint if fingerprint is not None else policy_fingerprint(policy)
+        request = _point_request(label, fingerprint, env_kind, task, n_episodes, evaluate_kwargs)
     cache: dict[tuple[float, ...], Any] = {}
     rows = []
     for point in points:

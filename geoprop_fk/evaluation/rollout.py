@@ -34,10 +34,9 @@ from ..policy.config import STATE_MODE_OF_ENV
 from ..policy.control import ActionQueue, stack_windows
 from .drift import DriftSetting
 from .envs import EvaluationEnv, check_task
+from .heldout import DEFAULT_START_SEED
 from .result import EpisodeResult, EvaluationResult
-
-#: First evaluation seed (demonstrations are collected from seed 0 upwards).
-DEFAULT_START_SEED = 10_000
+from .video import check_video_path, write_episode_video
 
 
 @dataclass
@@ -105,7 +104,6 @@ def evaluate_policy(
     max_steps: int | None = None,
     camera: Camera | Sequence[Camera] | None = None,
     drift: DriftSetting | None = None,
-    image_size: tuple[int, int] | None = None,
     robot: str | None = None,
     video_path: str | Path | None = None,
     progress: bool = True,
@@ -123,7 +121,6 @@ def evaluate_policy(
         max_steps: episode length limit (None: the task's).
         camera: calibration(s) of the raw env images the policy uses instead of its own (drift).
         drift: a :class:`DriftSetting` applied to the policy's camera (exclusive with ``camera``).
-        image_size: (W, H) rendered (default: the policy's recorded size, ``policy.camera.size``).
         robot: tabletop robot spec (default: the policy's).
         video_path: ``.mp4``/``.gif`` video or ``.png`` strip of the first episode with the
             projected EE and grounding cell drawn with the camera the policy used.
@@ -140,15 +137,9 @@ def evaluate_policy(
     from tqdm import tqdm
 
     t0 = time.perf_counter()
-    if video_path is not None:
-        from .video import check_video_path
-
-        video_path = check_video_path(video_path)  # before the episodes, not after them
-    policy, source, task = _checked_policy(policy, env_kind, task, n_episodes, n_envs, max_steps, image_size)
+    video_path = check_video_path(video_path) if video_path is not None else None  # before the episodes
+    policy, source, task = _checked_policy(policy, env_kind, task, n_episodes, n_envs, max_steps, device)
     cameras = _resolve_cameras(policy, camera, drift)
-    if device is not None:
-        policy.to(device)
-    policy.eval()
     n_envs = min(n_envs, n_episodes)
     keys = list(dict.fromkeys([*policy.observation_keys, "ee_pos"]))
     where = (env_kind, task, policy.camera.size, _camera_name(policy), keys, robot or _robot_name(policy))
@@ -165,8 +156,6 @@ def evaluate_policy(
         bar.close()
         venv.close()
     if video_path is not None and rollout.frames:
-        from .video import write_episode_video
-
         used = cameras[0] if cameras else policy.camera
         write_episode_video(video_path, rollout.frames, used, policy, fps=20 if env_kind == "tabletop" else 40)
     label = drift.label() if drift is not None else ("custom camera" if cameras else "no drift")
@@ -192,9 +181,10 @@ def _checked_policy(
     n_episodes: int,
     n_envs: int,
     max_steps: int | None,
-    image_size: tuple[int, int] | None,
+    device: str | torch.device | None,
 ) -> tuple[Any, str | None, str]:
-    """(the policy, loaded when given as a folder; that folder or None; the checked task name)."""
+    """(the policy, loaded when given as a folder and in eval mode on ``device``; that folder or
+    None; the checked task name)."""
     from .evaluated_policy import load_policy
 
     if n_episodes < 1 or n_envs < 1:
@@ -211,12 +201,9 @@ def _checked_policy(
         raise GeoPropError(
             f"a {env_kind} env needs a policy with state_mode={wanted_mode!r}, this one has {policy.config.state_mode!r}"
         )
-    if image_size is not None and tuple(image_size) != tuple(policy.camera.size):
-        raise GeoPropError(
-            f"image_size {tuple(image_size)} differs from the policy's recorded images {policy.camera.size}; "
-            "its camera calibrates those (leave image_size out)"
-        )
-    return policy, source, task
+    if device is not None:
+        policy.to(device)
+    return policy.eval(), source, task
 
 
 class _Rollout:
