@@ -144,7 +144,7 @@ def _intrinsics(args: argparse.Namespace) -> int:
     _positive(args.min_views, "--min-views")
     _positive(args.reject_px, "--reject-px")
 
-    from .detect import detect_corners, read_image
+    from .detect import read_image
     from .intrinsics import calibrate_intrinsics
     from .report_png import save_corner_png
 
@@ -156,13 +156,10 @@ def _intrinsics(args: argparse.Namespace) -> int:
     print(f"wrote {path} (intrinsics only: extrinsics come from `calibrate handeye` or `calibrate board-pose`)")
     if args.png:
         worst = max(result.per_view_px, key=result.per_view_px.get)
-        img_path = folder / worst
-        corners, ids = detect_corners(read_image(img_path), board)
-        T = result.extrinsics[worst]
-        reproj, _, _ = result.camera.with_extrinsics(T).project(board.object_points()[ids])
-        save_corner_png(
-            args.png, read_image(img_path), corners, reproj, f"{worst}: {result.per_view_px[worst]:.3f} px RMS"
-        )
+        corners, ids = result.detections[worst]  # the worst view is one of the used ones
+        reproj, _, _ = result.camera.with_extrinsics(result.extrinsics[worst]).project(board.object_points()[ids])
+        label = f"{worst}: {result.per_view_px[worst]:.3f} px RMS"
+        save_corner_png(args.png, read_image(folder / worst), corners, reproj, label)
         print(f"wrote {args.png}")
     return 0
 

@@ -10,6 +10,7 @@ import numpy as np
 
 from ..boards import Board, CheckerBoard
 from ..camera import Camera
+from ..camera.transforms import make_T
 from ..exceptions import CalibrationError
 from .detect import detect_corners, detect_in_files, list_images, read_image
 
@@ -116,12 +117,7 @@ def calibrate_intrinsics_from_detections(
         rms, K, dist, rvecs, tvecs, std_int, _, per_view = run(used)
         per_view = per_view.reshape(-1)
     std = std_int.reshape(-1)
-    extrinsics = {}
-    for k, rv, tv in zip(used, rvecs, tvecs, strict=True):
-        T = np.eye(4)
-        T[:3, :3] = cv2.Rodrigues(rv)[0]
-        T[:3, 3] = tv.reshape(-1)
-        extrinsics[k] = T
+    extrinsics = {k: make_T(cv2.Rodrigues(rv)[0], tv.reshape(-1)) for k, rv, tv in zip(used, rvecs, tvecs, strict=True)}
     camera = Camera(K, None, width, height, dist=dist.reshape(-1), name=name)
     return IntrinsicsResult(
         camera=camera,

@@ -21,6 +21,7 @@ from ..exceptions import CameraError
 from .drift import ExtrinsicDrift
 from .files import CameraFields, camera_fields_from_dict, read_camera_fields, write_camera
 from .projection import DIST_SIZES, ProjectionConstants, constants_from, project_with
+from .transforms import make_T
 
 ArrayLike = np.ndarray | torch.Tensor | Sequence[Any]
 
@@ -322,9 +323,7 @@ class Camera:
         xmat = np.asarray(data.cam_xmat[cam.id], dtype=np.float64).reshape(3, 3)
         R = (xmat @ np.diag([1.0, -1.0, -1.0])).T
         t = -R @ np.asarray(data.cam_xpos[cam.id], dtype=np.float64)
-        T = np.eye(4)
-        T[:3, :3], T[:3, 3] = R, t
-        return cls(K, T, width, height, name=camera_name)
+        return cls(K, make_T(R, t), width, height, name=camera_name)
 
     @classmethod
     def from_file(cls, path: str | Path, T_cam_world: ArrayLike | None = None) -> Camera:
@@ -370,23 +369,19 @@ class Camera:
         }
 
     def allclose(self, other: Camera, atol: float = 1e-12) -> bool:
-        """Same size and parameters within ``atol``."""
-        d0 = self.dist if self.dist is not None else torch.zeros(5, dtype=torch.float64)
-        d1 = other.dist if other.dist is not None else torch.zeros(5, dtype=torch.float64)
-        n = max(d0.numel(), d1.numel())
-        d0 = torch.cat((d0.detach(), torch.zeros(n - d0.numel(), dtype=torch.float64)))
-        d1 = torch.cat((d1.detach(), torch.zeros(n - d1.numel(), dtype=torch.float64)))
-        if self.has_extrinsics != other.has_extrinsics:
+        """Same size and parameters within ``atol`` (missing distortion terms count as zeros)."""
+        if self.has_extrinsics != other.has_extrinsics or self.size != other.size:
             return False
-        same_extrinsics = not self.has_extrinsics or torch.allclose(
-            self.T_cam_world.detach(), other.T_cam_world.detach(), atol=atol, rtol=0
-        )
-        return (
-            self.size == other.size
-            and torch.allclose(self.K.detach(), other.K.detach(), atol=atol, rtol=0)
-            and same_extrinsics
-            and torch.allclose(d0, d1, atol=atol, rtol=0)
-        )
+
+        def close(a: torch.Tensor, b: torch.Tensor) -> bool:
+            return torch.allclose(a.detach().double(), b.detach().double(), atol=atol, rtol=0)
+
+        def dist12(c: Camera) -> torch.Tensor:  # every distortion model padded to OpenCV's 12 terms
+            d = c.dist.detach().double() if c.dist is not None else torch.zeros(0, dtype=torch.float64)
+            return torch.nn.functional.pad(d, (0, 12 - d.numel()))
+
+        same_T = not self.has_extrinsics or close(self.T_cam_world, other.T_cam_world)
+        return close(self.K, other.K) and same_T and close(dist12(self), dist12(other))
 
     def __repr__(self) -> str:
         return (

@@ -111,7 +111,7 @@ class RobotModel(torch.nn.Module):
         super().__init__()
         self.name = name or Path(tree.source).stem
         self.tree = tree
-        self.ee_links = list(ee_links)
+        self.ee_links = [ee_links] if isinstance(ee_links, str) else list(ee_links)
         self.arm_names = list(arm_names) if arm_names else [f"arm{i}" for i in range(len(self.ee_links))]
         self.grippers = list(grippers) if grippers is not None else [None] * len(self.ee_links)
         if len(self.grippers) != len(self.ee_links) or len(self.arm_names) != len(self.ee_links):
@@ -142,10 +142,8 @@ class RobotModel(torch.nn.Module):
                 floating/planar joint on an EE path.
             RobotSpecError: joint names that the URDF does not have.
         """
-        if isinstance(ee_links, str):
-            ee_links = [ee_links]
-        tree = urdf_tree(urdf, list(ee_links))
-        return cls(tree, ee_links, joint_names, grippers, T_world_base, arm_names, name, dtype)
+        links = [ee_links] if isinstance(ee_links, str) else list(ee_links)
+        return cls(urdf_tree(urdf, links), links, joint_names, grippers, T_world_base, arm_names, name, dtype)
 
     @classmethod
     def from_mjcf(
@@ -163,13 +161,9 @@ class RobotModel(torch.nn.Module):
 
         ``ee_links`` are body or site names. Needs the ``mujoco`` package.
         """
-        if isinstance(ee_links, str):
-            ee_links = [ee_links]
-        if isinstance(mjcf, (str, Path)):
-            tree = mjcf_tree(mjcf, list(ee_links))
-        else:
-            tree = mjcf_tree_from_model(mjcf, list(ee_links))
-        return cls(tree, ee_links, joint_names, grippers, T_world_base, arm_names, name, dtype)
+        links = [ee_links] if isinstance(ee_links, str) else list(ee_links)
+        tree = mjcf_tree(mjcf, links) if isinstance(mjcf, (str, Path)) else mjcf_tree_from_model(mjcf, links)
+        return cls(tree, links, joint_names, grippers, T_world_base, arm_names, name, dtype)
 
     @classmethod
     def from_spec(cls, spec: str | Path | RobotSpec, dtype: torch.dtype = torch.float32) -> RobotModel:

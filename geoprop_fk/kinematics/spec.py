@@ -128,7 +128,7 @@ def available_specs() -> list[str]:
 
 def pose_to_matrix(pose: dict[str, Any], where: str) -> np.ndarray:
     """``{position: [x, y, z], quat_wxyz: [w, x, y, z]}`` -> 4x4 float64 ``T``."""
-    from .tree import _quat_wxyz_to_matrix
+    from .tree import _pose
 
     try:
         pos = np.asarray(pose.get("position", [0.0, 0.0, 0.0]), dtype=np.float64)
@@ -139,10 +139,7 @@ def pose_to_matrix(pose: dict[str, Any], where: str) -> np.ndarray:
         raise RobotSpecError(f"{where}: base_pose needs a finite 3-vector position and 4-vector quat_wxyz, got {pose}")
     if np.linalg.norm(quat) < 1e-9:
         raise RobotSpecError(f"{where}: base_pose quat_wxyz {quat.tolist()} has zero norm")
-    T = np.eye(4)
-    T[:3, :3] = _quat_wxyz_to_matrix(quat)
-    T[:3, 3] = pos
-    return T
+    return _pose(pos, quat)
 
 
 def _require(mapping: dict[str, Any], key: str, where: str) -> Any:

@@ -1,13 +1,6 @@
-"""What a policy's observation encoder is given, built the same way by the native
-:class:`~geoprop_fk.policy.DiffusionPolicy` and the LeRobot plugin's policy.
-
-- :class:`PolicyView`: one camera as the policy sees it (resize, crop, normalisation by
-  :class:`~geoprop_fk.policy.preprocess.ImagePreprocessor`), its nominal camera, and the encoder's
-  image inputs (a drifted calibration or a random crop's intrinsics per sample).
-- :func:`state_tail`: the newest frames of a state window, refused when the window is too short.
-- :func:`cartesian_proprio` / :func:`proprio_range`: the proprio vector (EE position, wxyz
-  quaternion, gripper) and its min/max over a dataset, which normalises the state MLPs' input.
-"""
+"""What a policy's observation encoder is given (images of one camera as the policy sees it,
+the state window, the proprio vector and its range), built the same way by the native
+:class:`~geoprop_fk.policy.DiffusionPolicy` and the LeRobot plugin's policy."""
 
 from __future__ import annotations
 

@@ -326,12 +326,9 @@ def validation_loss(
 ) -> float:
     """Mean loss over (up to 8 batches of) the held-out windows, fixed noise."""
     policy.eval()
-    losses = []
-    order = list(range(len(dataset)))
-    for k, start in enumerate(range(0, len(order), batch_size)):
-        if k == 8:
-            break
-        batch = torch.utils.data.default_collate([dataset[i] for i in order[start : start + batch_size]])
+    losses, n = [], len(dataset)
+    for k, start in enumerate(range(0, min(n, 8 * batch_size), batch_size)):
+        batch = torch.utils.data.default_collate([dataset[i] for i in range(start, min(start + batch_size, n))])
         with autocast():
             losses.append(float(policy.compute_loss(batch, step_generator(seed, 10_000, k))))
     policy.train()

@@ -105,26 +105,16 @@ class GeopropDiffusionConfig(DiffusionConfig):
         def wh(hw: tuple[int, int] | None) -> tuple[int, int] | None:
             return None if hw is None else (int(hw[1]), int(hw[0]))
 
+        same = "encoder robot camera backbone_width d_model global_pool_level history lookahead_steps history_stride"
         return PolicyConfig(
-            encoder=self.encoder,
-            robot=self.robot,
-            camera=self.camera,
+            **{name: getattr(self, name) for name in (*same.split(), "state_hidden", "n_action_steps", "down_dims")},
             image_size=wh(self.resize_shape),
             crop_size=wh(self.crop_shape),
             backbone=self.vision_backbone,
-            backbone_width=self.backbone_width,
             backbone_norm="group" if self.use_group_norm else "batch",
-            d_model=self.d_model,
             spatial_softmax_keypoints=self.spatial_softmax_num_keypoints,  # LeRobot's own field (32)
-            global_pool_level=self.global_pool_level,
-            history=self.history,
-            lookahead_steps=self.lookahead_steps,
-            history_stride=self.history_stride,
-            state_hidden=self.state_hidden,
             obs_horizon=self.n_obs_steps,
             action_horizon=self.horizon,
-            n_action_steps=self.n_action_steps,
-            down_dims=self.down_dims,
             action_dim=self.action_feature.shape[0] if self.action_feature is not None else None,
         )
 
