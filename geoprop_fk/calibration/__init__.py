@@ -1,5 +1,6 @@
 """Camera calibration: intrinsics from board images, extrinsics from a known board pose or by
-hand-eye (board on the gripper), differentiable refinement through our FK and projection.
+hand-eye (board on the gripper), differentiable refinement through our FK and projection, and
+online extrinsics from the robot's own motion (:class:`OnlineCalibrator`).
 
 Public names are imported on first use, so the command line's parser (``calibration.cli``) does
 not pay for torch or OpenCV until a command runs.
@@ -33,6 +34,8 @@ _LAZY = {
     "IntrinsicsResult": "intrinsics",
     "calibrate_intrinsics": "intrinsics",
     "calibrate_intrinsics_from_detections": "intrinsics",
+    "OnlineCalibrator": "online",
+    "OnlineUpdate": "online",
     "JointRefinementResult": "refine",
     "RefinementResult": "refine",
     "hand_eye_rms_px": "refine",
@@ -55,6 +58,7 @@ if TYPE_CHECKING:  # for type checkers and IDEs
         joints_moving_link,
     )
     from .intrinsics import IntrinsicsResult, calibrate_intrinsics, calibrate_intrinsics_from_detections
+    from .online import OnlineCalibrator, OnlineUpdate
     from .refine import (
         JointRefinementResult,
         RefinementResult,
@@ -86,6 +90,8 @@ __all__ = [
     "HandEyeResult",
     "IntrinsicsResult",
     "JointRefinementResult",
+    "OnlineCalibrator",
+    "OnlineUpdate",
     "RefinementResult",
     "board_pose_in_camera",
     "calibrate_hand_eye",

@@ -1,0 +1,289 @@
+"""Online extrinsics from the robot's own motion: every frame pairs known 3-D points (FK of the
+robot's joint states, in the world frame) with their detected pixels, so the camera calibrates
+itself while the robot works. Intrinsics stay fixed.
+
+:class:`OnlineCalibrator` keeps a sliding window of (point, pixel, confidence) and at every frame:
+
+1. refuses a window that cannot constrain the pose (too few points, too few distinct points,
+   points nearly on a line) and says why;
+2. fits the pose robustly: OpenCV's RANSAC PnP (``cv2.solvePnPRansac``) from the calibration in
+   use, then Levenberg-Marquardt on the inliers' reprojection error (our differentiable
+   projection) with a Gaussian prior on the calibration in use, giving ``T_cam_world`` and its
+   covariance (6, 6) over ``[rotation vector (rad), translation (m)]``, the rotation applied on
+   the left of ``R_cam_world`` (:func:`~geoprop_fk.calibration.refine.levenberg_marquardt`'s
+   update);
+3. tests the calibration in use against the fit: the drop in chi-square (pixel residuals over
+   ``pixel_sigma_px``) is chi-square with 6 degrees of freedom when the camera has not moved; a
+   drop beyond the ``alarm_p`` quantile on ``alarm_on_frames`` frames in a row raises the drift
+   alarm, and only then does the calibration in use become the fit (hysteresis: the alarm falls
+   after ``alarm_off_frames`` quiet frames, so it does not chatter). An update never raises the
+   window's error: a fit no better than the calibration in use is not taken.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+from ..camera import Camera
+from ..camera.projection import project_points
+from ..exceptions import CalibrationError
+from .refine import _update, levenberg_marquardt
+
+
+@dataclass(frozen=True)
+class OnlineUpdate:
+    """What one frame did.
+
+    Attributes:
+        T_cam_world: (4, 4) the calibration in use after this frame.
+        estimate: (4, 4) this frame's fit of the window, or None when the window was refused.
+        covariance: (6, 6) of the fit over [rotation vector (rad), translation (m)], or None.
+        rms_px: the fit's RMS reprojection error over the inliers (nan when refused).
+        n_points, n_inliers: correspondences in the window, and those RANSAC kept.
+        statistic: chi-square drop from the calibration in use to the fit (chi-square, 6 dof, when
+            the camera has not moved; nan when refused).
+        alarm: whether the drift alarm is up.
+        updated: whether the calibration in use changed at this frame.
+        reason: why (or why not) the calibration in use changed.
+    """
+
+    T_cam_world: np.ndarray
+    estimate: np.ndarray | None
+    covariance: np.ndarray | None
+    rms_px: float
+    n_points: int
+    n_inliers: int
+    statistic: float
+    alarm: bool
+    updated: bool
+    reason: str
+
+    @property
+    def std_m_deg(self) -> tuple[float, float]:
+        """The fit's largest standard deviation in translation (m) and rotation (deg), or nan."""
+        if self.covariance is None:
+            return float("nan"), float("nan")
+        var = np.diag(self.covariance)
+        return float(np.sqrt(var[3:].max())), float(np.degrees(np.sqrt(var[:3].max())))
+
+
+def chi2_6_quantile(p: float) -> float:
+    """The x with P(chi-square(6) > x) = p (its survival function is e^(-x/2) (1 + x/2 + x^2/8))."""
+    if not 0.0 < p < 1.0:
+        raise CalibrationError(f"alarm_p must be a probability in (0, 1), got {p}")
+    lo, hi = 0.0, 1000.0
+    for _ in range(200):  # bisection on the decreasing survival function
+        mid = (lo + hi) / 2
+        lo, hi = (mid, hi) if math.exp(-mid / 2) * (1 + mid / 2 + mid * mid / 8) > p else (lo, mid)
+    return (lo + hi) / 2
+
+
+class OnlineCalibrator:
+    """Keep a camera's extrinsics calibrated from FK points and their detected pixels.
+
+    Args:
+        camera: the calibration to start from (its intrinsics and distortion stay fixed).
+        window: frames kept (the oldest drops out).
+        pixel_sigma_px: the detections' pixel noise (the residuals' scale in the fit and the test).
+        prior_sigma_m, prior_sigma_deg: the prior's scale around the calibration in use.
+        ransac_px: RANSAC's inlier threshold in pixels.
+        min_points: fewest inlier correspondences for a fit.
+        min_spread_m: the points' second-largest spread (standard deviation along the second
+            principal axis) below which they count as on a line.
+        max_std_m, max_std_deg: a fit less certain than this is not taken.
+        alarm_p: false-alarm probability of one frame's test.
+        alarm_on_frames, alarm_off_frames: consecutive frames to raise / lower the alarm.
+    """
+
+    def __init__(
+        self,
+        camera: Camera,
+        window: int = 100,
+        pixel_sigma_px: float = 1.0,
+        prior_sigma_m: float = 0.05,
+        prior_sigma_deg: float = 5.0,
+        ransac_px: float = 5.0,
+        min_points: int = 12,
+        min_spread_m: float = 0.01,
+        max_std_m: float = 0.02,
+        max_std_deg: float = 1.0,
+        alarm_p: float = 1e-3,
+        alarm_on_frames: int = 3,
+        alarm_off_frames: int = 10,
+    ) -> None:
+        if not camera.has_extrinsics:
+            raise CalibrationError("OnlineCalibrator needs a camera with extrinsics to start from")
+        positive = {"window": window, "pixel_sigma_px": pixel_sigma_px, "prior_sigma_m": prior_sigma_m}
+        positive |= {"prior_sigma_deg": prior_sigma_deg, "ransac_px": ransac_px, "min_points": min_points}
+        positive |= {"alarm_on_frames": alarm_on_frames, "alarm_off_frames": alarm_off_frames}
+        bad = {k: v for k, v in positive.items() if not v > 0}
+        if bad or min_points < 4:
+            raise CalibrationError(
+                f"OnlineCalibrator needs positive settings and min_points >= 4, got {bad or min_points}"
+            )
+        self.nominal = camera
+        self.window = window
+        self.pixel_sigma_px, self.ransac_px, self.min_points = pixel_sigma_px, ransac_px, min_points
+        self.prior_sigma = np.array([math.radians(prior_sigma_deg)] * 3 + [prior_sigma_m] * 3)
+        self.min_spread_m, self.max_std_m, self.max_std_deg = min_spread_m, max_std_m, max_std_deg
+        self.threshold = chi2_6_quantile(alarm_p)
+        self.alarm_on_frames, self.alarm_off_frames = alarm_on_frames, alarm_off_frames
+        self.reset()
+
+    def reset(self, camera: Camera | None = None) -> None:
+        """Forget the window and the alarm; use ``camera`` (default: the starting one)."""
+        self.T_cam_world = (camera or self.nominal).T_cam_world.detach().double().numpy().copy()
+        self.frames: deque[tuple[np.ndarray, np.ndarray, np.ndarray]] = deque(maxlen=self.window)
+        self.alarm, self._above, self._below = False, 0, 0
+
+    @property
+    def camera(self) -> Camera:
+        """The calibration in use."""
+        return self.nominal.with_extrinsics(self.T_cam_world)
+
+    def observe(
+        self, points_world: np.ndarray, uv_px: np.ndarray | None, confidence: np.ndarray | None = None
+    ) -> OnlineUpdate:
+        """Add one frame: points (N, 3) in the world frame, their pixels (N, 2) (None: not seen this
+        frame; NaN rows: that point not seen) and confidences (N,) in [0, 1] (default 1)."""
+        if uv_px is not None:
+            pts = np.asarray(points_world, dtype=np.float64).reshape(-1, 3)
+            uv = np.asarray(uv_px, dtype=np.float64)
+            conf = np.ones(len(pts)) if confidence is None else np.asarray(confidence, dtype=np.float64).reshape(-1)
+            if uv.shape != (len(pts), 2) or conf.shape != (len(pts),):
+                raise CalibrationError(
+                    f"a frame needs points (N, 3), pixels (N, 2) and confidences (N,); got {np.shape(points_world)}, "
+                    f"{np.shape(uv_px)} and {np.shape(confidence) if confidence is not None else None}"
+                )
+            keep = np.isfinite(uv).all(1) & np.isfinite(pts).all(1) & (conf > 0)
+            self.frames.append((pts[keep], uv[keep], np.clip(conf[keep], 0.0, 1.0)))
+        return self._update()
+
+    # ------------------------------------------------------------------ one update
+    def _window(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        if not self.frames:
+            return np.zeros((0, 3)), np.zeros((0, 2)), np.zeros(0)
+        return tuple(np.concatenate(parts) for parts in zip(*self.frames, strict=True))  # type: ignore[return-value]
+
+    def _refused(self, reason: str, n_points: int, n_inliers: int = 0) -> OnlineUpdate:
+        self._count(False)
+        return OnlineUpdate(
+            self.T_cam_world.copy(),
+            None,
+            None,
+            float("nan"),
+            n_points,
+            n_inliers,
+            float("nan"),
+            self.alarm,
+            False,
+            reason,
+        )
+
+    def _count(self, exceeded: bool) -> None:
+        """Hysteresis: the alarm rises after alarm_on_frames exceedances in a row, falls after
+        alarm_off_frames quiet frames in a row."""
+        self._above, self._below = (self._above + 1, 0) if exceeded else (0, self._below + 1)
+        if not self.alarm and self._above >= self.alarm_on_frames:
+            self.alarm = True
+        elif self.alarm and self._below >= self.alarm_off_frames:
+            self.alarm = False
+
+    def _update(self) -> OnlineUpdate:
+        pts, uv, conf = self._window()
+        n = len(pts)
+        if n < self.min_points:
+            return self._refused(f"too few correspondences in the window ({n} < {self.min_points})", n)
+        distinct = np.unique(np.round(pts, 3), axis=0)  # to the millimetre
+        if len(distinct) < self.min_points:
+            return self._refused(
+                f"too few distinct points ({len(distinct)} < {self.min_points}): the robot barely moved", n
+            )
+        spread = np.linalg.svd(distinct - distinct.mean(0), compute_uv=False) / math.sqrt(len(distinct))
+        if spread[1] < self.min_spread_m:
+            return self._refused(
+                f"the points lie nearly on a line (spread {1000 * spread[1]:.1f} mm across it < "
+                f"{1000 * self.min_spread_m:.0f} mm): the rotation about it is unconstrained",
+                n,
+            )
+        inliers = self._ransac(pts, uv)
+        if inliers is None or len(inliers) < self.min_points:
+            found = 0 if inliers is None else len(inliers)
+            return self._refused(f"RANSAC found no pose that {self.min_points} points agree with ({found})", n, found)
+        T_fit, cov, chi2_fit = self._fit(pts[inliers], uv[inliers], conf[inliers])
+        chi2_now = self._chi2(self.T_cam_world, pts[inliers], uv[inliers], conf[inliers])
+        statistic = chi2_now - chi2_fit
+        rms = math.sqrt(chi2_fit / len(inliers)) * self.pixel_sigma_px  # confidence-weighted
+        std_m = math.sqrt(np.diag(cov)[3:].max())
+        std_deg = math.degrees(math.sqrt(np.diag(cov)[:3].max()))
+        if std_m > self.max_std_m or std_deg > self.max_std_deg:
+            update = self._refused(
+                f"the window does not constrain the pose well enough (std {1000 * std_m:.1f} mm, {std_deg:.2f} deg "
+                f"> {1000 * self.max_std_m:.0f} mm, {self.max_std_deg} deg)",
+                n,
+                len(inliers),
+            )
+            return update
+        self._count(statistic > self.threshold)
+        take = self.alarm and statistic > 0
+        if take:
+            self.T_cam_world = T_fit
+            reason = f"drift alarm: chi-square drop {statistic:.1f} > {self.threshold:.1f}; the fit is in use"
+        elif self.alarm:
+            reason = "drift alarm up, but the fit is no better than the calibration in use"
+        else:
+            reason = f"no drift detected (chi-square drop {statistic:.1f}, threshold {self.threshold:.1f})"
+        return OnlineUpdate(
+            self.T_cam_world.copy(), T_fit, cov, rms, n, len(inliers), statistic, self.alarm, take, reason
+        )
+
+    def _ransac(self, pts: np.ndarray, uv: np.ndarray) -> np.ndarray | None:
+        import cv2
+
+        cam = self.nominal
+        K = cam.K.detach().double().numpy()
+        dist = cam.dist.detach().double().numpy() if cam.dist is not None else None
+        rvec0 = cv2.Rodrigues(self.T_cam_world[:3, :3])[0]
+        tvec0 = self.T_cam_world[:3, 3].reshape(3, 1).copy()
+        ok, _, _, inliers = cv2.solvePnPRansac(
+            pts, uv, K, dist, rvec0, tvec0, useExtrinsicGuess=True, iterationsCount=200,
+            reprojectionError=self.ransac_px, confidence=0.999, flags=cv2.SOLVEPNP_ITERATIVE,
+        )  # fmt: skip
+        return inliers.reshape(-1) if ok and inliers is not None else None
+
+    def _residual_fn(self, T0: torch.Tensor, pts: np.ndarray, uv: np.ndarray, conf: np.ndarray):  # noqa: ANN202
+        cam = self.nominal
+        K = cam.K.detach().double()
+        dist = cam.dist.detach().double() if cam.dist is not None else None
+        P, target = torch.as_tensor(pts), torch.as_tensor(uv)
+        weight = torch.as_tensor(np.sqrt(conf))[:, None] / self.pixel_sigma_px
+
+        def pixels(theta: torch.Tensor) -> torch.Tensor:
+            uv_pred, _, _ = project_points(P, K, _update(T0, theta), cam.width, cam.height, dist)
+            return ((uv_pred - target) * weight).reshape(-1)
+
+        return pixels
+
+    def _chi2(self, T: np.ndarray, pts: np.ndarray, uv: np.ndarray, conf: np.ndarray) -> float:
+        r = self._residual_fn(torch.as_tensor(T), pts, uv, conf)(torch.zeros(6, dtype=torch.float64))
+        return float(r @ r)
+
+    def _fit(self, pts: np.ndarray, uv: np.ndarray, conf: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
+        """LM from the calibration in use with the prior on it -> (T, covariance (6, 6), chi-square)."""
+        T0 = torch.as_tensor(self.T_cam_world)
+        pixels = self._residual_fn(T0, pts, uv, conf)
+        inv_sigma = torch.as_tensor(1.0 / self.prior_sigma)
+
+        def residual(theta: torch.Tensor) -> torch.Tensor:
+            return torch.cat((pixels(theta), theta * inv_sigma))
+
+        theta, _, _, _ = levenberg_marquardt(residual, 6, max_iterations=30, tolerance=1e-14)
+        J = torch.func.jacfwd(residual)(theta)
+        cov = torch.linalg.inv(J.T @ J).numpy()
+        r = pixels(theta)
+        return _update(T0, theta).detach().numpy(), cov, float(r @ r)

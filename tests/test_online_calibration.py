@@ -1,0 +1,128 @@
+"""Online extrinsics from FK points and their pixels (``geoprop_fk.calibration.online``): a known
+drift recovered from exact pixels, convergence within the fit's covariance under pixel noise,
+outliers, no false alarms, and refusals of windows that cannot constrain the pose."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from geoprop_fk.assets import CALIB_DIR
+from geoprop_fk.calibration.extrinsics import rotation_angle_deg
+from geoprop_fk.calibration.online import OnlineCalibrator, chi2_6_quantile
+from geoprop_fk.camera import Camera
+from geoprop_fk.evaluation import DriftSetting
+from geoprop_fk.exceptions import CalibrationError
+
+NOMINAL = Camera.from_file(CALIB_DIR / "panda_front.json")
+#: 3 cm along x and 5 cm in depth, 2 deg pitch and 3 deg yaw: the camera was knocked
+DRIFT = DriftSetting(translation_m=(0.03, 0.0, 0.05), rotation_deg=(0.0, 2.0, 3.0))
+TRUE = DRIFT.cameras(NOMINAL)[0]
+
+
+def ee_path(n: int, seed: int = 0) -> np.ndarray:
+    """End-effector positions (n, 3) wandering over the tabletop workspace."""
+    rng = np.random.default_rng(seed)
+    return rng.uniform([0.3, -0.25, 0.05], [0.7, 0.25, 0.45], (n, 3))
+
+
+def pixels(camera: Camera, points: np.ndarray) -> np.ndarray:
+    uv, _, _ = camera.project(points)
+    return np.asarray(uv, dtype=np.float64)
+
+
+def pose_error(T: np.ndarray, camera: Camera) -> tuple[float, float]:
+    """(position error m, rotation error deg) of ``T`` against ``camera``'s extrinsics."""
+    T_true = camera.T_cam_world.double().numpy()
+    centre = -T[:3, :3].T @ T[:3, 3]
+    centre_true = -T_true[:3, :3].T @ T_true[:3, 3]
+    return float(np.linalg.norm(centre - centre_true)), rotation_angle_deg(T[:3, :3] @ T_true[:3, :3].T)
+
+
+def test_chi2_quantile_matches_the_tables() -> None:
+    assert chi2_6_quantile(0.05) == pytest.approx(12.5916, abs=1e-3)
+    assert chi2_6_quantile(1e-3) == pytest.approx(22.4577, abs=1e-3)
+
+
+def test_a_known_drift_is_recovered_from_exact_pixels() -> None:
+    cal = OnlineCalibrator(NOMINAL, window=60)
+    points = ee_path(60)
+    updates = [cal.observe(p[None], pixels(TRUE, p[None])) for p in points]
+    first = next(i for i, u in enumerate(updates) if u.updated)
+    assert updates[first].alarm and "drift alarm" in updates[first].reason
+    assert first < 20  # min_points frames to fit, then alarm_on_frames exceedances
+    for p in points[:20]:  # the robot goes on; the prior re-centres on each accepted fit
+        cal.observe(p[None], pixels(TRUE, p[None]))
+    m, deg = pose_error(cal.T_cam_world, TRUE)
+    assert m < 1e-6 and np.radians(deg) < 1e-6  # metres and radians (the angle's arccos resolves ~1e-8 rad)
+    assert pose_error(NOMINAL.T_cam_world.double().numpy(), TRUE)[0] > 0.05  # it did move
+
+
+def test_with_pixel_noise_the_error_is_within_the_fits_covariance() -> None:
+    rng = np.random.default_rng(1)
+    cal = OnlineCalibrator(NOMINAL, window=100, pixel_sigma_px=0.5)
+    for p in ee_path(150, seed=2):
+        update = cal.observe(p[None], pixels(TRUE, p[None]) + rng.normal(0, 0.5, (1, 2)))
+    assert update.estimate is not None and update.covariance is not None
+    T, T_true = update.estimate, TRUE.T_cam_world.double().numpy()
+    R_err = T_true[:3, :3] @ T[:3, :3].T  # left-applied rotation from the fit to the truth
+    rotvec = 0.5 * np.array([R_err[2, 1] - R_err[1, 2], R_err[0, 2] - R_err[2, 0], R_err[1, 0] - R_err[0, 1]])
+    error = np.r_[rotvec, T_true[:3, 3] - T[:3, 3]]
+    mahalanobis = float(error @ np.linalg.solve(update.covariance, error))
+    assert mahalanobis < chi2_6_quantile(1e-3)
+    mm, deg = pose_error(cal.T_cam_world, TRUE)
+    assert mm < 0.005 and deg < 0.3
+
+
+@pytest.mark.slow
+def test_outliers_are_rejected_and_no_drift_raises_no_alarm() -> None:
+    rng = np.random.default_rng(3)
+    cal = OnlineCalibrator(NOMINAL, window=100, pixel_sigma_px=0.5)
+    for i, p in enumerate(ee_path(150, seed=4)):
+        uv = pixels(TRUE, p[None]) + rng.normal(0, 0.5, (1, 2))
+        if i % 5 == 0:  # 20% of the detections are somewhere else entirely
+            uv = rng.uniform(0, 224, (1, 2))
+        update = cal.observe(p[None], uv)
+    assert update.n_inliers <= 0.85 * update.n_points
+    mm, deg = pose_error(cal.T_cam_world, TRUE)
+    assert mm < 0.005 and deg < 0.3
+    quiet = OnlineCalibrator(NOMINAL, window=100, pixel_sigma_px=0.5)
+    for p in ee_path(200, seed=5):
+        update = quiet.observe(p[None], pixels(NOMINAL, p[None]) + rng.normal(0, 0.5, (1, 2)))
+        assert not update.updated and not update.alarm, update.reason
+    assert np.array_equal(quiet.T_cam_world, NOMINAL.T_cam_world.double().numpy())
+
+
+def test_windows_that_cannot_constrain_the_pose_are_refused_and_say_why() -> None:
+    cal = OnlineCalibrator(NOMINAL)
+    start = cal.T_cam_world.copy()
+    update = cal.observe(np.zeros((1, 3)), None)  # not seen
+    assert "too few correspondences" in update.reason and not update.updated
+    for _ in range(30):  # the robot holds still
+        update = cal.observe(np.array([[0.5, 0.0, 0.2]]), pixels(TRUE, np.array([[0.5, 0.0, 0.2]])))
+    assert "too few distinct points" in update.reason
+    cal.reset()
+    for s in np.linspace(0, 1, 40):  # a straight line
+        p = np.array([[0.3 + 0.4 * s, 0.1, 0.2]])
+        update = cal.observe(p, pixels(TRUE, p))
+    assert "nearly on a line" in update.reason and update.estimate is None
+    assert np.array_equal(cal.T_cam_world, start)
+    with pytest.raises(CalibrationError, match=r"pixels \(N, 2\).*\(2, 3\), \(3, 2\)"):
+        cal.observe(np.zeros((2, 3)), np.zeros((3, 2)))
+
+
+def test_a_bump_mid_episode_is_detected_and_followed() -> None:
+    """The camera is knocked after 40 frames: the window holds the old pose's points until they
+    drop out, so the alarm comes once the new pose's points outnumber them (about half a window)."""
+    rng = np.random.default_rng(6)
+    cal = OnlineCalibrator(NOMINAL, window=30, pixel_sigma_px=0.5)
+    points = ee_path(100, seed=7)
+    for p in points[:40]:
+        assert not cal.observe(p[None], pixels(NOMINAL, p[None]) + rng.normal(0, 0.5, (1, 2))).updated
+    first = None
+    for i, p in enumerate(points[40:]):
+        update = cal.observe(p[None], pixels(TRUE, p[None]) + rng.normal(0, 0.5, (1, 2)))
+        first = i if first is None and update.updated else first
+    assert first is not None and first <= 30, first
+    mm, deg = pose_error(cal.T_cam_world, TRUE)
+    assert mm < 0.005 and deg < 0.3
