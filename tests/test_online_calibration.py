@@ -61,9 +61,14 @@ def test_a_known_drift_is_recovered_from_exact_pixels() -> None:
 def test_with_pixel_noise_the_error_is_within_the_fits_covariance() -> None:
     rng = np.random.default_rng(1)
     cal = OnlineCalibrator(NOMINAL, window=100, pixel_sigma_px=0.5)
+    errors, reasons = [], []
     for p in ee_path(150, seed=2):
         update = cal.observe(p[None], pixels(TRUE, p[None]) + rng.normal(0, 0.5, (1, 2)))
+        errors.append(pose_error(cal.T_cam_world, TRUE)[0])
+        reasons.append(update.reason)
     assert update.estimate is not None and update.covariance is not None
+    assert errors[-1] < 0.6 * errors[30]  # once a fit is in use, more certain fits refine it
+    assert any("more certain fit" in r for r in reasons[30:])
     T, T_true = update.estimate, TRUE.T_cam_world.double().numpy()
     R_err = T_true[:3, :3] @ T[:3, :3].T  # left-applied rotation from the fit to the truth
     rotvec = 0.5 * np.array([R_err[2, 1] - R_err[1, 2], R_err[0, 2] - R_err[2, 0], R_err[1, 0] - R_err[0, 1]])

@@ -16,8 +16,11 @@ itself while the robot works. Intrinsics stay fixed.
    ``pixel_sigma_px``) is chi-square with 6 degrees of freedom when the camera has not moved; a
    drop beyond the ``alarm_p`` quantile on ``alarm_on_frames`` frames in a row raises the drift
    alarm, and only then does the calibration in use become the fit (hysteresis: the alarm falls
-   after ``alarm_off_frames`` quiet frames, so it does not chatter). An update never raises the
-   window's error: a fit no better than the calibration in use is not taken.
+   after ``alarm_off_frames`` quiet frames, so it does not chatter). Once a fit is in use, a
+   later fit that agrees with it (no alarm) and is more certain (smaller covariance trace)
+   replaces it, so the estimate keeps improving as the robot moves; the user's own calibration is
+   replaced only under the alarm. An update never raises the window's error: a fit no better than
+   the calibration in use is not taken.
 """
 
 from __future__ import annotations
@@ -140,6 +143,7 @@ class OnlineCalibrator:
         self.T_cam_world = (camera or self.nominal).T_cam_world.detach().double().numpy().copy()
         self.frames: deque[tuple[np.ndarray, np.ndarray, np.ndarray]] = deque(maxlen=self.window)
         self.alarm, self._above, self._below = False, 0, 0
+        self._in_use_cov: np.ndarray | None = None  # None: the starting calibration, not one of our fits
 
     @property
     def camera(self) -> Camera:
@@ -230,10 +234,15 @@ class OnlineCalibrator:
             )
             return update
         self._count(statistic > self.threshold)
-        take = self.alarm and statistic > 0
+        more_certain = self._in_use_cov is not None and np.trace(cov) < np.trace(self._in_use_cov)
+        refine = not self.alarm and more_certain and 0 < statistic <= self.threshold
+        take = (self.alarm and statistic > 0) or refine
         if take:
-            self.T_cam_world = T_fit
+            self.T_cam_world, self._in_use_cov = T_fit, cov
+        if take and not refine:
             reason = f"drift alarm: chi-square drop {statistic:.1f} > {self.threshold:.1f}; the fit is in use"
+        elif refine:
+            reason = f"a more certain fit of the estimated calibration (std {1000 * std_m:.2f} mm, {std_deg:.3f} deg)"
         elif self.alarm:
             reason = "drift alarm up, but the fit is no better than the calibration in use"
         else:
