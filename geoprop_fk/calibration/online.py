@@ -215,11 +215,11 @@ class OnlineCalibrator:
                 f"{1000 * self.min_spread_m:.0f} mm): the rotation about it is unconstrained",
                 n,
             )
-        inliers = self._ransac(pts, uv)
-        if inliers is None or len(inliers) < self.min_points:
+        inliers, T_pnp = self._ransac(pts, uv)
+        if inliers is None or T_pnp is None or len(inliers) < self.min_points:
             found = 0 if inliers is None else len(inliers)
             return self._refused(f"RANSAC found no pose that {self.min_points} points agree with ({found})", n, found)
-        T_fit, cov, chi2_fit = self._fit(pts[inliers], uv[inliers], conf[inliers])
+        T_fit, cov, chi2_fit = self._fit(pts[inliers], uv[inliers], conf[inliers], T_pnp)
         chi2_now = self._chi2(self.T_cam_world, pts[inliers], uv[inliers], conf[inliers])
         statistic = chi2_now - chi2_fit
         rms = math.sqrt(chi2_fit / len(inliers)) * self.pixel_sigma_px  # confidence-weighted
@@ -251,7 +251,8 @@ class OnlineCalibrator:
             self.T_cam_world.copy(), T_fit, cov, rms, n, len(inliers), statistic, self.alarm, take, reason
         )
 
-    def _ransac(self, pts: np.ndarray, uv: np.ndarray) -> np.ndarray | None:
+    def _ransac(self, pts: np.ndarray, uv: np.ndarray) -> tuple[np.ndarray | None, np.ndarray | None]:
+        """(RANSAC's inliers, their pose refined by OpenCV's LM) from the calibration in use."""
         import cv2
 
         cam = self.nominal
@@ -259,11 +260,17 @@ class OnlineCalibrator:
         dist = cam.dist.detach().double().numpy() if cam.dist is not None else None
         rvec0 = cv2.Rodrigues(self.T_cam_world[:3, :3])[0]
         tvec0 = self.T_cam_world[:3, 3].reshape(3, 1).copy()
-        ok, _, _, inliers = cv2.solvePnPRansac(
+        ok, rvec, tvec, inliers = cv2.solvePnPRansac(
             pts, uv, K, dist, rvec0, tvec0, useExtrinsicGuess=True, iterationsCount=200,
             reprojectionError=self.ransac_px, confidence=0.999, flags=cv2.SOLVEPNP_ITERATIVE,
         )  # fmt: skip
-        return inliers.reshape(-1) if ok and inliers is not None else None
+        if not ok or inliers is None or len(inliers) < 4:
+            return None, None
+        inliers = inliers.reshape(-1)
+        rvec, tvec = cv2.solvePnPRefineLM(pts[inliers], uv[inliers], K, dist, rvec, tvec)
+        T = np.eye(4)
+        T[:3, :3], T[:3, 3] = cv2.Rodrigues(rvec)[0], tvec.reshape(-1)
+        return inliers, T
 
     def _residual_fn(self, T0: torch.Tensor, pts: np.ndarray, uv: np.ndarray, conf: np.ndarray):  # noqa: ANN202
         cam = self.nominal
@@ -282,16 +289,26 @@ class OnlineCalibrator:
         r = self._residual_fn(torch.as_tensor(T), pts, uv, conf)(torch.zeros(6, dtype=torch.float64))
         return float(r @ r)
 
-    def _fit(self, pts: np.ndarray, uv: np.ndarray, conf: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
-        """LM from the calibration in use with the prior on it -> (T, covariance (6, 6), chi-square)."""
-        T0 = torch.as_tensor(self.T_cam_world)
+    def _fit(
+        self, pts: np.ndarray, uv: np.ndarray, conf: np.ndarray, T_start: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, float]:
+        """LM from ``T_start`` (the inliers' PnP pose: a few steps from the optimum) with the prior
+        on the calibration in use -> (T, covariance (6, 6), chi-square)."""
+        import cv2
+
+        T0 = torch.as_tensor(T_start)
         pixels = self._residual_fn(T0, pts, uv, conf)
         inv_sigma = torch.as_tensor(1.0 / self.prior_sigma)
+        # the start's offset from the calibration in use, in the update's coordinates (to first order)
+        R_offset = T_start[:3, :3] @ self.T_cam_world[:3, :3].T
+        offset = torch.as_tensor(
+            np.r_[cv2.Rodrigues(R_offset)[0].reshape(-1), T_start[:3, 3] - self.T_cam_world[:3, 3]]
+        )
 
         def residual(theta: torch.Tensor) -> torch.Tensor:
-            return torch.cat((pixels(theta), theta * inv_sigma))
+            return torch.cat((pixels(theta), (offset + theta) * inv_sigma))
 
-        theta, _, _, _ = levenberg_marquardt(residual, 6, max_iterations=30, tolerance=1e-14)
+        theta, _, _, _ = levenberg_marquardt(residual, 6, max_iterations=10, tolerance=1e-10)
         J = torch.func.jacfwd(residual)(theta)
         cov = torch.linalg.inv(J.T @ J).numpy()
         r = pixels(theta)
