@@ -82,7 +82,6 @@ class DiffusionPolicy(nn.Module):
             raise GeoPropError(f"config.action_dim must be set from the dataset, got {config.action_dim}")
         self.config = config
         self.view = PolicyView(camera, config.image_size, config.crop_size)
-        self.camera, self.nominal_camera = camera, self.view.nominal_camera
         self.robot_source = robot if robot is not None else config.robot
         if config.state_mode == "joint" and self.robot_source is None:
             raise GeoPropError("state_mode='joint' needs a robot spec (config.robot or robot=...)")
@@ -126,11 +125,22 @@ class DiffusionPolicy(nn.Module):
         self._history: ObservationHistory | None = None
         self._actions = ActionQueue()
 
-    # ------------------------------------------------------------------ sizes and keys
+    # ------------------------------------------------------------------ cameras, sizes and keys
+    @property
+    def camera(self) -> Camera:
+        """The calibration of the recorded images (raw size)."""
+        return self.view.camera
+
+    @property
+    def nominal_camera(self) -> Camera:
+        """The camera of the policy's centre-cropped input."""
+        return self.view.nominal_camera
+
     @property
     def state_frames(self) -> int:
-        """Th, the state window (:attr:`PolicyConfig.state_frames`)."""
-        return self.config.state_frames
+        """Th, the state window: To plus the look-ahead fit's extra history (the built encoder's
+        count, equal to :attr:`PolicyConfig.state_frames` but without re-deriving it every step)."""
+        return self.encoder.state_frames_needed(self.config.obs_horizon)
 
     @property
     def image_key(self) -> str:

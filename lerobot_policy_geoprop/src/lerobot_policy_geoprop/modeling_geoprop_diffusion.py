@@ -63,7 +63,6 @@ class GeopropDiffusionModel(DiffusionModel):
         self.config = config
         ours = config.policy_config()
         self.view = PolicyView(camera, ours.image_size, ours.crop_size)
-        self.camera, self.nominal_camera = camera, self.view.nominal_camera
         self.encoder: StateVisionEncoder = build_encoder(
             config.encoder, config.robot, self.nominal_camera, ours.encoder_settings(), **ours.encoder_options()
         )
@@ -94,6 +93,16 @@ class GeopropDiffusionModel(DiffusionModel):
             prediction_type=config.prediction_type,
         )
         self.num_inference_steps = config.num_inference_steps or self.noise_scheduler.config.num_train_timesteps
+
+    @property
+    def camera(self) -> Camera:
+        """The calibration of the recorded images."""
+        return self.view.camera
+
+    @property
+    def nominal_camera(self) -> Camera:
+        """The camera of the encoder's centre-cropped input."""
+        return self.view.nominal_camera
 
     def joint_angles(self, state: Tensor) -> Tensor:
         """Dataset-unit states (..., S) -> joint angles (..., J) in radians, the spec's order."""
