@@ -97,18 +97,20 @@ def train_to_end(cfg: TrainConfig, refuse_other: bool = False) -> TrainResult | 
     return train(replace(cfg, resume=resume))
 
 
-def untrained_twin(cfg: TrainConfig) -> Any:
-    """The policy ``cfg``'s run starts from: the same config and data statistics, the initial
-    weights of seed ``cfg.seed`` (as :func:`~geoprop_fk.training.train` draws them), in eval mode.
-    The global random state is left as it was."""
+def untrained_twin(cfg: TrainConfig) -> tuple[Any, Any]:
+    """(the policy ``cfg``'s run starts from, the run's validation windows or None).
+
+    The policy has the same config and data statistics and the initial weights of seed
+    ``cfg.seed`` (as :func:`~geoprop_fk.training.train` draws them), in eval mode. The global
+    random state is left as it was."""
     import torch
 
     from .training import build_policy
 
     with torch.random.fork_rng():
         torch.manual_seed(cfg.seed)
-        policy, _, _ = build_policy(replace(cfg, resume=False))
-    return policy.eval()
+        policy, _, val_ds = build_policy(replace(cfg, resume=False))
+    return policy.eval(), val_ds
 
 
 def check_held_out(dataset: Path, evaluation: Any, label: str = "held-out check") -> None:

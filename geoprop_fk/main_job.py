@@ -15,7 +15,7 @@ The quick setting fits the 2-core CPU machine in minutes; :data:`FULL` is the fu
 from __future__ import annotations
 
 import json
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -138,7 +138,8 @@ def run_main_job(
         print(f"main job: reusing the trained policy in {cfg.policy_dir}")
     else:
         print(f"main job: trained {result.steps} steps in {seconds:.0f} s ({result.samples_per_s:.1f} samples/s)")
-    policies = {"untrained": untrained_twin(cfg), "trained": DiffusionPolicy.from_pretrained(cfg.policy_dir)}
+    untrained, val_ds = untrained_twin(cfg)
+    policies = {"untrained": untrained, "trained": DiffusionPolicy.from_pretrained(cfg.policy_dir)}
     results = {}
     for name, policy in policies.items():
         res = evaluate_policy(policy, "tabletop", s.task, s.episodes, n_envs=n_envs, robot=s.robot, progress=progress)
@@ -150,7 +151,7 @@ def run_main_job(
             f"main job: {name:9s} GeoProp policy on {s.task}: {res.successes}/{res.n_episodes} = "
             f"{100 * res.success_rate:.1f}% [{100 * lo:.1f}, {100 * hi:.1f}] (95% Wilson)"
         )
-    action_error = _action_errors(cfg, policies)
+    action_error = _action_errors(val_ds, policies)
     report = MainJobReport(results["trained"], results["untrained"], seconds, cfg.policy_dir, cfg.out_dir / "loss.png")
     print(f"main job: loss curve {report.loss_png}, policy {report.policy_dir}")
     summary = {"settings": settings.__dict__, "train_seconds": seconds, "heldout_action_error": action_error}
@@ -159,11 +160,8 @@ def run_main_job(
     return report
 
 
-def _action_errors(cfg: Any, policies: dict[str, Any]) -> dict[str, float]:
-    """Open loop on the held-out demonstration episodes: each policy's executed-action error."""
-    from .training import build_policy
-
-    _, _, val_ds = build_policy(replace(cfg, resume=False))
+def _action_errors(val_ds: Any, policies: dict[str, Any]) -> dict[str, float]:
+    """Open loop on the held-out demonstration episodes (``val_ds``): each policy's executed-action error."""
     if val_ds is None:
         return {}
     errors = {name: heldout_action_error(policy, val_ds) for name, policy in policies.items()}

@@ -50,7 +50,7 @@ def test_the_untrained_twin_is_the_runs_start_and_leaves_the_random_state(tmp_pa
     cfg = train_config(demos, tmp_path / "run", seed=7)
     torch.manual_seed(123)
     state = torch.random.get_rng_state()
-    twin = untrained_twin(cfg)
+    twin, _ = untrained_twin(cfg)
     assert torch.equal(torch.random.get_rng_state(), state) and not twin.training
     torch.manual_seed(cfg.seed)  # what train() does before building its policy
     start, _, _ = build_policy(cfg)
