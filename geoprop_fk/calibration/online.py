@@ -34,6 +34,7 @@ import torch
 
 from ..camera import Camera
 from ..camera.projection import project_points
+from ..camera.transforms import make_T
 from ..exceptions import CalibrationError
 from .refine import _update, levenberg_marquardt
 
@@ -226,13 +227,12 @@ class OnlineCalibrator:
         std_m = math.sqrt(np.diag(cov)[3:].max())
         std_deg = math.degrees(math.sqrt(np.diag(cov)[:3].max()))
         if std_m > self.max_std_m or std_deg > self.max_std_deg:
-            update = self._refused(
+            return self._refused(
                 f"the window does not constrain the pose well enough (std {1000 * std_m:.1f} mm, {std_deg:.2f} deg "
                 f"> {1000 * self.max_std_m:.0f} mm, {self.max_std_deg} deg)",
                 n,
                 len(inliers),
             )
-            return update
         self._count(statistic > self.threshold)
         more_certain = self._in_use_cov is not None and np.trace(cov) < np.trace(self._in_use_cov)
         refine = not self.alarm and more_certain and 0 < statistic <= self.threshold
@@ -268,9 +268,7 @@ class OnlineCalibrator:
             return None, None
         inliers = inliers.reshape(-1)
         rvec, tvec = cv2.solvePnPRefineLM(pts[inliers], uv[inliers], K, dist, rvec, tvec)
-        T = np.eye(4)
-        T[:3, :3], T[:3, 3] = cv2.Rodrigues(rvec)[0], tvec.reshape(-1)
-        return inliers, T
+        return inliers, make_T(cv2.Rodrigues(rvec)[0], tvec.reshape(-1))
 
     def _residual_fn(self, T0: torch.Tensor, pts: np.ndarray, uv: np.ndarray, conf: np.ndarray):  # noqa: ANN202
         cam = self.nominal
