@@ -72,6 +72,15 @@ def _validate_collect(args: argparse.Namespace) -> None:
         raise GeoPropError("--overwrite and --append exclude each other: replace the dataset or add to it")
     if args.env == "tabletop":
         _check_robot(args.robot)
+        if args.marker:
+            from .sim.scene import tabletop_layout
+
+            if tabletop_layout(args.robot).marker is None:
+                raise GeoPropError(
+                    f"--marker: robot {args.robot!r} has no tabletop.marker in its spec (robots/panda.yaml has one)"
+                )
+    elif args.marker:
+        raise GeoPropError(f"--marker is a tabletop option; the {args.env} env has no marker")
     check_task(args.env, args.task)
     out = Path(args.out)
     if out.exists() and not (args.overwrite or args.append):
@@ -161,6 +170,7 @@ def _collect(args: argparse.Namespace) -> int:
         overwrite=args.overwrite,
         append=args.append,
         out_format=args.format,
+        marker=args.marker,
     )
     added = f"added {report.succeeded} demos to" if args.append else f"wrote {report.succeeded} demos to"
     print(
@@ -285,6 +295,7 @@ def _add_collect(sub: argparse._SubParsersAction) -> None:
         ("--size", 96, "image size in pixels, square"),
         ("--robot", "panda", "tabletop robot spec"),
         ("--seed", 0, "first episode seed; with --append, seeds already in the dataset are skipped"),
+        ("--marker", False, "tabletop: the robot's ArUco marker on its gripper (its spec's tabletop.marker)"),
         ("--quiet", False, "no progress bar"),
         ("--overwrite", False, "replace an existing dataset at --out, atomically"),
         ("--append", False, "add episodes to the existing compatible dataset at --out, atomically"),

@@ -31,12 +31,15 @@ def ensure_demos(
     robot: str | None = None,
     refuse_other: bool = False,
     progress: bool = False,
+    marker: bool = False,
 ) -> Path:
     """``n`` demonstrations of ``task`` from seed ``seed`` at ``path``: reused when the dataset there
     holds exactly those, collected (replacing it) otherwise.
 
     ``refuse_other``: a dataset of another task, size or seed, or with more demos, is refused
     instead of replaced (a study's data is not overwritten by a different setting).
+    ``marker``: demonstrations with the robot's ArUco marker on the gripper (a dataset with or
+    without one counts as another setting).
     """
     from .data import DatasetError, EpisodeStore
     from .sim.collect import collect_demos
@@ -48,6 +51,7 @@ def ensure_demos(
             attrs = store.attrs
             held = (attrs.get("task"), list(attrs.get("image_size", [])), attrs.get("seed"))
             same = held == (task, size, seed) and robot in (None, attrs.get("robot"))
+            same = same and bool(attrs.get("marker")) == marker
             if same and store.n_episodes == n:
                 print(f"{path}: reusing {n} demos", flush=True)
                 return path
@@ -63,7 +67,7 @@ def ensure_demos(
     chosen = {"robot": robot} if robot is not None else {}  # None: the env's default robot
     size_wh = (image_size, image_size)
     report = collect_demos(
-        env, task, n, path, image_size=size_wh, seed=seed, progress=progress, overwrite=True, **chosen
+        env, task, n, path, image_size=size_wh, seed=seed, progress=progress, overwrite=True, marker=marker, **chosen
     )
     if report.succeeded < n:
         raise GeoPropError(f"the {task} expert gave {report.succeeded} of {n} demos ({report.failed} failed)")

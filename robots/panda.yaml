@@ -9,3 +9,9 @@ arms:
   - name: arm
     ee_link: panda_hand_tcp
     gripper: {joint: panda_finger_joint1, open: 0.04, closed: 0.0}
+# The tabletop is the Panda's by default (geoprop_fk.sim.scene.TabletopLayout); only the ArUco
+# marker a scene built with marker=True carries is set here: 5 cm (DICT_4X4_50 id 0) on a plate
+# in front of the hand, facing along the TCP's x axis (the front camera in the tool-down pose);
+# marker x = -TCP y, marker y = -TCP z (up when the tool points down).
+tabletop:
+  marker: {size_m: 0.05, position: [0.045, 0.0, -0.075], quat_wxyz: [0.5, -0.5, 0.5, -0.5], dictionary: DICT_4X4_50, id: 0}

@@ -23,6 +23,7 @@ ROOMS = (
     "_gl",
     "assets",
     "boards",
+    "markers",
     "kinematics",
     "camera",
     "viz",

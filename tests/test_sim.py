@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 import torch
@@ -206,7 +208,9 @@ def test_panda_layout_is_the_default_and_so101_cameras_frame_its_workspace() -> 
     from geoprop_fk.sim.scene import DEFAULT_CAMERAS, TabletopLayout, tabletop_cameras, tabletop_layout
     from geoprop_fk.sim.tasks import WORKSPACE_X, WORKSPACE_Y
 
-    assert tabletop_layout("panda") == TabletopLayout() and tabletop_cameras("panda") == DEFAULT_CAMERAS
+    panda_layout = tabletop_layout("panda")  # the default layout, with the marker robots/panda.yaml places
+    assert panda_layout.marker is not None and replace(panda_layout, marker=None) == TabletopLayout()
+    assert tabletop_cameras("panda") == DEFAULT_CAMERAS
     assert (TabletopLayout().workspace_x, TabletopLayout().workspace_y) == (WORKSPACE_X, WORKSPACE_Y)
     so101, panda = tabletop_layout("so101"), TabletopLayout()
     assert set(so101.camera_specs) == set(DEFAULT_CAMERAS)

@@ -42,7 +42,17 @@ READABLE_FORMATS = ("geoprop-demos/1", FORMAT)
 #: Data keys that hold joint states in ``attrs["joint_names"]`` order (checked against the limits).
 JOINT_STATE_KEYS = ("qpos",)
 #: Attributes two stores must share before episodes of one may be appended to the other.
-APPEND_COMPATIBLE_ATTRS = ("env", "task", "robot", "joint_names", "ee_links", "image_size", "cameras", "action")
+APPEND_COMPATIBLE_ATTRS = (
+    "env",
+    "task",
+    "robot",
+    "joint_names",
+    "ee_links",
+    "image_size",
+    "cameras",
+    "action",
+    "marker",
+)
 
 
 class DatasetError(GeoPropError):

@@ -34,13 +34,21 @@ class CollectionReport:
 
 
 def make_env(
-    kind: str, task: str, image_size: tuple[int, int], robot: str = "panda", render_images: bool = True
+    kind: str,
+    task: str,
+    image_size: tuple[int, int],
+    robot: str = "panda",
+    render_images: bool = True,
+    marker: bool = False,
 ) -> Any:
-    """A TabletopEnv or MetaWorldEnv by kind."""
+    """A TabletopEnv or MetaWorldEnv by kind (``marker``: the tabletop robot's ArUco marker on its
+    gripper)."""
     if kind == "tabletop":
         from .tabletop import TabletopEnv
 
-        return TabletopEnv(robot, task, image_size=image_size, render_images=render_images)
+        return TabletopEnv(robot, task, image_size=image_size, render_images=render_images, marker=marker)
+    if marker:
+        raise GeoPropError(f"marker=True is a tabletop option; the {kind} env has no marker")
     if kind == "metaworld":
         from .metaworld_env import MetaWorldEnv
 
@@ -124,6 +132,7 @@ def collect_demos(
     overwrite: bool = False,
     append: bool = False,
     out_format: str = "zarr",
+    marker: bool = False,
 ) -> CollectionReport:
     """Collect ``n`` successful expert demonstrations (failed ones are dropped and counted,
     and a new seed is tried, up to ``max_attempts`` = 2n by default).
@@ -136,12 +145,15 @@ def collect_demos(
     (:func:`~geoprop_fk.data.lerobot_format.write_lerobot_dataset`: videos, the camera
     calibrations and the robot spec in ``meta/geoprop.json``); the demos are collected into a
     temporary zarr store first, which is removed once converted (``append`` is zarr-only).
+
+    ``marker``: the robot carries its ArUco marker (robots/panda.yaml's ``tabletop.marker``) in
+    the images; the dataset's ``marker`` attribute holds it (None without).
     """
     if out_format not in OUT_FORMATS:
         raise GeoPropError(f"unknown dataset format {out_format!r}; choose one of {OUT_FORMATS}")
     if out_format == "lerobot":
         return _collect_lerobot(
-            kind, task, n, Path(out), image_size, seed, robot, max_attempts, progress, overwrite, append
+            kind, task, n, Path(out), image_size, seed, robot, max_attempts, progress, overwrite, append, marker
         )
     import time
 
@@ -160,7 +172,7 @@ def collect_demos(
         if kind == "tabletop":
             wanted["robot"] = robot
         _check_compatible({k: existing.attrs.get(k) for k in wanted}, wanted, out)
-    env = make_env(kind, task, image_size, robot)
+    env = make_env(kind, task, image_size, robot, marker=marker)
     max_attempts = max_attempts or 2 * n
     cameras = {name: cam.to_dict() for name, cam in env.cameras.items()}
     attrs = {
@@ -176,6 +188,7 @@ def collect_demos(
         "action": "joint targets (robot.joint_names order)"
         if kind == "tabletop"
         else "xyz mocap delta (x0.01 m) + gripper effort",
+        "marker": env.marker.to_dict() if getattr(env, "marker", None) is not None else None,
     }
     if existing is not None:
         try:
@@ -239,6 +252,7 @@ def _collect_lerobot(
     progress: bool,
     overwrite: bool,
     append: bool,
+    marker: bool = False,
 ) -> CollectionReport:
     """``collect_demos`` into a temporary zarr store, then converted to a LeRobotDataset at ``out``."""
     import time
@@ -255,7 +269,17 @@ def _collect_lerobot(
     tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.zarr-", dir=out.parent))
     try:
         report = collect_demos(
-            kind, task, n, tmp / "demos.zarr", image_size, seed, robot, max_attempts, progress, out_format="zarr"
+            kind,
+            task,
+            n,
+            tmp / "demos.zarr",
+            image_size,
+            seed,
+            robot,
+            max_attempts,
+            progress,
+            out_format="zarr",
+            marker=marker,
         )
         write_lerobot_dataset(report.path, out, overwrite=overwrite)
     finally:

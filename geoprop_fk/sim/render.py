@@ -32,17 +32,19 @@ def _load_triton_before_gl() -> None:
         pass
 
 
-def make_renderer(model: Any, height: int, width: int, quality: bool = False) -> Any:
+def make_renderer(model: Any, height: int, width: int, quality: bool = False, samples: int | None = None) -> Any:
     """A ``mujoco.Renderer`` with shadows and reflections off.
 
     Args:
         quality: 8x multisampling and a soft, even headlight (calibration images); otherwise no
             anti-aliasing (fast policy images).
+        samples: multisampling without the headlight change (marker detection images, which
+            share the scene's lighting with the policy's images); None: ``quality``'s.
     """
     import mujoco
 
     _load_triton_before_gl()
-    model.vis.quality.offsamples = 8 if quality else 0
+    model.vis.quality.offsamples = samples if samples is not None else (8 if quality else 0)
     model.vis.global_.offwidth = max(int(model.vis.global_.offwidth), width)
     model.vis.global_.offheight = max(int(model.vis.global_.offheight), height)
     if quality:

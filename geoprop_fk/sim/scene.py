@@ -28,6 +28,7 @@ import yaml
 from ..camera import look_at
 from ..exceptions import RobotSpecError
 from ..kinematics import RobotModel, load_spec
+from ..markers import ArucoMarker
 from .urdf_import import urdf_to_mujoco_xml
 
 ROBOT_CONTYPE, ROBOT_CONAFFINITY = 2, 1
@@ -77,6 +78,8 @@ class TabletopLayout:
             (0: TCP x along world x; the SO-101's wrist cannot roll to it and holds 180).
         cameras: the scene's cameras by name (None: :data:`DEFAULT_CAMERAS`, which frame the
             Panda's workspace).
+        marker: the ArUco marker a scene built with ``marker=True`` puts on the gripper (None:
+            the robot has none; robots/panda.yaml places one on the hand's front face).
     """
 
     workspace_x: tuple[float, float] = (0.42, 0.62)
@@ -86,6 +89,7 @@ class TabletopLayout:
     press_open: bool = False
     down_yaw_deg: float = 0.0
     cameras: dict[str, CameraSpec] | None = None
+    marker: ArucoMarker | None = None
 
     @property
     def camera_specs(self) -> dict[str, CameraSpec]:
@@ -132,6 +136,8 @@ def _layout_from_section(section: Any, where: str) -> TabletopLayout:
             if not isinstance(value, dict) or not value:
                 raise RobotSpecError(f"{where}: tabletop.cameras must map camera names to cameras, got {value!r}")
             values[key] = {str(n): _camera_from_section(str(n), c, where) for n, c in value.items()}
+        elif key == "marker":
+            values[key] = ArucoMarker.from_dict(value, f"{where}: tabletop.marker")
         else:
             values[key] = float(value)
     return TabletopLayout(**values)
@@ -212,6 +218,34 @@ def add_robot(spec: mujoco.MjSpec, robot: RobotModel, gains: ActuatorGains) -> N
         spec.body(link).add_site(name=site_name, type=sphere, size=[0.006, 0, 0], rgba=[1, 0, 0, 1], group=4)
 
 
+def add_marker(spec: mujoco.MjSpec, robot: RobotModel, marker: ArucoMarker, thickness_m: float = 0.002) -> None:
+    """The printed ``marker`` on its EE link: a white plate (one cell of quiet zone around the
+    marker) and a thin black box per black cell, their front faces on the marker plane (z = 0 of
+    the marker frame). Visual only: no collisions, no mass."""
+    if not 0 <= marker.arm < robot.num_arms:
+        raise RobotSpecError(f"the marker's arm {marker.arm} is not one of the robot's {robot.num_arms} arms")
+    body = spec.body(robot.ee_links[marker.arm])
+    cells = marker.cells()
+    n = cells.shape[0]
+    cell = marker.size_m / n
+    T = marker.T_ee_marker()
+    quat = mat_to_quat(T[:3, :3]).tolist()
+
+    def box(
+        name: str, centre_marker: tuple[float, float, float], half: tuple[float, float, float], grey: float
+    ) -> None:
+        pos = T[:3, :3] @ np.asarray(centre_marker) + T[:3, 3]
+        geom = body.add_geom(name=name, type=mujoco.mjtGeom.mjGEOM_BOX, size=list(half), pos=pos.tolist(), quat=quat)
+        geom.contype = geom.conaffinity = 0
+        geom.mass, geom.rgba = 0.0, [grey, grey, grey, 1.0]
+
+    plate = (n + 2) * cell / 2.0
+    box("marker_plate", (0.0, 0.0, -thickness_m / 2 - 0.0002), (plate, plate, thickness_m / 2), 1.0)
+    for r, c in zip(*np.nonzero(cells), strict=True):  # row r from the top, column c from the left
+        centre = ((c + 0.5) * cell - marker.size_m / 2, marker.size_m / 2 - (r + 0.5) * cell, -0.0001)
+        box(f"marker_cell_{r}_{c}", centre, (cell / 2, cell / 2, 0.0001), 0.0)
+
+
 def add_world(spec: mujoco.MjSpec, cameras: dict[str, CameraSpec]) -> None:
     """Table, floor, lights and cameras."""
     world = spec.worldbody
@@ -233,8 +267,10 @@ def build_scene(
     cameras: dict[str, CameraSpec] | None = None,
     gains: ActuatorGains | None = None,
     timestep: float = 0.002,
+    marker: ArucoMarker | None = None,
 ) -> tuple[mujoco.MjSpec, RobotModel]:
-    """An MjSpec with the robot on the table and the cameras (objects are added by tasks)."""
+    """An MjSpec with the robot on the table and the cameras (objects are added by tasks), and
+    ``marker`` on the gripper when given."""
     model = robot if isinstance(robot, RobotModel) else RobotModel.from_spec(robot, dtype=__import__("torch").float64)
     spec = mujoco.MjSpec.from_string(urdf_to_mujoco_xml(model.spec.description_path, kinematics_only=False))
     # URDF <visual> elements were removed already; keep our own visual-only geoms (targets,
@@ -247,6 +283,8 @@ def build_scene(
     spec.visual.global_.offwidth = 640
     spec.visual.global_.offheight = 480
     add_robot(spec, model, gains or ActuatorGains())
+    if marker is not None:
+        add_marker(spec, model, marker)
     add_world(spec, cameras or DEFAULT_CAMERAS)
     return spec, model
 

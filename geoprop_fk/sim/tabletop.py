@@ -20,12 +20,13 @@ import torch
 
 from ..camera import Camera
 from ..exceptions import GeoPropError
-from .render import fast_renderer
+from .render import make_renderer
 from .scene import (
     CameraSpec,
     TabletopLayout,
     add_home_keyframe,
     build_scene,
+    mujoco_camera_quat,
     scene_info,
     tabletop_layout,
 )
@@ -44,6 +45,7 @@ class TabletopEnv(gym.Env):
         render_images: False skips rendering (fast expert rollouts; ``images`` is empty).
         action_limit_margin: :meth:`step` refuses joint targets further than this outside the
             joint limits (rad or m) with a JointInputError that counts them.
+        marker: put the layout's ArUco marker (the spec's ``tabletop.marker``) on the gripper.
     """
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 20}
@@ -58,12 +60,18 @@ class TabletopEnv(gym.Env):
         control_substeps: int = 25,
         max_steps: int | None = None,
         action_limit_margin: float = 0.1,
+        marker: bool = False,
     ) -> None:
         super().__init__()
         self.task: Task = make_task(task)
         self.layout: TabletopLayout = tabletop_layout(robot)
+        if marker and self.layout.marker is None:
+            raise GeoPropError(
+                f"robot {robot!r} has no marker: add tabletop.marker to its spec (robots/panda.yaml has one)"
+            )
+        self.marker = self.layout.marker if marker else None
         cameras = cameras or self.layout.camera_specs
-        spec, self.robot = build_scene(robot, cameras)
+        spec, self.robot = build_scene(robot, cameras, marker=self.marker)
         self.task.workspace = (self.layout.workspace_x, self.layout.workspace_y)
         self.task.build(spec)
         compiled = spec.compile()
@@ -80,7 +88,7 @@ class TabletopEnv(gym.Env):
         self.control_substeps = control_substeps
         self.action_limit_margin = action_limit_margin
         self.max_steps = max_steps or self.task.max_steps
-        self._renderer = None
+        self._renderers: dict[tuple[int, int, int], Any] = {}
         self._rng = np.random.default_rng()
         self._steps = 0
         self._ee_body = [self.model.body(link).id for link in self.robot.ee_links]
@@ -107,15 +115,37 @@ class TabletopEnv(gym.Env):
     def cameras(self) -> dict[str, Camera]:
         return dict(self._cameras)
 
-    def render_camera(self, name: str | None = None, size: tuple[int, int] | None = None) -> np.ndarray:
-        """uint8 (H, W, 3) image from camera ``name``."""
+    def move_camera(self, name: str, T_cam_world: np.ndarray | torch.Tensor) -> Camera:
+        """Move the rendered camera ``name`` to ``T_cam_world`` (4, 4), OpenCV convention (someone
+        knocked it); returns its new calibration, which :meth:`camera` reports from now on."""
+        if name not in self._cameras:
+            raise GeoPropError(f"the scene has no camera {name!r}; cameras: {sorted(self._cameras)}")
+        T = torch.as_tensor(T_cam_world).detach().double().numpy()
+        if T.shape != (4, 4):
+            raise GeoPropError(f"T_cam_world must be (4, 4), got {T.shape}")
+        cam_id = self.model.camera(name).id
+        self.model.cam_pos[cam_id] = -T[:3, :3].T @ T[:3, 3]  # the camera's parent is the world body
+        self.model.cam_quat[cam_id] = mujoco_camera_quat(T)
+        mujoco.mj_forward(self.model, self.data)  # cam_xpos, cam_xmat (mj_step would do it too)
+        self._cameras[name] = Camera.from_mujoco(self.model, self.data, name, *self.image_size)
+        return self._cameras[name]
+
+    def render_camera(
+        self, name: str | None = None, size: tuple[int, int] | None = None, samples: int = 0
+    ) -> np.ndarray:
+        """uint8 (H, W, 3) image from camera ``name`` (``samples``: multisampling, e.g. 4 for
+        the sharp edges a marker detector needs; the observations use none)."""
         W, H = size or self.image_size
-        if self._renderer is None or (self._renderer.width, self._renderer.height) != (W, H):
-            if self._renderer is not None:
-                self._renderer.close()
-            self._renderer = fast_renderer(self.model, H, W)
-        self._renderer.update_scene(self.data, camera=name or self.info.camera_names[0])
-        return self._renderer.render().copy()
+        key = (W, H, samples)
+        renderer = self._renderers.get(key)
+        if renderer is None:
+            if len(self._renderers) >= 2:  # the observation size and a detection size at most
+                for r in self._renderers.values():
+                    r.close()
+                self._renderers.clear()
+            renderer = self._renderers[key] = make_renderer(self.model, H, W, samples=samples)
+        renderer.update_scene(self.data, camera=name or self.info.camera_names[0])
+        return renderer.render().copy()
 
     def render(self) -> np.ndarray:
         return self.render_camera()
@@ -184,6 +214,6 @@ class TabletopEnv(gym.Env):
         return self._obs(), float(info["success"]), terminated, truncated, info
 
     def close(self) -> None:
-        if self._renderer is not None:
-            self._renderer.close()
-            self._renderer = None
+        for renderer in self._renderers.values():
+            renderer.close()
+        self._renderers.clear()
