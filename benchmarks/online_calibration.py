@@ -24,8 +24,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from common import interleaved_median_seconds, print_table  # noqa: E402
 
 from geoprop_fk.assets import CALIB_DIR  # noqa: E402
-from geoprop_fk.calibration.extrinsics import rotation_angle_deg  # noqa: E402
-from geoprop_fk.calibration.online import OnlineCalibrator  # noqa: E402
+from geoprop_fk.calibration.online import OnlineCalibrator, extrinsics_error  # noqa: E402
 from geoprop_fk.camera import Camera  # noqa: E402
 from geoprop_fk.evaluation import DriftSetting  # noqa: E402
 
@@ -37,9 +36,7 @@ DRIFTS = {
 
 
 def pose_error(T: np.ndarray, camera: Camera) -> tuple[float, float]:
-    T_true = camera.T_cam_world.double().numpy()
-    centre, centre_true = -T[:3, :3].T @ T[:3, 3], -T_true[:3, :3].T @ T_true[:3, 3]
-    return 1000 * float(np.linalg.norm(centre - centre_true)), rotation_angle_deg(T[:3, :3] @ T_true[:3, :3].T)
+    return extrinsics_error(T, camera.T_cam_world.double().numpy())
 
 
 def run_path(nominal: Camera, true: Camera, noise_px: float, seed: int) -> dict[int, tuple[float, float]]:

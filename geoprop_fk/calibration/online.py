@@ -21,10 +21,15 @@ itself while the robot works. Intrinsics stay fixed.
    replaces it, so the estimate keeps improving as the robot moves; the user's own calibration is
    replaced only under the alarm. An update never raises the window's error: a fit no better than
    the calibration in use is not taken.
+4. a camera that moves mid-run (a bump) is a change point: every frame is tested on its own
+   against the calibration in use (most of its points beyond the per-point ``alarm_p`` quantile);
+   when the newest ``alarm_on_frames`` frames are all off it and an older frame was on it, the
+   frames from before the move leave the window, so the fit sees the new pose only.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections import deque
 from dataclasses import dataclass
@@ -36,6 +41,7 @@ from ..camera import Camera
 from ..camera.projection import project_points
 from ..camera.transforms import make_T
 from ..exceptions import CalibrationError
+from .extrinsics import rotation_angle_deg
 from .refine import _update, levenberg_marquardt
 
 
@@ -74,6 +80,13 @@ class OnlineUpdate:
             return float("nan"), float("nan")
         var = np.diag(self.covariance)
         return float(np.sqrt(var[3:].max())), float(np.degrees(np.sqrt(var[:3].max())))
+
+
+def extrinsics_error(T_cam_world: np.ndarray, T_cam_world_true: np.ndarray) -> tuple[float, float]:
+    """(camera centre error in mm, rotation error in degrees) of an extrinsics estimate (4, 4)."""
+    T, T_true = np.asarray(T_cam_world, dtype=np.float64), np.asarray(T_cam_world_true, dtype=np.float64)
+    centre, centre_true = -T[:3, :3].T @ T[:3, 3], -T_true[:3, :3].T @ T_true[:3, 3]
+    return 1000.0 * float(np.linalg.norm(centre - centre_true)), rotation_angle_deg(T[:3, :3] @ T_true[:3, :3].T)
 
 
 def chi2_6_quantile(p: float) -> float:
@@ -136,6 +149,7 @@ class OnlineCalibrator:
         self.prior_sigma = np.array([math.radians(prior_sigma_deg)] * 3 + [prior_sigma_m] * 3)
         self.min_spread_m, self.max_std_m, self.max_std_deg = min_spread_m, max_std_m, max_std_deg
         self.threshold = chi2_6_quantile(alarm_p)
+        self.point_threshold = -2.0 * math.log(alarm_p)  # chi-square, 2 degrees of freedom
         self.alarm_on_frames, self.alarm_off_frames = alarm_on_frames, alarm_off_frames
         self.reset()
 
@@ -143,6 +157,7 @@ class OnlineCalibrator:
         """Forget the window and the alarm; use ``camera`` (default: the starting one)."""
         self.T_cam_world = (camera or self.nominal).T_cam_world.detach().double().numpy().copy()
         self.frames: deque[tuple[np.ndarray, np.ndarray, np.ndarray]] = deque(maxlen=self.window)
+        self._moved: deque[bool] = deque(maxlen=self.window)  # per frame: most points off the calibration in use
         self.alarm, self._above, self._below = False, 0, 0
         self._in_use_cov: np.ndarray | None = None  # None: the starting calibration, not one of our fits
 
@@ -166,8 +181,38 @@ class OnlineCalibrator:
                     f"{np.shape(uv_px)} and {np.shape(confidence) if confidence is not None else None}"
                 )
             keep = np.isfinite(uv).all(1) & np.isfinite(pts).all(1) & (conf > 0)
-            self.frames.append((pts[keep], uv[keep], np.clip(conf[keep], 0.0, 1.0)))
-        return self._update()
+            frame = (pts[keep], uv[keep], np.clip(conf[keep], 0.0, 1.0))
+            if len(frame[0]):
+                self.frames.append(frame)
+                self._moved.append(self._off_calibration(*frame))
+        dropped = self._drop_frames_before_a_move()
+        update = self._update()
+        if dropped:
+            reason = f"the camera moved: {dropped} frames from before the move left the window; {update.reason}"
+            update = dataclasses.replace(update, reason=reason)
+        return update
+
+    def _off_calibration(self, pts: np.ndarray, uv: np.ndarray, conf: np.ndarray) -> bool:
+        """Whether most of a frame's points are off the calibration in use (each point's
+        chi-square, 2 degrees of freedom, beyond the ``alarm_p`` quantile; most, so that one
+        outlier detection does not count)."""
+        r = self._residual_fn(torch.as_tensor(self.T_cam_world), pts, uv, conf)(torch.zeros(6, dtype=torch.float64))
+        per_point = (r.reshape(-1, 2) ** 2).sum(1).numpy()
+        return bool((per_point > self.point_threshold).mean() > 0.5)
+
+    def _drop_frames_before_a_move(self) -> int:
+        """A change point: when the newest ``alarm_on_frames`` frames are all off the calibration
+        in use and an older frame was on it, the camera moved in between: frames from before
+        the move describe the old pose and leave the window. Returns how many left."""
+        k = self.alarm_on_frames
+        flags = list(self._moved)
+        if len(flags) <= k or not all(flags[-k:]) or all(flags):
+            return 0
+        last_on = max(i for i, flag in enumerate(flags) if not flag)
+        for _ in range(last_on + 1):
+            self.frames.popleft()
+            self._moved.popleft()
+        return last_on + 1
 
     # ------------------------------------------------------------------ one update
     def _window(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
