@@ -212,6 +212,10 @@ def test_cli_evaluate_prints_summary_and_writes_json(policies: dict[str, Path], 
         (["--drift-translation", "0,0,0.01", "--drift-samples", "3"], "exclude --drift-random"),
         (["--episodes", "0"], "--episodes must be >= 1, got 0"),
         (["--video", "out.avi"], "--video must end in one of"),
+        (["--drift-mode", "camera"], "--drift-mode camera needs a drift"),
+        (["--move-step", "5"], "--move-step is for --drift-mode camera"),
+        (["--move-step", "-1"], "--move-step must be >= 0, got -1"),
+        (["--env", "metaworld", "--task", "pick-place", "--online-calibration", "marker"], "run on the tabletop env"),
     ],
 )
 def test_cli_bad_input_gives_one_line(

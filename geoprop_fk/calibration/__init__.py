@@ -34,6 +34,11 @@ _LAZY = {
     "IntrinsicsResult": "intrinsics",
     "calibrate_intrinsics": "intrinsics",
     "calibrate_intrinsics_from_detections": "intrinsics",
+    "ArucoMarker": "..markers",
+    "Detection": "..markers",
+    "MarkerDetector": "..markers",
+    "MarkerTracker": "tracking",
+    "SelfCalibratingPolicy": "tracking",
     "OnlineCalibrator": "online",
     "OnlineUpdate": "online",
     "JointRefinementResult": "refine",
@@ -46,6 +51,7 @@ _LAZY = {
 if TYPE_CHECKING:  # for type checkers and IDEs
     from ..boards import Board, CharucoSpec, CheckerBoard, parse_board
     from ..exceptions import CalibrationError
+    from ..markers import ArucoMarker, Detection, MarkerDetector
     from .detect import detect_corners, detect_in_files, list_images, read_image
     from .extrinsics import (
         HandEyeResult,
@@ -66,6 +72,7 @@ if TYPE_CHECKING:  # for type checkers and IDEs
         refine_hand_eye,
         refine_intrinsics_and_hand_eye,
     )
+    from .tracking import MarkerTracker, SelfCalibratingPolicy
 
 
 def __getattr__(name: str) -> object:
@@ -83,16 +90,21 @@ def __dir__() -> list[str]:
 
 
 __all__ = [
+    "ArucoMarker",
     "Board",
     "CalibrationError",
     "CharucoSpec",
     "CheckerBoard",
+    "Detection",
     "HandEyeResult",
     "IntrinsicsResult",
     "JointRefinementResult",
+    "MarkerDetector",
+    "MarkerTracker",
     "OnlineCalibrator",
     "OnlineUpdate",
     "RefinementResult",
+    "SelfCalibratingPolicy",
     "board_pose_in_camera",
     "calibrate_hand_eye",
     "calibrate_intrinsics",

@@ -17,6 +17,8 @@ from ..sim.task_names import ENV_KINDS
 from .heldout import DEFAULT_START_SEED  # numpy only: --help stays fast
 
 POLICY_FILES = ("config.json", "model.safetensors", "camera.json")
+DRIFT_MODES = ("calibration", "camera")
+ONLINE_CALIBRATION = ("marker",)
 VIDEO_SUFFIXES = (".mp4", ".gif", ".png")
 
 
@@ -25,8 +27,11 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         "evaluate",
         help="roll a saved policy out over fixed seeds: success rate with a 95%% Wilson interval, JSON",
         description="Roll a saved policy out for --episodes episodes (env seeds --seed, --seed + 1, ...) in "
-        "--envs parallel envs. Test-time drift: the policy gets a perturbed camera while the rendered images "
-        "stay the same (camera axes: x right, y down, z forward = depth; roll about z, pitch about x, yaw about y).",
+        "--envs parallel envs. Test-time drift (camera axes: x right, y down, z forward = depth; roll about z, "
+        "pitch about x, yaw about y): --drift-mode calibration gives the policy a perturbed camera while the "
+        "rendered images stay the same; --drift-mode camera moves the rendered camera itself (from step "
+        "--move-step) while the policy keeps its calibration. --online-calibration marker keeps the policy's "
+        "calibration online from the ArUco marker on the gripper (tabletop).",
     )
     video = "MP4/GIF video or PNG strip of the first episode with the projected EE (red) and grounding cell (orange)"
     seed = "first env seed; episode i runs seed + i, its diffusion noise is seeded the same"
@@ -46,6 +51,9 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         ("--drift-random-rotation", None, "random drifts: degrees about a random axis", {"type": float}),
         ("--drift-samples", None, "random drifts; episode i uses drift i %% K", {"type": int, "metavar": "K"}),
         ("--drift-seed", 0, "seed of the random drifts"),
+        ("--drift-mode", "calibration", "what drifts", {"choices": DRIFT_MODES}),
+        ("--move-step", 0, "--drift-mode camera: the step the camera moves at (0: before the first frame)"),
+        ("--online-calibration", None, "keep the calibration online (tabletop)", {"choices": ONLINE_CALIBRATION}),
         ("--video", None, f"{video}, drawn with the camera the policy used"),
         ("--out", None, "results JSON path"),
         ("--quiet", False, "no progress bar"),
@@ -100,6 +108,16 @@ def _validate(args: argparse.Namespace) -> None:
     if args.video is not None and Path(args.video).suffix.lower() not in VIDEO_SUFFIXES:
         raise GeoPropError(f"--video must end in one of {VIDEO_SUFFIXES}, got {args.video!r}")
     args.drift = drift_setting(args)
+    if args.move_step < 0:
+        raise GeoPropError(f"--move-step must be >= 0, got {args.move_step}")
+    if args.drift_mode == "camera" and args.drift is None:
+        raise GeoPropError(
+            "--drift-mode camera needs a drift to move the camera by (--drift-translation/--drift-rotation or --drift-random-*)"
+        )
+    if args.move_step and args.drift_mode != "camera":
+        raise GeoPropError("--move-step is for --drift-mode camera (the calibration-only drift holds from the start)")
+    if args.env != "tabletop" and (args.drift_mode == "camera" or args.online_calibration):
+        raise GeoPropError("--drift-mode camera and --online-calibration run on the tabletop env")
     from .envs import check_task
 
     args.task = check_task(args.env, args.task)
@@ -120,7 +138,10 @@ def _evaluate(args: argparse.Namespace) -> int:
         seed=args.seed,
         n_envs=args.envs,
         max_steps=args.max_steps,
-        drift=args.drift,
+        drift=args.drift if args.drift_mode == "calibration" else None,
+        camera_move=args.drift if args.drift_mode == "camera" else None,
+        move_step=args.move_step,
+        online_calibration=args.online_calibration,
         robot=args.robot,
         video_path=args.video,
         progress=not args.quiet,

@@ -40,6 +40,12 @@ class EvaluationEnv(gym.Env):
         max_steps: episode length limit (None: the task's).
         torch_threads: torch threads in this process (1 in subprocess workers, so the env
             workers and the main process's batched inference do not oversubscribe the cores).
+        marker_detection: (W, H) to also render the camera at for the ArUco marker on the
+            gripper (tabletop; the marker is in every image then): the observations get its
+            corners ``marker_uv_px`` (4, 2) (NaN when not seen) and ``marker_confidence`` (4,).
+        camera_moves: ``{env seed: (T_cam_world (4, 4) as lists, step)}``: in that episode the
+            rendered camera moves there at that step (0: from the first frame); it is back at
+            its own pose at every reset.
     """
 
     metadata = {"render_modes": []}
@@ -54,6 +60,8 @@ class EvaluationEnv(gym.Env):
         robot: str = "panda",
         max_steps: int | None = None,
         torch_threads: int | None = None,
+        marker_detection: tuple[int, int] | None = None,
+        camera_moves: dict[int, tuple[list[list[float]], int]] | None = None,
     ) -> None:
         super().__init__()
         if torch_threads is not None and multiprocessing.parent_process() is not None:
@@ -74,6 +82,7 @@ class EvaluationEnv(gym.Env):
                 image_size=image_size,
                 cameras={camera_name: cameras[camera_name]},
                 max_steps=max_steps,
+                marker=marker_detection is not None,
             )
         elif kind == "metaworld":
             from ..sim.metaworld_env import MetaWorldEnv
@@ -81,7 +90,21 @@ class EvaluationEnv(gym.Env):
             self.env = MetaWorldEnv(task, image_size=image_size, camera_name=camera_name, max_steps=max_steps or 500)
         else:
             raise GeoPropError(f"unknown environment kind {kind!r}; choose one of {ENV_KINDS}")
+        if kind != "tabletop" and (marker_detection is not None or camera_moves):
+            raise GeoPropError(f"marker detection and camera moves are tabletop options, not {kind}'s")
         self.kind, self.keys, self.camera_name = kind, list(keys), camera_name
+        self.detector, self.detection_size = None, marker_detection
+        if marker_detection is not None:
+            from ..markers import MarkerDetector
+
+            self.detector = MarkerDetector(self.env.marker)
+            self.keys += ["marker_uv_px", "marker_confidence"]
+        self.camera_moves = {
+            int(k): (np.asarray(T, dtype=np.float64), int(at)) for k, (T, at) in (camera_moves or {}).items()
+        }
+        self._own_pose = self.env.camera(camera_name).T_cam_world.double().numpy() if kind == "tabletop" else None
+        self._move: tuple[np.ndarray, int] | None = None
+        self._steps = 0
         self.max_steps = int(self.env.max_steps)
         self.action_space = gym.spaces.Box(
             np.asarray(self.env.action_space.low, np.float64),
@@ -95,6 +118,10 @@ class EvaluationEnv(gym.Env):
         from ..data.layout import observation_record
 
         record = observation_record(obs)
+        if self.detector is not None:
+            image = self.env.render_camera(self.camera_name, self.detection_size, samples=4)
+            found = self.detector.detect(image)
+            record["marker_uv_px"], record["marker_confidence"] = found.uv_px, found.confidence
         missing = [k for k in self.keys if k not in record]
         if missing:
             raise GeoPropError(f"the {self.kind} env's observations lack {missing} (they have {sorted(record)})")
@@ -111,10 +138,19 @@ class EvaluationEnv(gym.Env):
         self, *, seed: int | None = None, options: dict[str, Any] | None = None
     ) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
         super().reset(seed=seed)
+        if self._own_pose is not None and self.camera_moves:
+            self.env.move_camera(self.camera_name, self._own_pose)
+            self._move = self.camera_moves.get(int(seed)) if seed is not None else None
+            if self._move is not None and self._move[1] == 0:
+                self.env.move_camera(self.camera_name, self._move[0])
         obs, info = self.env.reset(seed=seed)
+        self._steps = 0
         return self._flat(obs), self._small_info(info)
 
     def step(self, action: np.ndarray) -> tuple[dict[str, np.ndarray], float, bool, bool, dict[str, Any]]:
+        self._steps += 1
+        if self._move is not None and self._move[1] == self._steps:
+            self.env.move_camera(self.camera_name, self._move[0])  # the frame after step k shows the move
         obs, reward, terminated, truncated, info = self.env.step(np.asarray(action))
         return self._flat(obs), float(reward), bool(terminated), bool(truncated), self._small_info(info)
 

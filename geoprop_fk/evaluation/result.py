@@ -19,8 +19,12 @@ from .stats import wilson_interval
 class EpisodeResult:
     """One rollout: its env seed, whether it succeeded, the env steps it took, the index of the
     drifted camera it used (0 without drift or with one fixed drift), where the end
-    effector(s) ended, ``final_ee_pos`` (A, 3) in metres (world frame), and the episode's initial
-    configuration, ``initial_config`` {object or goal: [x, y, z]} (None: not recorded)."""
+    effector(s) ended, ``final_ee_pos`` (A, 3) in metres (world frame), the episode's initial
+    configuration, ``initial_config`` {object or goal: [x, y, z]} (None: not recorded), and with
+    online calibration its ``calibration``: at the episode's end, the error against the
+    rendering camera of the calibration the policy would have used without it
+    (``uncorrected_error_mm``/``_deg``) and of the tracked one (``final_error_mm``/``_deg``), the
+    updates taken and whether the drift alarm was up."""
 
     seed: int
     success: bool
@@ -28,6 +32,7 @@ class EpisodeResult:
     drift_index: int = 0
     final_ee_pos: list[list[float]] = field(default_factory=list)
     initial_config: dict[str, list[float]] | None = None
+    calibration: dict[str, Any] | None = None
 
 
 @dataclass

@@ -12,6 +12,15 @@
 - Drift: ``camera=`` (a calibration of the raw env images, or several, episode ``i`` using
   ``cameras[i % K]``) or ``drift=`` (a :class:`DriftSetting` applied to the policy's camera) goes
   to the policy's encoder; the images stay the same. Encoders that take no camera ignore it.
+- Camera moves: ``camera_move=`` (a :class:`DriftSetting`) moves the rendered camera itself, from
+  step ``move_step`` of every episode (0: from its first frame), while the policy keeps its
+  calibration: what happens when someone knocks the camera (tabletop).
+- Online calibration: ``online_calibration="marker"`` puts the robot's ArUco marker on the
+  gripper, detects it in every frame (the camera rendered at :func:`detection_size_for`'s size,
+  in the worker) and keeps one :class:`~geoprop_fk.calibration.tracking.MarkerTracker` per
+  episode, started from the calibration the policy would otherwise use; the policy acts with the
+  tracked camera. Each episode records the tracked calibration's final error against the camera
+  that rendered it (``EpisodeResult.calibration``).
 """
 
 from __future__ import annotations
@@ -28,6 +37,7 @@ from typing import Any
 import numpy as np
 import torch
 
+from ..calibration.online import extrinsics_error
 from ..camera import Camera
 from ..exceptions import GeoPropError
 from ..policy.config import STATE_MODE_OF_ENV
@@ -49,6 +59,7 @@ class _Slot:
     actions: ActionQueue = field(default_factory=ActionQueue)
     steps: int = 0
     initial_config: dict[str, list[float]] | None = None
+    tracker: Any = None  # a MarkerTracker with online calibration
 
 
 def _make_vector_env(env_fn: Any, n_envs: int) -> Any:
@@ -94,6 +105,49 @@ def _resolve_cameras(
     return cameras
 
 
+def _camera_moves(
+    policy: Any,
+    env_kind: str,
+    seeds: list[int],
+    camera_move: DriftSetting | None,
+    move_step: int,
+    cameras: list[Camera] | None,
+) -> dict[int, tuple[list[list[float]], int]] | None:
+    """``{env seed: (moved T_cam_world, step)}`` of a camera move (None without one)."""
+    if camera_move is None:
+        return None
+    if env_kind != "tabletop":
+        raise GeoPropError(f"camera_move moves the tabletop's rendered camera; the {env_kind} env has no such option")
+    if cameras is not None:
+        raise GeoPropError(
+            "give camera_move= (the rendered camera moves) or camera=/drift= (the calibration does), not both"
+        )
+    if move_step < 0:
+        raise GeoPropError(f"move_step must be >= 0, got {move_step}")
+    moved = camera_move.cameras(policy.camera)
+    return {s: (moved[i % len(moved)].T_cam_world.double().tolist(), int(move_step)) for i, s in enumerate(seeds)}
+
+
+def _tracking(
+    policy: Any, env_kind: str, robot: str, online_calibration: str | None
+) -> tuple[Any, Any, tuple[int, int]] | None:
+    """(robot model, marker, detection size) of online calibration, or None."""
+    if online_calibration is None:
+        return None
+    if online_calibration != "marker":
+        raise GeoPropError(f"online_calibration must be 'marker' or None, got {online_calibration!r}")
+    if env_kind != "tabletop":
+        raise GeoPropError(f"online calibration from the marker runs on the tabletop, not on {env_kind}")
+    from ..calibration.tracking import detection_size_for
+    from ..kinematics import RobotModel
+    from ..sim.scene import tabletop_layout
+
+    marker = tabletop_layout(robot).marker
+    if marker is None:
+        raise GeoPropError(f"robot {robot!r} has no tabletop.marker in its spec: online calibration needs one")
+    return RobotModel.from_spec(robot, dtype=torch.float64), marker, detection_size_for(policy.camera)
+
+
 def evaluate_policy(
     policy: Any,
     env_kind: str,
@@ -109,6 +163,9 @@ def evaluate_policy(
     progress: bool = True,
     device: str | torch.device | None = None,
     env_class: type | None = None,
+    camera_move: DriftSetting | None = None,
+    move_step: int = 0,
+    online_calibration: str | None = None,
 ) -> EvaluationResult:
     """Roll ``policy`` out for ``n_episodes`` episodes (env seeds ``seed .. seed + n - 1``).
 
@@ -130,6 +187,11 @@ def evaluate_policy(
         env_class: the flat gym env every worker builds (default :class:`EvaluationEnv`); another
             simulator goes in behind the same constructor arguments and observation keys (it must
             be importable by name: the workers are spawned).
+        camera_move: a :class:`DriftSetting` of the rendered camera itself (tabletop): episode
+            ``i`` renders through ``camera_move.cameras(policy.camera)[i % K]`` from step
+            ``move_step`` on; the policy keeps its calibration (or tracks it online).
+        online_calibration: ``"marker"``: keep the policy's camera calibrated from the ArUco
+            marker on the gripper (tabletop robots whose spec has ``tabletop.marker``).
 
     Returns:
         :class:`EvaluationResult` (per-episode seed/success/steps, rate, Wilson interval, time).
@@ -140,15 +202,22 @@ def evaluate_policy(
     video_path = check_video_path(video_path) if video_path is not None else None  # before the episodes
     policy, source, task = _checked_policy(policy, env_kind, task, n_episodes, n_envs, max_steps, device)
     cameras = _resolve_cameras(policy, camera, drift)
+    seeds = [int(seed) + i for i in range(n_episodes)]
+    robot = robot or _robot_name(policy)
+    moves = _camera_moves(policy, env_kind, seeds, camera_move, move_step, cameras)
+    tracking = _tracking(policy, env_kind, robot, online_calibration)
     n_envs = min(n_envs, n_episodes)
     keys = list(dict.fromkeys([*policy.observation_keys, "ee_pos"]))
-    where = (env_kind, task, policy.camera.size, _camera_name(policy), keys, robot or _robot_name(policy))
-    venv = _make_vector_env(partial(env_class or EvaluationEnv, *where, max_steps), n_envs)
+    where = (env_kind, task, policy.camera.size, _camera_name(policy), keys, robot)
+    env_options = (
+        {"marker_detection": tracking[2] if tracking else None, "camera_moves": moves} if moves or tracking else {}
+    )
+    venv = _make_vector_env(partial(env_class or EvaluationEnv, *where, max_steps, **env_options), n_envs)
     bar = tqdm(total=n_episodes, desc=f"evaluate {task}", unit="episode", disable=not progress)
     try:
         env_max_steps = int(venv.get_attr("max_steps")[0])
         _warn_if_camera_differs(policy, venv)
-        rollout = _Rollout(policy, venv, [int(seed) + i for i in range(n_episodes)], cameras, video_path, bar)
+        rollout = _Rollout(policy, venv, seeds, cameras, video_path, bar, tracking, moves)
         rollout.start(np.ones(n_envs, dtype=bool))
         startup_s = time.perf_counter() - t0  # policy load, worker start-up, first resets
         episodes = rollout.run()
@@ -159,6 +228,13 @@ def evaluate_policy(
         used = cameras[0] if cameras else policy.camera
         write_episode_video(video_path, rollout.frames, used, policy, fps=20 if env_kind == "tabletop" else 40)
     label = drift.label() if drift is not None else ("custom camera" if cameras else "no drift")
+    extra: dict[str, Any] = {"start_seed": int(seed), "startup_s": startup_s}
+    if camera_move is not None:
+        label = f"camera moved ({camera_move.label().removeprefix('drift ')}) from step {move_step}"
+        extra["camera_move"] = {**camera_move.to_dict(), "step": int(move_step)}
+    if online_calibration is not None:
+        label += f", online calibration ({online_calibration})"
+        extra["online_calibration"] = online_calibration
     return EvaluationResult(
         env=env_kind,
         task=task,
@@ -170,7 +246,7 @@ def evaluate_policy(
         drift=drift.to_dict() if drift is not None else None,
         drift_label=label,
         policy=source,
-        extra={"start_seed": int(seed), "startup_s": startup_s},
+        extra=extra,
     )
 
 
@@ -218,8 +294,11 @@ class _Rollout:
         cameras: list[Camera] | None,
         video_path: str | Path | None,
         bar: Any,
+        tracking: tuple[Any, Any, tuple[int, int]] | None = None,
+        moves: dict[int, tuple[list[list[float]], int]] | None = None,
     ) -> None:
         self.policy, self.venv, self.seeds, self.cameras, self.bar = policy, venv, seeds, cameras, bar
+        self.tracking, self.moves = tracking, moves or {}
         self.record_video = video_path is not None
         self.n_envs = venv.num_envs
         low, high = venv.single_action_space.low, venv.single_action_space.high
@@ -255,6 +334,44 @@ class _Rollout:
                 slot.initial_config = json.loads(configs[i]) if configs is not None else None
                 slot.history.push({k: v[i] for k, v in new_obs.items()})
                 self._keep_frame(slot, new_obs, i)
+                if self.tracking is not None:
+                    self._start_tracker(slot)
+                    self._track(slot, new_obs, i)
+
+    def _start_camera(self, slot: _Slot) -> Camera:
+        """The calibration the policy would use in the slot's episode without online calibration."""
+        return self.cameras[_drift_index(slot.episode, self.cameras)] if self.cameras else self.policy.camera
+
+    def _start_tracker(self, slot: _Slot) -> None:
+        from ..calibration.tracking import MarkerTracker
+
+        if slot.tracker is None:
+            robot, marker, size = self.tracking  # type: ignore[misc]
+            slot.tracker = MarkerTracker(robot, marker, self.policy.camera, size)
+        slot.tracker.reset(self._start_camera(slot))
+
+    def _track(self, slot: _Slot, obs: dict[str, np.ndarray], i: int) -> None:
+        slot.tracker.observe(obs["qpos"][i], obs["marker_uv_px"][i], obs["marker_confidence"][i])
+
+    def _calibration_record(self, slot: _Slot) -> dict[str, Any] | None:
+        """At the episode's end: the tracked calibration's error against the rendering camera, and
+        the error of the calibration the policy would have used without online calibration."""
+        if slot.tracker is None:
+            return None
+        seed = self.seeds[slot.episode]  # type: ignore[index]
+        move = self.moves.get(seed)
+        moved = move is not None and slot.steps >= move[1]
+        truth = np.asarray(move[0]) if moved else self.policy.camera.T_cam_world.double().numpy()  # type: ignore[index]
+        end_mm, end_deg = extrinsics_error(slot.tracker.calibrator.T_cam_world, truth)
+        start_mm, start_deg = extrinsics_error(self._start_camera(slot).T_cam_world.double().numpy(), truth)
+        return {
+            "uncorrected_error_mm": start_mm,
+            "uncorrected_error_deg": start_deg,
+            "final_error_mm": end_mm,
+            "final_error_deg": end_deg,
+            "updates": slot.tracker.updates,
+            "alarm": bool(slot.tracker.calibrator.alarm),
+        }
 
     def _keep_frame(self, slot: _Slot, obs: dict[str, np.ndarray], i: int) -> None:
         if slot.episode == 0 and self.record_video:
@@ -267,12 +384,17 @@ class _Rollout:
         for i, slot in enumerate(self.slots):
             if slot.episode is not None and slot.actions.empty:
                 groups.setdefault(_drift_index(slot.episode, self.cameras), []).append(i)
+        if self.tracking is not None:  # every episode has its own tracked camera
+            groups = {i: [i] for members in groups.values() for i in members}
         for k, members in groups.items():
             batch = stack_windows([self.slots[i].history.window() for i in members])
             noise = torch.stack(
                 [torch.randn(cfg.action_horizon, cfg.action_dim, generator=self.slots[i].generator) for i in members]
             )
-            camera = self.cameras[k] if self.cameras else None
+            if self.tracking is not None:
+                camera = self.slots[k].tracker.camera
+            else:
+                camera = self.cameras[k] if self.cameras else None
             chunk = self.policy.predict_action(batch, camera=camera, noise=noise)
             executed = self.policy.executed_actions(chunk).cpu().numpy().astype(np.float64)
             for j, i in enumerate(members):
@@ -301,12 +423,20 @@ class _Rollout:
             self._keep_frame(slot, obs, i)
             if not finished:
                 slot.history.push({k: v[i] for k, v in obs.items()})
+                if slot.tracker is not None:
+                    self._track(slot, obs, i)
                 continue
             success = bool(terminated[i]) or bool(np.asarray(info.get("success", [False] * self.n_envs))[i])
             e = slot.episode
             final = np.asarray(obs["ee_pos"][i], dtype=np.float64).reshape(-1, 3).tolist()
             self.results[e] = EpisodeResult(
-                self.seeds[e], success, slot.steps, _drift_index(e, self.cameras), final, slot.initial_config
+                self.seeds[e],
+                success,
+                slot.steps,
+                _drift_index(e, self.cameras),
+                final,
+                slot.initial_config,
+                self._calibration_record(slot),
             )
             self.bar.update(1)
             self.bar.set_postfix(success=sum(r.success for r in self.results.values()))
