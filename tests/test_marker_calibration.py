@@ -217,3 +217,33 @@ def test_collect_with_the_marker_records_it(tmp_path: Path) -> None:
         collect_demos(
             "tabletop", TASK, 1, tmp_path / "plain.zarr", image_size=(32, 32), progress=False, append=True, marker=True
         )
+
+
+def test_cli_track_finds_a_wrong_recorded_calibration(tmp_path: Path, capsys) -> None:
+    """A dataset recorded with the marker whose stored calibration is 2 cm / 1.5 deg off the camera
+    that rendered it: ``calibrate track`` moves the calibration back to the rendering camera."""
+    import zarr
+
+    from geoprop_fk.cli import main
+    from geoprop_fk.sim.collect import collect_demos
+
+    report = collect_demos("tabletop", TASK, 2, tmp_path / "d.zarr", image_size=(320, 320), progress=False, marker=True)
+    group = zarr.open_group(str(report.path), mode="a")
+    cameras = dict(group.attrs["cameras"])
+    truth = Camera.from_dict(cameras["front"])
+    cameras["front"] = DriftSetting((0.02, 0.0, 0.0), (0.0, 1.5, 0.0)).cameras(truth)[0].to_dict()
+    group.attrs["cameras"] = cameras
+    out, plot, camera_out = tmp_path / "track.json", tmp_path / "track.png", tmp_path / "front.json"
+    argv = ["calibrate", "track", str(report.path), "--out", str(out), "--plot", str(plot)]
+    assert main([*argv, "--camera-out", str(camera_out), "--quiet"]) == 0
+    assert "updates; the calibration moved" in capsys.readouterr().out
+    data = json.loads(out.read_text())
+    assert len(data["frames"]) == report.steps and plot.stat().st_size > 10_000
+    assert sum(f["seen"] for f in data["frames"]) > 0.6 * report.steps
+    found = Camera.from_file(camera_out)
+    mm, deg = extrinsics_error(found.T_cam_world.double().numpy(), truth.T_cam_world.double().numpy())
+    assert mm < 10.0 and deg < 0.5, (mm, deg)  # from 20 mm and 1.5 deg off
+    assert main(["calibrate", "track", str(tmp_path / "none.zarr"), "--out", str(out)]) == 2
+    assert main([*argv[:3], "--out", str(out), "--plot", str(tmp_path / "t.pdf")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert "dataset not found" in err[0] and "give a .png path" in err[1], err

@@ -1,4 +1,5 @@
-"""``geoprop-fk calibrate ...``: intrinsics, hand-eye extrinsics, board-pose extrinsics, and the
+"""``geoprop-fk calibrate ...``: intrinsics, hand-eye extrinsics, board-pose extrinsics, the
+camera trajectory of a recorded dataset from the marker on the gripper (``track``), and the
 rendered capture generator used to validate them.
 
 Options are checked before any work starts (one clear line for a bad board, a missing folder or
@@ -91,6 +92,18 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     board_args(bp)
     bp.add_argument("--out", required=True, help="camera file to write")
     bp.set_defaults(func=_board_pose)
+
+    tr = command("track", "the estimated camera trajectory of a recorded dataset, from the marker on the gripper")
+    tr.add_argument("dataset", help="zarr store or LeRobotDataset folder whose images show the marker")
+    tr.add_argument("--camera", default=None, help="camera name (default: the dataset's first)")
+    tr.add_argument(
+        "--robot", default=None, help="robot spec placing the marker (default: the dataset's marker / robot)"
+    )
+    tr.add_argument("--out", required=True, help="JSON to write (per-frame calibration, seen, updated, alarm)")
+    tr.add_argument("--plot", default=None, help="PNG of the calibration's distance from the recorded one")
+    tr.add_argument("--camera-out", default=None, help="camera file of the last frame's calibration")
+    tr.add_argument("--quiet", action="store_true", help="no progress bar")
+    tr.set_defaults(func=_track)
 
     ren = command("render", "render a capture session in the simulator (with ground truth)")
     ren.add_argument("--kind", choices=["intrinsics", "handeye"], default="intrinsics", help="kind of session")
@@ -282,6 +295,29 @@ def _board_pose(args: argparse.Namespace) -> int:
         f"PnP RMS reprojection error {rms:.3f} px; camera position {np.round(calibrated.position_world.numpy(), 4).tolist()} m"
     )
     print(f"wrote {calibrated.save(out)}")
+    return 0
+
+
+def _track(args: argparse.Namespace) -> int:
+    dataset = Path(args.dataset)
+    if not dataset.exists():
+        raise CalibrationError(f"dataset not found: {dataset}")
+    out = Path(args.out)
+    if out.suffix != ".json" or out.is_dir():
+        raise CalibrationError(f"--out {args.out}: give a .json path for the track")
+    plot = Path(args.plot) if args.plot else None
+    if plot is not None and plot.suffix.lower() != ".png":
+        raise CalibrationError(f"--plot {args.plot}: give a .png path")
+    camera_out = _out(args.camera_out, "--camera-out") if args.camera_out else None
+    from .track_dataset import track_dataset
+
+    track = track_dataset(dataset, args.camera, args.robot, progress=not args.quiet)
+    print(track.summary())
+    print(f"wrote {track.save(out)}")
+    if plot is not None:
+        print(f"wrote {track.plot(plot)}")
+    if camera_out is not None:
+        print(f"wrote {track.final_camera.save(camera_out)}")
     return 0
 
 
