@@ -131,3 +131,21 @@ def test_a_bump_mid_episode_is_detected_and_followed() -> None:
     assert first is not None and first <= 30, first
     mm, deg = pose_error(cal.T_cam_world, TRUE)
     assert mm < 0.005 and deg < 0.3
+
+
+def test_the_chain_rule_jacobian_equals_forward_mode_autograd() -> None:
+    """The fit's pixel Jacobian (chain rule: autograd per point, SO(3)'s left Jacobian) against
+    functorch's forward mode through the whole residual, with distortion, away from theta = 0."""
+    import torch
+
+    distorted = Camera(
+        NOMINAL.K, NOMINAL.T_cam_world, NOMINAL.width, NOMINAL.height, torch.tensor([0.1, -0.05, 1e-3, 2e-3, 0.01])
+    )
+    cal = OnlineCalibrator(distorted)
+    points = ee_path(50, seed=3)
+    confidence = np.random.default_rng(3).uniform(0.5, 1.0, 50)
+    T0 = torch.as_tensor(TRUE.T_cam_world.double().numpy())
+    theta = torch.tensor([0.01, -0.02, 0.03, 0.01, 0.02, -0.01], dtype=torch.float64)
+    forward = torch.func.jacfwd(cal._residual_fn(T0, points, pixels(distorted, points), confidence))(theta)
+    chained = cal._pixel_jacobian_fn(T0, points, confidence)(theta)
+    assert torch.allclose(chained, forward, rtol=1e-9, atol=1e-9 * float(forward.abs().max()))

@@ -42,7 +42,7 @@ from ..camera.projection import project_points
 from ..camera.transforms import make_T
 from ..exceptions import CalibrationError
 from .extrinsics import rotation_angle_deg
-from .refine import _update, levenberg_marquardt
+from .refine import _pinhole, _update, levenberg_marquardt
 
 
 @dataclass(frozen=True)
@@ -87,6 +87,23 @@ def extrinsics_error(T_cam_world: np.ndarray, T_cam_world_true: np.ndarray) -> t
     T, T_true = np.asarray(T_cam_world, dtype=np.float64), np.asarray(T_cam_world_true, dtype=np.float64)
     centre, centre_true = -T[:3, :3].T @ T[:3, 3], -T_true[:3, :3].T @ T_true[:3, 3]
     return 1000.0 * float(np.linalg.norm(centre - centre_true)), rotation_angle_deg(T[:3, :3] @ T_true[:3, :3].T)
+
+
+def _skew(v: torch.Tensor) -> torch.Tensor:
+    """(..., 3) -> (..., 3, 3) cross-product matrices."""
+    z = torch.zeros_like(v[..., 0])
+    x, y, w = v.unbind(-1)
+    return torch.stack((z, -w, y, w, z, -x, -y, x, z), -1).reshape(*v.shape[:-1], 3, 3)
+
+
+def _left_jacobian(w: torch.Tensor) -> torch.Tensor:
+    """SO(3)'s left Jacobian J_l(w) (3, 3): d Exp(w + dw) = Exp(J_l dw) Exp(w) to first order."""
+    th2 = float(w @ w)
+    K = _skew(w)
+    if th2 < 1e-12:
+        return torch.eye(3, dtype=w.dtype) + 0.5 * K
+    th = math.sqrt(th2)
+    return torch.eye(3, dtype=w.dtype) + (1 - math.cos(th)) / th2 * K + (th - math.sin(th)) / (th2 * th) * (K @ K)
 
 
 def chi2_6_quantile(p: float) -> float:
@@ -328,6 +345,35 @@ class OnlineCalibrator:
 
         return pixels
 
+    def _pixel_jacobian_fn(self, T0: torch.Tensor, pts: np.ndarray, conf: np.ndarray):  # noqa: ANN202
+        """theta -> the weighted pixel residuals' Jacobian (2N, 6) at ``_update(T0, theta)``.
+
+        By the chain rule rather than forward-mode autograd through the whole residual (which costs
+        ~60 ms per call on a window of 400 points in functorch's per-op overhead; this ~1 ms):
+        d uv / d p_cam per point from reverse-mode autograd of our projection's pinhole and
+        distortion, d p_cam / d theta = [-[R p]x J_l(w), I] for the update R = Exp(w) R0,
+        t = t0 + v (J_l: SO(3)'s left Jacobian).
+        """
+        cam = self.nominal
+        K = cam.K.detach().double()
+        coeffs = list(cam.dist.detach().double().unbind()) if cam.dist is not None else []
+        P = torch.as_tensor(pts)
+        weight = (torch.as_tensor(np.sqrt(conf)) / self.pixel_sigma_px)[:, None, None]
+
+        def jacobian(theta: torch.Tensor) -> torch.Tensor:
+            T = _update(T0, theta.detach())
+            q = P @ T[:3, :3].T  # the rotated points, p_cam = q + t
+            p_cam = (q + T[:3, 3]).requires_grad_(True)
+            uv = _pinhole(p_cam, K, coeffs)
+            du = torch.autograd.grad(uv[:, 0].sum(), p_cam, retain_graph=True)[0]
+            dv = torch.autograd.grad(uv[:, 1].sum(), p_cam)[0]
+            duv_dp = torch.stack((du, dv), 1)  # (N, 2, 3): points are independent
+            dp_dw = -_skew(q) @ _left_jacobian(theta.detach()[:3])  # (N, 3, 3)
+            J = torch.cat((duv_dp @ dp_dw, duv_dp), 2) * weight  # (N, 2, 6)
+            return J.reshape(-1, 6)
+
+        return jacobian
+
     def _chi2(self, T: np.ndarray, pts: np.ndarray, uv: np.ndarray, conf: np.ndarray) -> float:
         r = self._residual_fn(torch.as_tensor(T), pts, uv, conf)(torch.zeros(6, dtype=torch.float64))
         return float(r @ r)
@@ -351,8 +397,13 @@ class OnlineCalibrator:
         def residual(theta: torch.Tensor) -> torch.Tensor:
             return torch.cat((pixels(theta), (offset + theta) * inv_sigma))
 
-        theta, _, _, _ = levenberg_marquardt(residual, 6, max_iterations=10, tolerance=1e-10)
-        J = torch.func.jacfwd(residual)(theta)
+        pixel_jacobian = self._pixel_jacobian_fn(T0, pts, conf)
+
+        def jacobian(theta: torch.Tensor) -> torch.Tensor:
+            return torch.cat((pixel_jacobian(theta), torch.diag(inv_sigma)))
+
+        theta, _, _, _ = levenberg_marquardt(residual, 6, max_iterations=10, tolerance=1e-10, jacobian=jacobian)
+        J = jacobian(theta)
         cov = torch.linalg.inv(J.T @ J).numpy()
         r = pixels(theta)
         return _update(T0, theta).detach().numpy(), cov, float(r @ r)
