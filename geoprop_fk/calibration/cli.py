@@ -93,6 +93,12 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     bp.add_argument("--out", required=True, help="camera file to write")
     bp.set_defaults(func=_board_pose)
 
+    pm = command("print-marker", "the PNG to print of a robot spec's ArUco marker (tabletop.marker), to scale")
+    pm.add_argument("--robot", default="panda", help="robot spec whose tabletop.marker to print")
+    pm.add_argument("--out", required=True, help="PNG to write")
+    pm.add_argument("--dpi", type=int, default=300, help="printer resolution: the PNG prints at size_m at this DPI")
+    pm.set_defaults(func=_print_marker)
+
     tr = command("track", "the estimated camera trajectory of a recorded dataset, from the marker on the gripper")
     tr.add_argument("dataset", help="zarr store or LeRobotDataset folder whose images show the marker")
     tr.add_argument("--camera", default=None, help="camera name (default: the dataset's first)")
@@ -295,6 +301,32 @@ def _board_pose(args: argparse.Namespace) -> int:
         f"PnP RMS reprojection error {rms:.3f} px; camera position {np.round(calibrated.position_world.numpy(), 4).tolist()} m"
     )
     print(f"wrote {calibrated.save(out)}")
+    return 0
+
+
+def _print_marker(args: argparse.Namespace) -> int:
+    out = Path(args.out)
+    if out.suffix.lower() != ".png":
+        raise CalibrationError(f"--out {args.out}: give a .png path")
+    _positive(args.dpi, "--dpi")
+    from ..sim.scene import tabletop_layout
+
+    marker = tabletop_layout(args.robot).marker
+    if marker is None:
+        raise CalibrationError(f"robot spec {args.robot!r} has no tabletop.marker to print")
+    import cv2
+
+    cells = marker.cells().shape[0]
+    pixels_per_cell = max(1, round(marker.size_m / 0.0254 * args.dpi / cells))
+    image = marker.printable(pixels_per_cell=pixels_per_cell)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    if not cv2.imwrite(str(out), image):
+        raise CalibrationError(f"could not write {out}")
+    edge_mm = 1000 * 0.0254 * pixels_per_cell * cells / args.dpi
+    print(
+        f"wrote {out}: {marker.dictionary} id {marker.marker_id}; print at {args.dpi} dpi without scaling: the black "
+        f"square is {edge_mm:.1f} mm (the spec says {1000 * marker.size_m:.1f} mm; measure it and fix size_m if not)"
+    )
     return 0
 
 
