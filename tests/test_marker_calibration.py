@@ -247,3 +247,37 @@ def test_cli_track_finds_a_wrong_recorded_calibration(tmp_path: Path, capsys) ->
     assert main([*argv[:3], "--out", str(out), "--plot", str(tmp_path / "t.pdf")]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert "dataset not found" in err[0] and "give a .png path" in err[1], err
+
+
+def test_cli_print_marker_writes_it_to_scale(tmp_path: Path, capsys) -> None:
+    import cv2
+
+    from geoprop_fk.cli import main
+
+    out = tmp_path / "marker.png"
+    assert main(["calibrate", "print-marker", "--robot", "panda", "--out", str(out), "--dpi", "300"]) == 0
+    assert "the black square is 49.8 mm (the spec says 50.0 mm" in capsys.readouterr().out
+    image = cv2.imread(str(out), cv2.IMREAD_GRAYSCALE)
+    marker = tabletop_layout("panda").marker
+    found = MarkerDetector(marker).detect(image)  # type: ignore[arg-type]
+    assert found.confidence.all()
+    assert main(["calibrate", "print-marker", "--robot", "kinova", "--out", str(out)]) == 2
+    assert "has no tabletop.marker" in capsys.readouterr().err
+
+
+def test_evaluation_envs_show_the_marker_with_or_without_detection() -> None:
+    """A policy trained with the marker is evaluated on images with it in every setting:
+    ``marker=True`` renders it without detecting it; ``marker_detection`` adds the corners."""
+    from geoprop_fk.evaluation.envs import EvaluationEnv
+
+    args = ("tabletop", TASK, (96, 96), "front", ["img_front", "qpos"])
+    plain, shown = EvaluationEnv(*args), EvaluationEnv(*args, marker=True)
+    detected = EvaluationEnv(*args, marker_detection=(480, 480))
+    images = [env.reset(seed=3)[0] for env in (plain, shown, detected)]
+    assert not np.array_equal(images[0]["img_front"], images[1]["img_front"])
+    assert np.array_equal(images[1]["img_front"], images[2]["img_front"])
+    assert "marker_uv_px" not in images[1] and images[2]["marker_confidence"].all()
+    for env in (plain, shown, detected):
+        env.close()
+    with pytest.raises(GeoPropError, match="tabletop options"):
+        EvaluationEnv("metaworld", "pick-place", (64, 64), "corner", ["img_corner"], marker=True)

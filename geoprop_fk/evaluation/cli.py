@@ -54,6 +54,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         ("--drift-mode", "calibration", "what drifts", {"choices": DRIFT_MODES}),
         ("--move-step", 0, "--drift-mode camera: the step the camera moves at (0: before the first frame)"),
         ("--online-calibration", None, "keep the calibration online (tabletop)", {"choices": ONLINE_CALIBRATION}),
+        ("--marker", False, "the robot's ArUco marker in the images (implied by --online-calibration marker)"),
         ("--video", None, f"{video}, drawn with the camera the policy used"),
         ("--out", None, "results JSON path"),
         ("--quiet", False, "no progress bar"),
@@ -116,8 +117,8 @@ def _validate(args: argparse.Namespace) -> None:
         )
     if args.move_step and args.drift_mode != "camera":
         raise GeoPropError("--move-step is for --drift-mode camera (the calibration-only drift holds from the start)")
-    if args.env != "tabletop" and (args.drift_mode == "camera" or args.online_calibration):
-        raise GeoPropError("--drift-mode camera and --online-calibration run on the tabletop env")
+    if args.env != "tabletop" and (args.drift_mode == "camera" or args.online_calibration or args.marker):
+        raise GeoPropError("--drift-mode camera, --online-calibration and --marker run on the tabletop env")
     from .envs import check_task
 
     args.task = check_task(args.env, args.task)
@@ -142,6 +143,7 @@ def _evaluate(args: argparse.Namespace) -> int:
         camera_move=args.drift if args.drift_mode == "camera" else None,
         move_step=args.move_step,
         online_calibration=args.online_calibration,
+        marker=args.marker,
         robot=args.robot,
         video_path=args.video,
         progress=not args.quiet,

@@ -40,9 +40,11 @@ class EvaluationEnv(gym.Env):
         max_steps: episode length limit (None: the task's).
         torch_threads: torch threads in this process (1 in subprocess workers, so the env
             workers and the main process's batched inference do not oversubscribe the cores).
-        marker_detection: (W, H) to also render the camera at for the ArUco marker on the
-            gripper (tabletop; the marker is in every image then): the observations get its
-            corners ``marker_uv_px`` (4, 2) (NaN when not seen) and ``marker_confidence`` (4,).
+        marker: the robot's ArUco marker on the gripper, in every image (tabletop; a policy
+            trained on demonstrations collected with ``--marker`` sees it too).
+        marker_detection: (W, H) to also render the camera at and detect the marker in (implies
+            ``marker``): the observations get its corners ``marker_uv_px`` (4, 2) (NaN when not
+            seen) and ``marker_confidence`` (4,).
         camera_moves: ``{env seed: (T_cam_world (4, 4) as lists, step)}``: in that episode the
             rendered camera moves there at that step (0: from the first frame); it is back at
             its own pose at every reset.
@@ -60,6 +62,7 @@ class EvaluationEnv(gym.Env):
         robot: str = "panda",
         max_steps: int | None = None,
         torch_threads: int | None = None,
+        marker: bool = False,
         marker_detection: tuple[int, int] | None = None,
         camera_moves: dict[int, tuple[list[list[float]], int]] | None = None,
     ) -> None:
@@ -82,7 +85,7 @@ class EvaluationEnv(gym.Env):
                 image_size=image_size,
                 cameras={camera_name: cameras[camera_name]},
                 max_steps=max_steps,
-                marker=marker_detection is not None,
+                marker=marker or marker_detection is not None,
             )
         elif kind == "metaworld":
             from ..sim.metaworld_env import MetaWorldEnv
@@ -90,7 +93,7 @@ class EvaluationEnv(gym.Env):
             self.env = MetaWorldEnv(task, image_size=image_size, camera_name=camera_name, max_steps=max_steps or 500)
         else:
             raise GeoPropError(f"unknown environment kind {kind!r}; choose one of {ENV_KINDS}")
-        if kind != "tabletop" and (marker_detection is not None or camera_moves):
+        if kind != "tabletop" and (marker or marker_detection is not None or camera_moves):
             raise GeoPropError(f"marker detection and camera moves are tabletop options, not {kind}'s")
         self.kind, self.keys, self.camera_name = kind, list(keys), camera_name
         self.detector, self.detection_size = None, marker_detection

@@ -166,6 +166,7 @@ def evaluate_policy(
     camera_move: DriftSetting | None = None,
     move_step: int = 0,
     online_calibration: str | None = None,
+    marker: bool = False,
 ) -> EvaluationResult:
     """Roll ``policy`` out for ``n_episodes`` episodes (env seeds ``seed .. seed + n - 1``).
 
@@ -191,7 +192,10 @@ def evaluate_policy(
             ``i`` renders through ``camera_move.cameras(policy.camera)[i % K]`` from step
             ``move_step`` on; the policy keeps its calibration (or tracks it online).
         online_calibration: ``"marker"``: keep the policy's camera calibrated from the ArUco
-            marker on the gripper (tabletop robots whose spec has ``tabletop.marker``).
+            marker on the gripper (tabletop robots whose spec has ``tabletop.marker``; the
+            marker is then in the images).
+        marker: the marker in the images without online calibration (the same images as with
+            it: for a policy trained on demonstrations collected with the marker).
 
     Returns:
         :class:`EvaluationResult` (per-episode seed/success/steps, rate, Wilson interval, time).
@@ -209,9 +213,11 @@ def evaluate_policy(
     n_envs = min(n_envs, n_episodes)
     keys = list(dict.fromkeys([*policy.observation_keys, "ee_pos"]))
     where = (env_kind, task, policy.camera.size, _camera_name(policy), keys, robot)
-    env_options = (
-        {"marker_detection": tracking[2] if tracking else None, "camera_moves": moves} if moves or tracking else {}
-    )
+    if marker and env_kind != "tabletop":
+        raise GeoPropError(f"marker=True puts the marker on the tabletop robot's gripper; the {env_kind} env has none")
+    env_options: dict[str, Any] = {"marker": True} if marker else {}
+    if moves or tracking:
+        env_options |= {"marker_detection": tracking[2] if tracking else None, "camera_moves": moves}
     venv = _make_vector_env(partial(env_class or EvaluationEnv, *where, max_steps, **env_options), n_envs)
     bar = tqdm(total=n_episodes, desc=f"evaluate {task}", unit="episode", disable=not progress)
     try:
