@@ -8,7 +8,9 @@ The notebook saves every evaluated drift point under
 as it goes, so a run cut off by the end of a session continues where it stopped when started again.
 When the notebook finishes, its executed copy and its figures, tables and summary are copied to
 ``benchmarks/results/drift/`` (tracked); scratch training runs stay in ``outputs/drift/``. The
-executed copy is written even when a cell fails, so the error can be read there.
+executed copy is written even when a cell fails, so the error can be read there. Section 5c
+(the camera moves; online calibration) needs the press_button policy trained with the marker:
+run ``benchmarks/online_calibration_policy.py --train-only`` first.
 """
 
 from __future__ import annotations
