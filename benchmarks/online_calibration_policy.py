@@ -38,8 +38,9 @@ CELL = Cell("main", "press_button", "geoprop", "resnet18", 1, "press_button/geop
 MODES = ("uncorrected", "online")
 
 
-def prepare(out: Path) -> Path:
-    """Demos with the marker, then the policy trained to the end; returns the policy folder."""
+def prepare(out: Path) -> tuple[Path, Path]:
+    """Demos with the marker, then the policy trained to the end; returns (the demos, the policy
+    folder)."""
     from geoprop_fk.experiment import ensure_demos
 
     size = MINI.env("tabletop").image_size
@@ -56,7 +57,7 @@ def prepare(out: Path) -> Path:
     cfg = train_config(MINI, CELL, out, dataset, run_settings(MINI, CELL))
     (out / CELL.run).mkdir(parents=True, exist_ok=True)
     train_run(cfg, out / CELL.run)
-    return Path(cfg.out) / "policy"
+    return dataset, Path(cfg.out) / "policy"
 
 
 def report(results: Path, moves: list[float], drift_mode: str = "camera") -> str:
@@ -156,11 +157,12 @@ def main(argv: list[str] | None = None) -> int:
     if args.report:
         print(report(Path(args.results), args.moves, args.drift_mode))
         return 0
-    policy_dir = prepare(Path(args.out))
+    dataset, policy_dir = prepare(Path(args.out))
     if args.train_only:
         return 0
     from geoprop_fk.evaluation import evaluate_policy
     from geoprop_fk.evaluation.drift import DriftSetting
+    from geoprop_fk.experiment import check_held_out
 
     results = Path(args.results)
     results.mkdir(parents=True, exist_ok=True)
@@ -182,6 +184,7 @@ def main(argv: list[str] | None = None) -> int:
                 online_calibration="marker" if mode == "online" else None,
                 marker=True,  # the policy was trained on images with the marker: both modes show it
             )
+            check_held_out(dataset, result, f"move {d:g} {mode}")  # held out on the data, not on seed labels
             record = {"move_cm_deg": d, "mode": mode, "wall_s": time.perf_counter() - t0, **result.to_dict()}
             write_json_atomically(path, record)
             print(f"move {d:g} {mode}: {result.summary()}", flush=True)

@@ -149,3 +149,16 @@ def test_the_chain_rule_jacobian_equals_forward_mode_autograd() -> None:
     forward = torch.func.jacfwd(cal._residual_fn(T0, points, pixels(distorted, points), confidence))(theta)
     chained = cal._pixel_jacobian_fn(T0, points, confidence)(theta)
     assert torch.allclose(chained, forward, rtol=1e-9, atol=1e-9 * float(forward.abs().max()))
+
+
+@pytest.mark.parametrize("context", ["no_grad", "inference_mode"])
+def test_updates_work_inside_a_control_loops_no_grad(context: str) -> None:
+    """Control loops run policies under torch.no_grad() or inference_mode(); the fit's Jacobian
+    uses autograd and must work there too."""
+    import torch
+
+    cal = OnlineCalibrator(NOMINAL, window=60)
+    with getattr(torch, context)():
+        updates = [cal.observe(p[None], pixels(TRUE, p[None])) for p in ee_path(40)]
+    assert any(u.updated for u in updates)
+    assert pose_error(cal.T_cam_world, TRUE)[0] < 1e-6

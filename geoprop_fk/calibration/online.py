@@ -361,16 +361,20 @@ class OnlineCalibrator:
         weight = (torch.as_tensor(np.sqrt(conf)) / self.pixel_sigma_px)[:, None, None]
 
         def jacobian(theta: torch.Tensor) -> torch.Tensor:
-            T = _update(T0, theta.detach())
-            q = P @ T[:3, :3].T  # the rotated points, p_cam = q + t
-            p_cam = (q + T[:3, 3]).requires_grad_(True)
-            uv = _pinhole(p_cam, K, coeffs)
-            du = torch.autograd.grad(uv[:, 0].sum(), p_cam, retain_graph=True)[0]
-            dv = torch.autograd.grad(uv[:, 1].sum(), p_cam)[0]
-            duv_dp = torch.stack((du, dv), 1)  # (N, 2, 3): points are independent
-            dp_dw = -_skew(q) @ _left_jacobian(theta.detach()[:3])  # (N, 3, 3)
-            J = torch.cat((duv_dp @ dp_dw, duv_dp), 2) * weight  # (N, 2, 6)
-            return J.reshape(-1, 6)
+            # autograd inside a caller's no_grad() or inference_mode() (a control loop's) too: the
+            # clones made here are ordinary tensors that autograd may record
+            with torch.inference_mode(False), torch.enable_grad():
+                w = theta.detach().clone()
+                T = _update(T0.clone(), w)
+                q = P.clone() @ T[:3, :3].T  # the rotated points, p_cam = q + t
+                p_cam = (q + T[:3, 3]).requires_grad_(True)
+                uv = _pinhole(p_cam, K.clone(), [c.clone() for c in coeffs])
+                du = torch.autograd.grad(uv[:, 0].sum(), p_cam, retain_graph=True)[0]
+                dv = torch.autograd.grad(uv[:, 1].sum(), p_cam)[0]
+                duv_dp = torch.stack((du, dv), 1)  # (N, 2, 3): points are independent
+                dp_dw = -_skew(q) @ _left_jacobian(w[:3])  # (N, 3, 3)
+                J = torch.cat((duv_dp @ dp_dw, duv_dp), 2) * weight.clone()  # (N, 2, 6)
+                return J.reshape(-1, 6).detach()
 
         return jacobian
 
