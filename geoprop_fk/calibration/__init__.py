@@ -1,6 +1,8 @@
 """Camera calibration: intrinsics from board images, extrinsics from a known board pose or by
 hand-eye (board on the gripper), differentiable refinement through our FK and projection, and
-online extrinsics from the robot's own motion (:class:`OnlineCalibrator`).
+online extrinsics from the robot's own motion (:class:`OnlineCalibrator`), kept from the ArUco
+marker on the gripper while a policy works (:class:`MarkerTracker`, :class:`SelfCalibratingPolicy`;
+the marker itself is :mod:`geoprop_fk.markers`, below both this package and the simulator).
 
 Public names are imported on first use, so the command line's parser (``calibration.cli``) does
 not pay for torch or OpenCV until a command runs.
