@@ -232,7 +232,7 @@ class MarkerDetector:
         params = cv2.aruco.DetectorParameters()
         params.cornerRefinementMethod = methods[refine]
         self._detector = cv2.aruco.ArucoDetector(aruco_dictionary(marker.dictionary), params)
-        self._cells = int(aruco_dictionary(marker.dictionary).markerSize) + 2
+        self._cells = marker.cells().shape[0]  # cells along an edge, the black border included
 
     @property
     def names(self) -> tuple[str, ...]:

@@ -42,7 +42,7 @@ from ..camera.projection import project_points
 from ..camera.transforms import make_T
 from ..exceptions import CalibrationError
 from .extrinsics import rotation_angle_deg
-from .refine import _pinhole, _update, levenberg_marquardt
+from .refine import _pinhole, _skew, _update, levenberg_marquardt
 
 
 @dataclass(frozen=True)
@@ -87,13 +87,6 @@ def extrinsics_error(T_cam_world: np.ndarray, T_cam_world_true: np.ndarray) -> t
     T, T_true = np.asarray(T_cam_world, dtype=np.float64), np.asarray(T_cam_world_true, dtype=np.float64)
     centre, centre_true = -T[:3, :3].T @ T[:3, 3], -T_true[:3, :3].T @ T_true[:3, 3]
     return 1000.0 * float(np.linalg.norm(centre - centre_true)), rotation_angle_deg(T[:3, :3] @ T_true[:3, :3].T)
-
-
-def _skew(v: torch.Tensor) -> torch.Tensor:
-    """(..., 3) -> (..., 3, 3) cross-product matrices."""
-    z = torch.zeros_like(v[..., 0])
-    x, y, w = v.unbind(-1)
-    return torch.stack((z, -w, y, w, z, -x, -y, x, z), -1).reshape(*v.shape[:-1], 3, 3)
 
 
 def _left_jacobian(w: torch.Tensor) -> torch.Tensor:

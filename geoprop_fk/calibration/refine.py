@@ -27,6 +27,13 @@ from ..exceptions import CalibrationError
 from ..kinematics import RobotModel
 
 
+def _skew(v: torch.Tensor) -> torch.Tensor:
+    """(..., 3) -> (..., 3, 3) cross-product matrices ``[v]x`` (differentiable, vmap-able)."""
+    z = torch.zeros_like(v[..., 0])
+    x, y, w = v.unbind(-1)
+    return torch.stack((z, -w, y, w, z, -x, -y, x, z), -1).reshape(*v.shape[:-1], 3, 3)
+
+
 def _rotvec_to_matrix(w: torch.Tensor) -> torch.Tensor:
     """Rodrigues' formula R = I + A [w]x + B [w]x^2, smooth at w = 0 (Taylor series there).
 
@@ -39,10 +46,7 @@ def _rotvec_to_matrix(w: torch.Tensor) -> torch.Tensor:
     th = torch.sqrt(th2_safe)
     A = torch.where(small, 1 - th2 / 6 + th2 * th2 / 120, torch.sin(th) / th)
     B = torch.where(small, 0.5 - th2 / 24 + th2 * th2 / 720, (1 - torch.cos(th)) / th2_safe)
-    zero = torch.zeros((), dtype=w.dtype)
-    K = torch.stack(
-        (torch.stack((zero, -w[2], w[1])), torch.stack((w[2], zero, -w[0])), torch.stack((-w[1], w[0], zero)))
-    )
+    K = _skew(w)
     return torch.eye(3, dtype=w.dtype) + A * K + B * (K @ K)
 
 
