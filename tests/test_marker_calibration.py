@@ -83,9 +83,8 @@ def test_the_marker_is_visual_only() -> None:
     marked = TabletopEnv("panda", TASK, render_images=False, marker=True)
     assert np.array_equal(plain.model.body_mass, marked.model.body_mass)
     assert np.allclose(plain.model.body_inertia, marked.model.body_inertia)
-    ids = [g for g in range(marked.model.ngeom) if mujoco.mj_id2name(marked.model, mujoco.mjtObj.mjOBJ_GEOM, g) or ""]
-    names = [mujoco.mj_id2name(marked.model, mujoco.mjtObj.mjOBJ_GEOM, g) for g in ids]
-    marker_geoms = [g for g, n in zip(ids, names, strict=True) if n.startswith("marker_")]
+    names = [mujoco.mj_id2name(marked.model, mujoco.mjtObj.mjOBJ_GEOM, g) or "" for g in range(marked.model.ngeom)]
+    marker_geoms = [g for g, name in enumerate(names) if name.startswith("marker_")]
     assert len(marker_geoms) > 10
     assert not marked.model.geom_contype[marker_geoms].any() and not marked.model.geom_conaffinity[marker_geoms].any()
     plain.close()

@@ -32,7 +32,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field
 from functools import partial
 from pathlib import Path
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 import torch
@@ -47,6 +47,14 @@ from .envs import EvaluationEnv, check_task
 from .heldout import DEFAULT_START_SEED
 from .result import EpisodeResult, EvaluationResult
 from .video import check_video_path, write_episode_video
+
+
+class _Tracking(NamedTuple):
+    """Online calibration's set-up: the robot model (FK), its marker, the detection image size."""
+
+    robot: Any
+    marker: Any
+    detection_size: tuple[int, int]
 
 
 @dataclass
@@ -128,10 +136,8 @@ def _camera_moves(
     return {s: (moved[i % len(moved)].T_cam_world.double().tolist(), int(move_step)) for i, s in enumerate(seeds)}
 
 
-def _tracking(
-    policy: Any, env_kind: str, robot: str, online_calibration: str | None
-) -> tuple[Any, Any, tuple[int, int]] | None:
-    """(robot model, marker, detection size) of online calibration, or None."""
+def _tracking(policy: Any, env_kind: str, robot: str, online_calibration: str | None) -> _Tracking | None:
+    """What online calibration needs (robot model, marker, detection size), or None."""
     if online_calibration is None:
         return None
     if online_calibration != "marker":
@@ -145,7 +151,7 @@ def _tracking(
     marker = tabletop_layout(robot).marker
     if marker is None:
         raise GeoPropError(f"robot {robot!r} has no tabletop.marker in its spec: online calibration needs one")
-    return RobotModel.from_spec(robot, dtype=torch.float64), marker, detection_size_for(policy.camera)
+    return _Tracking(RobotModel.from_spec(robot, dtype=torch.float64), marker, detection_size_for(policy.camera))
 
 
 def evaluate_policy(
@@ -217,7 +223,7 @@ def evaluate_policy(
         raise GeoPropError(f"marker=True puts the marker on the tabletop robot's gripper; the {env_kind} env has none")
     env_options: dict[str, Any] = {"marker": True} if marker else {}
     if moves or tracking:
-        env_options |= {"marker_detection": tracking[2] if tracking else None, "camera_moves": moves}
+        env_options |= {"marker_detection": tracking.detection_size if tracking else None, "camera_moves": moves}
     venv = _make_vector_env(partial(env_class or EvaluationEnv, *where, max_steps, **env_options), n_envs)
     bar = tqdm(total=n_episodes, desc=f"evaluate {task}", unit="episode", disable=not progress)
     try:
@@ -300,7 +306,7 @@ class _Rollout:
         cameras: list[Camera] | None,
         video_path: str | Path | None,
         bar: Any,
-        tracking: tuple[Any, Any, tuple[int, int]] | None = None,
+        tracking: _Tracking | None = None,
         moves: dict[int, tuple[list[list[float]], int]] | None = None,
     ) -> None:
         self.policy, self.venv, self.seeds, self.cameras, self.bar = policy, venv, seeds, cameras, bar
@@ -352,8 +358,8 @@ class _Rollout:
         from ..calibration.tracking import MarkerTracker
 
         if slot.tracker is None:
-            robot, marker, size = self.tracking  # type: ignore[misc]
-            slot.tracker = MarkerTracker(robot, marker, self.policy.camera, size)
+            t = self.tracking
+            slot.tracker = MarkerTracker(t.robot, t.marker, self.policy.camera, t.detection_size)  # type: ignore[union-attr]
         slot.tracker.reset(self._start_camera(slot))
 
     def _track(self, slot: _Slot, obs: dict[str, np.ndarray], i: int) -> None:
