@@ -95,6 +95,8 @@ class RobotModel(torch.nn.Module):
         joint_names: the order of the last axis of ``q``.
         ee_links: EE frame per arm.
         arm_names: a name per arm.
+        description: ``("urdf" | "mjcf", source)`` it was built from (a path, XML text or an
+            ``MjModel``; set by the ``from_*`` constructors, used by :meth:`link_model`).
     """
 
     def __init__(
@@ -143,7 +145,9 @@ class RobotModel(torch.nn.Module):
             RobotSpecError: joint names that the URDF does not have.
         """
         links = [ee_links] if isinstance(ee_links, str) else list(ee_links)
-        return cls(urdf_tree(urdf, links), links, joint_names, grippers, T_world_base, arm_names, name, dtype)
+        model = cls(urdf_tree(urdf, links), links, joint_names, grippers, T_world_base, arm_names, name, dtype)
+        model.description = ("urdf", urdf)
+        return model
 
     @classmethod
     def from_mjcf(
@@ -163,7 +167,9 @@ class RobotModel(torch.nn.Module):
         """
         links = [ee_links] if isinstance(ee_links, str) else list(ee_links)
         tree = mjcf_tree(mjcf, links) if isinstance(mjcf, (str, Path)) else mjcf_tree_from_model(mjcf, links)
-        return cls(tree, links, joint_names, grippers, T_world_base, arm_names, name, dtype)
+        model = cls(tree, links, joint_names, grippers, T_world_base, arm_names, name, dtype)
+        model.description = ("mjcf", mjcf)
+        return model
 
     @classmethod
     def from_spec(cls, spec: str | Path | RobotSpec, dtype: torch.dtype = torch.float32) -> RobotModel:
@@ -324,6 +330,37 @@ class RobotModel(torch.nn.Module):
     @property
     def num_arms(self) -> int:
         return len(self.ee_links)
+
+    def link_model(self, links: Sequence[str]) -> RobotModel:
+        """The same robot (description, joint order, base pose, dtype) with ``links`` as its
+        frames: ``link_model(links)(q).position`` is (..., len(links), 3), the named links' origins
+        (URDF links; MJCF bodies or sites) in the world: the keypoints a markerless detector finds.
+        """
+        spec = getattr(self, "spec", None)
+        kind, source = getattr(self, "description", (None, None))
+        if spec is not None:
+            kind, source = spec.description_format, spec.description_path
+        if source is None:
+            raise RobotSpecError(f"{self.name}: link_model needs a robot built by from_spec, from_urdf or from_mjcf")
+        links = [str(link) for link in links]
+        if not links:
+            raise RobotSpecError(f"{self.name}: link_model needs at least one link name")
+        build = RobotModel.from_urdf if kind == "urdf" else RobotModel.from_mjcf
+        try:
+            model = build(
+                source,
+                links,
+                joint_names=self.joint_names,
+                T_world_base=self._masters["T_world_base"],
+                arm_names=links,
+                name=self.name,
+                dtype=self.dtype,
+            )
+        except RobotDescriptionError as err:
+            raise RobotSpecError(f"{spec.source if spec is not None else self.name}: {err}") from err
+        if spec is not None:
+            model.spec = spec
+        return model.to(self.device)
 
     def set_base_pose(self, T_world_base: np.ndarray | torch.Tensor) -> None:
         """Replace the robot's base pose in the world (4x4)."""

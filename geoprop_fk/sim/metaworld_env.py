@@ -139,6 +139,28 @@ class MetaWorldEnv:
     def cameras(self) -> dict[str, Camera]:
         return {self.camera_name: self.camera()}
 
+    def move_camera(self, T_cam_world: np.ndarray | torch.Tensor) -> Camera:
+        """Move the rendered camera to ``T_cam_world`` (4, 4) of the upright image (OpenCV
+        convention, as :meth:`camera` reports it); returns its new calibration."""
+        import mujoco
+
+        from .scene import mujoco_camera_quat
+
+        T_upright = torch.as_tensor(T_cam_world).detach().double().numpy()
+        if T_upright.shape != (4, 4):
+            raise GeoPropError(f"T_cam_world must be (4, 4), got {T_upright.shape}")
+        T = FLIP_180 @ T_upright  # the raw (upside-down) camera's; the flip is its own inverse
+        cam_id = self.model.camera(self.camera_name).id
+        if self.model.cam_bodyid[cam_id] != 0:
+            raise GeoPropError(
+                f"camera {self.camera_name!r} is attached to a body, not to the world: it cannot be moved"
+            )
+        self.model.cam_pos[cam_id] = -T[:3, :3].T @ T[:3, 3]
+        self.model.cam_quat[cam_id] = mujoco_camera_quat(T)
+        mujoco.mj_forward(self.model, self.data)
+        self._camera = None
+        return self.camera()
+
     def render_camera(self, size: tuple[int, int] | None = None) -> np.ndarray:
         W, H = size or self.image_size
         if self._renderer is None or (self._renderer.width, self._renderer.height) != (W, H):

@@ -262,15 +262,31 @@ def add_world(spec: mujoco.MjSpec, cameras: dict[str, CameraSpec]) -> None:
         world.add_camera(name=name, pos=list(cam.eye), quat=quat, fovy=cam.fovy_deg)
 
 
+DISTRACTOR_PARKED = (0.0, 0.0, -5.0)  # below the floor: out of every camera's view
+
+
+def add_distractors(spec: mujoco.MjSpec, count: int) -> None:
+    """``count`` visual-only boxes ``distractor_<i>`` in the world, parked below the floor: a
+    renderer moves, resizes and colours them (``model.geom_pos``, ``geom_size``, ``geom_rgba``,
+    ``geom_type``) to clutter randomised training images. No collisions, no mass."""
+    for i in range(count):
+        geom = spec.worldbody.add_geom(
+            name=f"distractor_{i}", type=mujoco.mjtGeom.mjGEOM_BOX, size=[0.02, 0.02, 0.02], pos=list(DISTRACTOR_PARKED)
+        )
+        geom.contype = geom.conaffinity = 0
+        geom.mass = 0.0
+
+
 def build_scene(
     robot: str | RobotModel = "panda",
     cameras: dict[str, CameraSpec] | None = None,
     gains: ActuatorGains | None = None,
     timestep: float = 0.002,
     marker: ArucoMarker | None = None,
+    distractors: int = 0,
 ) -> tuple[mujoco.MjSpec, RobotModel]:
-    """An MjSpec with the robot on the table and the cameras (objects are added by tasks), and
-    ``marker`` on the gripper when given."""
+    """An MjSpec with the robot on the table and the cameras (objects are added by tasks),
+    ``marker`` on the gripper when given and ``distractors`` parked distractor boxes."""
     model = robot if isinstance(robot, RobotModel) else RobotModel.from_spec(robot, dtype=__import__("torch").float64)
     spec = mujoco.MjSpec.from_string(urdf_to_mujoco_xml(model.spec.description_path, kinematics_only=False))
     # URDF <visual> elements were removed already; keep our own visual-only geoms (targets,
@@ -286,6 +302,7 @@ def build_scene(
     if marker is not None:
         add_marker(spec, model, marker)
     add_world(spec, cameras or DEFAULT_CAMERAS)
+    add_distractors(spec, distractors)
     return spec, model
 
 

@@ -46,6 +46,8 @@ class TabletopEnv(gym.Env):
         action_limit_margin: :meth:`step` refuses joint targets further than this outside the
             joint limits (rad or m) with a JointInputError that counts them.
         marker: put the layout's ArUco marker (the spec's ``tabletop.marker``) on the gripper.
+        distractors: visual-only boxes parked out of view (:func:`~geoprop_fk.sim.scene.add_distractors`),
+            for randomised renders.
     """
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 20}
@@ -61,6 +63,7 @@ class TabletopEnv(gym.Env):
         max_steps: int | None = None,
         action_limit_margin: float = 0.1,
         marker: bool = False,
+        distractors: int = 0,
     ) -> None:
         super().__init__()
         self.task: Task = make_task(task)
@@ -71,7 +74,7 @@ class TabletopEnv(gym.Env):
             )
         self.marker = self.layout.marker if marker else None
         cameras = cameras or self.layout.camera_specs
-        spec, self.robot = build_scene(robot, cameras, marker=self.marker)
+        spec, self.robot = build_scene(robot, cameras, marker=self.marker, distractors=distractors)
         self.task.workspace = (self.layout.workspace_x, self.layout.workspace_y)
         self.task.build(spec)
         compiled = spec.compile()
