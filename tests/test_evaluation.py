@@ -216,6 +216,9 @@ def test_cli_evaluate_prints_summary_and_writes_json(policies: dict[str, Path], 
         (["--move-step", "5"], "--move-step is for --drift-mode camera"),
         (["--move-step", "-1"], "--move-step must be >= 0, got -1"),
         (["--env", "metaworld", "--task", "pick-place", "--online-calibration", "marker"], "run on the tabletop env"),
+        (["--online-calibration", "keypoints"], "--online-calibration keypoints and --keypoints DIR go together"),
+        (["--keypoints", "somewhere"], "--online-calibration keypoints and --keypoints DIR go together"),
+        (["--online-calibration", "keypoints", "--keypoints", "nowhere"], "is not a keypoint detector folder"),
     ],
 )
 def test_cli_bad_input_gives_one_line(

@@ -275,7 +275,7 @@ def test_evaluation_envs_show_the_marker_with_or_without_detection() -> None:
     images = [env.reset(seed=3)[0] for env in (plain, shown, detected)]
     assert not np.array_equal(images[0]["img_front"], images[1]["img_front"])
     assert np.array_equal(images[1]["img_front"], images[2]["img_front"])
-    assert "marker_uv_px" not in images[1] and images[2]["marker_confidence"].all()
+    assert "detected_uv_px" not in images[1] and images[2]["detected_confidence"].all()
     for env in (plain, shown, detected):
         env.close()
     with pytest.raises(GeoPropError, match="tabletop options"):

@@ -1,8 +1,10 @@
 """Camera calibration: intrinsics from board images, extrinsics from a known board pose or by
 hand-eye (board on the gripper), differentiable refinement through our FK and projection, and
 online extrinsics from the robot's own motion (:class:`OnlineCalibrator`), kept from the ArUco
-marker on the gripper while a policy works (:class:`MarkerTracker`, :class:`SelfCalibratingPolicy`;
-the marker itself is :mod:`geoprop_fk.markers`, below both this package and the simulator).
+marker on the gripper or, markerless, from the links a keypoint network finds
+(:class:`KeypointDetector`, :func:`train_keypoints`) while a policy works (:class:`MarkerTracker`,
+:class:`KeypointTracker`, :class:`SelfCalibratingPolicy`; the marker itself is
+:mod:`geoprop_fk.markers`, below both this package and the simulator).
 
 Public names are imported on first use, so the command line's parser (``calibration.cli``) does
 not pay for torch or OpenCV until a command runs.
@@ -12,6 +14,9 @@ from __future__ import annotations
 
 import importlib
 from typing import TYPE_CHECKING
+
+#: What online calibration detects: the ArUco marker on the gripper, or a keypoint detector's links.
+ONLINE_CALIBRATION = ("marker", "keypoints")
 
 #: public name -> module that defines it, relative to this package (imported lazily by ``__getattr__``;
 #: the boards live below both the calibration tools and the simulator).
@@ -40,6 +45,12 @@ _LAZY = {
     "Detection": "..markers",
     "MarkerDetector": "..markers",
     "MarkerTracker": "tracking",
+    "KeypointTracker": "tracking",
+    "PointTracker": "tracking",
+    "KeypointDetector": "keypoints",
+    "KeypointTraining": "keypoints",
+    "default_keypoint_links": "keypoints",
+    "train_keypoints": "keypoints",
     "SelfCalibratingPolicy": "tracking",
     "OnlineCalibrator": "online",
     "OnlineUpdate": "online",
@@ -66,6 +77,7 @@ if TYPE_CHECKING:  # for type checkers and IDEs
         joints_moving_link,
     )
     from .intrinsics import IntrinsicsResult, calibrate_intrinsics, calibrate_intrinsics_from_detections
+    from .keypoints import KeypointDetector, KeypointTraining, default_keypoint_links, train_keypoints
     from .online import OnlineCalibrator, OnlineUpdate
     from .refine import (
         JointRefinementResult,
@@ -74,7 +86,7 @@ if TYPE_CHECKING:  # for type checkers and IDEs
         refine_hand_eye,
         refine_intrinsics_and_hand_eye,
     )
-    from .tracking import MarkerTracker, SelfCalibratingPolicy
+    from .tracking import KeypointTracker, MarkerTracker, PointTracker, SelfCalibratingPolicy
 
 
 def __getattr__(name: str) -> object:
@@ -101,10 +113,15 @@ __all__ = [
     "HandEyeResult",
     "IntrinsicsResult",
     "JointRefinementResult",
+    "KeypointDetector",
+    "KeypointTracker",
+    "KeypointTraining",
     "MarkerDetector",
     "MarkerTracker",
+    "ONLINE_CALIBRATION",
     "OnlineCalibrator",
     "OnlineUpdate",
+    "PointTracker",
     "RefinementResult",
     "SelfCalibratingPolicy",
     "board_pose_in_camera",
@@ -112,6 +129,7 @@ __all__ = [
     "calibrate_intrinsics",
     "calibrate_intrinsics_from_detections",
     "check_motion_diversity",
+    "default_keypoint_links",
     "detect_corners",
     "detect_in_files",
     "extrinsics_from_board_pose",
@@ -124,4 +142,5 @@ __all__ = [
     "read_image",
     "refine_hand_eye",
     "refine_intrinsics_and_hand_eye",
+    "train_keypoints",
 ]

@@ -1,6 +1,7 @@
 """``geoprop-fk calibrate ...``: intrinsics, hand-eye extrinsics, board-pose extrinsics, the
-camera trajectory of a recorded dataset from the marker on the gripper (``track``), and the
-rendered capture generator used to validate them.
+camera trajectory of a recorded dataset from the marker on the gripper (``track``), the
+markerless keypoint detector (``train-keypoints``), and the rendered capture generator used to
+validate them.
 
 Options are checked before any work starts (one clear line for a bad board, a missing folder or
 file); torch, OpenCV and MuJoCo are imported inside the commands, so building the parser (and
@@ -99,6 +100,36 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     pm.add_argument("--dpi", type=int, default=300, help="printer resolution: the PNG prints at size_m at this DPI")
     pm.set_defaults(func=_print_marker)
 
+    tk = command(
+        "train-keypoints",
+        "train the markerless keypoint detector of a robot spec on randomised tabletop renders (about 25 min on 2 cores)",
+    )
+    tk.add_argument("--robot", default="panda", help="robot spec (tabletop; MetaWorld's robot is the Sawyer)")
+    tk.add_argument(
+        "--scene", choices=("tabletop", "metaworld"), default="tabletop", help="where the robot is rendered"
+    )
+    tk.add_argument("--out", required=True, help="folder to write (keypoints.json, model.safetensors)")
+    tk.add_argument(
+        "--links", nargs="+", default=None, help="keypoint links (default: the EE link and 4 links along its chain)"
+    )
+    tk.add_argument(
+        "--camera",
+        default=None,
+        help="camera whose pose the renders randomise around (default: front; MetaWorld: corner)",
+    )
+    tk.add_argument("--image-size", type=int, default=64, help="square image side (px, a multiple of 16): the policy's")
+    tk.add_argument(
+        "--task",
+        default=None,
+        help="task whose scene and expert motion to render (default: press_button; MetaWorld: sweep-into)",
+    )
+    tk.add_argument("--images", type=int, default=24_000, help="training renders")
+    tk.add_argument("--val-images", type=int, default=1_000, help="held-out validation renders (other seeds)")
+    tk.add_argument("--epochs", type=int, default=12, help="passes over the training renders")
+    tk.add_argument("--seed", type=int, default=0, help="seed of the renders, initial weights and data order")
+    tk.add_argument("--quiet", action="store_true", help="no progress bars")
+    tk.set_defaults(func=_train_keypoints)
+
     tr = command("track", "the estimated camera trajectory of a recorded dataset, from the marker on the gripper")
     tr.add_argument("dataset", help="zarr store or LeRobotDataset folder whose images show the marker")
     tr.add_argument("--camera", default=None, help="camera name (default: the dataset's first)")
@@ -108,6 +139,11 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     tr.add_argument("--out", required=True, help="JSON to write (per-frame calibration, seen, updated, alarm)")
     tr.add_argument("--plot", default=None, help="PNG of the calibration's distance from the recorded one")
     tr.add_argument("--camera-out", default=None, help="camera file of the last frame's calibration")
+    tr.add_argument(
+        "--keypoints",
+        default=None,
+        help="markerless: a keypoint detector folder (train-keypoints) instead of the marker",
+    )
     tr.add_argument("--quiet", action="store_true", help="no progress bar")
     tr.set_defaults(func=_track)
 
@@ -330,6 +366,50 @@ def _print_marker(args: argparse.Namespace) -> int:
     return 0
 
 
+def _train_keypoints(args: argparse.Namespace) -> int:
+    for value, option in ((args.images, "--images"), (args.val_images, "--val-images"), (args.epochs, "--epochs")):
+        _positive(value, option)
+    if args.image_size % 16 or args.image_size < 32:
+        raise CalibrationError(f"--image-size must be a multiple of 16 and at least 32, got {args.image_size}")
+    out = Path(args.out).expanduser()
+    if out.exists() and not out.is_dir():
+        raise CalibrationError(f"--out {args.out} is a file; give a folder")
+    metaworld = args.scene == "metaworld"
+    task = args.task or ("sweep-into" if metaworld else "press_button")
+    from ..sim.task_names import check_task
+
+    task = check_task(args.scene, task)  # an unknown task fails here, before any rendering
+    if not metaworld:
+        from ..kinematics import load_spec
+
+        load_spec(args.robot)  # so does an unknown robot
+    from .keypoints import KeypointTraining, train_keypoints
+
+    settings = KeypointTraining(
+        train_images=args.images, val_images=args.val_images, epochs=args.epochs, seed=args.seed
+    )
+    detector = train_keypoints(
+        "sawyer" if metaworld else args.robot,
+        out,
+        links=args.links,
+        camera=args.camera or ("corner" if metaworld else "front"),
+        image_size=(args.image_size, args.image_size),
+        task=task,
+        settings=settings,
+        progress=not args.quiet,
+        scene=args.scene,
+    )
+    err = detector.info.val_error_px
+    t = detector.info.training
+    print(
+        f"keypoints {list(detector.names)}: held-out error median {err['median']:.2f} px, 90th percentile "
+        f"{err['p90']:.2f} px, {100 * err['within_1px']:.0f}% within 1 px, {100 * err['missed']:.1f}% missed "
+        f"(rendering {t['render_s']:.0f} s, training {t['train_s']:.0f} s)"
+    )
+    print(f"wrote {out}")
+    return 0
+
+
 def _track(args: argparse.Namespace) -> int:
     dataset = Path(args.dataset)
     if not dataset.exists():
@@ -343,7 +423,7 @@ def _track(args: argparse.Namespace) -> int:
     camera_out = _out(args.camera_out, "--camera-out") if args.camera_out else None
     from .track_dataset import track_dataset
 
-    track = track_dataset(dataset, args.camera, args.robot, progress=not args.quiet)
+    track = track_dataset(dataset, args.camera, args.robot, progress=not args.quiet, keypoints=args.keypoints)
     print(track.summary())
     print(f"wrote {track.save(out)}")
     if plot is not None:

@@ -1,9 +1,10 @@
 """``geoprop-fk calibrate track``: the estimated camera trajectory of a recorded dataset.
 
-A zarr store or a LeRobotDataset whose frames show the ArUco marker on the gripper: every frame's
-joint state (FK) and the marker's detected corners go through a
-:class:`~geoprop_fk.calibration.tracking.MarkerTracker` started from the dataset's recorded
-calibration, frame after frame over the whole recording (the camera does not move back between
+A zarr store or a LeRobotDataset whose frames show the ArUco marker on the gripper (or, markerless,
+the robot, with a keypoint detector from ``calibrate train-keypoints``): every frame's joint state
+(FK) and the marker's detected corners (the detected links) go through a
+:class:`~geoprop_fk.calibration.tracking.MarkerTracker` (``KeypointTracker``) started from the
+dataset's recorded calibration, frame after frame over the whole recording (the camera does not move back between
 episodes). The result holds, per frame, the calibration in use, how far it has moved from the
 recorded one (camera centre in mm, rotation in degrees), whether the marker was seen, whether the
 calibration changed and whether the drift alarm was up; :meth:`CameraTrack.save` writes it as
@@ -24,8 +25,9 @@ from ..atomic_files import write_json_atomically
 from ..camera import Camera
 from ..exceptions import CalibrationError
 from ..markers import ArucoMarker, MarkerDetector
+from .keypoints import KeypointDetector
 from .online import extrinsics_error
-from .tracking import MarkerTracker
+from .tracking import KeypointTracker, MarkerTracker, PointTracker
 
 
 @dataclass
@@ -36,8 +38,10 @@ class CameraTrack:
         camera: the recorded calibration (the start).
         T_cam_world: (N, 4, 4) the calibration in use after each frame.
         moved_mm, moved_deg: (N,) its distance from the recorded calibration.
-        seen: (N,) the marker was detected; updated: (N,) the calibration changed; alarm: (N,).
+        seen: (N,) the marker (a keypoint) was detected; updated: (N,) the calibration changed;
+            alarm: (N,).
         episode: (N,) the frame's episode index; reasons: the last frame's update reason.
+        detected: what was detected: ``marker`` or ``keypoints``.
     """
 
     camera: Camera
@@ -49,6 +53,7 @@ class CameraTrack:
     alarm: np.ndarray
     episode: np.ndarray
     last_reason: str
+    detected: str = "marker"
 
     @property
     def final_camera(self) -> Camera:
@@ -57,7 +62,7 @@ class CameraTrack:
     def summary(self) -> str:
         n = len(self.seen)
         return (
-            f"{n} frames, marker seen in {int(self.seen.sum())}, {int(self.updated.sum())} updates; the calibration "
+            f"{n} frames, {self.detected} seen in {int(self.seen.sum())}, {int(self.updated.sum())} updates; the calibration "
             f"moved {self.moved_mm[-1]:.1f} mm and {self.moved_deg[-1]:.2f} deg from the recorded one "
             f"(alarm {'up' if self.alarm[-1] else 'down'} at the end)"
         )
@@ -102,14 +107,20 @@ class CameraTrack:
         ax.plot(frames, self.moved_mm, color="tab:blue", label="camera centre moved (mm)")
         ax2 = ax.twinx()
         ax2.plot(frames, self.moved_deg, color="tab:orange", label="rotation (deg)")
-        ax.scatter(frames[~self.seen], np.zeros((~self.seen).sum()), marker="|", color="grey", label="marker not seen")
+        ax.scatter(
+            frames[~self.seen],
+            np.zeros((~self.seen).sum()),
+            marker="|",
+            color="grey",
+            label=f"{self.detected} not seen",
+        )
         for start in np.flatnonzero(np.diff(self.episode, prepend=-1)):
             ax.axvline(start, color="lightgrey", linestyle=":", linewidth=0.8)
         ax.fill_between(frames, 0, 1, where=self.alarm, transform=ax.get_xaxis_transform(), color="red", alpha=0.12)
         ax.set_xlabel("frame")
         ax.set_ylabel("mm")
         ax2.set_ylabel("deg")
-        ax.set_title(f"calibration of camera {self.camera.name!r} from the marker (red: drift alarm up)")
+        ax.set_title(f"calibration of camera {self.camera.name!r} from the {self.detected} (red: drift alarm up)")
         lines = ax.get_legend_handles_labels()
         lines2 = ax2.get_legend_handles_labels()
         ax.legend(lines[0] + lines2[0], lines[1] + lines2[1], loc="upper left", fontsize=8)
@@ -142,10 +153,12 @@ def track_dataset(
     camera: str | None = None,
     robot_spec: str | None = None,
     progress: bool = True,
+    keypoints: str | Path | None = None,
     **calibrator_options: Any,
 ) -> CameraTrack:
     """Track the calibration of ``camera`` (default: the dataset's first) through the dataset at
-    ``path`` (zarr or LeRobotDataset) from the marker on the gripper."""
+    ``path`` (zarr or LeRobotDataset) from the marker on the gripper, or from the links the
+    keypoint detector saved in ``keypoints`` finds."""
     from ..data.lerobot_format import open_episode_source
     from ..kinematics import RobotModel
 
@@ -158,16 +171,29 @@ def track_dataset(
     if key not in source.keys:
         raise CalibrationError(f"the dataset has no images {key!r}; keys: {sorted(source.keys)}")
     recorded = Camera.from_dict(cameras[name], f"{path}: camera {name}")
-    marker = dataset_marker(source, robot_spec)
     spec = robot_spec or source.attrs.get("robot")
+    if keypoints is None:
+        marker = dataset_marker(source, robot_spec)
+    elif not spec:
+        raise CalibrationError("the dataset names no robot: pass the robot spec the keypoint detector was trained for")
     robot = RobotModel.from_spec(spec, dtype=torch.float64)
     images, q = source.array(key), source.array("qpos")
     if images.shape[1:3] != (recorded.height, recorded.width):
         raise CalibrationError(
             f"images {images.shape[1:3]} (H, W) do not match camera {name!r}'s {recorded.size} (W, H)"
         )
-    detector = MarkerDetector(marker)
-    tracker = MarkerTracker(robot, marker, recorded, recorded.size, **calibrator_options)
+    detector: MarkerDetector | KeypointDetector
+    tracker: PointTracker
+    if keypoints is None:
+        detector = MarkerDetector(marker)
+        tracker = MarkerTracker(robot, marker, recorded, recorded.size, **calibrator_options)
+    else:
+        detector = KeypointDetector.load(keypoints)
+        if detector.info.robot != robot.name:
+            raise CalibrationError(
+                f"the keypoint detector {keypoints} was trained for {detector.info.robot!r}, not {robot.name!r}"
+            )
+        tracker = KeypointTracker(robot, detector, recorded, recorded.size, **calibrator_options)
     episode = np.zeros(len(q), dtype=np.int64)
     for e, rows in enumerate(source.episode_slices()):
         episode[rows] = e
@@ -192,4 +218,5 @@ def track_dataset(
         np.asarray(out["alarm"]),
         episode,
         reason,
+        "marker" if keypoints is None else "keypoints",
     )

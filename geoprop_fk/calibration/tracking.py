@@ -1,17 +1,20 @@
 """A policy that keeps its camera calibrated while it works.
 
-:class:`MarkerTracker` turns each frame's joint state (FK: the marker's corners in the world) and
-the marker's detected corners into an :class:`~geoprop_fk.calibration.online.OnlineCalibrator`
-update, and holds the camera the policy should use now. :class:`SelfCalibratingPolicy` wraps a
-policy: every control step it detects the marker, updates the tracker and acts with the tracked
-camera (``select_action(obs, camera=...)``). Detection runs on a larger image than the policy's
-(a real camera's full frame; in the simulator the same camera rendered at ``detection_size``):
-the tracker calibrates that image's camera, whose extrinsics are the policy camera's.
+:class:`PointTracker` turns each frame's joint state (FK: named robot points in the world) and
+those points' detected pixels into an :class:`~geoprop_fk.calibration.online.OnlineCalibrator`
+update, and holds the camera the policy should use now. Its two kinds: :class:`MarkerTracker`
+(the four corners of the ArUco marker on the gripper) and :class:`KeypointTracker` (link
+origins found by a :class:`~geoprop_fk.calibration.keypoints.KeypointDetector`, markerless).
+:class:`SelfCalibratingPolicy` wraps a policy: every control step it detects, updates the
+tracker and acts with the tracked camera (``select_action(obs, camera=...)``). Detection may run
+on a larger image than the policy's (a real camera's full frame; in the simulator the same camera
+rendered at ``detection_size``): the tracker calibrates that image's camera, whose extrinsics are
+the policy camera's.
 """
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from typing import Any
 
 import numpy as np
@@ -21,6 +24,7 @@ from ..camera import Camera
 from ..exceptions import CalibrationError
 from ..kinematics import RobotModel
 from ..markers import ArucoMarker, MarkerDetector
+from .keypoints import KeypointDetector
 from .online import OnlineCalibrator, OnlineUpdate
 
 
@@ -32,8 +36,61 @@ def detection_size_for(camera: Camera, height: int = 480) -> tuple[int, int]:
     return camera.width * factor, camera.height * factor
 
 
-class MarkerTracker:
-    """FK + the marker's detected corners -> the policy camera's calibration now.
+class PointTracker:
+    """FK + the detected pixels of named robot points -> the policy camera's calibration now.
+
+    Args:
+        points_world: joint state (J,) float64 -> the points in the world (N, 3), in the order
+            of the detections.
+        camera: the policy's calibration to start from (raw image size).
+        detection_size: (W, H) of the images the points are detected in (same aspect as ``camera``).
+        calibrator_options: :class:`OnlineCalibrator` settings.
+    """
+
+    def __init__(
+        self,
+        points_world: Callable[[torch.Tensor], np.ndarray],
+        camera: Camera,
+        detection_size: tuple[int, int],
+        **calibrator_options: Any,
+    ) -> None:
+        W, H = int(detection_size[0]), int(detection_size[1])
+        if abs(W / H - camera.width / camera.height) > 1e-9:
+            raise CalibrationError(
+                f"detection_size {W}x{H} must keep the policy camera's aspect ({camera.width}x{camera.height})"
+            )
+        self.points_world, self.policy_camera = points_world, camera
+        self.detection_size = (W, H)
+        self.calibrator = OnlineCalibrator(camera.resized(W, H), **calibrator_options)
+        self.last: OnlineUpdate | None = None
+        self.updates = 0
+
+    def reset(self, camera: Camera | None = None) -> None:
+        """Forget the frames; start again from ``camera`` (default: the one given first)."""
+        start = camera or self.policy_camera
+        self.calibrator.reset(start.resized(*self.detection_size))
+        self.last, self.updates = None, 0
+
+    def observe(self, q: np.ndarray | torch.Tensor, uv_px: np.ndarray, confidence: np.ndarray) -> OnlineUpdate:
+        """One frame: joint state ``q`` (J,), the points' pixels (N, 2) (NaN: not seen) and
+        their confidences (N,)."""
+        q_t = torch.as_tensor(np.asarray(q, dtype=np.float64), dtype=torch.float64)
+        with torch.no_grad():
+            points = self.points_world(q_t)
+        uv = np.asarray(uv_px, dtype=np.float64)
+        seen = bool(np.isfinite(uv).all(1).any())
+        self.last = self.calibrator.observe(points, uv if seen else None, confidence)
+        self.updates += int(self.last.updated)
+        return self.last
+
+    @property
+    def camera(self) -> Camera:
+        """The policy camera with the calibration in use."""
+        return self.policy_camera.with_extrinsics(self.calibrator.T_cam_world)
+
+
+class MarkerTracker(PointTracker):
+    """:class:`PointTracker` on the four corners of the ArUco marker on the gripper.
 
     Args:
         robot: the robot model (its FK places the marker).
@@ -52,50 +109,56 @@ class MarkerTracker:
         detection_size: tuple[int, int],
         **calibrator_options: Any,
     ) -> None:
-        W, H = int(detection_size[0]), int(detection_size[1])
-        if abs(W / H - camera.width / camera.height) > 1e-9:
-            raise CalibrationError(
-                f"detection_size {W}x{H} must keep the policy camera's aspect ({camera.width}x{camera.height})"
-            )
-        self.robot, self.marker, self.policy_camera = robot, marker, camera
-        self.detection_size = (W, H)
+        self.robot, self.marker = robot, marker
+
+        def corners_world(q: torch.Tensor) -> np.ndarray:
+            return marker.points_world(robot(q.to(robot.dtype)).matrix[marker.arm])
+
         calibrator_options.setdefault("pixel_sigma_px", 0.5)
-        self.calibrator = OnlineCalibrator(camera.resized(W, H), **calibrator_options)
-        self.last: OnlineUpdate | None = None
-        self.updates = 0
+        super().__init__(corners_world, camera, detection_size, **calibrator_options)
 
-    def reset(self, camera: Camera | None = None) -> None:
-        """Forget the frames; start again from ``camera`` (default: the one given first)."""
-        start = camera or self.policy_camera
-        self.calibrator.reset(start.resized(*self.detection_size))
-        self.last, self.updates = None, 0
 
-    def observe(self, q: np.ndarray | torch.Tensor, uv_px: np.ndarray, confidence: np.ndarray) -> OnlineUpdate:
-        """One frame: joint state ``q`` (J,), the marker's corners (4, 2) (NaN: not seen) and
-        their confidences (4,)."""
-        q_t = torch.as_tensor(np.asarray(q, dtype=np.float64), dtype=self.robot.dtype)
-        with torch.no_grad():
-            T_world_ee = self.robot(q_t).matrix[self.marker.arm]
-        uv = np.asarray(uv_px, dtype=np.float64)
-        seen = bool(np.isfinite(uv).all(1).any())
-        self.last = self.calibrator.observe(self.marker.points_world(T_world_ee), uv if seen else None, confidence)
-        self.updates += int(self.last.updated)
-        return self.last
+class KeypointTracker(PointTracker):
+    """:class:`PointTracker` on the link origins a :class:`KeypointDetector` finds.
 
-    @property
-    def camera(self) -> Camera:
-        """The policy camera with the calibration in use."""
-        return self.policy_camera.with_extrinsics(self.calibrator.T_cam_world)
+    Args:
+        robot: the robot model (built from its spec: :meth:`RobotModel.link_model` places the links).
+        detector: the keypoint detector (its links, in its order).
+        camera: the policy's calibration to start from (raw image size).
+        detection_size: (W, H) of the images the keypoints come from (default: the detector's).
+        calibrator_options: :class:`OnlineCalibrator` settings (``pixel_sigma_px`` by default the
+            detector's validation median error at ``detection_size``, at least 0.5 px).
+    """
+
+    def __init__(
+        self,
+        robot: RobotModel,
+        detector: KeypointDetector,
+        camera: Camera,
+        detection_size: tuple[int, int] | None = None,
+        **calibrator_options: Any,
+    ) -> None:
+        self.robot, self.detector = robot, detector
+        links = robot.link_model(list(detector.names)).to(torch.float64)
+        size = detection_size or detector.image_size
+        error = detector.pixel_error_px * size[0] / detector.image_size[0]
+        calibrator_options.setdefault("pixel_sigma_px", max(0.5, error) if np.isfinite(error) else 1.0)
+
+        def links_world(q: torch.Tensor) -> np.ndarray:
+            return links(q).position.numpy()
+
+        super().__init__(links_world, camera, size, **calibrator_options)
 
 
 class SelfCalibratingPolicy:
     """Wrap a policy (``select_action(obs, camera=)``, ``reset()``, ``camera``) so that its camera
-    keeps itself calibrated from the marker on the gripper.
+    keeps itself calibrated from the robot in its images: the ArUco marker on the gripper or,
+    markerless, a keypoint detector's links.
 
     Args:
         policy: e.g. a :class:`~geoprop_fk.policy.DiffusionPolicy`.
         robot: the robot model.
-        marker: the marker on the gripper.
+        points: what to detect: an :class:`ArucoMarker` or a :class:`KeypointDetector`.
         detection_size: (W, H) of the images :meth:`select_action` detects in (default: the
             policy's images themselves).
         calibrator_options: :class:`OnlineCalibrator` settings.
@@ -105,15 +168,22 @@ class SelfCalibratingPolicy:
         self,
         policy: Any,
         robot: RobotModel,
-        marker: ArucoMarker,
+        points: ArucoMarker | KeypointDetector,
         detection_size: tuple[int, int] | None = None,
         **calibrator_options: Any,
     ) -> None:
         self.policy = policy
-        self.detector = MarkerDetector(marker)
-        self.tracker = MarkerTracker(
-            robot, marker, policy.camera, detection_size or policy.camera.size, **calibrator_options
-        )
+        size = detection_size or policy.camera.size
+        self.detector: MarkerDetector | KeypointDetector
+        self.tracker: PointTracker
+        if isinstance(points, ArucoMarker):
+            self.detector = MarkerDetector(points)
+            self.tracker = MarkerTracker(robot, points, policy.camera, size, **calibrator_options)
+        elif isinstance(points, KeypointDetector):
+            self.detector = points
+            self.tracker = KeypointTracker(robot, points, policy.camera, size, **calibrator_options)
+        else:
+            raise CalibrationError(f"points must be an ArucoMarker or a KeypointDetector, got {type(points).__name__}")
 
     def reset(self) -> None:
         """A new episode: the policy's queues are cleared; the calibration is kept (the camera
@@ -125,7 +195,7 @@ class SelfCalibratingPolicy:
         return self.tracker.camera
 
     def select_action(self, obs: Mapping[str, Any], detection_image: np.ndarray | None = None) -> np.ndarray:
-        """Detect the marker (in ``detection_image``, else in the policy's own image), update the
+        """Detect the points (in ``detection_image``, else in the policy's own image), update the
         calibration, then act with it. ``obs`` as the policy takes it (``qpos`` included)."""
         image = detection_image if detection_image is not None else _policy_image(obs, self.policy)
         found = self.detector.detect(np.asarray(image))
@@ -140,5 +210,5 @@ def _policy_image(obs: Mapping[str, Any], policy: Any) -> np.ndarray:
     images = obs.get("images", {})
     name = key.removeprefix("img_")
     if name not in images:
-        raise CalibrationError(f"the observation has no image {key!r} to detect the marker in; pass detection_image=")
+        raise CalibrationError(f"the observation has no image {key!r} to detect the robot in; pass detection_image=")
     return images[name]

@@ -11,6 +11,7 @@ import argparse
 from pathlib import Path
 from typing import Any
 
+from ..calibration import ONLINE_CALIBRATION  # the package's init only: no torch
 from ..cli_options import REQUIRED, add_options
 from ..exceptions import GeoPropError
 from ..sim.task_names import ENV_KINDS
@@ -18,7 +19,6 @@ from .heldout import DEFAULT_START_SEED  # numpy only: --help stays fast
 
 POLICY_FILES = ("config.json", "model.safetensors", "camera.json")
 DRIFT_MODES = ("calibration", "camera")
-ONLINE_CALIBRATION = ("marker",)
 VIDEO_SUFFIXES = (".mp4", ".gif", ".png")
 
 
@@ -31,7 +31,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         "pitch about x, yaw about y): --drift-mode calibration gives the policy a perturbed camera while the "
         "rendered images stay the same; --drift-mode camera moves the rendered camera itself (from step "
         "--move-step) while the policy keeps its calibration. --online-calibration marker keeps the policy's "
-        "calibration online from the ArUco marker on the gripper (tabletop).",
+        "calibration online from the ArUco marker on the gripper, --online-calibration keypoints from the links a "
+        "keypoint detector finds (--keypoints, from calibrate train-keypoints; markerless) (tabletop).",
     )
     video = "MP4/GIF video or PNG strip of the first episode with the projected EE (red) and grounding cell (orange)"
     seed = "first env seed; episode i runs seed + i, its diffusion noise is seeded the same"
@@ -55,6 +56,11 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         ("--move-step", 0, "--drift-mode camera: the step the camera moves at (0: before the first frame)"),
         ("--online-calibration", None, "keep the calibration online (tabletop)", {"choices": ONLINE_CALIBRATION}),
         ("--marker", False, "the robot's ArUco marker in the images (implied by --online-calibration marker)"),
+        (
+            "--keypoints",
+            None,
+            "keypoint detector folder (calibrate train-keypoints) for --online-calibration keypoints",
+        ),
         ("--video", None, f"{video}, drawn with the camera the policy used"),
         ("--out", None, "results JSON path"),
         ("--quiet", False, "no progress bar"),
@@ -119,6 +125,15 @@ def _validate(args: argparse.Namespace) -> None:
         raise GeoPropError("--move-step is for --drift-mode camera (the calibration-only drift holds from the start)")
     if args.env != "tabletop" and (args.drift_mode == "camera" or args.online_calibration or args.marker):
         raise GeoPropError("--drift-mode camera, --online-calibration and --marker run on the tabletop env")
+    if (args.online_calibration == "keypoints") != (args.keypoints is not None):
+        raise GeoPropError("--online-calibration keypoints and --keypoints DIR go together")
+    if args.keypoints is not None:
+        from ..calibration.keypoints import CONFIG_FILE, WEIGHTS_FILE
+
+        if not all((Path(args.keypoints) / f).is_file() for f in (CONFIG_FILE, WEIGHTS_FILE)):
+            raise GeoPropError(
+                f"--keypoints {args.keypoints} is not a keypoint detector folder ({CONFIG_FILE} and {WEIGHTS_FILE})"
+            )
     from .envs import check_task
 
     args.task = check_task(args.env, args.task)
@@ -144,6 +159,7 @@ def _evaluate(args: argparse.Namespace) -> int:
         move_step=args.move_step,
         online_calibration=args.online_calibration,
         marker=args.marker,
+        keypoints=args.keypoints,
         robot=args.robot,
         video_path=args.video,
         progress=not args.quiet,

@@ -43,8 +43,13 @@ class EvaluationEnv(gym.Env):
         marker: the robot's ArUco marker on the gripper, in every image (tabletop; a policy
             trained on demonstrations collected with ``--marker`` sees it too).
         marker_detection: (W, H) to also render the camera at and detect the marker in (implies
-            ``marker``): the observations get its corners ``marker_uv_px`` (4, 2) (NaN when not
-            seen) and ``marker_confidence`` (4,).
+            ``marker``): the observations get its corners ``detected_uv_px`` (4, 2) (NaN when not
+            seen) and ``detected_confidence`` (4,).
+        keypoints: a saved :class:`~geoprop_fk.calibration.keypoints.KeypointDetector` (folder)
+            to run on every frame (markerless; exclusive with ``marker_detection``): the camera
+            rendered at the detector's image size (the observation's own image when that is the
+            size); the observations get its links' ``detected_uv_px`` (K, 2) and
+            ``detected_confidence`` (K,).
         camera_moves: ``{env seed: (T_cam_world (4, 4) as lists, step)}``: in that episode the
             rendered camera moves there at that step (0: from the first frame); it is back at
             its own pose at every reset.
@@ -64,6 +69,7 @@ class EvaluationEnv(gym.Env):
         torch_threads: int | None = None,
         marker: bool = False,
         marker_detection: tuple[int, int] | None = None,
+        keypoints: str | None = None,
         camera_moves: dict[int, tuple[list[list[float]], int]] | None = None,
     ) -> None:
         super().__init__()
@@ -93,15 +99,24 @@ class EvaluationEnv(gym.Env):
             self.env = MetaWorldEnv(task, image_size=image_size, camera_name=camera_name, max_steps=max_steps or 500)
         else:
             raise GeoPropError(f"unknown environment kind {kind!r}; choose one of {ENV_KINDS}")
-        if kind != "tabletop" and (marker or marker_detection is not None or camera_moves):
-            raise GeoPropError(f"marker detection and camera moves are tabletop options, not {kind}'s")
+        if kind != "tabletop" and (marker or marker_detection is not None or keypoints or camera_moves):
+            raise GeoPropError(f"marker or keypoint detection and camera moves are tabletop options, not {kind}'s")
+        if marker_detection is not None and keypoints:
+            raise GeoPropError("give marker_detection= or keypoints=, not both")
         self.kind, self.keys, self.camera_name = kind, list(keys), camera_name
-        self.detector, self.detection_size = None, marker_detection
+        self.detector: Any = None
+        self.detection_size, self.detection_samples = marker_detection, 4  # the marker needs sharp edges
         if marker_detection is not None:
             from ..markers import MarkerDetector
 
             self.detector = MarkerDetector(self.env.marker)
-            self.keys += ["marker_uv_px", "marker_confidence"]
+        elif keypoints:
+            from ..calibration.keypoints import KeypointDetector
+
+            self.detector = KeypointDetector.load(keypoints)
+            self.detection_size, self.detection_samples = self.detector.image_size, 0  # as it was trained
+        if self.detector is not None:
+            self.keys += ["detected_uv_px", "detected_confidence"]
         self.camera_moves = {
             int(k): (np.asarray(T, dtype=np.float64), int(at)) for k, (T, at) in (camera_moves or {}).items()
         }
@@ -122,9 +137,13 @@ class EvaluationEnv(gym.Env):
 
         record = observation_record(obs)
         if self.detector is not None:
-            image = self.env.render_camera(self.camera_name, self.detection_size, samples=4)
+            own = obs["images"].get(self.camera_name)
+            if own is not None and tuple(own.shape[1::-1]) == self.detection_size and not self.detection_samples:
+                image = own
+            else:
+                image = self.env.render_camera(self.camera_name, self.detection_size, samples=self.detection_samples)
             found = self.detector.detect(image)
-            record["marker_uv_px"], record["marker_confidence"] = found.uv_px, found.confidence
+            record["detected_uv_px"], record["detected_confidence"] = found.uv_px, found.confidence
         missing = [k for k in self.keys if k not in record]
         if missing:
             raise GeoPropError(f"the {self.kind} env's observations lack {missing} (they have {sorted(record)})")

@@ -19,8 +19,11 @@
   gripper, detects it in every frame (the camera rendered at :func:`detection_size_for`'s size,
   in the worker) and keeps one :class:`~geoprop_fk.calibration.tracking.MarkerTracker` per
   episode, started from the calibration the policy would otherwise use; the policy acts with the
-  tracked camera. Each episode records the tracked calibration's final error against the camera
-  that rendered it (``EpisodeResult.calibration``).
+  tracked camera. ``online_calibration="keypoints"`` does the same markerless, with a trained
+  keypoint detector (``keypoints=``, its folder) run in the worker on the camera rendered at the
+  detector's image size, and a :class:`~geoprop_fk.calibration.tracking.KeypointTracker`. Each
+  episode records the tracked calibration's final error against the camera that rendered it
+  (``EpisodeResult.calibration``).
 """
 
 from __future__ import annotations
@@ -37,6 +40,7 @@ from typing import Any, NamedTuple
 import numpy as np
 import torch
 
+from ..calibration import ONLINE_CALIBRATION
 from ..calibration.online import extrinsics_error
 from ..camera import Camera
 from ..exceptions import GeoPropError
@@ -50,11 +54,13 @@ from .video import check_video_path, write_episode_video
 
 
 class _Tracking(NamedTuple):
-    """Online calibration's set-up: the robot model (FK), its marker, the detection image size."""
+    """Online calibration's set-up: the robot model (FK), what is detected (its ArUco marker or
+    a keypoint detector), the detection image size, and the detector's folder (keypoints)."""
 
     robot: Any
-    marker: Any
+    points: Any
     detection_size: tuple[int, int]
+    keypoints: str | None = None
 
 
 @dataclass
@@ -67,7 +73,7 @@ class _Slot:
     actions: ActionQueue = field(default_factory=ActionQueue)
     steps: int = 0
     initial_config: dict[str, list[float]] | None = None
-    tracker: Any = None  # a MarkerTracker with online calibration
+    tracker: Any = None  # a MarkerTracker or KeypointTracker with online calibration
 
 
 def _make_vector_env(env_fn: Any, n_envs: int) -> Any:
@@ -136,22 +142,50 @@ def _camera_moves(
     return {s: (moved[i % len(moved)].T_cam_world.double().tolist(), int(move_step)) for i, s in enumerate(seeds)}
 
 
-def _tracking(policy: Any, env_kind: str, robot: str, online_calibration: str | None) -> _Tracking | None:
-    """What online calibration needs (robot model, marker, detection size), or None."""
+def _tracking(
+    policy: Any, env_kind: str, robot: str, online_calibration: str | None, keypoints: str | Path | None
+) -> _Tracking | None:
+    """What online calibration needs (robot model, marker or keypoint detector, detection size), or None."""
     if online_calibration is None:
+        if keypoints is not None:
+            raise GeoPropError("keypoints= is the detector of online_calibration='keypoints'; set that too")
         return None
-    if online_calibration != "marker":
-        raise GeoPropError(f"online_calibration must be 'marker' or None, got {online_calibration!r}")
+    if online_calibration not in ONLINE_CALIBRATION:
+        raise GeoPropError(
+            f"online_calibration must be one of {ONLINE_CALIBRATION} or None, got {online_calibration!r}"
+        )
     if env_kind != "tabletop":
-        raise GeoPropError(f"online calibration from the marker runs on the tabletop, not on {env_kind}")
-    from ..calibration.tracking import detection_size_for
+        raise GeoPropError(f"online calibration runs on the tabletop, not on {env_kind}")
     from ..kinematics import RobotModel
+
+    model = RobotModel.from_spec(robot, dtype=torch.float64)
+    if online_calibration == "keypoints":
+        from ..calibration.keypoints import KeypointDetector
+
+        if keypoints is None:
+            raise GeoPropError(
+                "online_calibration='keypoints' needs keypoints= (a folder from calibrate train-keypoints)"
+            )
+        detector = KeypointDetector.load(keypoints)
+        if detector.info.robot != robot:
+            raise GeoPropError(
+                f"the keypoint detector {keypoints} was trained for {detector.info.robot!r}, not {robot!r}"
+            )
+        W, H = detector.image_size
+        if abs(W / H - policy.camera.width / policy.camera.height) > 1e-9:
+            raise GeoPropError(
+                f"the keypoint detector's {W}x{H} images do not keep the policy camera's aspect {policy.camera.size}"
+            )
+        return _Tracking(model, detector, detector.image_size, str(keypoints))
+    if keypoints is not None:
+        raise GeoPropError("keypoints= goes with online_calibration='keypoints', not 'marker'")
+    from ..calibration.tracking import detection_size_for
     from ..sim.scene import tabletop_layout
 
     marker = tabletop_layout(robot).marker
     if marker is None:
         raise GeoPropError(f"robot {robot!r} has no tabletop.marker in its spec: online calibration needs one")
-    return _Tracking(RobotModel.from_spec(robot, dtype=torch.float64), marker, detection_size_for(policy.camera))
+    return _Tracking(model, marker, detection_size_for(policy.camera))
 
 
 def evaluate_policy(
@@ -173,6 +207,7 @@ def evaluate_policy(
     move_step: int = 0,
     online_calibration: str | None = None,
     marker: bool = False,
+    keypoints: str | Path | None = None,
 ) -> EvaluationResult:
     """Roll ``policy`` out for ``n_episodes`` episodes (env seeds ``seed .. seed + n - 1``).
 
@@ -199,9 +234,12 @@ def evaluate_policy(
             ``move_step`` on; the policy keeps its calibration (or tracks it online).
         online_calibration: ``"marker"``: keep the policy's camera calibrated from the ArUco
             marker on the gripper (tabletop robots whose spec has ``tabletop.marker``; the
-            marker is then in the images).
+            marker is then in the images); ``"keypoints"``: from the links the keypoint
+            detector ``keypoints`` finds (markerless).
         marker: the marker in the images without online calibration (the same images as with
             it: for a policy trained on demonstrations collected with the marker).
+        keypoints: the folder of a :class:`~geoprop_fk.calibration.keypoints.KeypointDetector`
+            (``geoprop-fk calibrate train-keypoints``), with ``online_calibration="keypoints"``.
 
     Returns:
         :class:`EvaluationResult` (per-episode seed/success/steps, rate, Wilson interval, time).
@@ -215,7 +253,7 @@ def evaluate_policy(
     seeds = [int(seed) + i for i in range(n_episodes)]
     robot = robot or _robot_name(policy)
     moves = _camera_moves(policy, env_kind, seeds, camera_move, move_step, cameras)
-    tracking = _tracking(policy, env_kind, robot, online_calibration)
+    tracking = _tracking(policy, env_kind, robot, online_calibration, keypoints)
     n_envs = min(n_envs, n_episodes)
     keys = list(dict.fromkeys([*policy.observation_keys, "ee_pos"]))
     where = (env_kind, task, policy.camera.size, _camera_name(policy), keys, robot)
@@ -223,7 +261,12 @@ def evaluate_policy(
         raise GeoPropError(f"marker=True puts the marker on the tabletop robot's gripper; the {env_kind} env has none")
     env_options: dict[str, Any] = {"marker": True} if marker else {}
     if moves or tracking:
-        env_options |= {"marker_detection": tracking.detection_size if tracking else None, "camera_moves": moves}
+        env_options["camera_moves"] = moves
+    if tracking is not None:
+        detection = (
+            {"keypoints": tracking.keypoints} if tracking.keypoints else {"marker_detection": tracking.detection_size}
+        )
+        env_options |= detection
     venv = _make_vector_env(partial(env_class or EvaluationEnv, *where, max_steps, **env_options), n_envs)
     bar = tqdm(total=n_episodes, desc=f"evaluate {task}", unit="episode", disable=not progress)
     try:
@@ -355,15 +398,16 @@ class _Rollout:
         return self.cameras[_drift_index(slot.episode, self.cameras)] if self.cameras else self.policy.camera
 
     def _start_tracker(self, slot: _Slot) -> None:
-        from ..calibration.tracking import MarkerTracker
+        from ..calibration.tracking import KeypointTracker, MarkerTracker
 
         if slot.tracker is None:
             t = self.tracking
-            slot.tracker = MarkerTracker(t.robot, t.marker, self.policy.camera, t.detection_size)  # type: ignore[union-attr]
+            kind = KeypointTracker if t.keypoints else MarkerTracker  # type: ignore[union-attr]
+            slot.tracker = kind(t.robot, t.points, self.policy.camera, t.detection_size)  # type: ignore[union-attr]
         slot.tracker.reset(self._start_camera(slot))
 
     def _track(self, slot: _Slot, obs: dict[str, np.ndarray], i: int) -> None:
-        slot.tracker.observe(obs["qpos"][i], obs["marker_uv_px"][i], obs["marker_confidence"][i])
+        slot.tracker.observe(obs["qpos"][i], obs["detected_uv_px"][i], obs["detected_confidence"][i])
 
     def _calibration_record(self, slot: _Slot) -> dict[str, Any] | None:
         """At the episode's end: the tracked calibration's error against the rendering camera, and
