@@ -34,13 +34,21 @@ from study_plan import EVAL_SEED_START, MINI, Cell, demo_seed, run_settings  # n
 
 from geoprop_fk.atomic_files import write_json_atomically  # noqa: E402
 
-CELL = Cell("main", "press_button", "geoprop", "resnet18", 1, "press_button/geoprop-s1", MINI.steps)
 MODES = ("uncorrected", "online")
+BASELINES = ("vanilla", "no_proprio")  # they take no camera: one mode (their actions ignore any calibration)
 
 
-def prepare(out: Path) -> tuple[Path, Path]:
-    """Demos with the marker, then the policy trained to the end; returns (the demos, the policy
-    folder)."""
+def cell_for(variant: str) -> Cell:
+    """The study's press_button mini cell of ``variant``, training seed 1."""
+    return Cell("main", "press_button", variant, "resnet18", 1, f"press_button/{variant}-s1", MINI.steps)
+
+
+CELL = cell_for("geoprop")
+
+
+def prepare(out: Path, cell: Cell = CELL) -> tuple[Path, Path]:
+    """Demos with the marker (shared by the variants), then ``cell``'s policy trained to the end;
+    returns (the demos, the policy folder)."""
     from geoprop_fk.experiment import ensure_demos
 
     size = MINI.env("tabletop").image_size
@@ -54,9 +62,9 @@ def prepare(out: Path) -> tuple[Path, Path]:
         refuse_other=True,
         marker=True,
     )
-    cfg = train_config(MINI, CELL, out, dataset, run_settings(MINI, CELL))
-    (out / CELL.run).mkdir(parents=True, exist_ok=True)
-    train_run(cfg, out / CELL.run)
+    cfg = train_config(MINI, cell, out, dataset, run_settings(MINI, cell))
+    (out / cell.run).mkdir(parents=True, exist_ok=True)
+    train_run(cfg, out / cell.run)
     return dataset, Path(cfg.out) / "policy"
 
 
@@ -67,13 +75,18 @@ def report(results: Path, moves: list[float], drift_mode: str = "camera") -> str
     from geoprop_fk.evaluation.stats import paired_difference, wilson_interval
 
     loaded = {(d, m): read_result(results / unit_name(drift_mode, d, m)) for d in moves for m in MODES}
+    baselines = {
+        (d, b): read_result(results / b / unit_name(drift_mode, d, "uncorrected")) for d in moves for b in BASELINES
+    }
+    shown = [b for b in BASELINES if any(baselines[(d, b)] is not None for d in moves)]
     nominal = loaded.get((0.0, "uncorrected"))
     lines = [
         "| move (cm, deg) | uncorrected % [95% Wilson] | online % [95% Wilson] | online - uncorrected (pp) [95% bootstrap] "
-        "| calibration error at the end, uncorrected -> online (mm, deg; median) |",
-        "|---|---|---|---|---|",
+        "| calibration error at the end, uncorrected -> online (mm, deg; median) |"
+        + "".join(f" {b} % [95% Wilson] | online - {b} (pp) [95% bootstrap] |" for b in shown),
+        "|---|---|---|---|---|" + "---|---|" * len(shown),
     ]
-    curves: dict[str, list[tuple[float, float, float, float]]] = {m: [] for m in MODES}
+    curves: dict[str, list[tuple[float, float, float, float]]] = {m: [] for m in (*MODES, *shown)}
     for d in moves:
         cells = []
         outcomes = {}
@@ -99,6 +112,20 @@ def report(results: Path, moves: list[float], drift_mode: str = "camera") -> str
             cells.append(f"{un[0]:.1f} mm, {un[1]:.2f} deg -> {on[0]:.1f} mm, {on[1]:.2f} deg")
         else:
             cells += ["-", "-"]
+        for b in shown:
+            r = baselines[(d, b)]
+            if r is None:
+                cells += ["not run", "-"]
+                continue
+            ok = np.array([e["success"] for e in r["episodes"]], dtype=float)
+            lo, hi = wilson_interval(int(ok.sum()), len(ok))
+            curves[b].append((d, ok.mean(), lo, hi))
+            cells.append(f"{100 * ok.mean():.0f} [{100 * lo:.0f}, {100 * hi:.0f}]")
+            if "online" in outcomes:
+                diff = paired_difference(outcomes["online"][None], ok[None])
+                cells.append(f"{100 * diff.diff:+.1f} [{100 * diff.low:+.1f}, {100 * diff.high:+.1f}]")
+            else:
+                cells.append("-")
         lines.append(f"| {d:g} | " + " | ".join(cells) + " |")
     if nominal is not None:
         ok = [e["success"] for e in nominal["episodes"]]
@@ -111,7 +138,7 @@ def report(results: Path, moves: list[float], drift_mode: str = "camera") -> str
     import matplotlib.pyplot as plt
 
     fig, ax = plt.subplots(figsize=(5.5, 3.6))
-    for m, color in zip(MODES, ("C3", "C0"), strict=True):
+    for m, color in zip(curves, ("C3", "C0", "C2", "C7"), strict=False):
         if curves[m]:
             x, y, lo, hi = (np.array(v) for v in zip(*curves[m], strict=True))
             ax.errorbar(x, 100 * y, yerr=[100 * (y - lo), 100 * (hi - y)], marker="o", capsize=3, color=color, label=m)
@@ -119,7 +146,7 @@ def report(results: Path, moves: list[float], drift_mode: str = "camera") -> str
     ax.set_ylabel("success (%)")
     ax.set_ylim(0, 105)
     ax.set_title(f"press_button, GeoProp (mini, seed 1): camera moved, {MINI.episodes} paired episodes", fontsize=9)
-    ax.legend(title="calibration", fontsize=8)
+    ax.legend(title="GeoProp's calibration; baselines", fontsize=8)
     fig.tight_layout()
     fig.savefig(results / ("success_vs_move.png" if drift_mode == "camera" else "success_vs_drift.png"), dpi=110)
     plt.close(fig)
@@ -153,21 +180,28 @@ def main(argv: list[str] | None = None) -> int:
         default="camera",
         help="camera: the rendered camera moves; calibration: only the calibration handed to the policy drifts",
     )
+    parser.add_argument(
+        "--variant",
+        choices=("geoprop", *BASELINES),
+        default="geoprop",
+        help="the policy: GeoProp (uncorrected and online), or a baseline (no camera: one mode; results in <results>/<variant>/)",
+    )
     args = parser.parse_args(argv)
     if args.report:
         print(report(Path(args.results), args.moves, args.drift_mode))
         return 0
-    dataset, policy_dir = prepare(Path(args.out))
+    cell = cell_for(args.variant)
+    dataset, policy_dir = prepare(Path(args.out), cell)
     if args.train_only:
         return 0
     from geoprop_fk.evaluation import evaluate_policy
     from geoprop_fk.evaluation.drift import DriftSetting
     from geoprop_fk.experiment import check_held_out
 
-    results = Path(args.results)
+    results = Path(args.results) / ("" if args.variant == "geoprop" else args.variant)
     results.mkdir(parents=True, exist_ok=True)
     for d in args.moves:
-        for mode in MODES:
+        for mode in MODES if args.variant == "geoprop" else MODES[:1]:
             path = results / unit_name(args.drift_mode, d, mode)
             if path.is_file():
                 continue
@@ -176,7 +210,7 @@ def main(argv: list[str] | None = None) -> int:
             result = evaluate_policy(
                 str(policy_dir),
                 "tabletop",
-                CELL.task,
+                cell.task,
                 args.episodes,
                 seed=EVAL_SEED_START,
                 n_envs=args.envs,
@@ -187,8 +221,8 @@ def main(argv: list[str] | None = None) -> int:
             check_held_out(dataset, result, f"move {d:g} {mode}")  # held out on the data, not on seed labels
             record = {"move_cm_deg": d, "mode": mode, "wall_s": time.perf_counter() - t0, **result.to_dict()}
             write_json_atomically(path, record)
-            print(f"move {d:g} {mode}: {result.summary()}", flush=True)
-    print(report(results, args.moves, args.drift_mode))
+            print(f"{args.variant} move {d:g} {mode}: {result.summary()}", flush=True)
+    print(report(Path(args.results), args.moves, args.drift_mode))
     return 0
 
 
