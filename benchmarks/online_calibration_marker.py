@@ -10,7 +10,8 @@ Prints, for drifts of 1, 2 and 5 cm and as many degrees (a random direction per 
   stay, the calibration handed to the tracker is drifted) and ``camera`` (the rendered camera
   moves, the tracker starts from the true calibration of the old pose);
 - faults on a 5 cm / 5 deg camera move: half the frames without a detection, 20% of the frames
-  with an outlier detection (corners moved by 20-60 px), the marker unseen for 30 frames, a bump
+  with an outlier detection (corners moved by 20-60 px at 480 px, as far in image widths at
+  other sizes), the marker unseen for 30 frames, a bump
   at frame 40 (frames to the alarm, and until the error is under 5 mm and 0.3 deg), and a robot
   that holds still (no update, and why);
 - the cost of one control step's detection and update at 1 thread, against the policy's own step.
@@ -24,6 +25,7 @@ import argparse
 import sys
 import time
 from collections.abc import Callable
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -33,7 +35,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from common import interleaved_median_seconds, print_table  # noqa: E402
 
 from geoprop_fk.calibration.online import extrinsics_error  # noqa: E402
-from geoprop_fk.calibration.tracking import MarkerTracker, detection_size_for  # noqa: E402
+from geoprop_fk.calibration.tracking import MarkerTracker, PointTracker, detection_size_for  # noqa: E402
 from geoprop_fk.camera import Camera  # noqa: E402
 from geoprop_fk.evaluation import DriftSetting  # noqa: E402
 from geoprop_fk.markers import Detection, MarkerDetector  # noqa: E402
@@ -41,6 +43,7 @@ from geoprop_fk.sim.experts import make_expert  # noqa: E402
 from geoprop_fk.sim.tabletop import TabletopEnv  # noqa: E402
 
 TASK = "press_button"
+POLICY_DIR = Path("outputs/online_policy/press_button/geoprop-s1/train/policy")  # for the policy's own cost
 CHECKPOINTS = (10, 30, 100)
 DRIFTS_CM_DEG = (1.0, 2.0, 5.0)
 
@@ -66,12 +69,41 @@ class ExpertStream:
         return self.env.qpos
 
 
-def render_and_detect(env: TabletopEnv, detector: MarkerDetector, size: tuple[int, int]) -> Detection:
-    return detector.detect(env.render_camera("front", size, samples=4))
+@dataclass
+class Sighting:
+    """What the tracker sees and how: the detection (render + detector) and the tracker."""
+
+    label: str
+    points: int  # points per frame
+    size: tuple[int, int]  # detection image (W, H)
+    samples: int  # multisampling of the detection render
+    detector: Callable[[np.ndarray], Detection]
+    tracker: Callable[[Camera], PointTracker]
+
+    def render(self, env: TabletopEnv) -> np.ndarray:
+        return env.render_camera("front", self.size, samples=self.samples)
+
+    def detect(self, env: TabletopEnv) -> Detection:
+        return self.detector(self.render(env))
+
+
+def marker_sighting(env: TabletopEnv) -> Sighting:
+    """The ArUco marker's corners in the front camera rendered at 480 px with 4x multisampling."""
+    size = detection_size_for(env.camera("front"))
+    detector = MarkerDetector(env.marker)  # type: ignore[arg-type]
+    return Sighting(
+        f"marker {env.marker}",
+        4,
+        size,
+        4,
+        detector.detect,
+        lambda start: MarkerTracker(env.robot, env.marker, start, size),  # type: ignore[arg-type]
+    )
 
 
 def track(
     env: TabletopEnv,
+    sighting: Sighting,
     start: Camera,
     truth_at: Callable[[int], Camera],
     frames: int,
@@ -82,9 +114,7 @@ def track(
     """Per frame: (error mm, error deg, alarm, updated, reason) of the tracked calibration."""
     rng = np.random.default_rng(seed)
     own = env.camera("front")
-    size = detection_size_for(own)
-    detector = MarkerDetector(env.marker)  # type: ignore[arg-type]
-    tracker = MarkerTracker(env.robot, env.marker, start, size)  # type: ignore[arg-type]
+    tracker = sighting.tracker(start)
     stream = ExpertStream(env, seed)
     out = []
     moved_to = None
@@ -95,11 +125,11 @@ def track(
                 env.move_camera("front", truth.T_cam_world)
                 moved_to = truth
             q = stream.next(hold=hold(frame) if hold else False)
-            found = render_and_detect(env, detector, size)
+            found = sighting.detect(env)
             if fault is not None:
                 found = fault(frame, found, rng)
             if found is None:
-                update = tracker.observe(q, np.full((4, 2), np.nan), np.zeros(4))
+                update = tracker.observe(q, np.full((sighting.points, 2), np.nan), np.zeros(sighting.points))
             else:
                 update = tracker.observe(q, found.uv_px, found.confidence)
             mm, deg = extrinsics_error(tracker.calibrator.T_cam_world, truth.T_cam_world.double().numpy())
@@ -114,7 +144,7 @@ def cell(errors: list[tuple[float, float]]) -> str:
     return f"{np.median(mm):.2f} / {mm.max():.2f} mm, {np.median(deg):.3f} / {deg.max():.3f} deg"
 
 
-def accuracy_table(env: TabletopEnv, own: Camera, paths: int) -> None:
+def accuracy_table(env: TabletopEnv, sighting: Sighting, own: Camera, paths: int) -> None:
     rows = []
     for d in DRIFTS_CM_DEG:
         for mode in ("calibration", "camera"):
@@ -122,15 +152,15 @@ def accuracy_table(env: TabletopEnv, own: Camera, paths: int) -> None:
             for seed in range(paths):
                 moved = DriftSetting.random(d / 100.0, d, 1, seed=seed).cameras(own)[0]
                 if mode == "calibration":  # the images stay; the tracker starts from a drifted calibration
-                    runs.append(track(env, moved, lambda _f: own, max(CHECKPOINTS), seed))
+                    runs.append(track(env, sighting, moved, lambda _f: own, max(CHECKPOINTS), seed))
                 else:  # the camera moved; the tracker starts from the old pose's calibration
-                    runs.append(track(env, own, lambda _f, m=moved: m, max(CHECKPOINTS), seed))
+                    runs.append(track(env, sighting, own, lambda _f, m=moved: m, max(CHECKPOINTS), seed))
             cells = [cell([(r[k - 1][0], r[k - 1][1]) for r in runs]) for k in CHECKPOINTS]
             rows.append([f"{d:g} cm, {d:g} deg", mode, *cells])
     print_table(["drift", "mode", *(f"after {k} frames (median / worst)" for k in CHECKPOINTS)], rows)
 
 
-def fault_table(env: TabletopEnv, own: Camera, paths: int) -> None:
+def fault_table(env: TabletopEnv, sighting: Sighting, own: Camera, paths: int) -> None:
     n = 150
 
     def missing_half(_f: int, found: Detection, rng: np.random.Generator) -> Detection | None:
@@ -139,7 +169,8 @@ def fault_table(env: TabletopEnv, own: Camera, paths: int) -> None:
     def outliers(_f: int, found: Detection, rng: np.random.Generator) -> Detection:
         if rng.random() >= 0.2 or not found.confidence.any():
             return found
-        shift = rng.uniform(20.0, 60.0) * np.array([np.cos(a := rng.uniform(0, 2 * np.pi)), np.sin(a)])
+        scale = sighting.size[0] / 480  # 20-60 px of a 480 px image
+        shift = scale * rng.uniform(20.0, 60.0) * np.array([np.cos(a := rng.uniform(0, 2 * np.pi)), np.sin(a)])
         return Detection(found.names, found.uv_px + shift, found.confidence)
 
     def occluded(frame: int, found: Detection, _rng: np.random.Generator) -> Detection | None:
@@ -154,7 +185,7 @@ def fault_table(env: TabletopEnv, own: Camera, paths: int) -> None:
         runs = []
         for seed in range(paths):
             moved = DriftSetting.random(0.05, 5.0, 1, seed=seed).cameras(own)[0]
-            runs.append(track(env, own, lambda _f, m=moved: m, n, seed, fault=fault))
+            runs.append(track(env, sighting, own, lambda _f, m=moved: m, n, seed, fault=fault))
         worst_vs_start = max(max(e[0] for e in r) - r[0][0] for r in runs)
         cells = [cell([(r[k - 1][0], r[k - 1][1]) for r in runs]) for k in (30, 100, n)]
         rows.append([name, *cells, f"{worst_vs_start:+.2f} mm"])
@@ -163,7 +194,7 @@ def fault_table(env: TabletopEnv, own: Camera, paths: int) -> None:
     bump_rows = []
     for seed in range(paths):
         moved = DriftSetting.random(0.03, 3.0, 1, seed=seed).cameras(own)[0]
-        run = track(env, own, lambda f, m=moved: own if f < 40 else m, n, seed)
+        run = track(env, sighting, own, lambda f, m=moved: own if f < 40 else m, n, seed)
         alarm = next((f for f in range(40, n) if run[f][2]), None)
         good = next((f for f in range(40, n) if all(r[0] < 5.0 and r[1] < 0.3 for r in run[f:])), None)
         before = max(r[0] for r in run[:40])
@@ -188,7 +219,13 @@ def fault_table(env: TabletopEnv, own: Camera, paths: int) -> None:
     )
 
     still = track(
-        env, own, lambda _f: DriftSetting.random(0.05, 5.0, 1, seed=0).cameras(own)[0], 60, 0, hold=lambda f: True
+        env,
+        sighting,
+        own,
+        lambda _f: DriftSetting.random(0.05, 5.0, 1, seed=0).cameras(own)[0],
+        60,
+        0,
+        hold=lambda f: True,
     )
     updated = sum(r[3] for r in still)
     print(
@@ -197,40 +234,45 @@ def fault_table(env: TabletopEnv, own: Camera, paths: int) -> None:
     )
 
 
-def cost_table(env: TabletopEnv, own: Camera) -> None:
+def cost_table(env: TabletopEnv, sighting: Sighting, own: Camera, policy_dir: Path = POLICY_DIR) -> None:
     from geoprop_fk.policy import DiffusionPolicy
+    from geoprop_fk.policy.control import stack_windows
 
-    policy_dir = Path("outputs/online_policy/press_button/geoprop-s1/train/policy")
-    size = detection_size_for(own)
-    detector = MarkerDetector(env.marker)  # type: ignore[arg-type]
-    tracker = MarkerTracker(env.robot, env.marker, own, size)  # type: ignore[arg-type]
+    tracker = sighting.tracker(own)
     stream = ExpertStream(env, 0)
     for _ in range(100):  # a full window
         q = stream.next()
-        found = render_and_detect(env, detector, size)
+        found = sighting.detect(env)
         tracker.observe(q, found.uv_px, found.confidence)
-    image = env.render_camera("front", size, samples=4)
+    image = sighting.render(env)
     q = env.qpos
-    found = detector.detect(image)
+    found = sighting.detector(image)
+    W, H = sighting.size
     fns: dict[str, Callable[[], object]] = {
-        "detect (480x480)": lambda: detector.detect(image),
+        f"detect ({W}x{H})": lambda: sighting.detector(image),
         "update (window of 100 frames)": lambda: tracker.observe(q, found.uv_px, found.confidence),
-        "render the detection image (simulator only)": lambda: env.render_camera("front", size, samples=4),
+        "render the detection image (simulator only)": lambda: sighting.render(env),
     }
-    label, chunk_every = "no trained policy found (run benchmarks/online_calibration_policy.py)", 1
     if policy_dir.is_dir():
-        from geoprop_fk.policy.control import stack_windows
-
         policy = DiffusionPolicy.from_pretrained(policy_dir).eval()
-        small = TabletopEnv("panda", TASK, image_size=policy.camera.size, marker=True)
-        obs, _ = small.reset(seed=0)
-        small.close()
-        history = policy.new_history()
-        history.push(obs)
-        batch = stack_windows([history.window()])
-        chunk_every = policy.config.n_action_steps
-        fns[f"policy: one chunk (batch 1), every {chunk_every} control steps"] = lambda: policy.predict_action(batch)
         label = f"{policy_dir} ({policy.config.encoder}, {policy.camera.size[0]} px)"
+    else:  # the same network with its initial weights: the same compute per step
+        from online_calibration_policy import run_config
+
+        from geoprop_fk.experiment import untrained_twin
+
+        policy = untrained_twin(run_config(policy_dir.parents[3])[1])[0]  # outputs/online_policy
+        label = (
+            f"untrained twin of {policy_dir} (not trained here; {policy.config.encoder}, {policy.camera.size[0]} px)"
+        )
+    small = TabletopEnv("panda", TASK, image_size=policy.camera.size, marker=env.marker is not None)
+    obs, _ = small.reset(seed=0)
+    small.close()
+    history = policy.new_history()
+    history.push(obs)
+    batch = stack_windows([history.window()])
+    chunk_every = policy.config.n_action_steps
+    fns[f"policy: one chunk (batch 1), every {chunk_every} control steps"] = lambda: policy.predict_action(batch)
     with torch.no_grad():
         times = interleaved_median_seconds(fns, repeats=20)
     rows = []
@@ -241,6 +283,19 @@ def cost_table(env: TabletopEnv, own: Camera) -> None:
     print_table(["at 1 thread", "ms per call", "ms per control step"], rows)
 
 
+def run_tables(
+    env: TabletopEnv, sighting: Sighting, paths: int, only: str | None, policy_dir: Path = POLICY_DIR
+) -> None:
+    own = env.camera("front")
+    print(f"camera {own.name} {own.width}x{own.height}, detection at {sighting.size}; {sighting.label}")
+    if only in (None, "accuracy"):
+        accuracy_table(env, sighting, own, paths)
+    if only in (None, "faults"):
+        fault_table(env, sighting, own, paths)
+    if only in (None, "cost"):
+        cost_table(env, sighting, own, policy_dir)
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--paths", type=int, default=3, help="paths (drift directions and expert seeds) per setting")
@@ -249,14 +304,7 @@ def main(argv: list[str] | None = None) -> int:
     torch.set_num_threads(1)
     t0 = time.perf_counter()
     env = TabletopEnv("panda", TASK, image_size=(96, 96), render_images=False, marker=True)
-    own = env.camera("front")
-    print(f"camera {own.name} {own.width}x{own.height}, detection at {detection_size_for(own)}; marker {env.marker}")
-    if args.only in (None, "accuracy"):
-        accuracy_table(env, own, args.paths)
-    if args.only in (None, "faults"):
-        fault_table(env, own, args.paths)
-    if args.only in (None, "cost"):
-        cost_table(env, own)
+    run_tables(env, marker_sighting(env), args.paths, args.only)
     env.close()
     print(f"(measured in {time.perf_counter() - t0:.0f} s)")
     return 0

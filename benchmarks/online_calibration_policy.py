@@ -46,26 +46,32 @@ def cell_for(variant: str) -> Cell:
 CELL = cell_for("geoprop")
 
 
-def prepare(out: Path, cell: Cell = CELL) -> tuple[Path, Path]:
-    """Demos with the marker (shared by the variants), then ``cell``'s policy trained to the end;
-    returns (the demos, the policy folder)."""
+def run_config(out: Path, cell: Cell = CELL) -> tuple[Path, object]:
+    """Demos with the marker (shared by the variants; collected when missing) and ``cell``'s
+    training config."""
     from geoprop_fk.experiment import ensure_demos
 
     size = MINI.env("tabletop").image_size
     dataset = ensure_demos(
         out / "demos_marker_s1.zarr",
         "tabletop",
-        CELL.task,
+        cell.task,
         MINI.demos,
         size,
-        demo_seed(MINI, CELL.seed),
+        demo_seed(MINI, cell.seed),
         refuse_other=True,
         marker=True,
     )
-    cfg = train_config(MINI, cell, out, dataset, run_settings(MINI, cell))
+    return dataset, train_config(MINI, cell, out, dataset, run_settings(MINI, cell))
+
+
+def prepare(out: Path, cell: Cell = CELL) -> tuple[Path, Path]:
+    """``cell``'s policy trained to the end on the marker demos; returns (the demos, the policy
+    folder)."""
+    dataset, cfg = run_config(out, cell)
     (out / cell.run).mkdir(parents=True, exist_ok=True)
     train_run(cfg, out / cell.run)
-    return dataset, Path(cfg.out) / "policy"
+    return dataset, Path(cfg.out) / "policy"  # type: ignore[attr-defined]
 
 
 def report(results: Path, moves: list[float], drift_mode: str = "camera") -> str:

@@ -193,6 +193,7 @@ def test_keypoint_errors_count_misses() -> None:
     e = keypoint_errors_px(found, truth, np.array([True, True, True, False]))
     assert e["median"] == pytest.approx(2.0) and e["missed"] == pytest.approx(1 / 3)
     assert e["within_1px"] == pytest.approx(1 / 3)
+    assert np.isnan(keypoint_errors_px(found, truth, np.zeros(4, bool))["median"])  # none in view
 
 
 def test_the_keypoint_tracker_recovers_a_drift_from_exact_pixels(panda: RobotModel, tiny_detector: Path) -> None:
@@ -205,6 +206,7 @@ def test_the_keypoint_tracker_recovers_a_drift_from_exact_pixels(panda: RobotMod
     env.close()
     drifted = DriftSetting((0.03, 0.0, 0.0), (0.0, 2.0, 0.0)).cameras(truth)[0]
     tracker = KeypointTracker(panda, detector, drifted, pixel_sigma_px=0.5)
+    assert tracker.calibrator.ransac_px == 2.0  # 4 sigma: 5 px would pass whole-frame outliers at 48 px
     links = panda.link_model(LINKS)
     for q in panda.sample_configurations(60, torch.Generator().manual_seed(1)).numpy():
         q = 0.7 * panda.home().numpy() + 0.3 * q  # near the ready pose: in view

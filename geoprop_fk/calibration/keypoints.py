@@ -217,6 +217,8 @@ def keypoint_errors_px(uv_px: np.ndarray, truth_px: np.ndarray, in_view: np.ndar
     """Median, 90th percentile and share within 1 px of the errors of the in-view keypoints
     (NaN detections count as misses: infinite error)."""
     err = np.linalg.norm(uv_px - truth_px, axis=-1)[in_view]
+    if err.size == 0:  # no keypoint in view: nothing to measure
+        return {"median": float("nan"), "p90": float("nan"), "within_1px": float("nan"), "missed": float("nan")}
     err = np.where(np.isfinite(err), err, np.inf)
     return {
         "median": float(np.median(err)),

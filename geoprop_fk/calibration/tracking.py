@@ -127,7 +127,9 @@ class KeypointTracker(PointTracker):
         camera: the policy's calibration to start from (raw image size).
         detection_size: (W, H) of the images the keypoints come from (default: the detector's).
         calibrator_options: :class:`OnlineCalibrator` settings (``pixel_sigma_px`` by default the
-            detector's validation median error at ``detection_size``, at least 0.5 px).
+            detector's validation median error at ``detection_size``, at least 0.5 px;
+            ``ransac_px`` 4 of those: the calibrator's 5 px suits 480 px images, and in a 64 px
+            one it let frames whose keypoints all moved by 3-8 px in, which pulled the fit away).
     """
 
     def __init__(
@@ -143,6 +145,7 @@ class KeypointTracker(PointTracker):
         size = detection_size or detector.image_size
         error = detector.pixel_error_px * size[0] / detector.image_size[0]
         calibrator_options.setdefault("pixel_sigma_px", max(0.5, error) if np.isfinite(error) else 1.0)
+        calibrator_options.setdefault("ransac_px", 4.0 * calibrator_options["pixel_sigma_px"])
 
         def links_world(q: torch.Tensor) -> np.ndarray:
             return links(q).position.numpy()
