@@ -280,3 +280,31 @@ def test_evaluation_envs_show_the_marker_with_or_without_detection() -> None:
         env.close()
     with pytest.raises(GeoPropError, match="tabletop options"):
         EvaluationEnv("metaworld", "pick-place", (64, 64), "corner", ["img_corner"], marker=True)
+
+
+def test_the_video_of_a_tracked_episode_draws_each_frame_with_its_calibration(tmp_path: Path, monkeypatch) -> None:
+    """With online calibration, the first episode's video is drawn per frame with the camera the
+    policy acted on (the tracked one), not with the calibration it started from."""
+    sys.path.insert(0, str(Path(__file__).parent))
+    from test_evaluation import save_tiny_policy
+
+    from geoprop_fk.evaluation import evaluate_policy, rollout
+
+    drawn: dict[str, object] = {}
+
+    def record(path, frames, raw_camera, policy, fps=20):  # noqa: ANN001, ANN202
+        drawn["frames"], drawn["cameras"] = frames, raw_camera
+        return path
+
+    monkeypatch.setattr(rollout, "write_episode_video", record)
+    policy = save_tiny_policy(tmp_path, "geoprop")
+    move = DriftSetting((0.02, 0.0, 0.0), (0.0, 0.0, 0.0))
+    evaluate_policy(
+        str(policy), "tabletop", TASK, 1, n_envs=1, max_steps=25, camera_move=move,
+        online_calibration="marker", video_path=tmp_path / "v.png", progress=False,
+    )  # fmt: skip
+    cameras = drawn["cameras"]
+    assert isinstance(cameras, list) and len(cameras) == len(drawn["frames"])  # type: ignore[arg-type]
+    start = cameras[0].T_cam_world.double().numpy()
+    moved = [extrinsics_error(c.T_cam_world.double().numpy(), start)[0] for c in cameras]
+    assert max(moved) > 10.0  # the tracked calibration followed the 2 cm move during the episode

@@ -280,7 +280,9 @@ def evaluate_policy(
         bar.close()
         venv.close()
     if video_path is not None and rollout.frames:
-        used = cameras[0] if cameras else policy.camera
+        used: Camera | list[Camera] = cameras[0] if cameras else policy.camera
+        if tracking is not None:  # each frame drawn with the calibration the policy acted on
+            used = [c if c is not None else used for c in rollout.frame_cameras]  # type: ignore[misc]
         write_episode_video(video_path, rollout.frames, used, policy, fps=20 if env_kind == "tabletop" else 40)
     label = drift.label() if drift is not None else ("custom camera" if cameras else "no drift")
     extra: dict[str, Any] = {"start_seed": int(seed), "startup_s": startup_s}
@@ -365,6 +367,7 @@ class _Rollout:
         self.next_episode = 0
         self.results: dict[int, EpisodeResult] = {}
         self.frames: list[tuple[np.ndarray, np.ndarray]] = []
+        self.frame_cameras: list[Camera | None] = []  # with online calibration: the camera each frame was acted on with
 
     def start(self, mask: np.ndarray) -> None:
         """Reset the masked envs with the next seeds (idle ones re-use their last seed)."""
@@ -388,10 +391,10 @@ class _Rollout:
             if slot.episode is not None:
                 slot.initial_config = json.loads(configs[i]) if configs is not None else None
                 slot.history.push({k: v[i] for k, v in new_obs.items()})
-                self._keep_frame(slot, new_obs, i)
                 if self.tracking is not None:
                     self._start_tracker(slot)
                     self._track(slot, new_obs, i)
+                self._keep_frame(slot, new_obs, i)
 
     def _start_camera(self, slot: _Slot) -> Camera:
         """The calibration the policy would use in the slot's episode without online calibration."""
@@ -430,8 +433,10 @@ class _Rollout:
         }
 
     def _keep_frame(self, slot: _Slot, obs: dict[str, np.ndarray], i: int) -> None:
+        """Keep episode 0's frame for the video (after the frame's calibration update, if any)."""
         if slot.episode == 0 and self.record_video:
             self.frames.append((obs[self.policy.image_key][i].copy(), obs["ee_pos"][i].copy()))
+            self.frame_cameras.append(slot.tracker.camera if slot.tracker is not None else None)
 
     def refill_queues(self) -> None:
         """One batched sampling call per camera for the workers whose action queue ran empty."""
@@ -476,11 +481,12 @@ class _Rollout:
             if slot.episode is None:
                 done[i] = finished
                 continue
-            self._keep_frame(slot, obs, i)
             if not finished:
                 slot.history.push({k: v[i] for k, v in obs.items()})
                 if slot.tracker is not None:
                     self._track(slot, obs, i)
+            self._keep_frame(slot, obs, i)
+            if not finished:
                 continue
             success = bool(terminated[i]) or bool(np.asarray(info.get("success", [False] * self.n_envs))[i])
             e = slot.episode

@@ -5,6 +5,7 @@ draws where the policy looks, not where the EE is)."""
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
@@ -46,20 +47,24 @@ def policy_view(image_rgb: np.ndarray, raw_camera: Camera, policy: Any) -> tuple
 def write_episode_video(
     path: str | Path,
     frames: list[tuple[np.ndarray, np.ndarray]],
-    raw_camera: Camera,
+    raw_camera: Camera | Sequence[Camera],
     policy: Any,
     fps: int = 20,
     scale: int = 4,
 ) -> Path:
     """Write ``.mp4``/``.gif`` (every frame) or ``.png`` (a strip of 8 frames, evenly spaced) of
-    (raw image (H, W, 3), EE positions (A, 3)) per step, drawn at ``scale``."""
+    (raw image (H, W, 3), EE positions (A, 3)) per step, drawn at ``scale`` with ``raw_camera``
+    (one for all frames, or one per frame: a calibration tracked online)."""
     from ..viz import overlay_for_camera, save_png
 
     path = check_video_path(path)
     grid: FeatureGrid | None = getattr(policy.encoder, "target_grid", None)
+    per_frame = [raw_camera] * len(frames) if isinstance(raw_camera, Camera) else list(raw_camera)
+    if len(per_frame) != len(frames):
+        raise GeoPropError(f"write_episode_video: {len(per_frame)} cameras for {len(frames)} frames")
     images = []
-    for image, ee_world in frames:
-        view, camera = policy_view(image, raw_camera, policy)
+    for (image, ee_world), raw in zip(frames, per_frame, strict=True):
+        view, camera = policy_view(image, raw, policy)
         images.append(
             overlay_for_camera(view, camera, ee_world, grid or FeatureGrid.resnet(16, *view.shape[1::-1]), scale)
         )
