@@ -30,12 +30,12 @@ import torch
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from common import print_table  # noqa: E402
 from online_calibration_marker import (  # noqa: E402
+    ACCURACY_HEADER,
     CHECKPOINTS,
-    DRIFTS_CM_DEG,
     TASK,
     ExpertStream,
     Sighting,
-    cell,
+    accuracy_rows,
     run_tables,
 )
 
@@ -147,16 +147,9 @@ def metaworld_table(detector: KeypointDetector, paths: int) -> None:
         env.move_camera(own.T_cam_world)
         return out
 
-    rows = []
-    for d in DRIFTS_CM_DEG:
-        for mode in ("calibration", "camera"):
-            runs = []
-            for seed in range(paths):
-                moved = DriftSetting.random(d / 100.0, d, 1, seed=seed).cameras(own)[0]
-                runs.append(track(moved, own, seed) if mode == "calibration" else track(own, moved, seed))
-            rows.append([f"{d:g} cm, {d:g} deg", mode, *(cell([r[k - 1] for r in runs]) for k in CHECKPOINTS)])
+    rows = accuracy_rows(own, paths, track)
     print(f"MetaWorld {detector.info.task}, camera {own.name} {own.width}x{own.height}")
-    print_table(["drift", "mode", *(f"after {k} frames (median / worst)" for k in CHECKPOINTS)], rows)
+    print_table(ACCURACY_HEADER, rows)
     env.close()
 
 

@@ -144,20 +144,30 @@ def cell(errors: list[tuple[float, float]]) -> str:
     return f"{np.median(mm):.2f} / {mm.max():.2f} mm, {np.median(deg):.3f} / {deg.max():.3f} deg"
 
 
-def accuracy_table(env: TabletopEnv, sighting: Sighting, own: Camera, paths: int) -> None:
+def accuracy_rows(own: Camera, paths: int, run: Callable[[Camera, Camera, int], list]) -> list[list[str]]:
+    """The accuracy table's rows: ``run(start, truth, seed)`` gives the per-frame (mm, deg, ...)
+    of a tracker started at ``start`` on images from ``truth``; ``calibration`` mode starts drifted
+    on the old camera's images, ``camera`` mode starts on the old calibration with the camera moved."""
     rows = []
     for d in DRIFTS_CM_DEG:
         for mode in ("calibration", "camera"):
             runs = []
             for seed in range(paths):
                 moved = DriftSetting.random(d / 100.0, d, 1, seed=seed).cameras(own)[0]
-                if mode == "calibration":  # the images stay; the tracker starts from a drifted calibration
-                    runs.append(track(env, sighting, moved, lambda _f: own, max(CHECKPOINTS), seed))
-                else:  # the camera moved; the tracker starts from the old pose's calibration
-                    runs.append(track(env, sighting, own, lambda _f, m=moved: m, max(CHECKPOINTS), seed))
+                runs.append(run(moved, own, seed) if mode == "calibration" else run(own, moved, seed))
             cells = [cell([(r[k - 1][0], r[k - 1][1]) for r in runs]) for k in CHECKPOINTS]
             rows.append([f"{d:g} cm, {d:g} deg", mode, *cells])
-    print_table(["drift", "mode", *(f"after {k} frames (median / worst)" for k in CHECKPOINTS)], rows)
+    return rows
+
+
+ACCURACY_HEADER = ["drift", "mode", *(f"after {k} frames (median / worst)" for k in CHECKPOINTS)]
+
+
+def accuracy_table(env: TabletopEnv, sighting: Sighting, own: Camera, paths: int) -> None:
+    def run(start: Camera, truth: Camera, seed: int) -> list:
+        return track(env, sighting, start, lambda _f: truth, max(CHECKPOINTS), seed)
+
+    print_table(ACCURACY_HEADER, accuracy_rows(own, paths, run))
 
 
 def fault_table(env: TabletopEnv, sighting: Sighting, own: Camera, paths: int) -> None:

@@ -277,3 +277,25 @@ def test_a_keypoint_camera_must_keep_the_aspect(panda: RobotModel, tiny_detector
     )
     with pytest.raises(CalibrationError, match="aspect"):
         KeypointTracker(panda, detector, camera)
+
+
+def test_cli_train_keypoints_for_metaworld(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """``--scene metaworld``: the Sawyer's default links from its MJCF chain, a detector that
+    says where it was trained, and a tracker whose FK (built from MetaWorld's compiled model)
+    agrees with MuJoCo's bodies."""
+    from geoprop_fk.cli import main
+    from geoprop_fk.sim.metaworld_env import MetaWorldEnv
+
+    out = tmp_path / "sawyer"
+    argv = ["calibrate", "train-keypoints", "--scene", "metaworld", "--out", str(out), "--image-size", "32"]
+    assert main([*argv, "--images", "16", "--val-images", "4", "--epochs", "1", "--quiet"]) == 0
+    detector = KeypointDetector.load(out)
+    assert detector.info.scene == "metaworld" and detector.info.camera == "corner" and detector.names[0] == "hand"
+    env = MetaWorldEnv("sweep-into", image_size=(32, 32), render_images=False)
+    obs, _ = env.reset(seed=3)
+    tracker = KeypointTracker(env.robot, detector, env.camera())
+    expected = np.array([env.data.xpos[env.model.body(n).id] for n in detector.names])
+    assert np.abs(tracker.points_world(torch.as_tensor(obs["qpos"])) - expected).max() < 1e-9
+    env.close()
+    assert main([*argv, "--task", "fly-away", "--quiet"]) == 2
+    assert "unknown MetaWorld task" in capsys.readouterr().err
