@@ -151,7 +151,7 @@ def report(results: Path, moves: list[float], drift_mode: str = "camera") -> str
     ax.set_xlabel("camera move (cm and deg, random direction per episode)")
     ax.set_ylabel("success (%)")
     ax.set_ylim(0, 105)
-    ax.set_title(f"press_button, GeoProp (mini, seed 1): camera moved, {MINI.episodes} paired episodes", fontsize=9)
+    ax.set_title(f"press_button (mini, seed 1): camera moved, {MINI.episodes} paired episodes", fontsize=9)
     ax.legend(title="GeoProp's calibration; baselines", fontsize=8)
     fig.tight_layout()
     fig.savefig(results / ("success_vs_move.png" if drift_mode == "camera" else "success_vs_drift.png"), dpi=110)
