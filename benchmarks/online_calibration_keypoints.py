@@ -28,7 +28,7 @@ import numpy as np
 import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from common import print_table  # noqa: E402
+from common import interleaved_median_seconds, print_table  # noqa: E402
 from online_calibration_marker import (  # noqa: E402
     ACCURACY_HEADER,
     CHECKPOINTS,
@@ -153,6 +153,24 @@ def metaworld_table(detector: KeypointDetector, paths: int) -> None:
     env.close()
 
 
+def detector_speed_table(detector: KeypointDetector, env: TabletopEnv, repeats: int = 200) -> None:
+    """The detector on its own at 1 thread: calls back to back (warm caches; the cost table above
+    times it between the update and the render, as in a control step)."""
+    image = env.render_camera("front", detector.image_size)
+    x, _ = detector._batch(image[None])
+    with torch.inference_mode():
+        times = interleaved_median_seconds(
+            {
+                "detect (image -> pixels)": lambda: detector.detect(image),
+                "network forward only": lambda: detector.net(x),
+            },
+            repeats,
+            warmup=10,
+        )
+    W, H = detector.image_size
+    print_table([f"{W}x{H}, 1 thread, back to back", "ms per call"], [[k, f"{1000 * v:.2f}"] for k, v in times.items()])
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--keypoints", required=True, help="detector folder (geoprop-fk calibrate train-keypoints)")
@@ -178,6 +196,8 @@ def main(argv: list[str] | None = None) -> int:
         options = {"pixel_sigma_px": args.pixel_sigma, "ransac_px": args.ransac_px}
         sighting = keypoint_sighting(env, detector, **{k: v for k, v in options.items() if v is not None})
         run_tables(env, sighting, args.paths, args.only)
+    if args.only in (None, "cost"):
+        detector_speed_table(detector, env)
     env.close()
     print(f"(measured in {time.perf_counter() - t0:.0f} s)")
     return 0
