@@ -24,10 +24,10 @@ from tqdm import tqdm
 from ..atomic_files import write_json_atomically
 from ..camera import Camera
 from ..exceptions import CalibrationError
-from ..markers import ArucoMarker, MarkerDetector
+from ..markers import ArucoMarker
 from .keypoints import KeypointDetector
 from .online import extrinsics_error
-from .tracking import KeypointTracker, MarkerTracker, PointTracker
+from .tracking import detector_for, tracker_for
 
 
 @dataclass
@@ -182,18 +182,9 @@ def track_dataset(
         raise CalibrationError(
             f"images {images.shape[1:3]} (H, W) do not match camera {name!r}'s {recorded.size} (W, H)"
         )
-    detector: MarkerDetector | KeypointDetector
-    tracker: PointTracker
-    if keypoints is None:
-        detector = MarkerDetector(marker)
-        tracker = MarkerTracker(robot, marker, recorded, recorded.size, **calibrator_options)
-    else:
-        detector = KeypointDetector.load(keypoints)
-        if detector.info.robot != robot.name:
-            raise CalibrationError(
-                f"the keypoint detector {keypoints} was trained for {detector.info.robot!r}, not {robot.name!r}"
-            )
-        tracker = KeypointTracker(robot, detector, recorded, recorded.size, **calibrator_options)
+    points = marker if keypoints is None else KeypointDetector.load(keypoints)
+    tracker = tracker_for(robot, points, recorded, recorded.size, **calibrator_options)
+    detector = detector_for(points)
     episode = np.zeros(len(q), dtype=np.int64)
     for e, rows in enumerate(source.episode_slices()):
         episode[rows] = e

@@ -140,6 +140,8 @@ class KeypointTracker(PointTracker):
         detection_size: tuple[int, int] | None = None,
         **calibrator_options: Any,
     ) -> None:
+        if detector.info.robot != robot.name:
+            raise CalibrationError(f"the keypoint detector was trained for {detector.info.robot!r}, not {robot.name!r}")
         self.robot, self.detector = robot, detector
         links = robot.link_model(list(detector.names)).to(torch.float64)
         size = detection_size or detector.image_size
@@ -151,6 +153,28 @@ class KeypointTracker(PointTracker):
             return links(q).position.numpy()
 
         super().__init__(links_world, camera, size, **calibrator_options)
+
+
+def tracker_for(
+    robot: RobotModel,
+    points: ArucoMarker | KeypointDetector,
+    camera: Camera,
+    detection_size: tuple[int, int] | None = None,
+    **calibrator_options: Any,
+) -> PointTracker:
+    """The tracker of what is detected: a :class:`MarkerTracker` for an :class:`ArucoMarker`
+    (``detection_size`` default: ``camera``'s), a :class:`KeypointTracker` for a
+    :class:`KeypointDetector` (default: the detector's image size)."""
+    if isinstance(points, ArucoMarker):
+        return MarkerTracker(robot, points, camera, detection_size or camera.size, **calibrator_options)
+    if isinstance(points, KeypointDetector):
+        return KeypointTracker(robot, points, camera, detection_size, **calibrator_options)
+    raise CalibrationError(f"points must be an ArucoMarker or a KeypointDetector, got {type(points).__name__}")
+
+
+def detector_for(points: ArucoMarker | KeypointDetector) -> MarkerDetector | KeypointDetector:
+    """What finds ``points`` in an image: a :class:`MarkerDetector`, or the keypoint detector itself."""
+    return MarkerDetector(points) if isinstance(points, ArucoMarker) else points
 
 
 class SelfCalibratingPolicy:
@@ -177,16 +201,8 @@ class SelfCalibratingPolicy:
     ) -> None:
         self.policy = policy
         size = detection_size or policy.camera.size
-        self.detector: MarkerDetector | KeypointDetector
-        self.tracker: PointTracker
-        if isinstance(points, ArucoMarker):
-            self.detector = MarkerDetector(points)
-            self.tracker = MarkerTracker(robot, points, policy.camera, size, **calibrator_options)
-        elif isinstance(points, KeypointDetector):
-            self.detector = points
-            self.tracker = KeypointTracker(robot, points, policy.camera, size, **calibrator_options)
-        else:
-            raise CalibrationError(f"points must be an ArucoMarker or a KeypointDetector, got {type(points).__name__}")
+        self.tracker = tracker_for(robot, points, policy.camera, size, **calibrator_options)
+        self.detector = detector_for(points)
 
     def reset(self) -> None:
         """A new episode: the policy's queues are cleared; the calibration is kept (the camera

@@ -166,16 +166,10 @@ def _tracking(
             raise GeoPropError(
                 "online_calibration='keypoints' needs keypoints= (a folder from calibrate train-keypoints)"
             )
+        from ..calibration.tracking import tracker_for
+
         detector = KeypointDetector.load(keypoints)
-        if detector.info.robot != robot:
-            raise GeoPropError(
-                f"the keypoint detector {keypoints} was trained for {detector.info.robot!r}, not {robot!r}"
-            )
-        W, H = detector.image_size
-        if abs(W / H - policy.camera.width / policy.camera.height) > 1e-9:
-            raise GeoPropError(
-                f"the keypoint detector's {W}x{H} images do not keep the policy camera's aspect {policy.camera.size}"
-            )
+        tracker_for(model, detector, policy.camera)  # its robot and aspect checked before any worker starts
         return _Tracking(model, detector, detector.image_size, str(keypoints))
     if keypoints is not None:
         raise GeoPropError("keypoints= goes with online_calibration='keypoints', not 'marker'")
@@ -401,12 +395,11 @@ class _Rollout:
         return self.cameras[_drift_index(slot.episode, self.cameras)] if self.cameras else self.policy.camera
 
     def _start_tracker(self, slot: _Slot) -> None:
-        from ..calibration.tracking import KeypointTracker, MarkerTracker
+        from ..calibration.tracking import tracker_for
 
         if slot.tracker is None:
             t = self.tracking
-            kind = KeypointTracker if t.keypoints else MarkerTracker  # type: ignore[union-attr]
-            slot.tracker = kind(t.robot, t.points, self.policy.camera, t.detection_size)  # type: ignore[union-attr]
+            slot.tracker = tracker_for(t.robot, t.points, self.policy.camera, t.detection_size)  # type: ignore[union-attr]
         slot.tracker.reset(self._start_camera(slot))
 
     def _track(self, slot: _Slot, obs: dict[str, np.ndarray], i: int) -> None:
