@@ -266,10 +266,7 @@ def train_keypoints(
         from ..sim.metaworld_env import MetaWorldEnv
 
         probe = MetaWorldEnv(task, image_size=(W, H), camera_name=camera, render_images=False)
-        probe.reset(seed=0)
-        q_home = torch.as_tensor(
-            probe.data.qpos[[int(probe.model.joint(n).qposadr[0]) for n in probe.robot.joint_names]]
-        )
+        q_home = torch.as_tensor(probe.reset(seed=0)[0]["qpos"])  # the arm's pose at reset
         links = list(links) if links else default_keypoint_links(probe.robot, q=q_home)
         probe.close()
         renderer = KeypointRenderer(task, links, camera, (W, H), randomisation=None, scene="metaworld")

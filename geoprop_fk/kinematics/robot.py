@@ -337,9 +337,7 @@ class RobotModel(torch.nn.Module):
         (URDF links; MJCF bodies or sites) in the world: the keypoints a markerless detector finds.
         """
         spec = getattr(self, "spec", None)
-        kind, source = getattr(self, "description", (None, None))
-        if spec is not None:
-            kind, source = spec.description_format, spec.description_path
+        kind, source = getattr(self, "description", (None, None))  # from_spec goes through from_urdf/from_mjcf
         if source is None:
             raise RobotSpecError(f"{self.name}: link_model needs a robot built by from_spec, from_urdf or from_mjcf")
         links = [str(link) for link in links]

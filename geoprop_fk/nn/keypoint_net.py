@@ -9,8 +9,8 @@ second mode elsewhere does not pull it) and a confidence (the probability mass i
 distance of the map's soft-argmax to it (the term that makes the peak sub-pixel accurate).
 
 Written from torch layers: torchvision and timm offer keypoint models (Keypoint R-CNN, HRNet) at
-tens of millions of parameters and hundreds of milliseconds on a CPU; this one has about 0.1 M
-and runs in milliseconds at the policy's 64 px images.
+tens of millions of parameters and hundreds of milliseconds on a CPU; this one has 0.35 M at
+width 16 and runs in about 4 ms at the policy's 64 px images (1 thread).
 
 Pixel convention (OpenCV's): pixel (0, 0)'s centre is (0, 0); heatmap cell (i, j) at stride
 ``s`` covers image pixels ``s j .. s j + s - 1``, so its centre is ``s j + (s - 1) / 2``.
@@ -72,8 +72,13 @@ class KeypointNet(nn.Module):
         return self.head(x)
 
 
+def _centre_px(cell: torch.Tensor) -> torch.Tensor:
+    """Heatmap cell index -> the image pixel at its centre."""
+    return cell * STRIDE + (STRIDE - 1) / 2.0
+
+
 def _cell_centres_px(n: int, like: torch.Tensor) -> torch.Tensor:
-    return torch.arange(n, dtype=like.dtype, device=like.device) * STRIDE + (STRIDE - 1) / 2.0
+    return _centre_px(torch.arange(n, dtype=like.dtype, device=like.device))
 
 
 def soft_argmax_px(logits: torch.Tensor) -> torch.Tensor:
@@ -103,8 +108,8 @@ def decode_heatmaps(logits: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
     idx = (ys.clamp(0, h - 1) * w + xs.clamp(0, w - 1)).flatten(2)
     p = prob.gather(-1, idx) * inside.flatten(2)
     mass = p.sum(-1).clamp_min(1e-12)
-    u = (p * (xs.flatten(2).to(prob.dtype) * STRIDE + (STRIDE - 1) / 2.0)).sum(-1) / mass
-    v = (p * (ys.flatten(2).to(prob.dtype) * STRIDE + (STRIDE - 1) / 2.0)).sum(-1) / mass
+    u = (p * _centre_px(xs.flatten(2).to(prob.dtype))).sum(-1) / mass
+    v = (p * _centre_px(ys.flatten(2).to(prob.dtype))).sum(-1) / mass
     return torch.stack([u, v], dim=-1), mass.clamp(0.0, 1.0)
 
 

@@ -125,16 +125,15 @@ class _MetaWorldScene:
     compiled model has no spare geoms), the task's own objects instead."""
 
     def __init__(self, task: str, camera: str, image_size: tuple[int, int]) -> None:
-        from .metaworld_env import SAWYER_JOINTS, MetaWorldEnv
+        from .metaworld_env import MetaWorldEnv
 
         self.env = MetaWorldEnv(task, image_size=image_size, camera_name=camera, render_images=False)
         self.robot_name, self.task, self.camera_name = "sawyer", task, camera
         self.robot, self.model, self.data = self.env.robot, self.env.model, self.env.data
-        self.qpos_adr = [int(self.model.joint(n).qposadr[0]) for n in SAWYER_JOINTS]
+        self.qpos_adr = self.env.qpos_adr
         self.mimics: list[tuple[int, int, float, float]] = []
         self.distractors: list[int] = []
-        self.env.reset(seed=0)
-        self.home = self.data.qpos[self.qpos_adr].copy()  # the arm's pose at reset
+        self.home = self.env.reset(seed=0)[0]["qpos"]  # the arm's pose at reset
 
     def camera(self) -> Camera:
         return self.env.camera()
@@ -155,8 +154,8 @@ class _MetaWorldScene:
         for e in range(episodes):
             self.env.reset(seed=seed + e)
             for _ in range(150):
-                _, _, terminated, truncated, _ = self.env.step(expert.get_action(self.env.last_state))
-                states.append(self.data.qpos[self.qpos_adr].copy())
+                obs, _, terminated, truncated, _ = self.env.step(expert.get_action(self.env.last_state))
+                states.append(obs["qpos"])
                 if terminated or truncated:
                     break
         return np.asarray(states)

@@ -119,7 +119,7 @@ class MetaWorldEnv:
         self.robot = RobotModel.from_mjcf(
             self.model, [HAND_BODY], joint_names=SAWYER_JOINTS, name="sawyer", dtype=torch.float64
         )
-        self._qpos_adr = [int(self.model.joint(n).qposadr[0]) for n in SAWYER_JOINTS]
+        self.qpos_adr = [int(self.model.joint(n).qposadr[0]) for n in SAWYER_JOINTS]  # the arm joints in qpos
         self._hand_body = int(self.model.body(HAND_BODY).id)
         self._renderer = None
         self._steps = 0
@@ -177,7 +177,7 @@ class MetaWorldEnv:
     def _obs(self, state: np.ndarray) -> dict[str, Any]:
         return {
             "images": {self.camera_name: self.render_camera()} if self.render_images else {},
-            "qpos": self.data.qpos[self._qpos_adr].copy(),
+            "qpos": self.data.qpos[self.qpos_adr].copy(),
             "gripper": np.array([float(state[3])]),
             "ee_pos": np.asarray(state[None, 0:3], dtype=np.float64),
             "tcp_pos": np.asarray(self.unwrapped.tcp_center, dtype=np.float64)[None].copy(),  # (1, 3)
