@@ -21,7 +21,18 @@ itself while the robot works. Intrinsics stay fixed.
    replaces it, so the estimate keeps improving as the robot moves; the user's own calibration is
    replaced only under the alarm. An update never raises the window's error: a fit no better than
    the calibration in use is not taken.
-4. a camera that moves mid-run (a bump) is a change point: every frame is tested on its own
+4. detections may carry a systematic error (a keypoint network off on one link in the same
+   direction frame after frame) that averaging over frames does not remove. With
+   ``bias_sigma_px`` > 0 each point (its row in the frame) has an unknown pixel offset of that
+   scale, shared by all its frames, and the fit's covariance adds what those offsets do to the
+   pose; the fit itself stays least squares. A window of near-identical frames is then about as
+   uncertain as one frame: it is refused, and a drop in chi-square counts as drift only if the
+   fit is also beyond the ``alarm_p`` quantile of that covariance (its Mahalanobis distance from
+   the calibration in use). Such an error also changes with the pose, smoothly: with
+   ``min_motion_px`` > 0 a frame whose points all moved less than that in the image since the
+   newest frame in the window does not join it (its errors would repeat that frame's). A fit
+   too uncertain to use still counts towards the drift alarm.
+5. a camera that moves mid-run (a bump) is a change point: every frame is tested on its own
    against the calibration in use (most of its points beyond the per-point ``alarm_p`` quantile);
    when the newest ``alarm_on_frames`` frames are all off it and an older frame was on it, the
    frames from before the move leave the window, so the fit sees the new pose only.
@@ -51,8 +62,10 @@ class OnlineUpdate:
 
     Attributes:
         T_cam_world: (4, 4) the calibration in use after this frame.
-        estimate: (4, 4) this frame's fit of the window, or None when the window was refused.
-        covariance: (6, 6) of the fit over [rotation vector (rad), translation (m)], or None.
+        estimate: (4, 4) this frame's fit of the window (taken or not), or None when no fit was
+            made (the window was refused before fitting).
+        covariance: (6, 6) of the fit over [rotation vector (rad), translation (m)] (the pixel
+            noise's and, with ``bias_sigma_px``, the systematic error's), or None.
         rms_px: the fit's RMS reprojection error over the inliers (nan when refused).
         n_points, n_inliers: correspondences in the window, and those RANSAC kept.
         statistic: chi-square drop from the calibration in use to the fit (chi-square, 6 dof, when
@@ -123,6 +136,12 @@ class OnlineCalibrator:
         min_spread_m: the points' second-largest spread (standard deviation along the second
             principal axis) below which they count as on a line.
         max_std_m, max_std_deg: a fit less certain than this is not taken.
+        bias_sigma_px: the scale of each point's systematic pixel error, shared by all its frames
+            (0: none, the errors are independent from frame to frame).
+        min_motion_px: a frame joins the window only if one of its points moved at least this far
+            in the image since the last frame that joined (0: every frame joins). A detector's
+            error changes with the pose, so frames of a pose that barely changed repeat their
+            errors rather than average them out; they would count as independent evidence.
         alarm_p: false-alarm probability of one frame's test.
         alarm_on_frames, alarm_off_frames: consecutive frames to raise / lower the alarm.
     """
@@ -139,6 +158,8 @@ class OnlineCalibrator:
         min_spread_m: float = 0.01,
         max_std_m: float = 0.02,
         max_std_deg: float = 1.0,
+        bias_sigma_px: float = 0.0,
+        min_motion_px: float = 0.0,
         alarm_p: float = 1e-3,
         alarm_on_frames: int = 3,
         alarm_off_frames: int = 10,
@@ -149,15 +170,18 @@ class OnlineCalibrator:
         positive |= {"prior_sigma_deg": prior_sigma_deg, "ransac_px": ransac_px, "min_points": min_points}
         positive |= {"alarm_on_frames": alarm_on_frames, "alarm_off_frames": alarm_off_frames}
         bad = {k: v for k, v in positive.items() if not v > 0}
+        bad |= {k: v for k, v in {"bias_sigma_px": bias_sigma_px, "min_motion_px": min_motion_px}.items() if not v >= 0}
         if bad or min_points < 4:
             raise CalibrationError(
-                f"OnlineCalibrator needs positive settings and min_points >= 4, got {bad or min_points}"
+                "OnlineCalibrator needs positive settings (bias_sigma_px and min_motion_px >= 0) and min_points >= 4, "
+                f"got {bad or min_points}"
             )
         self.nominal = camera
         self.window = window
         self.pixel_sigma_px, self.ransac_px, self.min_points = pixel_sigma_px, ransac_px, min_points
         self.prior_sigma = np.array([math.radians(prior_sigma_deg)] * 3 + [prior_sigma_m] * 3)
         self.min_spread_m, self.max_std_m, self.max_std_deg = min_spread_m, max_std_m, max_std_deg
+        self.bias_sigma_px, self.min_motion_px = float(bias_sigma_px), float(min_motion_px)
         self.threshold = chi2_6_quantile(alarm_p)
         self.point_threshold = -2.0 * math.log(alarm_p)  # chi-square, 2 degrees of freedom
         self.alarm_on_frames, self.alarm_off_frames = alarm_on_frames, alarm_off_frames
@@ -166,7 +190,8 @@ class OnlineCalibrator:
     def reset(self, camera: Camera | None = None) -> None:
         """Forget the window and the alarm; use ``camera`` (default: the starting one)."""
         self.T_cam_world = (camera or self.nominal).T_cam_world.detach().double().numpy().copy()
-        self.frames: deque[tuple[np.ndarray, np.ndarray, np.ndarray]] = deque(maxlen=self.window)
+        # per frame: points (n, 3), pixels (n, 2), confidences (n,), each point's row in the frame (n,)
+        self.frames: deque[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]] = deque(maxlen=self.window)
         self._moved: deque[bool] = deque(maxlen=self.window)  # per frame: most points off the calibration in use
         self.alarm, self._above, self._below = False, 0, 0
         self._in_use_cov: np.ndarray | None = None  # None: the starting calibration, not one of our fits
@@ -191,10 +216,16 @@ class OnlineCalibrator:
                     f"{np.shape(uv_px)} and {np.shape(confidence) if confidence is not None else None}"
                 )
             keep = np.isfinite(uv).all(1) & np.isfinite(pts).all(1) & (conf > 0)
-            frame = (pts[keep], uv[keep], np.clip(conf[keep], 0.0, 1.0))
+            frame = (pts[keep], uv[keep], np.clip(conf[keep], 0.0, 1.0), np.flatnonzero(keep))
+            motion = self._image_motion(frame)
+            if motion < self.min_motion_px:
+                return self._unchanged(
+                    f"the frame barely differs in the image from the last one in the window (its points moved "
+                    f"{motion:.2f} px at most < {self.min_motion_px:g} px): not added"
+                )
             if len(frame[0]):
                 self.frames.append(frame)
-                self._moved.append(self._off_calibration(*frame))
+                self._moved.append(self._off_calibration(*frame[:3]))
         dropped = self._drop_frames_before_a_move()
         update = self._update()
         if dropped:
@@ -202,12 +233,31 @@ class OnlineCalibrator:
             update = dataclasses.replace(update, reason=reason)
         return update
 
+    def _image_motion(self, frame: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]) -> float:
+        """The largest pixel distance of a frame's points from the same points (rows) in the
+        newest frame of the window (inf when none is shared or the window is empty)."""
+        if not self.frames or not len(frame[0]):
+            return math.inf
+        _, last_uv, _, last_rows = self.frames[-1]
+        shared, here, there = np.intersect1d(frame[3], last_rows, return_indices=True)
+        if not len(shared):
+            return math.inf
+        return float(np.linalg.norm(frame[1][here] - last_uv[there], axis=1).max())
+
+    def _unchanged(self, reason: str) -> OnlineUpdate:
+        """A frame that leaves the window as it was: no fit, and the alarm's counts stay."""
+        pts = self._window()[0]
+        return OnlineUpdate(
+            self.T_cam_world.copy(), None, None, float("nan"), len(pts), 0, float("nan"), self.alarm, False, reason
+        )
+
     def _off_calibration(self, pts: np.ndarray, uv: np.ndarray, conf: np.ndarray) -> bool:
         """Whether most of a frame's points are off the calibration in use (each point's
-        chi-square, 2 degrees of freedom, beyond the ``alarm_p`` quantile; most, so that one
-        outlier detection does not count)."""
+        chi-square, 2 degrees of freedom, beyond the ``alarm_p`` quantile, its pixel variance the
+        noise's plus the systematic error's; most, so that one outlier detection does not count)."""
         r = self._residual_fn(torch.as_tensor(self.T_cam_world), pts, uv, conf)(torch.zeros(6, dtype=torch.float64))
-        per_point = (r.reshape(-1, 2) ** 2).sum(1).numpy()
+        noise_share = self.pixel_sigma_px**2 / (self.pixel_sigma_px**2 + self.bias_sigma_px**2)
+        per_point = (r.reshape(-1, 2) ** 2).sum(1).numpy() * noise_share
         return bool((per_point > self.point_threshold).mean() > 0.5)
 
     def _drop_frames_before_a_move(self) -> int:
@@ -225,9 +275,9 @@ class OnlineCalibrator:
         return last_on + 1
 
     # ------------------------------------------------------------------ one update
-    def _window(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def _window(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         if not self.frames:
-            return np.zeros((0, 3)), np.zeros((0, 2)), np.zeros(0)
+            return np.zeros((0, 3)), np.zeros((0, 2)), np.zeros(0), np.zeros(0, dtype=np.int64)
         return tuple(np.concatenate(parts) for parts in zip(*self.frames, strict=True))  # type: ignore[return-value]
 
     def _refused(self, reason: str, n_points: int, n_inliers: int = 0) -> OnlineUpdate:
@@ -255,7 +305,7 @@ class OnlineCalibrator:
             self.alarm = False
 
     def _update(self) -> OnlineUpdate:
-        pts, uv, conf = self._window()
+        pts, uv, conf, rows = self._window()
         n = len(pts)
         if n < self.min_points:
             return self._refused(f"too few correspondences in the window ({n} < {self.min_points})", n)
@@ -275,22 +325,28 @@ class OnlineCalibrator:
         if inliers is None or T_pnp is None or len(inliers) < self.min_points:
             found = 0 if inliers is None else len(inliers)
             return self._refused(f"RANSAC found no pose that {self.min_points} points agree with ({found})", n, found)
-        T_fit, cov, chi2_fit = self._fit(pts[inliers], uv[inliers], conf[inliers], T_pnp)
-        chi2_now = self._chi2(self.T_cam_world, pts[inliers], uv[inliers], conf[inliers])
+        pts, uv, conf, rows = pts[inliers], uv[inliers], conf[inliers], rows[inliers]
+        T_fit, cov, chi2_fit, offset = self._fit(pts, uv, conf, rows, T_pnp)
+        chi2_now = self._chi2(self.T_cam_world, pts, uv, conf)
         statistic = chi2_now - chi2_fit
         rms = math.sqrt(chi2_fit / len(inliers)) * self.pixel_sigma_px  # confidence-weighted
         std_m = math.sqrt(np.diag(cov)[3:].max())
         std_deg = math.degrees(math.sqrt(np.diag(cov)[:3].max()))
+        # a chi-square drop that the detections' systematic error could explain is no drift
+        beyond_bias = self.bias_sigma_px == 0 or float(offset @ np.linalg.solve(cov, offset)) > self.threshold
+        exceeded = statistic > self.threshold and beyond_bias
+        self._count(exceeded)  # a fit too uncertain to use can still show that the camera moved
         if std_m > self.max_std_m or std_deg > self.max_std_deg:
-            return self._refused(
+            reason = (
                 f"the window does not constrain the pose well enough (std {1000 * std_m:.1f} mm, {std_deg:.2f} deg "
-                f"> {1000 * self.max_std_m:.0f} mm, {self.max_std_deg} deg)",
-                n,
-                len(inliers),
+                f"> {1000 * self.max_std_m:.0f} mm, {self.max_std_deg} deg)"
             )
-        self._count(statistic > self.threshold)
+            reason += "; the drift alarm is up" if self.alarm else ""
+            return OnlineUpdate(
+                self.T_cam_world.copy(), T_fit, cov, rms, n, len(inliers), statistic, self.alarm, False, reason
+            )
         more_certain = self._in_use_cov is not None and np.trace(cov) < np.trace(self._in_use_cov)
-        refine = not self.alarm and more_certain and 0 < statistic <= self.threshold
+        refine = not self.alarm and more_certain and 0 < statistic and not exceeded
         take = (self.alarm and statistic > 0) or refine
         if take:
             self.T_cam_world, self._in_use_cov = T_fit, cov
@@ -376,10 +432,18 @@ class OnlineCalibrator:
         return float(r @ r)
 
     def _fit(
-        self, pts: np.ndarray, uv: np.ndarray, conf: np.ndarray, T_start: np.ndarray
-    ) -> tuple[np.ndarray, np.ndarray, float]:
+        self, pts: np.ndarray, uv: np.ndarray, conf: np.ndarray, rows: np.ndarray, T_start: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, float, np.ndarray]:
         """LM from ``T_start`` (the inliers' PnP pose: a few steps from the optimum) with the prior
-        on the calibration in use -> (T, covariance (6, 6), chi-square)."""
+        on the calibration in use -> (T, covariance (6, 6), chi-square, the fit's offset (6,) from
+        the calibration in use in the update's coordinates, to first order).
+
+        The covariance is the pixel noise's, ``H^-1 = (J^T J)^-1`` with the prior's rows in ``J``,
+        plus, with ``bias_sigma_px`` > 0, the systematic error's: one pixel offset ``b`` per point
+        (its row in the frame, ``rows``) shared by its frames moves the fit by ``H^-1 G b``, ``G``'s
+        columns the sums of ``J^T w`` over that point's pixels (``w``: their weights), which adds
+        ``bias_sigma_px^2 H^-1 G G^T H^-1``. The fit itself is unchanged: ordinary least squares.
+        """
         import cv2
 
         T0 = torch.as_tensor(T_start)
@@ -402,5 +466,12 @@ class OnlineCalibrator:
         theta, _, _, _ = levenberg_marquardt(residual, 6, max_iterations=10, tolerance=1e-10, jacobian=jacobian)
         J = jacobian(theta)
         cov = torch.linalg.inv(J.T @ J).numpy()
+        if self.bias_sigma_px > 0:
+            weight = np.repeat(np.sqrt(conf) / self.pixel_sigma_px, 2)  # per residual row (u, v)
+            group = 2 * np.repeat(rows, 2) + np.tile([0, 1], len(rows))  # (point, axis) per row
+            G = np.zeros((2 * (int(rows.max()) + 1), 6))
+            np.add.at(G, group, J[: 2 * len(pts)].numpy() * weight[:, None])
+            sensitivity = cov @ G.T  # (6, groups): the fit's shift per pixel of a point's offset
+            cov = cov + self.bias_sigma_px**2 * sensitivity @ sensitivity.T
         r = pixels(theta)
-        return _update(T0, theta).detach().numpy(), cov, float(r @ r)
+        return _update(T0, theta).detach().numpy(), cov, float(r @ r), (offset + theta).detach().numpy()
