@@ -207,6 +207,7 @@ def test_the_keypoint_tracker_recovers_a_drift_from_exact_pixels(panda: RobotMod
     drifted = DriftSetting((0.03, 0.0, 0.0), (0.0, 2.0, 0.0)).cameras(truth)[0]
     tracker = KeypointTracker(panda, detector, drifted, pixel_sigma_px=0.5)
     assert tracker.calibrator.ransac_px == 2.0  # 4 sigma: 5 px would pass whole-frame outliers at 48 px
+    assert (tracker.calibrator.bias_sigma_px, tracker.calibrator.min_motion_px) == (0.5, 1.0)
     links = panda.link_model(LINKS)
     for q in panda.sample_configurations(60, torch.Generator().manual_seed(1)).numpy():
         q = 0.7 * panda.home().numpy() + 0.3 * q  # near the ready pose: in view

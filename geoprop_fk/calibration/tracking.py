@@ -129,7 +129,11 @@ class KeypointTracker(PointTracker):
         calibrator_options: :class:`OnlineCalibrator` settings (``pixel_sigma_px`` by default the
             detector's validation median error at ``detection_size``, at least 0.5 px;
             ``ransac_px`` 4 of those: the calibrator's 5 px suits 480 px images, and in a 64 px
-            one it let frames whose keypoints all moved by 3-8 px in, which pulled the fit away).
+            one it let frames whose keypoints all moved by 3-8 px in, which pulled the fit away;
+            ``bias_sigma_px`` that same error again: a network can be off on one link by about
+            its typical error in one direction frame after frame, 0.6 px on MetaWorld's hand;
+            ``min_motion_px`` 2 of those: the network's error changes with the pose, so frames of
+            a pose that moved less than that in the image repeat their errors).
     """
 
     def __init__(
@@ -148,6 +152,8 @@ class KeypointTracker(PointTracker):
         error = detector.pixel_error_px * size[0] / detector.image_size[0]
         calibrator_options.setdefault("pixel_sigma_px", max(0.5, error) if np.isfinite(error) else 1.0)
         calibrator_options.setdefault("ransac_px", 4.0 * calibrator_options["pixel_sigma_px"])
+        calibrator_options.setdefault("bias_sigma_px", calibrator_options["pixel_sigma_px"])
+        calibrator_options.setdefault("min_motion_px", 2.0 * calibrator_options["pixel_sigma_px"])
 
         def links_world(q: torch.Tensor) -> np.ndarray:
             return links(q).position.numpy()
