@@ -126,8 +126,9 @@ class MetaWorldStream:
         return obs["qpos"]
 
 
-def metaworld_table(detector: KeypointDetector, paths: int) -> None:
-    """Accuracy on MetaWorld (the detector's task and camera), both drift modes."""
+def metaworld_table(detector: KeypointDetector, paths: int, **options: float) -> None:
+    """Accuracy on MetaWorld (the detector's task and camera), both drift modes; ``options``:
+    :class:`OnlineCalibrator` settings."""
     env = MetaWorldEnv(
         detector.info.task, image_size=detector.image_size, camera_name=detector.info.camera, render_images=False
     )
@@ -135,7 +136,7 @@ def metaworld_table(detector: KeypointDetector, paths: int) -> None:
     own = env.camera()
 
     def track(start: Camera, truth: Camera, seed: int) -> list[tuple[float, float]]:
-        tracker = KeypointTracker(env.robot, detector, start)
+        tracker = KeypointTracker(env.robot, detector, start, **options)
         env.move_camera(truth.T_cam_world)
         stream = MetaWorldStream(env, seed)
         out = []
@@ -180,21 +181,32 @@ def main(argv: list[str] | None = None) -> int:
         "--pixel-sigma", type=float, default=None, help="the tracker's pixel_sigma_px (default: its own)"
     )
     parser.add_argument("--ransac-px", type=float, default=None, help="the tracker's ransac_px (default: its own)")
+    parser.add_argument(
+        "--bias-px", type=float, default=None, help="the tracker's bias_sigma_px (default: its own; 0: no bias model)"
+    )
+    parser.add_argument(
+        "--min-motion-px", type=float, default=None, help="the tracker's min_motion_px (default: its own; 0: off)"
+    )
+    parser.add_argument("--max-std-mm", type=float, default=None, help="the tracker's max_std_m, in mm")
+    parser.add_argument("--max-std-deg", type=float, default=None, help="the tracker's max_std_deg")
     args = parser.parse_args(argv)
+    options = {"pixel_sigma_px": args.pixel_sigma, "ransac_px": args.ransac_px, "bias_sigma_px": args.bias_px}
+    options |= {"min_motion_px": args.min_motion_px, "max_std_deg": args.max_std_deg}
+    options["max_std_m"] = args.max_std_mm / 1000 if args.max_std_mm is not None else None
+    options = {k: v for k, v in options.items() if v is not None}
     torch.set_num_threads(1)
     t0 = time.perf_counter()
     detector = KeypointDetector.load(args.keypoints)
     print(f"detector {args.keypoints}: trained {detector.info.training}")
     if detector.info.scene == "metaworld":
-        metaworld_table(detector, args.paths)
+        metaworld_table(detector, args.paths, **options)
         print(f"(measured in {time.perf_counter() - t0:.0f} s)")
         return 0
     env = TabletopEnv(detector.info.robot, TASK, image_size=detector.image_size, render_images=False)
     if args.only in (None, "pixels"):
         pixel_error_table(env, detector)
     if args.only != "pixels":
-        options = {"pixel_sigma_px": args.pixel_sigma, "ransac_px": args.ransac_px}
-        sighting = keypoint_sighting(env, detector, **{k: v for k, v in options.items() if v is not None})
+        sighting = keypoint_sighting(env, detector, **options)
         run_tables(env, sighting, args.paths, args.only)
     if args.only in (None, "cost"):
         detector_speed_table(detector, env)

@@ -249,8 +249,9 @@ def cost_table(env: TabletopEnv, sighting: Sighting, own: Camera, policy_dir: Pa
     from geoprop_fk.policy.control import stack_windows
 
     tracker = sighting.tracker(own)
+    tracker.calibrator.min_motion_px = 0.0  # every frame joins: the update's worst case, a fit on a full window
     stream = ExpertStream(env, 0)
-    for _ in range(100):  # a full window
+    for _ in range(100):
         q = stream.next()
         found = sighting.detect(env)
         tracker.observe(q, found.uv_px, found.confidence)
@@ -260,7 +261,9 @@ def cost_table(env: TabletopEnv, sighting: Sighting, own: Camera, policy_dir: Pa
     W, H = sighting.size
     fns: dict[str, Callable[[], object]] = {
         f"detect ({W}x{H})": lambda: sighting.detector(image),
-        "update (window of 100 frames)": lambda: tracker.observe(q, found.uv_px, found.confidence),
+        f"update (fit on a window of {len(tracker.calibrator.frames)} frames)": lambda: tracker.observe(
+            q, found.uv_px, found.confidence
+        ),
         "render the detection image (simulator only)": lambda: sighting.render(env),
     }
     if policy_dir.is_dir():
