@@ -10,6 +10,7 @@ s3, s4]]]) - 4, 5, 8 or 12 values (plumb_bob = 5, rational = 8, thin prism = 12)
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 from functools import lru_cache
@@ -35,23 +36,67 @@ def distort(xy: torch.Tensor, coeffs: Sequence[Coefficient]) -> torch.Tensor:
     """
     if not coeffs:
         return xy
-    c = list(coeffs) + [0.0] * (12 - len(coeffs))
-    k1, k2, p1, p2, k3, k4, k5, k6, s1, s2, s3, s4 = c
-    x, y = xy[..., 0], xy[..., 1]
-    r2 = x * x + y * y
-    r4 = r2 * r2
-    radial = 1 + k1 * r2 + k2 * r4
-    if not _zero(k3):
-        radial = radial + k3 * r4 * r2
-    if not (_zero(k4) and _zero(k5) and _zero(k6)):
-        radial = radial / (1 + k4 * r2 + k5 * r4 + k6 * r4 * r2)
-    xy2 = 2 * x * y
-    xd = x * radial + p1 * xy2 + p2 * (r2 + 2 * x * x)
-    yd = y * radial + p1 * (r2 + 2 * y * y) + p2 * xy2
-    if not (_zero(s1) and _zero(s2) and _zero(s3) and _zero(s4)):
-        xd = xd + s1 * r2 + s2 * r4
-        yd = yd + s3 * r2 + s4 * r4
-    return torch.stack((xd, yd), -1)
+    sq = xy * xy
+    return _distort(xy, sq, sq.sum(-1, keepdim=True), DistortionTerms.of(coeffs, xy))
+
+
+@dataclass(frozen=True)
+class DistortionTerms:
+    """OpenCV's coefficients laid out for :func:`_distort`, which works on (x, y) pairs at once
+    (half the tensor ops of a per-axis form, which matters at batch 1): the radial polynomials'
+    coefficients (None: that polynomial is 1), ``p`` = 2 (p1, p2), ``p_swap`` = (p2, p1) and the
+    thin prism pairs (s1, s3), (s2, s4) (None: no thin prism)."""
+
+    radial: tuple[Coefficient, Coefficient, Coefficient]  # k1, k2, k3
+    rational: tuple[Coefficient, Coefficient, Coefficient] | None  # k4, k5, k6
+    p: torch.Tensor | None
+    p_swap: torch.Tensor | None
+    prism: tuple[torch.Tensor, torch.Tensor] | None
+
+    @staticmethod
+    def of(coeffs: Sequence[Coefficient], like: torch.Tensor) -> DistortionTerms:
+        """Split 4, 5, 8 or 12 coefficients (floats or 0-dim tensors); pairs in ``like``'s dtype
+        and device."""
+        k1, k2, p1, p2, k3, k4, k5, k6, s1, s2, s3, s4 = list(coeffs) + [0.0] * (12 - len(coeffs))
+
+        def pair(a: Coefficient, b: Coefficient) -> torch.Tensor:
+            if isinstance(a, torch.Tensor) or isinstance(b, torch.Tensor):
+                return torch.stack([torch.as_tensor(v, dtype=like.dtype, device=like.device) for v in (a, b)])
+            return torch.tensor([a, b], dtype=like.dtype, device=like.device)
+
+        tangential = not (_zero(p1) and _zero(p2))
+        return DistortionTerms(
+            (k1, k2, k3),
+            None if _zero(k4) and _zero(k5) and _zero(k6) else (k4, k5, k6),
+            pair(2 * p1, 2 * p2) if tangential else None,
+            pair(p2, p1) if tangential else None,
+            None if all(_zero(v) for v in (s1, s2, s3, s4)) else (pair(s1, s3), pair(s2, s4)),
+        )
+
+
+def _polynomial(r2: torch.Tensor, c: tuple[Coefficient, Coefficient, Coefficient]) -> torch.Tensor:
+    """1 + c0 r2 + c1 r2^2 + c2 r2^3 (Horner; a zero float c2 skips its term)."""
+    inner = c[1] if _zero(c[2]) else r2 * c[2] + c[1]
+    return (r2 * inner + c[0]) * r2 + 1.0
+
+
+def _distort(xy: torch.Tensor, sq: torch.Tensor, r2: torch.Tensor, terms: DistortionTerms) -> torch.Tensor:
+    """:func:`distort` given ``sq = xy * xy`` (..., 2) and ``r2`` (..., 1), its sum.
+
+    x_d = x radial + 2 p1 x y + p2 (r2 + 2 x^2), y_d = y radial + p1 (r2 + 2 y^2) + 2 p2 x y
+    (+ s1 r2 + s2 r2^2, s3 r2 + s4 r2^2): per pair, 2 (p1, p2) x y + (p2, p1) (r2 + 2 (x^2, y^2)).
+    """
+    radial = _polynomial(r2, terms.radial)
+    if terms.rational is not None:
+        radial = radial / _polynomial(r2, terms.rational)
+    if terms.p is None:
+        out = xy * radial
+    else:
+        tangential = torch.addcmul((sq * 2.0 + r2) * terms.p_swap, xy.prod(-1, keepdim=True), terms.p)
+        out = torch.addcmul(tangential, xy, radial)
+    if terms.prism is not None:
+        out = out + r2 * terms.prism[0] + r2 * r2 * terms.prism[1]
+    return out
 
 
 def _zero(value: Coefficient) -> bool:
@@ -73,6 +118,8 @@ class ProjectionConstants:
     width: int
     height: int
     max_r2: float = float("inf")  # squared normalised radius where the radial distortion folds over
+    terms: DistortionTerms | None = None  # the coefficients laid out for _distort (None: no distortion)
+    upper: torch.Tensor | None = None  # (W - 0.5, H - 0.5): the image's last pixel edges
 
 
 @lru_cache(maxsize=256)
@@ -111,24 +158,29 @@ def constants_from(
         width,
         height,
         fold_radius2(tuple(dist.detach().tolist())) if dist is not None else float("inf"),
+        DistortionTerms.of(coeffs, K) if coeffs else None,
+        torch.tensor([width - 0.5, height - 0.5], dtype=K.dtype, device=K.device),
     )
 
 
 def project_with(points_world: torch.Tensor, c: ProjectionConstants) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """:func:`project_points` with precomputed constants (the camera's hot path)."""
-    p_cam = points_world @ c.R + c.t
+    p_cam = torch.addmm(c.t, points_world.reshape(-1, 3), c.R).view(*points_world.shape)
     z = p_cam[..., 2]
     in_front = z > MIN_DEPTH
-    # Behind the camera: divide by 1 and zero the ray, so values and gradients stay finite.
-    z_safe = torch.where(in_front, z, torch.ones_like(z))
-    xy = (p_cam[..., :2] / z_safe[..., None]) * in_front[..., None]
-    if c.max_r2 != float("inf"):  # beyond the fold-over radius the distortion model is invalid
-        in_front = in_front & ((xy * xy).sum(-1) <= c.max_r2)
-    xy = distort(xy.clamp(-MAX_TAN, MAX_TAN), c.coeffs)
-    uv = xy * c.focal + c.centre
+    # Behind the camera: divide by inf, so the ray is 0 and so are its gradients (finite values).
+    xy = (p_cam[..., :2] / torch.where(in_front, z, math.inf)[..., None]).clamp(-MAX_TAN, MAX_TAN)
+    if c.terms is not None:
+        sq = xy * xy
+        r2 = sq.sum(-1, keepdim=True)
+        if c.max_r2 != float("inf"):  # beyond the fold-over radius the distortion model is invalid
+            in_front = in_front & (r2[..., 0] <= c.max_r2)
+        xy = _distort(xy, sq, r2, c.terms)
+    uv = torch.addcmul(c.centre, xy, c.focal)
     if not _zero(c.skew):  # cv2.projectPoints ignores skew; calibrateCamera fixes it at 0
         uv = uv + torch.stack((c.skew * xy[..., 1], torch.zeros_like(xy[..., 1])), -1)
-    inside = (uv >= -0.5).all(-1) & (uv[..., 0] <= c.width - 0.5) & (uv[..., 1] <= c.height - 0.5)
+    upper = c.upper if c.upper is not None else uv.new_tensor([c.width - 0.5, c.height - 0.5])
+    inside = ((uv >= -0.5) & (uv <= upper)).all(-1)
     return uv, z, in_front & inside
 
 

@@ -532,11 +532,13 @@ class RobotModel(torch.nn.Module):
             coef.append(qc * self.is_prismatic[:, None])
         # One batched matmul over joints: (Jc, N, C) @ (Jc, C, 16) + A0 -> (Jc, N, 16).
         local = torch.baddbmm(self.A0, torch.stack(coef, -1), self.A_coef).view(-1, qc.shape[1], 4, 4).unbind(0)
+        # torch.bmm, not @: matmul's broadcasting dispatch costs more than a 4x4 product at batch 1
         world: list[torch.Tensor] = []
         for j, parent in enumerate(self._parents):
-            world.append(local[j] if parent < 0 else world[parent] @ local[j])
+            world.append(local[j] if parent < 0 else torch.bmm(world[parent], local[j]))
+        n = qc.shape[1]
         ee = [
-            (world[j] @ self.T_joint_ee[a]) if j >= 0 else self.T_joint_ee[a].expand(qc.shape[1], 4, 4)
+            torch.bmm(world[j], self.T_joint_ee[a].expand(n, 4, 4)) if j >= 0 else self.T_joint_ee[a].expand(n, 4, 4)
             for a, j in enumerate(self._ee_joint)
         ]
         return torch.stack(ee, -3).view(*batch_shape, len(ee), 4, 4)
@@ -557,9 +559,11 @@ class RobotModel(torch.nn.Module):
         T_base = self.T_world_base if T_world_base is None else T_world_base
         if T_base.shape[-2:] != (4, 4):
             raise JointInputError(f"T_world_base must have shape (..., 4, 4), got {tuple(T_base.shape)}")
-        return EEPoses(
-            T_base[..., None, :, :] @ self.base_to_ee(q) if T_base.dim() > 2 else T_base @ self.base_to_ee(q)
-        )
+        T_base_ee = self.base_to_ee(q)
+        if T_base.dim() > 2:
+            return EEPoses(T_base[..., None, :, :] @ T_base_ee)
+        n = T_base_ee.numel() // 16  # one base pose for every row: a bmm (cheaper than @ at batch 1)
+        return EEPoses(torch.bmm(T_base.expand(n, 4, 4), T_base_ee.reshape(n, 4, 4)).view(T_base_ee.shape))
 
     def gripper_opening(self, q: torch.Tensor) -> torch.Tensor:
         """Normalised gripper opening per arm in [0, 1] (1 = open), (..., A); 0 for arms without one."""
