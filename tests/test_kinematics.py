@@ -164,6 +164,19 @@ def test_gradient_wrt_base_pose(rng: torch.Generator) -> None:
     assert torch.allclose(shifted - model(q).position, torch.tensor([0.1, -0.2, 0.3], dtype=torch.float64))
 
 
+def test_set_base_pose_moves_the_ee_and_back(rng: torch.Generator) -> None:
+    """FK skips the base product for an identity base pose: set_base_pose must switch it on and off."""
+    model = RobotModel.from_spec("ur5", dtype=torch.float64)
+    q = model.sample_configurations(3, rng)
+    home = model(q).position
+    T = np.eye(4)
+    T[:3, 3] = [0.5, 0.0, -0.25]
+    model.set_base_pose(T)
+    assert torch.allclose(model(q).position - home, torch.tensor([0.5, 0.0, -0.25], dtype=torch.float64))
+    model.set_base_pose(np.eye(4))
+    assert torch.equal(model(q).position, home)
+
+
 def test_base_pose_from_spec_is_applied(tmp_path: Path, rng: torch.Generator) -> None:
     text = (Path(__file__).parent.parent / "robots" / "ur5.yaml").read_text()
     text = text.replace("arms:", "base_pose: {position: [1.0, 2.0, 3.0], quat_wxyz: [0.0, 0.0, 0.0, 1.0]}\narms:")

@@ -269,6 +269,7 @@ class RobotModel(torch.nn.Module):
         # mimic multipliers/offsets or MJCF joint refs: q_tree = mult * q_user + offset
         self._affine_joint_map = bool(np.any(np.array(mult) != 1.0) or np.any(np.array(offset) != 0.0))
         T_world_base = _base_pose(np.eye(4) if T_world_base is None else T_world_base)
+        self._base_is_identity = bool(np.array_equal(T_world_base, np.eye(4)))  # forward skips the product
         self._masters: dict[str, np.ndarray] = {
             "mimic_mult": np.array(mult, dtype=np.float64),
             "mimic_offset": np.array(offset, dtype=np.float64),
@@ -364,6 +365,7 @@ class RobotModel(torch.nn.Module):
         """Replace the robot's base pose in the world (4x4)."""
         T = _base_pose(T_world_base)
         self._masters["T_world_base"] = T
+        self._base_is_identity = bool(np.array_equal(T, np.eye(4)))
         self.T_world_base = torch.as_tensor(T, dtype=self.dtype, device=self.device)
 
     # ------------------------------------------------------------------ inputs
@@ -541,7 +543,8 @@ class RobotModel(torch.nn.Module):
             torch.bmm(world[j], self.T_joint_ee[a].expand(n, 4, 4)) if j >= 0 else self.T_joint_ee[a].expand(n, 4, 4)
             for a, j in enumerate(self._ee_joint)
         ]
-        return torch.stack(ee, -3).view(*batch_shape, len(ee), 4, 4)
+        stacked = ee[0].unsqueeze(-3) if len(ee) == 1 else torch.stack(ee, -3)  # a view for one arm
+        return stacked.view(*batch_shape, len(ee), 4, 4)
 
     def forward(self, q: torch.Tensor, T_world_base: torch.Tensor | None = None) -> EEPoses:
         """EE poses in the world frame.
@@ -560,6 +563,8 @@ class RobotModel(torch.nn.Module):
         if T_base.shape[-2:] != (4, 4):
             raise JointInputError(f"T_world_base must have shape (..., 4, 4), got {tuple(T_base.shape)}")
         T_base_ee = self.base_to_ee(q)
+        if T_world_base is None and self._base_is_identity:
+            return EEPoses(T_base_ee)
         if T_base.dim() > 2:
             return EEPoses(T_base[..., None, :, :] @ T_base_ee)
         n = T_base_ee.numel() // 16  # one base pose for every row: a bmm (cheaper than @ at batch 1)
