@@ -20,6 +20,7 @@ import torch
 from ..exceptions import CameraError
 from .drift import ExtrinsicDrift
 from .files import CameraFields, camera_fields_from_dict, read_camera_fields, write_camera
+from .mount import CameraMount
 from .projection import DIST_SIZES, ProjectionConstants, constants_from, project_with
 from .transforms import make_T
 
@@ -85,6 +86,9 @@ class Camera:
         width, height: image size in pixels.
         dist: OpenCV distortion coefficients (4, 5, 8 or 12 values) or None.
         name: a label, e.g. the camera's name in the scene.
+        mount: for a camera fixed to a robot link (eye-in-hand), where it sits
+            (:class:`~geoprop_fk.camera.mount.CameraMount`, or its dict); its extrinsics at a joint
+            state come from the link's FK (:meth:`at_link_pose`). None: a camera fixed in the world.
 
     Raises:
         CameraError: malformed K, T_cam_world, distortion or size, or a principal point outside
@@ -99,8 +103,12 @@ class Camera:
         height: int,
         dist: ArrayLike | None = None,
         name: str | None = None,
+        mount: CameraMount | dict[str, Any] | None = None,
     ) -> None:
         self.name = name or "camera"
+        self.mount = CameraMount.from_dict(mount, f"camera {self.name!r}") if isinstance(mount, dict) else mount
+        if self.mount is not None and not isinstance(self.mount, CameraMount):
+            raise CameraError(f"camera {self.name!r}: mount must be a CameraMount or its dict, got {mount!r}")
         if not (isinstance(width, (int, np.integer)) and isinstance(height, (int, np.integer))):
             raise CameraError(f"camera {self.name!r}: width and height must be integers, got {width!r}, {height!r}")
         if width <= 0 or height <= 0:
@@ -233,7 +241,7 @@ class Camera:
 
     # ------------------------------------------------------------------ image transforms
     def _with(self, K: np.ndarray | torch.Tensor, width: int, height: int, T: ArrayLike | None = None) -> Camera:
-        return Camera(K, self._T_cam_world if T is None else T, width, height, self.dist, self.name)
+        return Camera(K, self._T_cam_world if T is None else T, width, height, self.dist, self.name, self.mount)
 
     def resized(self, width: int, height: int) -> Camera:
         """The camera of the image resized (stretched) to ``width x height``.
@@ -287,8 +295,33 @@ class Camera:
         return self._with(self.K, self.width, self.height, T_cam_world)
 
     def intrinsics_only(self) -> Camera:
-        """Same intrinsics and distortion, no extrinsics."""
-        return Camera(self.K, None, self.width, self.height, self.dist, self.name)
+        """Same intrinsics, distortion and mount, no extrinsics."""
+        return Camera(self.K, None, self.width, self.height, self.dist, self.name, self.mount)
+
+    def mounted(self, link: str, T_link_cam: ArrayLike) -> Camera:
+        """The same camera fixed to robot link ``link`` at ``T_link_cam`` (4, 4), its pose (OpenCV
+        axes) in the link's frame; the extrinsics stay until :meth:`at_link_pose` replaces them."""
+        T = T_link_cam.detach().cpu().numpy() if isinstance(T_link_cam, torch.Tensor) else T_link_cam
+        return Camera(self.K, self._T_cam_world, self.width, self.height, self.dist, self.name, CameraMount(link, T))
+
+    def at_link_pose(self, T_world_link: ArrayLike) -> Camera:
+        """A mounted camera with the extrinsics of its link at pose ``T_world_link`` (4, 4) (from
+        FK: ``robot.link_model([camera.mount.link])(q).matrix[..., 0, :, :]``). A tensor that
+        requires grad keeps the camera differentiable w.r.t. it (and so w.r.t. the joint values).
+
+        Raises:
+            CameraError: the camera has no mount, or the pose is not (4, 4).
+        """
+        if self.mount is None:
+            raise CameraError(f"camera {self.name!r} is fixed in the world (no mount): it has no link pose to follow")
+        T = (
+            torch.as_tensor(np.asarray(T_world_link, dtype=np.float64))
+            if not isinstance(T_world_link, torch.Tensor)
+            else T_world_link
+        )
+        if T.shape != (4, 4):
+            raise CameraError(f"camera {self.name!r}: at_link_pose needs one link pose (4, 4), got {tuple(T.shape)}")
+        return self.with_extrinsics(self.mount.T_cam_world(T.double()))
 
     def perturbed(
         self,
@@ -366,7 +399,7 @@ class Camera:
             "K": self.K.detach().tolist(),
             "dist": self.dist.detach().tolist() if self.dist is not None else [],
             "T_cam_world": self._T_cam_world.detach().tolist() if self._T_cam_world is not None else None,
-        }
+        } | ({"mount": self.mount.to_dict()} if self.mount is not None else {})
 
     def allclose(self, other: Camera, atol: float = 1e-12) -> bool:
         """Same size and parameters within ``atol`` (missing distortion terms count as zeros)."""
@@ -381,13 +414,15 @@ class Camera:
             return torch.nn.functional.pad(d, (0, 12 - d.numel()))
 
         same_T = not self.has_extrinsics or close(self.T_cam_world, other.T_cam_world)
-        return close(self.K, other.K) and same_T and close(dist12(self), dist12(other))
+        same_mount = self.mount.allclose(other.mount, atol) if self.mount is not None else other.mount is None
+        return close(self.K, other.K) and same_T and close(dist12(self), dist12(other)) and same_mount
 
     def __repr__(self) -> str:
         return (
             f"Camera(name={self.name!r}, {self.width}x{self.height}, fx={self.fx:.2f}, fy={self.fy:.2f}, "
             f"cx={self.cx:.2f}, cy={self.cy:.2f}, dist={'none' if self.dist is None else self.dist.numel()}"
-            f"{'' if self.has_extrinsics else ', intrinsics only'})"
+            f"{'' if self.has_extrinsics else ', intrinsics only'}"
+            f"{'' if self.mount is None else f', mounted on {self.mount.link!r}'})"
         )
 
 

@@ -9,7 +9,9 @@
   when known, live beside it in ``<stem>.extrinsics.yaml`` (``T_cam_world``: 4x4 list of rows,
   ``parent_frame``, ``child_frame``).
 - JSON (``"format": "geoprop-camera/1"``): ``name``, ``width``, ``height``, ``K``, ``dist``,
-  ``T_cam_world`` (``null`` for intrinsics only) - the dict of :meth:`Camera.to_dict`.
+  ``T_cam_world`` (``null`` for intrinsics only) and, for a camera fixed to a robot link
+  (eye-in-hand), ``mount: {link, T_link_cam}`` - the dict of :meth:`Camera.to_dict`. Only JSON
+  carries a mount: the OpenCV and ROS writers refuse a mounted camera.
 
 A file without extrinsics gives an intrinsics-only camera (``camera.has_extrinsics`` is False).
 
@@ -28,6 +30,7 @@ import yaml
 
 from ..atomic_files import write_file_atomically, write_json_atomically, write_text_atomically
 from ..exceptions import CameraError
+from .mount import CameraMount
 
 if TYPE_CHECKING:
     from .camera import Camera
@@ -97,7 +100,8 @@ def _fields(
 ) -> CameraFields:
     """The camera fields of ``data``, whose keys for them are the arguments (ours, or OpenCV's)."""
     T = data.get("T_cam_world")
-    return dict(
+    extra = {"mount": CameraMount.from_dict(data["mount"], str(source))} if data.get("mount") is not None else {}
+    return extra | dict(
         K=_matrix(_need(data, K, source), (3, 3), K, source),
         T_cam_world=None if T is None else _matrix(T, (4, 4), "T_cam_world", source),
         width=_size(data, width, source),
@@ -302,5 +306,10 @@ def write_camera(camera: Camera, path: str | Path, fmt: str | None = None) -> Pa
     writers = {"json": _write_json, "opencv": _write_opencv, "ros": _write_ros}
     if fmt not in writers:
         raise CameraError(f"unknown camera file format {fmt!r} for {path}; use one of {sorted(writers)}")
+    if camera.mount is not None and fmt != "json":
+        raise CameraError(
+            f"camera {camera.name!r} is mounted on {camera.mount.link!r}: only JSON camera files carry a mount; "
+            f"write {path.with_suffix('.json')} instead of the {fmt} format"
+        )
     writers[fmt](camera, path)
     return path

@@ -12,6 +12,7 @@ import numpy as np
 import torch
 
 from ..camera import Camera, look_at
+from ..camera.transforms import invert_T
 from ..kinematics import RobotModel
 from .render import fast_renderer
 from .scene import mujoco_camera_quat
@@ -152,3 +153,73 @@ def metaworld_ee_pixel_error(
         return float(np.linalg.norm(uv - centroid))
     finally:
         env.close()
+
+
+#: The wrist camera of :func:`mounted_camera_check`: 6 cm beside the Panda's hand axis, 2 cm
+#: along it, looking along the gripper at a point 30 cm ahead (a D405-style eye-in-hand view).
+PANDA_WRIST_T_LINK_CAM = invert_T(look_at([0.06, 0.0, 0.02], [0.0, 0.0, 0.3], [1.0, 0.0, 0.0]))
+
+
+def mounted_camera_check(
+    configurations: np.ndarray,
+    link: str = "panda_hand",
+    T_link_cam: np.ndarray = PANDA_WRIST_T_LINK_CAM,
+    size: tuple[int, int] = (224, 224),
+    fovy_deg: float = 70.0,
+    n_markers: int = 16,
+    radius_m: float = 0.008,
+    seed: int = 4,
+) -> list[np.ndarray]:
+    """A camera fixed to the Panda's ``link`` (a MuJoCo camera in that body) against our model of
+    it: MuJoCo's intrinsics, ``Camera.mounted(link, T_link_cam)`` and our FK of the link at each
+    joint state of ``configurations`` (C, J). Small spheres (sites) on and above the table are
+    rendered alone (nothing occludes them) and their segmentation centroids compared with their
+    projections. Returns per configuration the pixel errors (M_c,) of the spheres wholly in view."""
+    import mujoco
+
+    robot = RobotModel.from_spec("panda", dtype=torch.float64)
+    spec = mujoco.MjSpec.from_string(urdf_to_mujoco_xml(robot.spec.description_path))
+    T_cam_link = invert_T(np.asarray(T_link_cam, dtype=np.float64))
+    spec.body(link).add_camera(
+        name="wrist", pos=T_link_cam[:3, 3].tolist(), quat=mujoco_camera_quat(T_cam_link).tolist(), fovy=fovy_deg
+    )
+    rng = np.random.default_rng(seed)
+    markers = rng.uniform([0.3, -0.25, 0.0], [0.75, 0.25, 0.2], (n_markers, 3))
+    sphere = mujoco.mjtGeom.mjGEOM_SPHERE
+    for i, p in enumerate(markers):
+        spec.worldbody.add_site(name=f"marker{i}", type=sphere, size=[radius_m, 0, 0], pos=p.tolist(), group=4)
+    spec.worldbody.add_light(pos=[0, 0, 3])
+    model = spec.compile()
+    data = mujoco.MjData(model)
+    site_ids = [model.site(f"marker{i}").id for i in range(n_markers)]
+    opt = mujoco.MjvOption()
+    opt.geomgroup[:] = 0
+    opt.sitegroup[:] = 0
+    opt.sitegroup[5] = 1
+    links = robot.link_model([link])
+    W, H = size
+    renderer = fast_renderer(model, H, W)
+    renderer.enable_segmentation_rendering()
+    errors = []
+    try:
+        for q in np.asarray(configurations, dtype=np.float64):
+            for name, value in zip(robot.joint_names, q.tolist(), strict=True):
+                data.qpos[model.joint(name).qposadr[0]] = value
+            mujoco.mj_forward(model, data)
+            intrinsics = Camera.from_mujoco(model, data, "wrist", W, H)
+            camera = intrinsics.mounted(link, T_link_cam).at_link_pose(links(torch.as_tensor(q)).matrix[0])
+            uv, _, visible = camera.project(markers)
+            seen = []
+            for k, site in enumerate(site_ids):
+                model.site_group[site] = 5  # this sphere alone: the others would hide parts of it
+                renderer.update_scene(data, camera="wrist", scene_option=opt)
+                seg = renderer.render()
+                model.site_group[site] = 4
+                ys, xs = np.nonzero((seg[..., 0] == site) & (seg[..., 1] == int(mujoco.mjtObj.mjOBJ_SITE)))
+                touches_edge = len(xs) and (min(xs.min(), ys.min()) == 0 or xs.max() == W - 1 or ys.max() == H - 1)
+                if visible[k] and len(xs) >= 4 and not touches_edge:  # a clipped disc's centroid is biased
+                    seen.append(float(np.hypot(xs.mean() - uv[k, 0], ys.mean() - uv[k, 1])))
+            errors.append(np.array(seen))
+    finally:
+        renderer.close()
+    return errors
