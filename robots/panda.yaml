@@ -13,5 +13,8 @@ arms:
 # marker a scene built with marker=True carries is set here: 5 cm (DICT_4X4_50 id 0) on a plate
 # in front of the hand, facing along the TCP's x axis (the front camera in the tool-down pose);
 # marker x = -TCP y, marker y = -TCP z (up when the tool points down).
+# The wrist camera (TabletopEnv(wrist_camera=True)): fixed to panda_hand, 6 cm beside its axis and
+# 2 cm along it, looking along the gripper at a point 30 cm ahead (eye/target/up in the hand's frame).
 tabletop:
   marker: {size_m: 0.05, position: [0.045, 0.0, -0.075], quat_wxyz: [0.5, -0.5, 0.5, -0.5], dictionary: DICT_4X4_50, id: 0}
+  wrist_camera: {link: panda_hand, eye: [0.06, 0.0, 0.02], target: [0.0, 0.0, 0.3], up: [1.0, 0.0, 0.0], fovy_deg: 70.0}

@@ -14,9 +14,11 @@ from geoprop_fk.camera import Camera, CameraMount, mounted_T_cam_world
 from geoprop_fk.camera.transforms import invert_T, make_T, rotation_about_axis
 from geoprop_fk.exceptions import CameraError
 from geoprop_fk.kinematics import RobotModel
-from geoprop_fk.sim.marker_check import PANDA_WRIST_T_LINK_CAM, mounted_camera_check
+from geoprop_fk.sim.marker_check import mounted_camera_check
+from geoprop_fk.sim.scene import tabletop_layout
 
 K = np.array([[200.0, 0.0, 111.5], [0.0, 200.0, 111.5], [0.0, 0.0, 1.0]])
+PANDA_WRIST_T_LINK_CAM = tabletop_layout("panda").wrist_camera.T_link_cam  # robots/panda.yaml's
 
 
 @pytest.fixture(scope="module")
@@ -99,3 +101,41 @@ def test_bad_mounts_are_refused_with_what_was_wrong(tmp_path: Path) -> None:
     data["mount"] = {"link": "panda_hand", "T_link_cam": [[1.0, 0.0], [0.0, 1.0]]}
     with pytest.raises(CameraError, match=r"wrist.json: .*4x4"):
         Camera.from_dict(data, "wrist.json")
+
+
+def test_the_tabletops_wrist_camera_follows_the_hand_and_is_rendered_every_step(panda: RobotModel) -> None:
+    from geoprop_fk.sim.tabletop import TabletopEnv
+
+    env = TabletopEnv("panda", "press_button", image_size=(64, 64), wrist_camera=True)
+    try:
+        obs, info = env.reset(seed=0)
+        assert set(obs["images"]) == {"front", "side", "wrist"} and obs["images"]["wrist"].shape == (64, 64, 3)
+        hand = panda.link_model(["panda_hand"])
+        rng = np.random.default_rng(5)
+        extrinsics = []
+        for _ in range(4):
+            camera = info["cameras"]["wrist"]
+            assert camera.mount is not None and camera.mount.link == "panda_hand"
+            from_fk = camera.at_link_pose(hand(torch.as_tensor(env.qpos)).matrix[0])  # ours, from the joint state
+            np.testing.assert_allclose(from_fk.T_cam_world.numpy(), camera.T_cam_world.numpy(), atol=1e-6)
+            extrinsics.append(camera.T_cam_world.numpy())
+            target = env.qpos + np.r_[rng.uniform(-0.15, 0.15, 7), 0.0]
+            obs, _, _, _, info = env.step(target)
+        assert np.abs(extrinsics[0] - extrinsics[-1]).max() > 1e-3  # it moved with the hand
+        assert np.array_equal(env.camera("front").T_cam_world, info["cameras"]["front"].T_cam_world)
+        with pytest.raises(Exception, match="mounted on 'panda_hand': it moves with the robot"):
+            env.move_camera("wrist", np.eye(4))
+    finally:
+        env.close()
+    with pytest.raises(Exception, match="has no wrist camera: add tabletop.wrist_camera"):
+        TabletopEnv("so101", "press_button", render_images=False, wrist_camera=True)
+
+
+def test_a_wrist_camera_in_a_spec_must_name_its_link(tmp_path: Path) -> None:
+    from geoprop_fk.exceptions import RobotSpecError
+
+    text = (Path(__file__).parent.parent / "robots" / "panda.yaml").read_text()
+    assert "wrist_camera: {link: panda_hand, " in text
+    (tmp_path / "panda_nolink.yaml").write_text(text.replace("wrist_camera: {link: panda_hand, ", "wrist_camera: {"))
+    with pytest.raises(RobotSpecError, match="tabletop.wrist_camera needs the link it is mounted on"):
+        tabletop_layout(str(tmp_path / "panda_nolink.yaml"))

@@ -208,8 +208,9 @@ def test_panda_layout_is_the_default_and_so101_cameras_frame_its_workspace() -> 
     from geoprop_fk.sim.scene import DEFAULT_CAMERAS, TabletopLayout, tabletop_cameras, tabletop_layout
     from geoprop_fk.sim.tasks import WORKSPACE_X, WORKSPACE_Y
 
-    panda_layout = tabletop_layout("panda")  # the default layout, with the marker robots/panda.yaml places
-    assert panda_layout.marker is not None and replace(panda_layout, marker=None) == TabletopLayout()
+    panda_layout = tabletop_layout("panda")  # the default layout, with the marker and wrist camera of robots/panda.yaml
+    assert panda_layout.marker is not None and panda_layout.wrist_camera is not None
+    assert replace(panda_layout, marker=None, wrist_camera=None) == TabletopLayout()
     assert tabletop_cameras("panda") == DEFAULT_CAMERAS
     assert (TabletopLayout().workspace_x, TabletopLayout().workspace_y) == (WORKSPACE_X, WORKSPACE_Y)
     so101, panda = tabletop_layout("so101"), TabletopLayout()

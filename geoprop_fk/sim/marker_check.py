@@ -155,28 +155,29 @@ def metaworld_ee_pixel_error(
         env.close()
 
 
-#: The wrist camera of :func:`mounted_camera_check`: 6 cm beside the Panda's hand axis, 2 cm
-#: along it, looking along the gripper at a point 30 cm ahead (a D405-style eye-in-hand view).
-PANDA_WRIST_T_LINK_CAM = invert_T(look_at([0.06, 0.0, 0.02], [0.0, 0.0, 0.3], [1.0, 0.0, 0.0]))
-
-
 def mounted_camera_check(
     configurations: np.ndarray,
-    link: str = "panda_hand",
-    T_link_cam: np.ndarray = PANDA_WRIST_T_LINK_CAM,
+    link: str | None = None,
+    T_link_cam: np.ndarray | None = None,
     size: tuple[int, int] = (224, 224),
-    fovy_deg: float = 70.0,
+    fovy_deg: float | None = None,
     n_markers: int = 16,
     radius_m: float = 0.008,
     seed: int = 4,
 ) -> list[np.ndarray]:
-    """A camera fixed to the Panda's ``link`` (a MuJoCo camera in that body) against our model of
-    it: MuJoCo's intrinsics, ``Camera.mounted(link, T_link_cam)`` and our FK of the link at each
+    """A camera fixed to the Panda's ``link`` (a MuJoCo camera in that body; default: the
+    Panda's tabletop wrist camera, robots/panda.yaml) against our model of it: MuJoCo's intrinsics, ``Camera.mounted(link, T_link_cam)`` and our FK of the link at each
     joint state of ``configurations`` (C, J). Small spheres (sites) on and above the table are
     rendered alone (nothing occludes them) and their segmentation centroids compared with their
     projections. Returns per configuration the pixel errors (M_c,) of the spheres wholly in view."""
     import mujoco
 
+    from .scene import tabletop_layout
+
+    wrist = tabletop_layout("panda").wrist_camera
+    link = link or wrist.link
+    T_link_cam = wrist.T_link_cam if T_link_cam is None else np.asarray(T_link_cam, dtype=np.float64)
+    fovy_deg = wrist.fovy_deg if fovy_deg is None else fovy_deg
     robot = RobotModel.from_spec("panda", dtype=torch.float64)
     spec = mujoco.MjSpec.from_string(urdf_to_mujoco_xml(robot.spec.description_path))
     T_cam_link = invert_T(np.asarray(T_link_cam, dtype=np.float64))

@@ -26,6 +26,7 @@ import numpy as np
 import yaml
 
 from ..camera import look_at
+from ..camera.transforms import invert_T
 from ..exceptions import RobotSpecError
 from ..kinematics import RobotModel, load_spec
 from ..markers import ArucoMarker
@@ -49,11 +50,20 @@ def mujoco_camera_quat(T_cam_world: np.ndarray) -> np.ndarray:
 
 @dataclass(frozen=True)
 class CameraSpec:
-    """A fixed camera: position, look-at target (world) and vertical field of view."""
+    """A camera: position, look-at target and vertical field of view; fixed in the world, or with
+    ``link`` fixed to that robot link (eye-in-hand), ``eye`` and ``target`` then in the link's
+    frame. ``up``: the direction the image's top points towards (look_at's)."""
 
     eye: tuple[float, float, float]
     target: tuple[float, float, float]
     fovy_deg: float = 50.0
+    link: str | None = None
+    up: tuple[float, float, float] = (0.0, 0.0, 1.0)
+
+    @property
+    def T_link_cam(self) -> np.ndarray:
+        """(4, 4) the camera's pose (OpenCV axes) in its link's frame (or the world's)."""
+        return invert_T(look_at(self.eye, self.target, self.up))
 
 
 DEFAULT_CAMERAS = {
@@ -80,6 +90,8 @@ class TabletopLayout:
             Panda's workspace).
         marker: the ArUco marker a scene built with ``marker=True`` puts on the gripper (None:
             the robot has none; robots/panda.yaml places one on the hand's front face).
+        wrist_camera: the eye-in-hand camera a scene built with ``wrist_camera=True`` has,
+            ``CameraSpec.link`` its mount (None: the robot has none).
     """
 
     workspace_x: tuple[float, float] = (0.42, 0.62)
@@ -90,6 +102,7 @@ class TabletopLayout:
     down_yaw_deg: float = 0.0
     cameras: dict[str, CameraSpec] | None = None
     marker: ArucoMarker | None = None
+    wrist_camera: CameraSpec | None = None
 
     @property
     def camera_specs(self) -> dict[str, CameraSpec]:
@@ -109,12 +122,20 @@ def _vector(value: Any, n: int, what: str) -> tuple[float, ...]:
     return tuple(float(v) for v in value)
 
 
-def _camera_from_section(name: str, section: Any, where: str) -> CameraSpec:
-    what = f"{where}: tabletop.cameras.{name}"
-    if not isinstance(section, dict) or not {"eye", "target"} <= set(section) <= {"eye", "target", "fovy_deg"}:
-        raise RobotSpecError(f"{what} must be {{eye: [x, y, z], target: [x, y, z], fovy_deg: deg}}, got {section!r}")
+def _camera_from_section(name: str, section: Any, where: str, what: str | None = None) -> CameraSpec:
+    what = what or f"{where}: tabletop.cameras.{name}"
+    keys = {"eye", "target", "fovy_deg", "link", "up"}
+    if not isinstance(section, dict) or not {"eye", "target"} <= set(section) <= keys:
+        raise RobotSpecError(
+            f"{what} must be {{eye: [x, y, z], target: [x, y, z], fovy_deg: deg, link: name, up: [x, y, z]}} "
+            f"(link and up optional), got {section!r}"
+        )
     eye, target = _vector(section["eye"], 3, f"{what}.eye"), _vector(section["target"], 3, f"{what}.target")
-    return CameraSpec(eye, target, float(section.get("fovy_deg", 50.0)))  # type: ignore[arg-type]
+    up = _vector(section.get("up", [0.0, 0.0, 1.0]), 3, f"{what}.up")
+    link = section.get("link")
+    if link is not None and not (isinstance(link, str) and link):
+        raise RobotSpecError(f"{what}.link must be the name of a robot link, got {link!r}")
+    return CameraSpec(eye, target, float(section.get("fovy_deg", 50.0)), link, up)  # type: ignore[arg-type]
 
 
 def _layout_from_section(section: Any, where: str) -> TabletopLayout:
@@ -138,6 +159,10 @@ def _layout_from_section(section: Any, where: str) -> TabletopLayout:
             values[key] = {str(n): _camera_from_section(str(n), c, where) for n, c in value.items()}
         elif key == "marker":
             values[key] = ArucoMarker.from_dict(value, f"{where}: tabletop.marker")
+        elif key == "wrist_camera":
+            values[key] = _camera_from_section("wrist", value, where, f"{where}: tabletop.wrist_camera")
+            if values[key].link is None:
+                raise RobotSpecError(f"{where}: tabletop.wrist_camera needs the link it is mounted on (link: name)")
         else:
             values[key] = float(value)
     return TabletopLayout(**values)
@@ -258,8 +283,9 @@ def add_world(spec: mujoco.MjSpec, cameras: dict[str, CameraSpec]) -> None:
         direction = -np.asarray(pos) / np.linalg.norm(pos)
         world.add_light(pos=pos, dir=direction, diffuse=[diffuse] * 3, castshadow=False)
     for name, cam in cameras.items():
-        quat = mujoco_camera_quat(look_at(cam.eye, cam.target)).tolist()
-        world.add_camera(name=name, pos=list(cam.eye), quat=quat, fovy=cam.fovy_deg)
+        parent = world if cam.link is None else spec.body(cam.link)
+        quat = mujoco_camera_quat(look_at(cam.eye, cam.target, cam.up)).tolist()
+        parent.add_camera(name=name, pos=list(cam.eye), quat=quat, fovy=cam.fovy_deg)
 
 
 DISTRACTOR_PARKED = (0.0, 0.0, -5.0)  # below the floor: out of every camera's view

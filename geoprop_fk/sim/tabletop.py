@@ -48,6 +48,9 @@ class TabletopEnv(gym.Env):
         marker: put the layout's ArUco marker (the spec's ``tabletop.marker``) on the gripper.
         distractors: visual-only boxes parked out of view (:func:`~geoprop_fk.sim.scene.add_distractors`),
             for randomised renders.
+        wrist_camera: add the layout's eye-in-hand camera (the spec's ``tabletop.wrist_camera``)
+            as camera ``wrist``; rendered every step like the others, its calibration
+            (:meth:`camera`) follows the hand and carries its mount.
     """
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 20}
@@ -64,6 +67,7 @@ class TabletopEnv(gym.Env):
         action_limit_margin: float = 0.1,
         marker: bool = False,
         distractors: int = 0,
+        wrist_camera: bool = False,
     ) -> None:
         super().__init__()
         self.task: Task = make_task(task)
@@ -73,7 +77,17 @@ class TabletopEnv(gym.Env):
                 f"robot {robot!r} has no marker: add tabletop.marker to its spec (robots/panda.yaml has one)"
             )
         self.marker = self.layout.marker if marker else None
-        cameras = cameras or self.layout.camera_specs
+        cameras = dict(cameras or self.layout.camera_specs)
+        if wrist_camera:
+            if self.layout.wrist_camera is None:
+                raise GeoPropError(
+                    f"robot {robot!r} has no wrist camera: add tabletop.wrist_camera to its spec "
+                    "(robots/panda.yaml has one)"
+                )
+            if "wrist" in cameras:
+                raise GeoPropError(f"wrist_camera=True adds camera 'wrist', but cameras has one: {sorted(cameras)}")
+            cameras["wrist"] = self.layout.wrist_camera
+        self._mounts = {n: spec for n, spec in cameras.items() if spec.link is not None}
         spec, self.robot = build_scene(robot, cameras, marker=self.marker, distractors=distractors)
         self.task.workspace = (self.layout.workspace_x, self.layout.workspace_y)
         self.task.build(spec)
@@ -85,7 +99,7 @@ class TabletopEnv(gym.Env):
         mujoco.mj_forward(self.model, self.data)  # camera poses are valid from here on
         self.info = scene_info(self.model, self.robot, list(cameras))
         self.image_size = (int(image_size[0]), int(image_size[1]))
-        # The cameras are fixed in the world: calibrate them once, not at every step.
+        # Cameras fixed in the world are calibrated once, not at every step; mounted ones on request.
         self._cameras = {n: Camera.from_mujoco(self.model, self.data, n, *self.image_size) for n in cameras}
         self.render_images = render_images
         self.control_substeps = control_substeps
@@ -111,18 +125,25 @@ class TabletopEnv(gym.Env):
 
     # ------------------------------------------------------------------ cameras
     def camera(self, name: str | None = None) -> Camera:
-        """Calibration of camera ``name`` for images of ``image_size``."""
-        return self._cameras[name or self.info.camera_names[0]]
+        """Calibration of camera ``name`` for images of ``image_size`` (a mounted camera's: at the
+        current state, with its mount)."""
+        name = name or self.info.camera_names[0]
+        mount = self._mounts.get(name)
+        if mount is None:
+            return self._cameras[name]
+        return Camera.from_mujoco(self.model, self.data, name, *self.image_size).mounted(mount.link, mount.T_link_cam)
 
     @property
     def cameras(self) -> dict[str, Camera]:
-        return dict(self._cameras)
+        return {n: self.camera(n) for n in self._cameras}
 
     def move_camera(self, name: str, T_cam_world: np.ndarray | torch.Tensor) -> Camera:
         """Move the rendered camera ``name`` to ``T_cam_world`` (4, 4), OpenCV convention (someone
         knocked it); returns its new calibration, which :meth:`camera` reports from now on."""
         if name not in self._cameras:
             raise GeoPropError(f"the scene has no camera {name!r}; cameras: {sorted(self._cameras)}")
+        if name in self._mounts:
+            raise GeoPropError(f"camera {name!r} is mounted on {self._mounts[name].link!r}: it moves with the robot")
         T = torch.as_tensor(T_cam_world).detach().double().numpy()
         if T.shape != (4, 4):
             raise GeoPropError(f"T_cam_world must be (4, 4), got {T.shape}")
@@ -208,8 +229,12 @@ class TabletopEnv(gym.Env):
         self.data.ctrl[self.info.actuator_ids] = action
         mujoco.mj_step(self.model, self.data, nstep=self.control_substeps)
         # mj_step leaves the body poses (xpos, xquat) at the state before its last integration:
-        # recompute them, so the observation's ee_pos and the success test see the new qpos
+        # recompute them, so the observation's ee_pos and the success test see the new qpos, and
+        # the cameras' (mj_kinematics leaves them), so a mounted camera's calibration does too
         mujoco.mj_kinematics(self.model, self.data)
+        if self._mounts:
+            mujoco.mj_comPos(self.model, self.data)
+            mujoco.mj_camlight(self.model, self.data)
         self._steps += 1
         info = self._info()
         terminated = info["success"]
