@@ -158,9 +158,12 @@ def test_bad_options_give_one_line_before_any_work(tmp_path: Path, capsys: pytes
     assert not (tmp_path / "r").exists()  # nothing rendered
 
 
-def test_render_shows_progress(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
+@pytest.mark.parametrize("kind", ["handeye", "eye-in-hand"])
+def test_render_shows_progress(tmp_path: Path, capsys: pytest.CaptureFixture, kind: str) -> None:
     out = tmp_path / "he"
-    assert main(["calibrate", "render", "--kind", "handeye", "--out", str(out), "--views", "3"]) == 0
+    assert main(["calibrate", "render", "--kind", kind, "--out", str(out), "--views", "3"]) == 0
     captured = capsys.readouterr()
-    assert "render handeye views" in captured.err and "rendered 3 views" in captured.out
+    assert f"render {kind} views" in captured.err and "rendered 3 views" in captured.out
     assert len(json.loads((out / "joints.json").read_text())["q"]) == 3
+    truth = json.loads((out / "truth.json").read_text())
+    assert truth["kind"] == kind and ("T_link_cam" in truth) == (kind == "eye-in-hand")

@@ -199,3 +199,51 @@ def test_cli_shuffled_joints_write_nothing(
     argv = ["calibrate", "handeye", "--images", str(he_capture.folder), "--joints", str(joints), "--quiet"]
     assert main([*argv, "--intrinsics", str(intr), *ARGS_BOARD, "--out", str(out)]) == 2
     assert "check the joint order" in capsys.readouterr().err and not out.exists()
+
+
+@pytest.fixture(scope="module")
+def eih_capture(tmp_path_factory: pytest.TempPathFactory) -> Capture:
+    return render_capture(tmp_path_factory.mktemp("eih"), "eye-in-hand", 10, seed=5)
+
+
+def mount_errors(camera: Camera, truth_folder: Path) -> tuple[float, float]:
+    """(mm, deg) of the camera's mount (pose in the EE link's frame) against the session's truth."""
+    truth = json.loads((truth_folder / "truth.json").read_text())
+    assert camera.mount is not None and camera.mount.link == truth["link"]
+    T, T_true = camera.mount.T_link_cam, np.array(truth["T_link_cam"])
+    return 1000 * float(np.linalg.norm(T[:3, 3] - T_true[:3, 3])), rotation_angle_deg(T[:3, :3].T @ T_true[:3, :3])
+
+
+def test_eye_in_hand_recovers_a_rendered_sessions_mount(eih_capture: Capture, robot: RobotModel) -> None:
+    """Camera on the hand, board on the table: OpenCV's calibrateHandEye, then our refinement on
+    the board corners' reprojection (the session's own intrinsics)."""
+    found = [detect_corners(read_image(p), BOARD) for p in eih_capture.images]
+    keep = [i for i, f in enumerate(found) if f is not None]
+    assert len(keep) >= 8  # the rendering keeps the fingers off the board
+    corners, ids = [found[i][0] for i in keep], [found[i][1] for i in keep]
+    intrinsics = eih_capture.camera.intrinsics_only()
+    result = hand_eye_from_detections(intrinsics, robot, eih_capture.q[keep], corners, ids, BOARD, eye_in_hand=True)
+    mm, deg = mount_errors(result.camera, eih_capture.folder)
+    mm_cv, deg_cv = mount_errors(result.opencv_camera, eih_capture.folder)
+    assert mm < 0.3 and deg < 0.03, (mm, deg)
+    assert mm <= mm_cv and result.rms_px_refined <= result.rms_px_opencv and result.rms_px_refined < 0.2
+    assert not result.camera.has_extrinsics and "panda_hand_tcp frame" in result.report()
+    truth = json.loads((eih_capture.folder / "truth.json").read_text())
+    np.testing.assert_allclose(
+        result.T_ee_board, np.array(truth["T_world_board"]), atol=1e-3
+    )  # the board, in the base frame
+    with pytest.raises(CalibrationError, match="eye-to-hand only"):
+        hand_eye_from_detections(
+            intrinsics, robot, eih_capture.q[keep], corners, ids, BOARD, eye_in_hand=True, intrinsics_session=object()
+        )
+
+
+def test_cli_handeye_eye_in_hand_writes_a_mounted_camera(tmp_path: Path, eih_capture: Capture) -> None:
+    intrinsics = Camera(eih_capture.camera.K, None, 640, 480, name="wrist").save(tmp_path / "wrist_intrinsics.yaml")
+    out = tmp_path / "wrist.json"
+    argv = ["calibrate", "handeye", "--eye-in-hand", "--images", str(eih_capture.folder)]
+    argv += ["--joints", str(eih_capture.folder / "joints.json"), *ARGS_BOARD, "--out", str(out), "--quiet"]
+    assert main([*argv, "--intrinsics", str(intrinsics), "--png", str(tmp_path / "view.png")]) == 0
+    mm, deg = mount_errors(Camera.from_file(out), eih_capture.folder)
+    assert mm < 0.3 and deg < 0.03 and (tmp_path / "view.png").is_file()
+    assert main([*argv, "--intrinsics-images", str(eih_capture.folder)]) == 2  # refused before any work

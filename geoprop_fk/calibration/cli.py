@@ -55,7 +55,11 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     intr.add_argument("--png", default=None, help="write detected/reprojected corners of the worst view")
     intr.set_defaults(func=_intrinsics)
 
-    he = command("handeye", "eye-to-hand extrinsics: board on the gripper, camera fixed")
+    he = command(
+        "handeye",
+        "hand-eye extrinsics: eye-to-hand (board on the gripper, camera fixed) or --eye-in-hand (camera on the "
+        "gripper, board fixed)",
+    )
     he.add_argument("--images", required=True, help="folder of board images (sorted by name)")
     he.add_argument(
         "--joints",
@@ -79,6 +83,12 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     he.add_argument("--no-refine", action="store_true", help="OpenCV's calibrateHandEye only")
     he.add_argument(
         "--refine-intrinsics", action="store_true", help="also refine fx, fy, cx, cy from the hand-eye views alone"
+    )
+    he.add_argument(
+        "--eye-in-hand",
+        action="store_true",
+        help="the camera is on the gripper and the board fixed in the robot's base frame: the camera file written "
+        "is mounted on the robot's EE link (its extrinsics follow FK)",
     )
     he.add_argument("--png", default=None, help="write detected vs FK-reprojected corners of one view")
     he.add_argument("--quiet", action="store_true", help="no progress output")
@@ -148,7 +158,12 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     tr.set_defaults(func=_track)
 
     ren = command("render", "render a capture session in the simulator (with ground truth)")
-    ren.add_argument("--kind", choices=["intrinsics", "handeye"], default="intrinsics", help="kind of session")
+    ren.add_argument(
+        "--kind",
+        choices=["intrinsics", "handeye", "eye-in-hand"],
+        default="intrinsics",
+        help="kind of session (eye-in-hand: the Panda's wrist camera, the board on the table)",
+    )
     ren.add_argument("--out", required=True, help="folder for images, joints.json and truth.json")
     ren.add_argument("--views", type=int, default=20, help="number of views")
     ren.add_argument("--seed", type=int, default=0, help="random seed of the board poses")
@@ -257,6 +272,11 @@ def _handeye(args: argparse.Namespace) -> int:
     out = _out(args.out)
     if args.no_refine and (args.refine_intrinsics or intrinsics_folder):
         raise CalibrationError("--no-refine cannot be combined with --refine-intrinsics or --intrinsics-images")
+    if args.eye_in_hand and intrinsics_folder:
+        raise CalibrationError(
+            "--eye-in-hand takes the intrinsics as a camera file (--intrinsics; `calibrate intrinsics` writes one), "
+            "not --intrinsics-images"
+        )
 
     import numpy as np
     import torch
@@ -292,6 +312,7 @@ def _handeye(args: argparse.Namespace) -> int:
         refine_intrinsics=args.refine_intrinsics,
         intrinsics_session=session,
         verbose=not args.quiet,
+        eye_in_hand=args.eye_in_hand,
     )
     print(result.report())
     path = result.camera.save(out)
@@ -299,9 +320,12 @@ def _handeye(args: argparse.Namespace) -> int:
     if args.png:
         found = detect_corners(read_image(images[0]), board)
         if found is not None:
-            T_world = robot(torch.as_tensor(q[0])).matrix[0].numpy() @ result.T_ee_board
+            T_ee = robot(torch.as_tensor(q[0])).matrix[0].numpy()
+            # eye-in-hand: the board fixed in the base frame, the camera where FK puts the EE
+            T_world = result.T_ee_board if args.eye_in_hand else T_ee @ result.T_ee_board
+            seen_by = result.camera.at_link_pose(T_ee) if args.eye_in_hand else result.camera
             pts = (T_world @ np.c_[board.object_points(), np.ones(board.n_corners)].T).T[:, :3]
-            reproj, _, _ = result.camera.project(pts[found[1]])
+            reproj, _, _ = seen_by.project(pts[found[1]])
             save_corner_png(
                 args.png,
                 read_image(images[0]),

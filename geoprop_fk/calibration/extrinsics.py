@@ -157,8 +157,10 @@ def check_motion_diversity(T_base_ee: np.ndarray, min_angle_deg: float = 3.0) ->
 
 @dataclass
 class HandEyeResult:
-    """Eye-to-hand calibration: the camera (``T_cam_world`` = camera from robot base) and the
-    board's pose on the gripper, with residuals before and after refinement."""
+    """Hand-eye calibration, with residuals before and after refinement. Eye-to-hand: the camera
+    (``T_cam_world`` = camera from robot base) and ``T_ee_board``, the board's pose on the gripper.
+    Eye-in-hand: the camera mounted on the EE link (``camera.mount``, no world extrinsics) and
+    ``T_ee_board`` the board's pose in the base frame."""
 
     camera: Camera
     T_ee_board: np.ndarray
@@ -181,7 +183,10 @@ class HandEyeResult:
             f"{stage} {self.rms_px_refined:.3f} px (per-view PnP with these intrinsics {self.rms_px_pnp:.3f} px; "
             f"a camera calibrated on these views {self.rms_px_free:.3f} px)",
             f"residuals (PnP board pose vs FK prediction): {self.residual_mm:.2f} mm, {self.residual_deg:.3f} deg (mean)",
-            f"camera position in the base frame: {np.round(self.camera.position_world.numpy(), 4).tolist()} m",
+            f"camera position in the base frame: {np.round(self.camera.position_world.numpy(), 4).tolist()} m"
+            if self.camera.mount is None
+            else f"camera position in the {self.camera.mount.link} frame: "
+            f"{np.round(self.camera.mount.T_link_cam[:3, 3], 4).tolist()} m",
         ]
         if isinstance(self.refinement, JointRefinementResult):
             c = self.camera
@@ -236,8 +241,11 @@ def hand_eye_from_detections(
     method: str = "park",
     verbose: bool = False,
     intrinsics_session: IntrinsicsResult | None = None,
+    eye_in_hand: bool = False,
 ) -> HandEyeResult:
-    """Eye-to-hand calibration from detected corners and joint states (one per view).
+    """Eye-to-hand (or ``eye_in_hand``) calibration from detected corners and joint states (one
+    per view). Eye-in-hand: the camera on the EE link, the board fixed in the base frame; the
+    result is ``camera`` mounted on ``robot.ee_links[arm]`` (``result.camera.mount``).
 
     OpenCV's ``calibrateHandEye`` (``method``), then LM on the FK-predicted corners' reprojection
     error (``refine``; ``refine_intrinsics`` also frees fx, fy, cx, cy). With
@@ -271,12 +279,20 @@ def hand_eye_from_detections(
         )
     if len(q) < 3:
         raise CalibrationError(f"hand-eye calibration needs at least 3 views with the board, got {len(q)}")
+    if eye_in_hand and intrinsics_session is not None:
+        raise CalibrationError(
+            "eye-in-hand calibration takes the intrinsics as a camera file; refining them with an intrinsics session "
+            "(--intrinsics-images) is eye-to-hand only"
+        )
     T_base_ee = robot(torch.as_tensor(q)).matrix[:, arm].numpy()
     check_motion_diversity(T_base_ee)
     pnp = [board_pose_in_camera(camera, c, i, board) for c, i in zip(corners, ids, strict=True)]
     T_cam_board, rms_views = [T for T, _ in pnp], [rms for _, rms in pnp]
-    # Eye-to-hand: feed base->gripper (inverse FK) as "gripper2base"; the result is cam->base.
-    T_ee_base = [invert_T(T) for T in T_base_ee]
+    # The fit's "link" poses L (the frame the camera's extrinsics are in, to the board's): FK for
+    # eye-to-hand (camera from base, board on the EE), FK^-1 for eye-in-hand (camera from EE,
+    # board in the base frame). OpenCV's "gripper2base" is L^-1 in both, and its answer X^-1.
+    T_link = np.array([invert_T(T) for T in T_base_ee]) if eye_in_hand else T_base_ee
+    T_ee_base = [invert_T(T) for T in T_link]
     if method not in HAND_EYE_METHODS:
         raise CalibrationError(f"unknown hand-eye method {method!r}; choose one of {sorted(HAND_EYE_METHODS)}")
     R_cam2base, t_cam2base = cv2.calibrateHandEye(
@@ -299,7 +315,7 @@ def hand_eye_from_detections(
     result_camera, result_board = opencv_camera, T_ee_board
     refinement: RefinementResult | JointRefinementResult | None = None
     views = (robot, q, corners, ids, board.object_points())  # the hand-eye views, as the refinements take them
-    rms_cv = hand_eye_rms_px(*views, opencv_camera, T_ee_board, arm)
+    rms_cv = hand_eye_rms_px(*views, opencv_camera, T_ee_board, arm, eye_in_hand)
     rms_result = rms_cv
     if refine and intrinsics_session is not None:
         names = intrinsics_session.used
@@ -327,7 +343,9 @@ def hand_eye_from_detections(
             result_camera, result_board = refinement.camera, refinement.T_ee_board
             rms_result = refinement.rms_after_px
     elif refine:
-        refinement = refine_hand_eye(*views, camera, T_cam_base, T_ee_board, refine_intrinsics, arm, verbose=verbose)
+        refinement = refine_hand_eye(
+            *views, camera, T_cam_base, T_ee_board, refine_intrinsics, arm, verbose=verbose, eye_in_hand=eye_in_hand
+        )
         if refinement.rms_after_px <= refinement.rms_before_px:  # never worse than OpenCV's answer
             K = refinement.K if refine_intrinsics else camera.K.numpy()
             result_camera = Camera(K, refinement.T_cam_base, camera.width, camera.height, camera.dist, camera.name)
@@ -335,7 +353,7 @@ def hand_eye_from_detections(
             rms_result = refinement.rms_after_px
     if result_camera is not opencv_camera and not torch.equal(result_camera.K, camera.K):  # refined intrinsics
         T_cam_board = [board_pose_in_camera(result_camera, c, i, board)[0] for c, i in zip(corners, ids, strict=True)]
-    mm, deg = _pose_residuals(result_camera.T_cam_world.numpy(), result_board, T_base_ee, T_cam_board)
+    mm, deg = _pose_residuals(result_camera.T_cam_world.numpy(), result_board, T_link, T_cam_board)
     if rms_result > HOPELESS_RMS_PX or deg > HOPELESS_RESIDUAL_DEG:
         raise CalibrationError(
             f"hand-eye fit failed: the FK-predicted board corners are {rms_result:.1f} px RMS off the detections and "
@@ -353,6 +371,10 @@ def hand_eye_from_detections(
         )
     for note in notes:
         warnings_module.warn(note, stacklevel=2)
+    if eye_in_hand:  # X = T_cam_ee: the camera sits at X^-1 on the EE link
+        ee_link = robot.ee_links[arm]
+        result_camera = result_camera.intrinsics_only().mounted(ee_link, invert_T(result_camera.T_cam_world.numpy()))
+        opencv_camera = opencv_camera.intrinsics_only().mounted(ee_link, invert_T(opencv_camera.T_cam_world.numpy()))
     return HandEyeResult(
         result_camera,
         result_board,

@@ -92,6 +92,7 @@ def refine_hand_eye(
     arm: int = 0,
     max_iterations: int = 50,
     verbose: bool = False,
+    eye_in_hand: bool = False,
 ) -> RefinementResult:
     """LM refinement of eye-to-hand extrinsics (and optionally the pinhole intrinsics).
 
@@ -101,9 +102,12 @@ def refine_hand_eye(
         board_points: (N, 3) board-frame corners.
         camera: intrinsics (and distortion, kept fixed).
         T_cam_base / T_ee_board: initial estimates (4, 4).
+        eye_in_hand: the camera on the EE and the board fixed in the base frame: the same
+            problem with the FK poses inverted, ``T_cam_base`` then ``T_cam_ee`` and ``T_ee_board``
+            ``T_base_board`` (``p_cam = T_cam_ee FK(q)^-1 T_base_board p``).
     """
     dt = torch.float64
-    T_ee = robot(torch.as_tensor(np.asarray(q, dtype=np.float64))).matrix[:, arm].detach()  # (V, 4, 4)
+    T_ee = _link_poses(robot, q, arm, eye_in_hand)
     pts = torch.as_tensor(board_points, dtype=dt)
     view_idx = torch.cat([torch.full((len(i),), v, dtype=torch.long) for v, i in enumerate(ids)])
     pt_idx = torch.as_tensor(np.concatenate(ids), dtype=torch.long)
@@ -173,6 +177,19 @@ def levenberg_marquardt(
         if done:
             break
     return theta, cost0, cost, it
+
+
+def _link_poses(robot: RobotModel, q: np.ndarray, arm: int, eye_in_hand: bool) -> torch.Tensor:
+    """The per-view poses (V, 4, 4) between the camera's and the board's frames: FK (eye-to-hand:
+    the board on the EE, in the base frame) or its rigid inverse (eye-in-hand: the board in the
+    base frame, seen from the EE)."""
+    T = robot(torch.as_tensor(np.asarray(q, dtype=np.float64))).matrix[:, arm].detach()
+    if not eye_in_hand:
+        return T
+    R_t = T[:, :3, :3].transpose(1, 2)
+    inverse = torch.zeros_like(T)
+    inverse[:, :3, :3], inverse[:, :3, 3:], inverse[:, 3, 3] = R_t, -(R_t @ T[:, :3, 3:]), 1.0
+    return inverse
 
 
 def _pinhole(p_cam: torch.Tensor, K: torch.Tensor, coeffs: list[torch.Tensor]) -> torch.Tensor:
@@ -342,10 +359,12 @@ def hand_eye_rms_px(
     camera: Camera,
     T_ee_board: np.ndarray,
     arm: int = 0,
+    eye_in_hand: bool = False,
 ) -> float:
     """RMS (px) of the FK-predicted board corners ``camera.T_cam_world @ FK(q_i) @ T_ee_board @ p``
-    against the detections (``camera`` with extrinsics = camera from robot base)."""
-    T_ee = robot(torch.as_tensor(np.asarray(q, dtype=np.float64))).matrix[:, arm].detach().numpy()
+    against the detections (``camera`` with extrinsics = camera from robot base); ``eye_in_hand``:
+    ``T_cam_ee @ FK(q_i)^-1 @ T_base_board @ p`` (``camera`` with extrinsics = camera from EE)."""
+    T_ee = _link_poses(robot, q, arm, eye_in_hand).numpy()
     errors = []
     for T, c, i in zip(T_ee, corners, ids, strict=True):
         T_world_board = T @ T_ee_board

@@ -5,11 +5,15 @@ Two kinds of capture session, saved like a user's (images + joint states), plus 
 - ``intrinsics``: a checkerboard held at varied poses in front of a fixed camera (a mocap body).
 - ``handeye``: the checkerboard mounted on the Panda's hand (eye-to-hand: camera fixed, board
   on the gripper); the arm is moved by IK through our FK to poses where the board faces the camera.
+- ``eye-in-hand``: the checkerboard lying on the table, the camera the Panda's wrist camera
+  (robots/panda.yaml's ``tabletop.wrist_camera``); the arm is moved by IK to camera poses 30-50
+  cm from the board, looking at it from up to 35 deg off vertical.
 
 The board is built from geometry (a white plate and black square tiles), so its corners are
 exactly where the board model says; images are rendered with 8x multisampling.
-Files: ``view_000.png`` ..., ``joints.json`` {"joint_names", "q"} (handeye), ``truth.json``
-{"camera", "board", "T_ee_board" | "T_world_board"}.
+Files: ``view_000.png`` ..., ``joints.json`` {"joint_names", "q"} (handeye, eye-in-hand),
+``truth.json`` {"camera", "board", "T_ee_board" | "T_world_board" | "T_link_cam" and "link" with
+"T_world_board" (eye-in-hand: the camera's pose in the EE link's frame)}.
 """
 
 from __future__ import annotations
@@ -24,7 +28,7 @@ import torch
 
 from ..boards import CheckerBoard
 from ..camera import Camera
-from ..camera.transforms import make_T, rotation_about_axis
+from ..camera.transforms import invert_T, look_at, make_T, rotation_about_axis
 from ..exceptions import GeoPropError
 from .ik import solve_ik
 from .render import make_renderer
@@ -95,9 +99,11 @@ def render_capture(
     import cv2
     from tqdm import tqdm
 
-    if kind not in ("intrinsics", "handeye"):
-        raise GeoPropError(f"kind must be 'intrinsics' or 'handeye', got {kind!r}")
+    if kind not in ("intrinsics", "handeye", "eye-in-hand"):
+        raise GeoPropError(f"kind must be 'intrinsics', 'handeye' or 'eye-in-hand', got {kind!r}")
     board = board or CheckerBoard(9, 6, 0.025)
+    if kind == "eye-in-hand":
+        return _render_eye_in_hand(Path(folder), n_views, size, board, seed, progress)
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
     rng = np.random.default_rng(seed)
@@ -200,3 +206,118 @@ def render_capture(
         T_ee_board,
         np.array(poses) if kind == "intrinsics" else None,
     )
+
+
+def _unoccluded(
+    segmenter: object,
+    data: object,
+    camera: Camera,
+    points_world: np.ndarray,
+    board_geoms: set[int],
+    radius_px: int = 2,
+) -> bool:
+    """Whether every pixel within ``radius_px`` of each projected point shows the board (a
+    segmentation render of the "wrist" camera): nothing (the fingers) in front of it."""
+    segmenter.update_scene(data, camera="wrist")  # type: ignore[attr-defined]
+    seg = segmenter.render()  # type: ignore[attr-defined]
+    on_board = np.isin(seg[..., 0], list(board_geoms)) & (seg[..., 1] == int(mujoco.mjtObj.mjOBJ_GEOM))
+    uv, _, _ = camera.project(points_world)
+    H, W = on_board.shape
+    for u, v in np.rint(uv).astype(int):
+        if not (0 <= u < W and 0 <= v < H):
+            return False
+        if not on_board[max(v - radius_px, 0) : v + radius_px + 1, max(u - radius_px, 0) : u + radius_px + 1].all():
+            return False
+    return True
+
+
+def _render_eye_in_hand(
+    folder: Path, n_views: int, size: tuple[int, int], board: CheckerBoard, seed: int, progress: bool
+) -> Capture:
+    """The ``eye-in-hand`` session of :func:`render_capture`."""
+    import cv2
+    from tqdm import tqdm
+
+    from .scene import tabletop_layout
+
+    folder.mkdir(parents=True, exist_ok=True)
+    rng = np.random.default_rng(seed)
+    wrist = tabletop_layout("panda").wrist_camera
+    spec, robot = build_scene("panda", {"wrist": wrist})
+    obj = board.object_points()
+    R_world_board = np.diag([1.0, -1.0, -1.0])  # printed side (-z) up, on the table
+    T_world_board = make_T(R_world_board, np.array([0.5, 0.0, 0.0045]) - R_world_board @ obj.mean(0))
+    board_body = spec.worldbody.add_body(
+        name="board", pos=T_world_board[:3, 3].tolist(), quat=mat_to_quat(T_world_board[:3, :3]).tolist()
+    )
+    add_board(board_body, board)
+    model = spec.compile()
+    data = mujoco.MjData(model)
+    mujoco.mj_forward(model, data)
+    ee_link = robot.ee_links[0]
+    frames = robot.link_model([wrist.link, ee_link])
+    T_both = frames(robot.home()).matrix.numpy()  # (2, 4, 4): the mount's link and the EE at home
+    T_ee_cam = invert_T(T_both[1]) @ T_both[0] @ wrist.T_link_cam  # the camera in the EE link's frame
+    intrinsics = Camera.from_mujoco(model, data, "wrist", *size).intrinsics_only().mounted(ee_link, T_ee_cam)
+    corners_world = obj @ T_world_board[:3, :3].T + T_world_board[:3, 3]
+    centre = corners_world.mean(0)
+    # points over the squares and the white border OpenCV's detector needs around them
+    sq = board.square_m
+    gx, gy = np.meshgrid(np.linspace(-1.4, board.cols + 0.4, 16) * sq, np.linspace(-1.4, board.rows + 0.4, 12) * sq)
+    plate = np.c_[gx.ravel(), gy.ravel(), np.zeros(gx.size)]
+    plate_world = plate @ T_world_board[:3, :3].T + T_world_board[:3, 3]
+    renderer = make_renderer(model, size[1], size[0], quality=True)
+    segmenter = make_renderer(model, size[1], size[0])
+    segmenter.enable_segmentation_rendering()
+    board_geoms = {g for g in range(model.ngeom) if model.geom_bodyid[g] == model.body("board").id}
+    images, qs = [], []
+    q = robot.home().numpy()
+    attempts = 0
+    bar = tqdm(total=n_views, desc="render eye-in-hand views", unit="view", disable=not progress, leave=False)
+    try:
+        while len(images) < n_views and attempts < 50 * n_views:
+            attempts += 1
+            tilt, azimuth = np.radians(rng.uniform(0.0, 35.0)), rng.uniform(-np.pi, np.pi)
+            direction = np.array([np.sin(tilt) * np.cos(azimuth), np.sin(tilt) * np.sin(azimuth), np.cos(tilt)])
+            eye = centre + rng.uniform(0.3, 0.5) * direction
+            up = rotation_about_axis(direction, rng.uniform(-np.pi, np.pi)) @ np.cross(direction, [0.0, 1.0, 0.0])
+            T_world_cam = invert_T(look_at(eye, centre + rng.uniform(-0.03, 0.03, 3) * [1, 1, 0], up))
+            T_world_ee = T_world_cam @ invert_T(T_ee_cam)
+            q_try = solve_ik(robot, q, T_world_ee[:3, 3], T_world_ee[:3, :3], iters=60, rot_weight=1.0, damping=0.02)
+            T_reached = robot(torch.as_tensor(q_try)).matrix[0].numpy()
+            cos = (np.trace(T_reached[:3, :3].T @ T_world_ee[:3, :3]) - 1) / 2
+            if np.linalg.norm(T_reached[:3, 3] - T_world_ee[:3, 3]) > 2e-3 or cos < np.cos(np.radians(1.0)):
+                continue
+            if robot.outside_limits(torch.as_tensor(q_try)).any() or not _all_visible(
+                intrinsics.at_link_pose(T_reached), corners_world
+            ):
+                continue
+            for name, value in zip(robot.joint_names, q_try, strict=True):
+                data.qpos[model.joint(name).qposadr[0]] = value
+            mujoco.mj_forward(model, data)
+            if not _unoccluded(segmenter, data, intrinsics.at_link_pose(T_reached), plate_world, board_geoms):
+                continue  # the fingers hide part of the board or of its border
+            q = q_try
+            qs.append(q_try.copy())
+            renderer.update_scene(data, camera="wrist")
+            path = folder / f"view_{len(images):03d}.png"
+            cv2.imwrite(str(path), cv2.cvtColor(renderer.render(), cv2.COLOR_RGB2BGR))
+            images.append(path)
+            bar.update()
+    finally:
+        bar.close()
+        renderer.close()
+        segmenter.close()
+    truth = {
+        "camera": intrinsics.to_dict(),
+        "board": {"cols": board.cols, "rows": board.rows, "square_m": board.square_m},
+        "kind": "eye-in-hand",
+        "link": ee_link,
+        "T_link_cam": T_ee_cam.tolist(),
+        "T_world_board": T_world_board.tolist(),
+    }
+    (folder / "joints.json").write_text(
+        json.dumps({"joint_names": robot.joint_names, "robot": "panda", "q": np.array(qs).tolist()}, indent=1)
+    )
+    (folder / "truth.json").write_text(json.dumps(truth, indent=1))
+    return Capture(folder, intrinsics, board, images, np.array(qs), None, T_world_board[None])
