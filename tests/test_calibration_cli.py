@@ -148,6 +148,11 @@ def test_bad_options_give_one_line_before_any_work(tmp_path: Path, capsys: pytes
         ),
         (["render", "--out", str(joints)], "is a file"),
         (["render", "--out", str(tmp_path / "r"), "--views", "0"], "--views must be at least 1"),
+        (["render", "--out", str(tmp_path / "r"), "--fovy", "200"], "--fovy must be a field of view"),
+        (
+            ["render", "--out", str(tmp_path / "r"), "--kind", "eye-in-hand", "--fovy", "60"],
+            "robot spec's wrist camera",
+        ),
     ]
     for argv, message in cases:
         rc, err = _run(argv, capsys)
@@ -167,3 +172,12 @@ def test_render_shows_progress(tmp_path: Path, capsys: pytest.CaptureFixture, ki
     assert len(json.loads((out / "joints.json").read_text())["q"]) == 3
     truth = json.loads((out / "truth.json").read_text())
     assert truth["kind"] == kind and ("T_link_cam" in truth) == (kind == "eye-in-hand")
+    if kind == "handeye":  # --fovy: a wider fixed camera, for the wrist camera's intrinsics
+        assert (
+            main(
+                ["calibrate", "render", "--kind", kind, "--out", str(tmp_path / "wide"), "--views", "1", "--fovy", "70"]
+            )
+            == 0
+        )
+        wide = json.loads((tmp_path / "wide" / "truth.json").read_text())["camera"]
+        assert wide["K"][1][1] < 0.8 * truth["camera"]["K"][1][1]  # a shorter focal length

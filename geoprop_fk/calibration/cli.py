@@ -164,6 +164,13 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         default="intrinsics",
         help="kind of session (eye-in-hand: the Panda's wrist camera, the board on the table)",
     )
+    ren.add_argument(
+        "--fovy",
+        type=float,
+        default=None,
+        help="vertical field of view (deg) of the fixed camera of an intrinsics or handeye session (default 50; "
+        "70 matches the Panda's wrist camera, for its intrinsics)",
+    )
     ren.add_argument("--out", required=True, help="folder for images, joints.json and truth.json")
     ren.add_argument("--views", type=int, default=20, help="number of views")
     ren.add_argument("--seed", type=int, default=0, help="random seed of the board poses")
@@ -464,9 +471,20 @@ def _render(args: argparse.Namespace) -> int:
     if out.exists() and not out.is_dir():
         raise CalibrationError(f"--out {args.out} is a file; give a folder for the rendered session")
 
-    from ..sim.calib_views import render_capture
+    from ..sim.calib_views import CALIB_CAMERA, render_capture
+    from ..sim.scene import CameraSpec
 
-    cap = render_capture(out, args.kind, args.views, seed=args.seed, progress=not args.quiet)
+    spec = CALIB_CAMERA
+    if args.fovy is not None:
+        if args.kind == "eye-in-hand":
+            raise CalibrationError(
+                "--fovy sets the fixed camera of intrinsics and handeye sessions; eye-in-hand uses "
+                "the robot spec's wrist camera"
+            )
+        if not 5.0 <= args.fovy <= 150.0:
+            raise CalibrationError(f"--fovy must be a field of view in degrees between 5 and 150, got {args.fovy}")
+        spec = CameraSpec(CALIB_CAMERA.eye, CALIB_CAMERA.target, args.fovy)
+    cap = render_capture(out, args.kind, args.views, seed=args.seed, camera_spec=spec, progress=not args.quiet)
     print(
         f"rendered {len(cap.images)} views of a {cap.board.cols}x{cap.board.rows} board into {cap.folder} (truth.json holds the true camera)"
     )
