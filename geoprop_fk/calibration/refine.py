@@ -22,6 +22,7 @@ import numpy as np
 import torch
 
 from ..camera import Camera
+from ..camera.mount import invert_rigid
 from ..camera.projection import distort, project_points
 from ..exceptions import CalibrationError
 from ..kinematics import RobotModel
@@ -184,12 +185,7 @@ def _link_poses(robot: RobotModel, q: np.ndarray, arm: int, eye_in_hand: bool) -
     the board on the EE, in the base frame) or its rigid inverse (eye-in-hand: the board in the
     base frame, seen from the EE)."""
     T = robot(torch.as_tensor(np.asarray(q, dtype=np.float64))).matrix[:, arm].detach()
-    if not eye_in_hand:
-        return T
-    R_t = T[:, :3, :3].transpose(1, 2)
-    inverse = torch.zeros_like(T)
-    inverse[:, :3, :3], inverse[:, :3, 3:], inverse[:, 3, 3] = R_t, -(R_t @ T[:, :3, 3:]), 1.0
-    return inverse
+    return invert_rigid(T) if eye_in_hand else T
 
 
 def _pinhole(p_cam: torch.Tensor, K: torch.Tensor, coeffs: list[torch.Tensor]) -> torch.Tensor:

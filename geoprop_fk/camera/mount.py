@@ -89,9 +89,14 @@ def mounted_T_cam_world(T_world_link: torch.Tensor, T_link_cam: torch.Tensor) ->
             f"mounted_T_cam_world needs T_world_link (..., 4, 4) and T_link_cam (4, 4), got "
             f"{tuple(T_world_link.shape)} and {tuple(T_link_cam.shape)}"
         )
-    T_world_cam = T_world_link @ T_link_cam
-    R_t = T_world_cam[..., :3, :3].transpose(-1, -2)
-    t = -(R_t @ T_world_cam[..., :3, 3:4])
-    bottom = torch.zeros_like(T_world_cam[..., 3:4, :])
+    return invert_rigid(T_world_link @ T_link_cam)
+
+
+def invert_rigid(T: torch.Tensor) -> torch.Tensor:
+    """The inverse (..., 4, 4) of rigid transforms ``T`` (..., 4, 4): ``[R^T, -R^T t]``, exact for
+    rotations and differentiable (torch's counterpart of :func:`~geoprop_fk.camera.transforms.invert_T`)."""
+    R_t = T[..., :3, :3].transpose(-1, -2)
+    t = -(R_t @ T[..., :3, 3:4])
+    bottom = torch.zeros_like(T[..., 3:4, :])
     bottom[..., 3] = 1.0
     return torch.cat((torch.cat((R_t, t), -1), bottom), -2)
