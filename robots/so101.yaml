@@ -34,3 +34,6 @@ tabletop:
   cameras:  # the Panda's framing (front: facing the robot across the table; side: from its right)
     front: {eye: [0.66, 0.0, 0.46], target: [0.2, 0.0, 0.05], fovy_deg: 55.0}
     side: {eye: [0.26, -0.48, 0.36], target: [0.21, 0.0, 0.06], fovy_deg: 60.0}
+  # TabletopEnv(wrist_camera=True): fixed to gripper_link (the tool points along its -z), 5 cm
+  # beside the jaw's axis and 1 cm behind its origin, looking along the jaw at a point 25 cm ahead
+  wrist_camera: {link: gripper_link, eye: [0.05, 0.0, 0.01], target: [0.0, 0.0, -0.25], up: [1.0, 0.0, 0.0], fovy_deg: 70.0}

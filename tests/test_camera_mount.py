@@ -103,32 +103,38 @@ def test_bad_mounts_are_refused_with_what_was_wrong(tmp_path: Path) -> None:
         Camera.from_dict(data, "wrist.json")
 
 
-def test_the_tabletops_wrist_camera_follows_the_hand_and_is_rendered_every_step(panda: RobotModel) -> None:
+@pytest.mark.parametrize("robot_name", ["panda", "so101"])
+def test_the_tabletops_wrist_camera_follows_the_hand_and_is_rendered_every_step(robot_name: str) -> None:
     from geoprop_fk.sim.tabletop import TabletopEnv
 
-    env = TabletopEnv("panda", "press_button", image_size=(64, 64), wrist_camera=True)
+    env = TabletopEnv(robot_name, "press_button", image_size=(64, 64), wrist_camera=True)
     try:
         obs, info = env.reset(seed=0)
         assert set(obs["images"]) == {"front", "side", "wrist"} and obs["images"]["wrist"].shape == (64, 64, 3)
-        hand = panda.link_model(["panda_hand"])
+        assert obs["images"]["wrist"].std() > 10  # not a blank frame
+        link = env.layout.wrist_camera.link
+        hand = env.robot.link_model([link])
         rng = np.random.default_rng(5)
         extrinsics = []
         for _ in range(4):
             camera = info["cameras"]["wrist"]
-            assert camera.mount is not None and camera.mount.link == "panda_hand"
+            assert camera.mount is not None and camera.mount.link == link
             from_fk = camera.at_link_pose(hand(torch.as_tensor(env.qpos)).matrix[0])  # ours, from the joint state
             np.testing.assert_allclose(from_fk.T_cam_world.numpy(), camera.T_cam_world.numpy(), atol=1e-6)
             extrinsics.append(camera.T_cam_world.numpy())
-            target = env.qpos + np.r_[rng.uniform(-0.15, 0.15, 7), 0.0]
+            arm = env.robot.num_joints - 1  # the last joint is the gripper
+            target = np.clip(
+                env.qpos + np.r_[rng.uniform(-0.15, 0.15, arm), 0.0], *env.robot.joint_limits.double().numpy().T
+            )
             obs, _, _, _, info = env.step(target)
         assert np.abs(extrinsics[0] - extrinsics[-1]).max() > 1e-3  # it moved with the hand
         assert np.array_equal(env.camera("front").T_cam_world, info["cameras"]["front"].T_cam_world)
-        with pytest.raises(Exception, match="mounted on 'panda_hand': it moves with the robot"):
+        with pytest.raises(Exception, match=f"mounted on '{link}': it moves with the robot"):
             env.move_camera("wrist", np.eye(4))
     finally:
         env.close()
     with pytest.raises(Exception, match="has no wrist camera: add tabletop.wrist_camera"):
-        TabletopEnv("so101", "press_button", render_images=False, wrist_camera=True)
+        TabletopEnv("ur5", "press_button", render_images=False, wrist_camera=True)
 
 
 def test_a_wrist_camera_in_a_spec_must_name_its_link(tmp_path: Path) -> None:
