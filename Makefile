@@ -22,4 +22,4 @@ test: lint
 	$(PY) -m pytest -q -ra -n $(TEST_WORKERS) --dist worksteal --durations=30 $(PYTEST_ARGS)
 
 bench: setup
-	for b in fk projection adapter sim calibration policy evaluation training_setup; do $(PY) benchmarks/$$b.py || exit 1; done
+	for b in fk projection adapter sim calibration calibration_eye_in_hand policy evaluation training_setup; do $(PY) benchmarks/$$b.py || exit 1; done
