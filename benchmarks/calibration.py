@@ -145,8 +145,9 @@ def main() -> None:
         "(position error mm / rotation error deg)"
     )
     print_table(header, clean_rows)
-    print(f"\nSame, with 0.5 px corner noise and 0.001 rad joint noise ({args.noise_draws} draws per capture)")
-    print_table(["capture", "draw", *header[1:-1], f"joint <= {NOISY_MM} mm, {NOISY_DEG} deg"], noisy_rows)
+    if args.noise_draws:
+        print(f"\nSame, with 0.5 px corner noise and 0.001 rad joint noise ({args.noise_draws} draws per capture)")
+        print_table(["capture", "draw", *header[1:-1], f"joint <= {NOISY_MM} mm, {NOISY_DEG} deg"], noisy_rows)
 
     def summary(results: dict[str, list[tuple[float, float]]]) -> list[list[str]]:
         rows = []
@@ -157,8 +158,9 @@ def main() -> None:
 
     print("\nSummary, noise-free (over captures)")
     print_table(["variant", "median mm", "max mm", "median deg", "max deg"], summary(clean))
-    print("\nSummary, with noise (over captures and draws)")
-    print_table(["variant", "median mm", "max mm", "median deg", "max deg"], summary(noisy))
+    if args.noise_draws:
+        print("\nSummary, with noise (over captures and draws)")
+        print_table(["variant", "median mm", "max mm", "median deg", "max deg"], summary(noisy))
     met = sum(r[-1] == "yes" for r in clean_rows)
     print(
         f"\njoint refinement: target met in {met} of {len(clean_rows)} noise-free captures; better than OpenCV alone "
