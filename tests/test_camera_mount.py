@@ -89,6 +89,8 @@ def test_bad_mounts_are_refused_with_what_was_wrong(tmp_path: Path) -> None:
     with pytest.raises(CameraError, match="fixed in the world"):
         Camera(K, None, 224, 224).at_link_pose(np.eye(4))
     camera = Camera(K, None, 224, 224).mounted("panda_hand", np.eye(4))
+    with pytest.raises(CameraError, match="mounted on 'panda_hand' .* camera.at_link_pose"):
+        camera.project(np.zeros((1, 3)))  # what calibrate handeye --eye-in-hand writes: no fixed extrinsics
     with pytest.raises(CameraError, match=r"one link pose \(4, 4\), got \(2, 4, 4\)"):
         camera.at_link_pose(np.stack([np.eye(4)] * 2))
     with pytest.raises(CameraError, match="not orthonormal"):

@@ -156,6 +156,12 @@ class Camera:
     @property
     def T_cam_world(self) -> torch.Tensor:
         """Extrinsics (4, 4) float64; raises CameraError for an intrinsics-only camera."""
+        if self._T_cam_world is None and self.mount is not None:
+            raise CameraError(
+                f"camera {self.name!r} is mounted on {self.mount.link!r} and has no fixed T_cam_world: its extrinsics "
+                "follow FK, camera.at_link_pose(T_world_link) gives them at a joint state (the policies and the "
+                "adapter take cameras fixed in the world for now)"
+            )
         if self._T_cam_world is None:
             raise CameraError(f"camera {self.name!r} has intrinsics only (no T_cam_world); {NO_EXTRINSICS_HINT}")
         return self._T_cam_world
