@@ -106,20 +106,19 @@ def _zero(value: Coefficient) -> bool:
 @dataclass(frozen=True)
 class ProjectionConstants:
     """Camera parameters laid out for :func:`project_with`: R (3, 3), t (3,), focal (2,) =
-    (fx, fy), centre (2,) = (cx, cy), skew, distortion coefficients. Floats where the camera is
-    not being differentiated (fewer tensor ops per call), tensors where it is."""
+    (fx, fy), centre (2,) = (cx, cy), skew, the distortion coefficients laid out for
+    :func:`_distort` (None: no distortion), the image's last pixel edges ``upper`` (2,) = (W - 0.5,
+    H - 0.5). Floats where the camera is not being differentiated (fewer tensor ops per call),
+    tensors where it is."""
 
     R: torch.Tensor
     t: torch.Tensor
     focal: torch.Tensor
     centre: torch.Tensor
     skew: Coefficient
-    coeffs: tuple[Coefficient, ...]
-    width: int
-    height: int
+    terms: DistortionTerms | None
+    upper: torch.Tensor
     max_r2: float = float("inf")  # squared normalised radius where the radial distortion folds over
-    terms: DistortionTerms | None = None  # the coefficients laid out for _distort (None: no distortion)
-    upper: torch.Tensor | None = None  # (W - 0.5, H - 0.5): the image's last pixel edges
 
 
 @lru_cache(maxsize=256)
@@ -154,12 +153,9 @@ def constants_from(
         torch.stack((K[0, 0], K[1, 1])),
         K[:2, 2],
         skew,
-        coeffs,
-        width,
-        height,
-        fold_radius2(tuple(dist.detach().tolist())) if dist is not None else float("inf"),
         DistortionTerms.of(coeffs, K) if coeffs else None,
         torch.tensor([width - 0.5, height - 0.5], dtype=K.dtype, device=K.device),
+        fold_radius2(tuple(dist.detach().tolist())) if dist is not None else float("inf"),
     )
 
 
@@ -179,8 +175,7 @@ def project_with(points_world: torch.Tensor, c: ProjectionConstants) -> tuple[to
     uv = torch.addcmul(c.centre, xy, c.focal)
     if not _zero(c.skew):  # cv2.projectPoints ignores skew; calibrateCamera fixes it at 0
         uv = uv + torch.stack((c.skew * xy[..., 1], torch.zeros_like(xy[..., 1])), -1)
-    upper = c.upper if c.upper is not None else uv.new_tensor([c.width - 0.5, c.height - 0.5])
-    inside = ((uv >= -0.5) & (uv <= upper)).all(-1)
+    inside = ((uv >= -0.5) & (uv <= c.upper)).all(-1)
     return uv, z, in_front & inside
 
 
