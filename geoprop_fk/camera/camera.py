@@ -22,7 +22,7 @@ from .drift import ExtrinsicDrift
 from .files import CameraFields, camera_fields_from_dict, read_camera_fields, write_camera
 from .mount import CameraMount
 from .projection import DIST_SIZES, ProjectionConstants, constants_from, project_with
-from .transforms import make_T
+from .transforms import make_T, validate_rotation
 
 ArrayLike = np.ndarray | torch.Tensor | Sequence[Any]
 
@@ -40,16 +40,6 @@ def _as_tensor(value: ArrayLike, shape: tuple[int, ...], what: str, name: str) -
     if not bool(torch.isfinite(tensor.detach()).all()):
         raise CameraError(f"camera {name!r}: {what} has non-finite values: {tensor.detach().tolist()}")
     return tensor
-
-
-def validate_rotation(R: np.ndarray, name: str, tol: float = 1e-6) -> None:
-    """Raise CameraError unless R (3, 3) is a proper rotation (orthonormal, det +1)."""
-    err = np.abs(R.T @ R - np.eye(3)).max()
-    if err > tol or np.linalg.det(R) < 0:
-        raise CameraError(
-            f"camera {name!r}: the rotation of T_cam_world is not orthonormal with det +1 "
-            f"(|R^T R - I| = {err:.2e}, det = {np.linalg.det(R):+.4f})"
-        )
 
 
 NO_EXTRINSICS_HINT = (
@@ -131,7 +121,7 @@ class Camera:
                 raise CameraError(
                     f"camera {self.name!r}: T_cam_world's last row must be [0, 0, 0, 1], got {T_np[3].tolist()}"
                 )
-            validate_rotation(T_np[:3, :3], self.name)
+            validate_rotation(T_np[:3, :3], f"camera {self.name!r}: the rotation of T_cam_world")
         self.dist: torch.Tensor | None = None
         if dist is not None:
             d = (
@@ -307,8 +297,8 @@ class Camera:
     def mounted(self, link: str, T_link_cam: ArrayLike) -> Camera:
         """The same camera fixed to robot link ``link`` at ``T_link_cam`` (4, 4), its pose (OpenCV
         axes) in the link's frame; the extrinsics stay until :meth:`at_link_pose` replaces them."""
-        T = T_link_cam.detach().cpu().numpy() if isinstance(T_link_cam, torch.Tensor) else T_link_cam
-        return Camera(self.K, self._T_cam_world, self.width, self.height, self.dist, self.name, CameraMount(link, T))
+        mount = CameraMount(link, T_link_cam)  # validates and converts it (tensor or array) to float64
+        return Camera(self.K, self._T_cam_world, self.width, self.height, self.dist, self.name, mount)
 
     def at_link_pose(self, T_world_link: ArrayLike) -> Camera:
         """A mounted camera with the extrinsics of its link at pose ``T_world_link`` (4, 4) (from

@@ -17,6 +17,7 @@ import numpy as np
 import torch
 
 from ..exceptions import CameraError
+from .transforms import validate_rotation
 
 
 @dataclass(frozen=True, eq=False)  # compare with allclose: T_link_cam is an array
@@ -47,9 +48,7 @@ class CameraMount:
             raise CameraError(
                 f"mount on {self.link!r}: T_link_cam's last row must be [0, 0, 0, 1], got {T[3].tolist()}"
             )
-        R = T[:3, :3]
-        if np.abs(R.T @ R - np.eye(3)).max() > 1e-6 or np.linalg.det(R) < 0:
-            raise CameraError(f"mount on {self.link!r}: T_link_cam's rotation is not orthonormal with det +1")
+        validate_rotation(T[:3, :3], f"mount on {self.link!r}: T_link_cam's rotation")
         object.__setattr__(self, "T_link_cam", T)
 
     @classmethod

@@ -32,6 +32,16 @@ def invert_T(T: np.ndarray) -> np.ndarray:
     return make_T(R.T, -R.T @ t)
 
 
+def validate_rotation(R: np.ndarray, what: str, tol: float = 1e-6) -> None:
+    """Raise CameraError unless R (3, 3) is a proper rotation (orthonormal, det +1); ``what``
+    starts the message (e.g. "camera 'front': the rotation of T_cam_world")."""
+    err = np.abs(R.T @ R - np.eye(3)).max()
+    if err > tol or np.linalg.det(R) < 0:
+        raise CameraError(
+            f"{what} is not orthonormal with det +1 (|R^T R - I| = {err:.2e}, det = {np.linalg.det(R):+.4f})"
+        )
+
+
 def look_at(eye: np.ndarray, target: np.ndarray, up: np.ndarray = (0.0, 0.0, 1.0)) -> np.ndarray:
     """``T_cam_world`` of an OpenCV camera at ``eye`` looking at ``target`` (z forward, y down)."""
     eye, target, up = (np.asarray(v, dtype=np.float64) for v in (eye, target, up))
