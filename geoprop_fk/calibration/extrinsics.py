@@ -291,13 +291,14 @@ def hand_eye_from_detections(
     # The fit's "link" poses L (the frame the camera's extrinsics are in, to the board's): FK for
     # eye-to-hand (camera from base, board on the EE), FK^-1 for eye-in-hand (camera from EE,
     # board in the base frame). OpenCV's "gripper2base" is L^-1 in both, and its answer X^-1.
-    T_link = np.array([invert_T(T) for T in T_base_ee]) if eye_in_hand else T_base_ee
-    T_ee_base = [invert_T(T) for T in T_link]
+    T_ee_base = [invert_T(T) for T in T_base_ee]
+    T_link = np.array(T_ee_base) if eye_in_hand else T_base_ee
+    T_link_inv = list(T_base_ee) if eye_in_hand else T_ee_base
     if method not in HAND_EYE_METHODS:
         raise CalibrationError(f"unknown hand-eye method {method!r}; choose one of {sorted(HAND_EYE_METHODS)}")
     R_cam2base, t_cam2base = cv2.calibrateHandEye(
-        [T[:3, :3] for T in T_ee_base],
-        [T[:3, 3] for T in T_ee_base],
+        [T[:3, :3] for T in T_link_inv],
+        [T[:3, 3] for T in T_link_inv],
         [T[:3, :3] for T in T_cam_board],
         [T[:3, 3] for T in T_cam_board],
         method=getattr(cv2, f"CALIB_HAND_EYE_{method.upper()}"),
@@ -310,7 +311,7 @@ def hand_eye_from_detections(
         )
     T_base_cam = make_T(R_cam2base, t_cam2base.reshape(-1))
     T_cam_base = invert_T(T_base_cam)
-    T_ee_board = _mean_pose([T_ee_base[i] @ T_base_cam @ T_cam_board[i] for i in range(len(q))])
+    T_ee_board = _mean_pose([T_link_inv[i] @ T_base_cam @ T_cam_board[i] for i in range(len(q))])
     opencv_camera = camera.with_extrinsics(T_cam_base)
     result_camera, result_board = opencv_camera, T_ee_board
     refinement: RefinementResult | JointRefinementResult | None = None
