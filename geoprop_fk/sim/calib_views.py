@@ -288,14 +288,13 @@ def _render_eye_in_hand(
             cos = (np.trace(T_reached[:3, :3].T @ T_world_ee[:3, :3]) - 1) / 2
             if np.linalg.norm(T_reached[:3, 3] - T_world_ee[:3, 3]) > 2e-3 or cos < np.cos(np.radians(1.0)):
                 continue
-            if robot.outside_limits(torch.as_tensor(q_try)).any() or not _all_visible(
-                intrinsics.at_link_pose(T_reached), corners_world
-            ):
+            camera = intrinsics.at_link_pose(T_reached)
+            if robot.outside_limits(torch.as_tensor(q_try)).any() or not _all_visible(camera, corners_world):
                 continue
             for name, value in zip(robot.joint_names, q_try, strict=True):
                 data.qpos[model.joint(name).qposadr[0]] = value
             mujoco.mj_forward(model, data)
-            if not _unoccluded(segmenter, data, intrinsics.at_link_pose(T_reached), plate_world, board_geoms):
+            if not _unoccluded(segmenter, data, camera, plate_world, board_geoms):
                 continue  # the fingers hide part of the board or of its border
             q = q_try
             qs.append(q_try.copy())

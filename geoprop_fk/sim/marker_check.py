@@ -12,10 +12,10 @@ import numpy as np
 import torch
 
 from ..camera import Camera, look_at
-from ..camera.transforms import invert_T
+from ..exceptions import GeoPropError
 from ..kinematics import RobotModel
 from .render import fast_renderer
-from .scene import mujoco_camera_quat
+from .scene import CameraSpec, mujoco_camera_quat
 from .urdf_import import urdf_to_mujoco_xml
 
 
@@ -157,33 +157,29 @@ def metaworld_ee_pixel_error(
 
 def mounted_camera_check(
     configurations: np.ndarray,
-    link: str | None = None,
-    T_link_cam: np.ndarray | None = None,
+    camera: CameraSpec | None = None,
     size: tuple[int, int] = (224, 224),
-    fovy_deg: float | None = None,
     n_markers: int = 16,
     radius_m: float = 0.008,
     seed: int = 4,
 ) -> list[np.ndarray]:
-    """A camera fixed to the Panda's ``link`` (a MuJoCo camera in that body; default: the
-    Panda's tabletop wrist camera, robots/panda.yaml) against our model of it: MuJoCo's intrinsics, ``Camera.mounted(link, T_link_cam)`` and our FK of the link at each
+    """A camera fixed to a Panda link (``camera``, a spec with ``link``; default: the Panda's
+    tabletop wrist camera, robots/panda.yaml), rendered by MuJoCo in that body, against our model
+    of it: MuJoCo's intrinsics, ``Camera.mounted(link, T_link_cam)`` and our FK of the link at each
     joint state of ``configurations`` (C, J). Small spheres (sites) on and above the table are
     rendered alone (nothing occludes them) and their segmentation centroids compared with their
     projections. Returns per configuration the pixel errors (M_c,) of the spheres wholly in view."""
     import mujoco
 
-    from .scene import tabletop_layout
+    from .scene import add_camera, tabletop_layout
 
-    wrist = tabletop_layout("panda").wrist_camera
-    link = link or wrist.link
-    T_link_cam = wrist.T_link_cam if T_link_cam is None else np.asarray(T_link_cam, dtype=np.float64)
-    fovy_deg = wrist.fovy_deg if fovy_deg is None else fovy_deg
+    camera = camera or tabletop_layout("panda").wrist_camera
+    if camera is None or camera.link is None:
+        raise GeoPropError(f"mounted_camera_check needs a camera spec with a link, got {camera!r}")
+    link, T_link_cam = camera.link, camera.T_link_cam
     robot = RobotModel.from_spec("panda", dtype=torch.float64)
     spec = mujoco.MjSpec.from_string(urdf_to_mujoco_xml(robot.spec.description_path))
-    T_cam_link = invert_T(np.asarray(T_link_cam, dtype=np.float64))
-    spec.body(link).add_camera(
-        name="wrist", pos=T_link_cam[:3, 3].tolist(), quat=mujoco_camera_quat(T_cam_link).tolist(), fovy=fovy_deg
-    )
+    add_camera(spec, "wrist", camera)
     rng = np.random.default_rng(seed)
     markers = rng.uniform([0.3, -0.25, 0.0], [0.75, 0.25, 0.2], (n_markers, 3))
     sphere = mujoco.mjtGeom.mjGEOM_SPHERE
@@ -208,8 +204,8 @@ def mounted_camera_check(
                 data.qpos[model.joint(name).qposadr[0]] = value
             mujoco.mj_forward(model, data)
             intrinsics = Camera.from_mujoco(model, data, "wrist", W, H)
-            camera = intrinsics.mounted(link, T_link_cam).at_link_pose(links(torch.as_tensor(q)).matrix[0])
-            uv, _, visible = camera.project(markers)
+            model_of_it = intrinsics.mounted(link, T_link_cam).at_link_pose(links(torch.as_tensor(q)).matrix[0])
+            uv, _, visible = model_of_it.project(markers)
             seen = []
             for k, site in enumerate(site_ids):
                 model.site_group[site] = 5  # this sphere alone: the others would hide parts of it

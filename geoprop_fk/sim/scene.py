@@ -283,9 +283,14 @@ def add_world(spec: mujoco.MjSpec, cameras: dict[str, CameraSpec]) -> None:
         direction = -np.asarray(pos) / np.linalg.norm(pos)
         world.add_light(pos=pos, dir=direction, diffuse=[diffuse] * 3, castshadow=False)
     for name, cam in cameras.items():
-        parent = world if cam.link is None else spec.body(cam.link)
-        quat = mujoco_camera_quat(look_at(cam.eye, cam.target, cam.up)).tolist()
-        parent.add_camera(name=name, pos=list(cam.eye), quat=quat, fovy=cam.fovy_deg)
+        add_camera(spec, name, cam)
+
+
+def add_camera(spec: mujoco.MjSpec, name: str, cam: CameraSpec) -> None:
+    """Camera ``name`` in the world, or in the body of its ``link`` (the robot must be in ``spec``)."""
+    parent = spec.worldbody if cam.link is None else spec.body(cam.link)
+    quat = mujoco_camera_quat(look_at(cam.eye, cam.target, cam.up)).tolist()
+    parent.add_camera(name=name, pos=list(cam.eye), quat=quat, fovy=cam.fovy_deg)
 
 
 DISTRACTOR_PARKED = (0.0, 0.0, -5.0)  # below the floor: out of every camera's view
