@@ -294,6 +294,10 @@ class Camera:
         """Same intrinsics, distortion and mount, no extrinsics."""
         return Camera(self.K, None, self.width, self.height, self.dist, self.name, self.mount)
 
+    def renamed(self, name: str) -> Camera:
+        """The same camera (intrinsics, extrinsics, distortion, mount) under another name."""
+        return Camera(self.K, self._T_cam_world, self.width, self.height, self.dist, name, self.mount)
+
     def mounted(self, link: str, T_link_cam: ArrayLike) -> Camera:
         """The same camera fixed to robot link ``link`` at ``T_link_cam`` (4, 4), its pose (OpenCV
         axes) in the link's frame; the extrinsics stay until :meth:`at_link_pose` replaces them."""

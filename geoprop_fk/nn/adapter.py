@@ -12,8 +12,8 @@ Per observation frame, with the EE position r_t projected to pixels q_t = Pi_K(R
    ``history`` EE positions is extrapolated ``lookahead_steps`` ahead, projected, and tau_pre is
    sampled from F_raw = FPN(unmodulated levels), so it does not depend on the FiLM parameters.
 
-Tokens per frame: [tau_t (per arm), tau_pre (per arm, with motion), h_global] + a learned
-token-type embedding. An EE outside the image or behind the camera gets a learned
+Tokens per frame and camera: [tau_t (per arm), tau_pre (per arm, with motion), h_global] + a
+learned token-type embedding (several cameras: see :mod:`geoprop_fk.nn.encoder_base`). An EE outside the image or behind the camera gets a learned
 "out of view" token (and no FiLM), and ``EncoderOutput.visible`` says so.
 
 Ablations (paper): ``variant="base"`` (grounding only), ``"mot"`` (+Mot), ``"film"`` (+FiLM),
@@ -28,10 +28,9 @@ from pathlib import Path
 import torch
 from torch import nn
 
-from ..camera import Camera
 from ..exceptions import GeoPropError
 from ..kinematics import RobotModel
-from .encoder_base import EncoderInputs, EncoderOutput, EncoderSettings, StateVisionEncoder
+from .encoder_base import CameraInput, EncoderInputs, EncoderOutput, EncoderSettings, StateVisionEncoder
 from .film import LocalFiLM
 from .fusion import LevelFusion
 from .motion import QuadraticExtrapolator
@@ -64,7 +63,9 @@ class GeoPropAdapter(StateVisionEncoder):
     Args:
         urdf: RobotModel, spec name (``"panda"``), URDF path or XML (with ``ee_links``), or None
             for Cartesian state (pass ``ee_positions`` and ``proprio`` to forward; set ``num_arms``).
-        camera: Camera or camera-file path, for the images the policy sees.
+        camera: Camera or camera-file path, for the images the policy sees; or several cameras
+            (a CameraRig or a mapping name -> Camera, e.g. front + a wrist camera mounted on the
+            hand): tokens per (camera, arm), each from that camera's own calibration.
         variant: ``"full"`` (default), ``"base"``, ``"mot"`` or ``"film"`` (paper's ablations).
         history: frames in the quadratic look-ahead fit (paper: 4).
         lookahead_steps: control steps between the newest frame and the look-ahead point (paper: 1).
@@ -76,7 +77,7 @@ class GeoPropAdapter(StateVisionEncoder):
     def __init__(
         self,
         urdf: RobotModel | str | Path | None,
-        camera: Camera | str | Path,
+        camera: CameraInput,
         *,
         variant: str = "full",
         history: int = 4,
@@ -111,7 +112,7 @@ class GeoPropAdapter(StateVisionEncoder):
     def reads_proprio(self) -> bool:
         return self.parts.film  # only the FiLM MLPs read orientation and gripper
 
-    def tokens_per_frame(self) -> int:
+    def camera_tokens_per_frame(self) -> int:
         return self.num_arms * (2 if self.parts.motion else 1) + 1
 
     def state_frames_needed(self, obs_horizon: int) -> int:
@@ -169,7 +170,7 @@ class GeoPropAdapter(StateVisionEncoder):
     def encode(self, frames: torch.Tensor, B: int, To: int, inputs: EncoderInputs) -> EncoderOutput:
         assert inputs.positions is not None
         A, N, D = self.num_arms, B * To, self.d_model
-        levels, pooled = self.backbone(frames)
+        levels, pooled = self.backbone_for(inputs)(frames)
         pos_t = inputs.positions[:, -To:]  # (B, To, A, 3)
         if self.parts.motion:  # project now and look-ahead positions in one call
             pos_pred = self._lookahead_positions(inputs, To)
@@ -199,5 +200,5 @@ class GeoPropAdapter(StateVisionEncoder):
             tau_pre = sample_at_pixels(feature_raw, self.target_grid, uv_pred.reshape(N, A, 2))
             tokens.append(torch.where(vis_pred_f[..., None], tau_pre, self.out_of_view_lookahead) + self.type_lookahead)
         tokens.append(self.global_token(pooled) + self.type_global)
-        out = torch.cat(tokens, 1).reshape(B, To * self.tokens_per_frame(), D)
+        out = torch.cat(tokens, 1).reshape(B, To * self.camera_tokens_per_frame(), D)
         return EncoderOutput(out, out.flatten(1), uv, visible, uv_pred, vis_pred)

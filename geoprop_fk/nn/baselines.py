@@ -22,10 +22,9 @@ from pathlib import Path
 import torch
 from torch import nn
 
-from ..camera import Camera
 from ..exceptions import GeoPropError
 from ..kinematics import RobotModel
-from .encoder_base import EncoderInputs, EncoderOutput, EncoderSettings, StateVisionEncoder
+from .encoder_base import CameraInput, EncoderInputs, EncoderOutput, EncoderSettings, StateVisionEncoder
 from .film import PROPRIO_DIM
 from .fusion import LevelFusion
 
@@ -35,11 +34,11 @@ class NoProprioEncoder(StateVisionEncoder):
     reads_proprio = False
     uses_camera = False
 
-    def tokens_per_frame(self) -> int:
+    def camera_tokens_per_frame(self) -> int:
         return 1
 
     def encode(self, frames: torch.Tensor, B: int, To: int, inputs: EncoderInputs) -> EncoderOutput:
-        _, pooled = self.backbone(frames)
+        _, pooled = self.backbone_for(inputs)(frames)
         tokens = self.global_token(pooled).reshape(B, To, self.d_model)
         return EncoderOutput(tokens, tokens.flatten(1))
 
@@ -50,7 +49,7 @@ class VanillaEncoder(StateVisionEncoder):
     def __init__(
         self,
         urdf: RobotModel | str | Path | None = None,
-        camera: Camera | str | Path | None = None,
+        camera: CameraInput | None = None,
         *,
         state_hidden: int | None = None,
         settings: EncoderSettings | None = None,
@@ -61,12 +60,12 @@ class VanillaEncoder(StateVisionEncoder):
         d, h = self.d_model, state_hidden or self.d_model
         self.state_mlp = nn.Sequential(nn.Linear(PROPRIO_DIM * self.num_arms, h), nn.ReLU(), nn.Linear(h, d))
 
-    def tokens_per_frame(self) -> int:
+    def camera_tokens_per_frame(self) -> int:
         return 2
 
     def encode(self, frames: torch.Tensor, B: int, To: int, inputs: EncoderInputs) -> EncoderOutput:
         assert inputs.proprio is not None
-        _, pooled = self.backbone(frames)
+        _, pooled = self.backbone_for(inputs)(frames)
         p = inputs.proprio[:, -To:].reshape(B * To, -1).to(pooled.dtype)
         tokens = torch.cat((self.global_token(pooled), self.state_mlp(p)[:, None]), 1)
         tokens = tokens.reshape(B, To * 2, self.d_model)
@@ -79,7 +78,7 @@ class RawStateEncoder(StateVisionEncoder):
     def __init__(
         self,
         urdf: RobotModel | str | Path | None = None,
-        camera: Camera | str | Path | None = None,
+        camera: CameraInput | None = None,
         *,
         settings: EncoderSettings | None = None,
     ) -> None:
@@ -87,15 +86,15 @@ class RawStateEncoder(StateVisionEncoder):
         if PROPRIO_DIM * self.num_arms > self.d_model:
             raise GeoPropError(f"d_model={self.d_model} is smaller than the raw state ({PROPRIO_DIM * self.num_arms})")
 
-    def tokens_per_frame(self) -> int:
+    def camera_tokens_per_frame(self) -> int:
         return 2
 
-    def flat_dim(self, obs_horizon: int = 1) -> int:
+    def camera_flat_dim(self, obs_horizon: int = 1) -> int:
         return obs_horizon * (self.d_model + PROPRIO_DIM * self.num_arms)
 
     def encode(self, frames: torch.Tensor, B: int, To: int, inputs: EncoderInputs) -> EncoderOutput:
         assert inputs.proprio is not None
-        _, pooled = self.backbone(frames)
+        _, pooled = self.backbone_for(inputs)(frames)
         h = self.global_token(pooled)[:, 0]  # (B*To, D)
         p = inputs.proprio[:, -To:].reshape(B * To, -1).to(h.dtype)
         padded = torch.cat((p, p.new_zeros(B * To, self.d_model - p.shape[1])), 1)
@@ -110,7 +109,7 @@ class HeatmapEncoder(StateVisionEncoder):
     def __init__(
         self,
         urdf: RobotModel | str | Path | None,
-        camera: Camera | str | Path,
+        camera: CameraInput,
         *,
         sigma_px: float | None = None,
         settings: EncoderSettings | None = None,
@@ -127,7 +126,7 @@ class HeatmapEncoder(StateVisionEncoder):
     def extra_input_channels(self) -> int:
         return self.num_arms  # one heatmap channel per arm
 
-    def tokens_per_frame(self) -> int:
+    def camera_tokens_per_frame(self) -> int:
         return 1
 
     def heatmaps(self, uv_px: torch.Tensor, visible: torch.Tensor) -> torch.Tensor:
@@ -139,7 +138,7 @@ class HeatmapEncoder(StateVisionEncoder):
         assert inputs.positions is not None
         uv, visible = self.project(inputs, inputs.positions[:, -To:])
         maps = self.heatmaps(uv.reshape(B * To, self.num_arms, 2), visible.reshape(B * To, self.num_arms))
-        _, pooled = self.backbone(torch.cat((frames, maps.to(frames.dtype)), 1))
+        _, pooled = self.backbone_for(inputs)(torch.cat((frames, maps.to(frames.dtype)), 1))
         tokens = self.global_token(pooled).reshape(B, To, self.d_model)
         return EncoderOutput(tokens, tokens.flatten(1), uv, visible)
 
@@ -157,7 +156,7 @@ class RCPEEncoder(StateVisionEncoder):
     def __init__(
         self,
         urdf: RobotModel | str | Path | None,
-        camera: Camera | str | Path,
+        camera: CameraInput,
         *,
         n_freqs: int = 8,
         settings: EncoderSettings | None = None,
@@ -174,7 +173,7 @@ class RCPEEncoder(StateVisionEncoder):
         )
         self.register_buffer("cell_px", g.to_pixels(torch.stack((cols, rows), -1)), persistent=False)  # (h, w, 2)
 
-    def tokens_per_frame(self) -> int:
+    def camera_tokens_per_frame(self) -> int:
         return 2
 
     def relative_offsets(self, uv_px: torch.Tensor) -> torch.Tensor:
@@ -186,7 +185,7 @@ class RCPEEncoder(StateVisionEncoder):
         assert inputs.positions is not None
         A = self.num_arms
         uv, visible = self.project(inputs, inputs.positions[:, -To:])
-        levels, pooled = self.backbone(frames)
+        levels, pooled = self.backbone_for(inputs)(frames)
         feature = self.fusion(levels, self.grids, self.target_grid)  # (N, D, h, w)
         offsets = self.relative_offsets(uv.reshape(B * To, A, 2)).clamp(-4.0, 4.0)
         offsets = offsets * visible.reshape(B * To, A, 1, 1, 1)  # no position signal when out of view

@@ -14,7 +14,8 @@ Inputs of ``forward`` (one interface for all encoders):
 - ``gripper``: optional normalised opening (B, Th, A) overriding the one read from ``q``.
 - ``valid``: optional (B, Th) bool, False for frames padded at the start of an episode.
 - ``camera``: a Camera for this call only (e.g. a drifted calibration at evaluation time); the
-  encoder's own camera is unchanged afterwards.
+  encoder's own camera is unchanged afterwards. With a rig: a Camera replaces the rig's camera of
+  its name, a mapping (or CameraRig) the cameras it names.
 - ``intrinsics``: optional per-sample K (B, 3, 3) of the images, e.g. after per-sample random
   crops (the crop offset moves the principal point). Pixels are mapped from the camera's K with
   ``uv' = K_b K^-1 [u, v, 1]`` (exact for any distortion, which acts before K) and visibility is
@@ -25,6 +26,19 @@ Inputs of ``forward`` (one interface for all encoders):
   projected positions ``T_world_cam @ T_cam_world_b`` (projecting ``r`` with camera_b equals
   projecting that motion of ``r`` with the call's camera); state MLPs still read the true state.
 
+Several cameras (a :class:`~geoprop_fk.camera.CameraRig`, e.g. front + wrist): ``images``,
+``intrinsics`` and ``extrinsics`` become mappings camera name -> tensor (a one-camera encoder also
+takes its tensors bare). Each camera's images go through the backbone (one shared backbone, or one
+per camera with ``EncoderSettings(separate_backbones=True)``, LeRobot's
+``use_separate_rgb_encoder_per_camera``) and give that camera's tokens from that camera's
+calibration alone (GeoProp: grounded and look-ahead tokens per (camera, arm); out-of-view per
+camera). Tokens are frame-major, then camera-major (frame 0: camera 0's tokens, camera 1's, ...),
+each camera's plus a learned camera embedding; ``flat`` concatenates the cameras' own ``flat``
+frame by frame. Every camera takes the same image size. A camera mounted on a robot link
+(:class:`~geoprop_fk.camera.CameraMount`, eye-in-hand) takes its extrinsics at every frame from FK
+of ``q`` in the same pass (differentiable), whatever fixed extrinsics it carries; it needs joint
+state, and per-sample ``extrinsics`` do not apply to it.
+
 The proprio vector that state MLPs (Vanilla, FiLM) read is normalised to about [-1, 1] with
 :meth:`StateVisionEncoder.set_state_normalisation` (dataset min/max; identity until set).
 Positions used for projection are never normalised.
@@ -33,6 +47,7 @@ Positions used for projection are never normalised.
 from __future__ import annotations
 
 import warnings
+from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -40,7 +55,7 @@ from typing import Any
 import torch
 from torch import nn
 
-from ..camera import Camera, FeatureGrid
+from ..camera import Camera, CameraRig, FeatureGrid
 from ..camera.projection import MIN_DEPTH
 from ..exceptions import CameraError, GeoPropError, JointInputError
 from ..kinematics import RobotModel, as_robot_model
@@ -64,6 +79,8 @@ class EncoderOutput:
         uv_px: projected EE pixels (B, To, A, 2) (None for encoders that do not project).
         visible: (B, To, A) bool, EE in front of the camera and inside the image.
         uv_pred_px / visible_pred: the same for the look-ahead position (GeoProp with motion).
+        per_camera: with several cameras, each camera's own output (its tokens without the camera
+            embedding, its pixels); the pixel fields above are then None.
     """
 
     tokens: torch.Tensor
@@ -72,6 +89,7 @@ class EncoderOutput:
     visible: torch.Tensor | None = None
     uv_pred_px: torch.Tensor | None = None
     visible_pred: torch.Tensor | None = None
+    per_camera: dict[str, EncoderOutput] | None = None
 
 
 @dataclass
@@ -82,10 +100,16 @@ class EncoderInputs:
         positions: EE positions (B, Th, A, 3) in the world frame (None without state).
         proprio: normalised proprio (B, Th, A, 8), or None when the encoder does not read it.
         valid: (B, Th) bool or None.
-        camera: the camera of this call.
+        camera: the camera of this call (for a mounted camera: its intrinsics with identity
+            extrinsics, the frame motions below carrying its pose).
         intrinsics: per-sample K (B, 3, 3) or None.
         extrinsic_motions: per-sample world-frame motions (B, 4, 4) ``T_world_cam @ T_cam_world_b``
             applied to the positions before projecting, or None (see ``extrinsics`` above).
+        frame_motions: a mounted camera's extrinsics per sample and observation frame,
+            ``T_cam_world`` (B, To, 4, 4) from FK, applied to the positions of each frame before
+            projecting with ``camera``; or None.
+        backbone: the backbone of this camera (the shared one unless per-camera backbones).
+        camera_name: the rig's name of this camera (None for encoders without a camera).
     """
 
     positions: torch.Tensor | None
@@ -94,6 +118,9 @@ class EncoderInputs:
     camera: Camera | None
     intrinsics: torch.Tensor | None
     extrinsic_motions: torch.Tensor | None = None
+    frame_motions: torch.Tensor | None = None
+    backbone: Backbone | None = None
+    camera_name: str | None = None
 
 
 @dataclass(frozen=True)
@@ -117,6 +144,8 @@ class EncoderSettings:
         sampling_stride: stride in pixels of the level whose grid the levels are fused onto and
             the EE is sampled from (None: 16, the paper's 14 x 14 cells at 224 px; a ResNet also
             takes 4 or 8, which keep that cell density on small crops).
+        separate_backbones: with several cameras, one backbone per camera instead of one shared
+            by all (the heads after it are shared either way).
     """
 
     backbone: str = "resnet18"
@@ -130,6 +159,7 @@ class EncoderSettings:
     spatial_softmax_keypoints: int | None = None
     global_pool_level: int = -1
     sampling_stride: int | None = None
+    separate_backbones: bool = False
 
 
 def _full_precision(x: torch.Tensor) -> torch.autocast:
@@ -141,6 +171,28 @@ def _as_camera(camera: Camera | str | Path) -> Camera:
     return camera if isinstance(camera, Camera) else Camera.from_file(camera)
 
 
+#: what an encoder takes for its cameras: one Camera (or file), a CameraRig, or a mapping name -> Camera (or file)
+CameraInput = Camera | CameraRig | str | Path | Mapping[str, Camera | str | Path]
+
+
+def as_camera_rig(camera: CameraInput) -> CameraRig:
+    """One camera, a rig or a mapping name -> Camera (or camera file) -> a CameraRig (a mapping's
+    names are the rig's; a camera whose own name differs is renamed)."""
+    if isinstance(camera, CameraRig):
+        return camera
+    if isinstance(camera, Mapping):
+        cams = {}
+        for name, cam in camera.items():
+            cam = _as_camera(cam)
+            cams[str(name)] = cam if cam.name == name else cam.renamed(str(name))
+        return CameraRig(cams)
+    if isinstance(camera, (Camera, str, Path)):
+        return CameraRig([_as_camera(camera)])
+    raise CameraError(
+        f"camera must be a Camera, a camera file, a CameraRig or a mapping name -> Camera, got {type(camera).__name__}"
+    )
+
+
 class StateVisionEncoder(nn.Module):
     """Base class of every encoder; subclasses implement :meth:`encode`.
 
@@ -148,7 +200,10 @@ class StateVisionEncoder(nn.Module):
         urdf: RobotModel, spec name (``"panda"``), URDF path or XML (then set
             ``settings.ee_links``), or None for Cartesian state (then set ``settings.num_arms``
             and pass ``ee_positions`` to forward).
-        camera: Camera or camera-file path; required by encoders that project.
+        camera: Camera or camera-file path, or several cameras (a CameraRig or a mapping name ->
+            Camera); required by encoders that project. Encoders that do not project take its
+            image size and, with several cameras, the cameras' names (they see every camera's
+            images, as GeoProp does).
         settings: the backbone, token width and grid (:class:`EncoderSettings`; None: its defaults).
     """
 
@@ -160,7 +215,7 @@ class StateVisionEncoder(nn.Module):
     def __init__(
         self,
         urdf: RobotModel | str | Path | None = None,
-        camera: Camera | str | Path | None = None,
+        camera: CameraInput | None = None,
         *,
         settings: EncoderSettings | None = None,
     ) -> None:
@@ -175,16 +230,48 @@ class StateVisionEncoder(nn.Module):
         if num_arms is not None and self.robot is not None and num_arms != self.robot.num_arms:
             raise GeoPropError(f"num_arms={num_arms} but robot {self.robot.name} has {self.robot.num_arms} arms")
         self.num_arms = self.robot.num_arms if self.robot is not None else int(num_arms or 1)
-        cam = _as_camera(camera) if camera is not None else None
-        if cam is None and self.uses_camera:
+        rig = as_camera_rig(camera) if camera is not None else None
+        if rig is None and self.uses_camera:
             raise GeoPropError(f"{type(self).__name__} projects the end effector and needs a camera (Camera or file)")
         if image_size is None:
-            image_size = cam.size if cam is not None else (224, 224)
+            image_size = next(iter(rig.values())).size if rig is not None else (224, 224)
         self.image_size = (int(image_size[0]), int(image_size[1]))
-        self.camera: Camera | None = self._checked_camera(cam) if cam is not None else None
+        #: the encoder's cameras (None for an encoder built without one)
+        self.cameras: CameraRig | None = self._checked_rig(rig) if rig is not None else None
         self.settings = settings
         self.d_model = d_model = settings.d_model
-        self.backbone: Backbone = build_backbone(
+        self.backbone: Backbone = self._new_backbone(settings)
+        names = self.camera_names
+        # per-camera backbones: the first camera keeps ``backbone`` (a one-camera encoder's weights)
+        self.camera_backbones = (
+            nn.ModuleList([self._new_backbone(settings) for _ in names[1:]])
+            if settings.separate_backbones and len(names) > 1
+            else None
+        )
+        # a learned embedding per camera, added to its tokens (only with several cameras)
+        self.camera_embedding = nn.Parameter(torch.randn(len(names), d_model) * 0.02) if len(names) > 1 else None
+        self._mount_links: list[str] = []
+        self.mount_models = None  # FK of the links that cameras are mounted on (non-persistent buffers only)
+        mounted = [c for c in (rig.values() if rig is not None and self.uses_camera else []) if c.mount is not None]
+        if mounted:
+            if self.robot is None:
+                raise GeoPropError(
+                    f"camera {mounted[0].name!r} is mounted on link {mounted[0].mount.link!r}: its extrinsics follow "
+                    "FK of the joint states, so the encoder needs the robot (joint-state mode), not Cartesian state"
+                )
+            self._mount_links = sorted({c.mount.link for c in mounted})
+            self.mount_models = nn.ModuleList([self.robot.link_model([link]) for link in self._mount_links])
+        self._identity_views: dict[int, tuple[Camera, Camera]] = {}
+        self.grids = self.backbone.grids(*self.image_size)
+        self.target_grid: FeatureGrid = self.grids[self.backbone.sampling_level]
+        self.global_proj = nn.Linear(self.backbone.pooled_dim, d_model)
+        # min-max normalisation of the proprio vector per arm: (p - centre) / half_range
+        self.register_buffer("proprio_centre", torch.zeros(self.num_arms, PROPRIO_DIM))
+        self.register_buffer("proprio_half_range", torch.ones(self.num_arms, PROPRIO_DIM))
+        self._warned = set()
+
+    def _new_backbone(self, settings: EncoderSettings) -> Backbone:
+        backbone = build_backbone(
             settings.backbone,
             self.image_size,
             settings.backbone_weights,
@@ -195,20 +282,29 @@ class StateVisionEncoder(nn.Module):
             sampling_stride=settings.sampling_stride,
         )
         if self.extra_input_channels():
-            self.backbone.expand_input_channels(self.extra_input_channels())
-        self.grids = self.backbone.grids(*self.image_size)
-        self.target_grid: FeatureGrid = self.grids[self.backbone.sampling_level]
-        self.global_proj = nn.Linear(self.backbone.pooled_dim, d_model)
-        # min-max normalisation of the proprio vector per arm: (p - centre) / half_range
-        self.register_buffer("proprio_centre", torch.zeros(self.num_arms, PROPRIO_DIM))
-        self.register_buffer("proprio_half_range", torch.ones(self.num_arms, PROPRIO_DIM))
-        self._warned = set()
+            backbone.expand_input_channels(self.extra_input_channels())
+        return backbone
 
     def extra_input_channels(self) -> int:
         """Image channels beyond RGB that the encoder adds itself (heatmaps)."""
         return 0
 
     # ------------------------------------------------------------------ camera
+    @property
+    def camera(self) -> Camera | None:
+        """The encoder's (first) camera; :attr:`cameras` holds all of them."""
+        return next(iter(self.cameras.values())) if self.cameras is not None else None
+
+    @property
+    def camera_names(self) -> list[str]:
+        """The cameras' names in token order ([] for an encoder built without a camera)."""
+        return list(self.cameras) if self.cameras is not None else []
+
+    @property
+    def num_cameras(self) -> int:
+        """Cameras whose images the encoder reads (1 for an encoder built without a camera)."""
+        return max(1, len(self.camera_names))
+
     def _checked_camera(self, camera: Camera | str | Path) -> Camera:
         cam = _as_camera(camera)
         if cam.size != self.image_size:
@@ -218,10 +314,37 @@ class StateVisionEncoder(nn.Module):
             )
         return cam
 
-    def set_camera(self, camera: Camera | str | Path) -> None:
-        """Replace the encoder's camera for good (a new calibration). For one call, pass
-        ``camera=`` to ``forward`` instead."""
-        self.camera = self._checked_camera(camera)
+    def _checked_rig(self, rig: CameraRig) -> CameraRig:
+        return CameraRig({name: self._checked_camera(cam) for name, cam in rig.items()})
+
+    def _call_cameras(self, camera: CameraInput | None) -> CameraRig | None:
+        """The rig of one call: the encoder's, with the cameras that ``camera`` names replaced."""
+        if camera is None or self.cameras is None:
+            return self.cameras
+        if isinstance(camera, (Camera, str, Path)):
+            cam = self._checked_camera(camera)
+            if len(self.cameras) == 1:  # one camera: it replaces the encoder's, whatever its name
+                return CameraRig({self.camera_names[0]: cam})
+            replacements = {cam.name: cam}
+        else:
+            replacements = dict(as_camera_rig(camera).items())
+        unknown = sorted(set(replacements) - set(self.cameras))
+        if unknown:
+            raise CameraError(f"no camera {unknown} in the encoder's rig; its cameras: {self.camera_names}")
+        return CameraRig({n: self._checked_camera(replacements.get(n, c)) for n, c in self.cameras.items()})
+
+    def set_camera(self, camera: CameraInput) -> None:
+        """Replace the encoder's camera for good (a new calibration): one Camera (with several
+        cameras: the one of its name) or several. For one call, pass ``camera=`` to ``forward``
+        instead. A camera's mount may not change here (its FK model is built with the encoder)."""
+        rig = self._call_cameras(camera)
+        if rig is None:
+            raise GeoPropError(f"{type(self).__name__} was built without a camera; build it with one")
+        old = {n: (c.mount.link if c.mount is not None else None) for n, c in self.cameras.items()}
+        new = {n: (c.mount.link if c.mount is not None else None) for n, c in rig.items()}
+        if self.uses_camera and old != new:
+            raise CameraError(f"set_camera may not change which links cameras are mounted on: {old} -> {new}")
+        self.cameras = rig
 
     # ------------------------------------------------------------------ state normalisation
     def set_state_normalisation(self, low: torch.Tensor, high: torch.Tensor) -> None:
@@ -254,16 +377,24 @@ class StateVisionEncoder(nn.Module):
         return (proprio - self.proprio_centre.to(proprio)) / self.proprio_half_range.to(proprio)
 
     # ------------------------------------------------------------------ sizes
-    def tokens_per_frame(self) -> int:
+    def camera_tokens_per_frame(self) -> int:
+        """Tokens per observation frame from one camera."""
         raise NotImplementedError
+
+    def tokens_per_frame(self) -> int:
+        """Tokens per observation frame, all cameras together."""
+        return self.num_cameras * self.camera_tokens_per_frame()
 
     def output_shape(self, obs_horizon: int = 1) -> tuple[int, int]:
         """(N, D) of ``tokens`` for ``obs_horizon`` frames."""
         return obs_horizon * self.tokens_per_frame(), self.d_model
 
+    def camera_flat_dim(self, obs_horizon: int = 1) -> int:
+        """Size of one camera's ``flat`` for ``obs_horizon`` frames."""
+        return obs_horizon * self.camera_tokens_per_frame() * self.d_model
+
     def flat_dim(self, obs_horizon: int = 1) -> int:
-        n, d = self.output_shape(obs_horizon)
-        return n * d
+        return self.num_cameras * self.camera_flat_dim(obs_horizon)
 
     def state_frames_needed(self, obs_horizon: int) -> int:
         """State frames per sample the encoder uses for ``obs_horizon`` observation frames."""
@@ -317,7 +448,7 @@ class StateVisionEncoder(nn.Module):
                 f"dtype {images.dtype}",
                 f"images are {images.dtype} but the encoder's weights are {weight_dtype}; converting the images "
                 f"(pass {weight_dtype} images, or move the encoder with .to(dtype))",
-                depth=2,
+                depth=3,
             )
             images = images.to(weight_dtype)
         return images.reshape(B * To, C, H, W), B, To
@@ -425,6 +556,14 @@ class StateVisionEncoder(nn.Module):
                 M = inputs.extrinsic_motions.to(positions)
                 M = M.view(M.shape[0], *([1] * (positions.dim() - 2)), 4, 4)
                 positions = (M[..., :3, :3] @ positions[..., None])[..., 0] + M[..., :3, 3]
+            if inputs.frame_motions is not None:  # a mounted camera: frame t's points in its pose at frame t
+                M = inputs.frame_motions.to(positions)  # (B, To, 4, 4); positions (B, ..., To, A, 3)
+                if positions.dim() < 4 or positions.shape[-3] != M.shape[1]:
+                    raise GeoPropError(
+                        f"a mounted camera projects positions (B, ..., To={M.shape[1]}, A, 3), got {tuple(positions.shape)}"
+                    )
+                M = M.view(M.shape[0], *([1] * (positions.dim() - 4)), M.shape[1], 1, 4, 4)
+                positions = (M[..., :3, :3] @ positions[..., None])[..., 0] + M[..., :3, 3]
             uv, depth, visible = inputs.camera.project(positions)
             if inputs.intrinsics is not None:
                 K = inputs.camera.K.to(uv)
@@ -436,47 +575,141 @@ class StateVisionEncoder(nn.Module):
                 visible = (depth > MIN_DEPTH) & inside
         return uv, visible
 
+    # ------------------------------------------------------------------ several cameras
+    def _per_camera(self, value: torch.Tensor | Mapping[str, torch.Tensor] | None, what: str, names: list[str]) -> dict:
+        """A tensor (one camera) or a mapping camera name -> tensor -> {name: tensor or None}."""
+        if value is None:
+            return dict.fromkeys(names)
+        if isinstance(value, Mapping):
+            unknown = sorted(set(value) - set(names))
+            if unknown:
+                raise GeoPropError(
+                    f"{what} for cameras {unknown} that the encoder does not have (its cameras: {names})"
+                )
+            return {name: value.get(name) for name in names}
+        if len(names) > 1:
+            raise GeoPropError(
+                f"the encoder has {len(names)} cameras {names}: pass {what} as a mapping camera name -> tensor"
+            )
+        return {names[0]: value}
+
+    def _camera_images(
+        self, images: torch.Tensor | Mapping[str, torch.Tensor], names: list[str]
+    ) -> tuple[dict[str, torch.Tensor], int, int]:
+        """Images of every camera -> ({name: (B*To, C, H, W)}, B, To), checked alike."""
+        by_name = self._per_camera(images, "images", names)
+        missing = [n for n, x in by_name.items() if x is None]
+        if missing:
+            raise GeoPropError(f"images of cameras {missing} are missing (the encoder's cameras: {names})")
+        frames, sizes = {}, {}
+        for name, x in by_name.items():
+            frames[name], *sizes[name] = self._images(x)
+        if len(set(map(tuple, sizes.values()))) > 1:
+            raise GeoPropError(f"every camera needs the same (B, To); got {sizes}")
+        B, To = sizes[names[0]]
+        return frames, B, To
+
+    def backbone_for(self, inputs: EncoderInputs) -> Backbone:
+        """The backbone of the camera of ``inputs`` (the shared one unless per-camera backbones)."""
+        return inputs.backbone if inputs.backbone is not None else self.backbone
+
+    def _mount_poses(self, camera: Camera, q: torch.Tensor | None, To: int) -> torch.Tensor:
+        """A mounted camera's T_cam_world (B, To, 4, 4) at the newest To joint states of q (B, Th, J)."""
+        assert camera.mount is not None and self.mount_models is not None
+        if q is None:
+            raise JointInputError(
+                f"camera {camera.name!r} is mounted on {camera.mount.link!r}: pass q (joint states), its pose follows FK"
+            )
+        q = q[:, None] if q.dim() == 2 else q
+        model = self.mount_models[self._mount_links.index(camera.mount.link)]
+        with _full_precision(q):
+            T_world_link = model(q[:, -To:]).matrix[..., 0, :, :]  # (B, To, 4, 4)
+        return camera.mount.T_cam_world(T_world_link)
+
+    def _identity_view(self, camera: Camera) -> Camera:
+        """``camera`` with identity extrinsics (a mounted camera projects points in its own frame),
+        kept per camera object so that its projection constants stay cached."""
+        hit = self._identity_views.get(id(camera))
+        if hit is None or hit[0] is not camera:
+            if len(self._identity_views) > 16:
+                self._identity_views.clear()
+            hit = self._identity_views[id(camera)] = (camera, camera.with_extrinsics(torch.eye(4, dtype=torch.float64)))
+        return hit[1]
+
+    def _merged(self, outputs: dict[str, EncoderOutput], B: int, To: int) -> EncoderOutput:
+        """Cameras' outputs -> one: tokens frame-major then camera-major (each camera's plus its
+        embedding), ``flat`` the cameras' own flats frame by frame."""
+        assert self.camera_embedding is not None
+        D = self.d_model
+        tokens = torch.cat(
+            [out.tokens.view(B, To, -1, D) + self.camera_embedding[k] for k, out in enumerate(outputs.values())], 2
+        )
+        flat = torch.cat([out.flat.view(B, To, -1) for out in outputs.values()], 2)
+        return EncoderOutput(tokens.reshape(B, -1, D), flat.reshape(B, -1), per_camera=outputs)
+
     # ------------------------------------------------------------------ forward
     def forward(
         self,
-        images: torch.Tensor,
+        images: torch.Tensor | Mapping[str, torch.Tensor],
         q: torch.Tensor | None = None,
         *,
         ee_positions: torch.Tensor | None = None,
         proprio: torch.Tensor | None = None,
         gripper: torch.Tensor | None = None,
         valid: torch.Tensor | None = None,
-        camera: Camera | str | Path | None = None,
-        intrinsics: torch.Tensor | None = None,
-        extrinsics: torch.Tensor | None = None,
+        camera: CameraInput | None = None,
+        intrinsics: torch.Tensor | Mapping[str, torch.Tensor] | None = None,
+        extrinsics: torch.Tensor | Mapping[str, torch.Tensor] | None = None,
     ) -> EncoderOutput:
         """Encode a batch (see the module docstring for the inputs).
 
         ``camera``, when given, is used for this call only (e.g. a drifted calibration at
         evaluation time); ``set_camera`` replaces the encoder's camera for good.
         """
-        cam = self._checked_camera(camera) if camera is not None else self.camera
-        frames, B, To = self._images(images)
+        rig = self._call_cameras(camera)
+        names = list(rig) if rig is not None else ["images"]
+        frames, B, To = self._camera_images(images, names)
         positions = proprio_n = None
         if self.uses_state:
             positions, proprio_n = self._state(B, To, q, ee_positions, proprio, gripper, valid)
-        inputs = EncoderInputs(
-            positions,
-            proprio_n,
-            valid,
-            cam if self.uses_camera else None,
-            self._intrinsics(intrinsics, B, cam),
-            self._extrinsic_motions(extrinsics, B, cam),
-        )
-        out = self.encode(frames, B, To, inputs)
-        if out.visible is not None and out.visible.numel() and not bool(out.visible.any()):
-            self._warn_once(
-                "out_of_view",
-                f"{type(self).__name__}: every end effector of this batch is out of view of camera "
-                f"{cam.name if cam else None!r} (behind it or outside the image): check the calibration and the frames",
-                depth=1,
+        K_by = self._per_camera(intrinsics, "intrinsics", names)
+        T_by = self._per_camera(extrinsics, "extrinsics", names)
+        outputs = {}
+        for k, name in enumerate(names):
+            cam = rig[name] if rig is not None and self.uses_camera else None
+            frame_motions = None
+            if cam is not None and cam.mount is not None:
+                if T_by[name] is not None and self.uses_camera:
+                    raise CameraError(
+                        f"camera {name!r} is mounted on {cam.mount.link!r}: its extrinsics follow FK, per-sample "
+                        "extrinsics do not apply to it"
+                    )
+                frame_motions = self._mount_poses(cam, q, To)
+                projecting = self._identity_view(cam)
+            else:
+                projecting = cam
+            inputs = EncoderInputs(
+                positions,
+                proprio_n,
+                valid,
+                projecting,
+                self._intrinsics(K_by[name], B, cam),
+                self._extrinsic_motions(T_by[name], B, cam) if frame_motions is None else None,
+                frame_motions,
+                self.camera_backbones[k - 1] if self.camera_backbones is not None and k > 0 else None,
+                name if rig is not None else None,
             )
-        return out
+            out = outputs[name] = self.encode(frames[name], B, To, inputs)
+            if out.visible is not None and out.visible.numel() and not bool(out.visible.any()):
+                self._warn_once(
+                    f"out_of_view {name}",
+                    f"{type(self).__name__}: every end effector of this batch is out of view of camera "
+                    f"{name!r} (behind it or outside the image): check the calibration and the frames",
+                    depth=1,
+                )
+        if len(outputs) == 1:
+            return next(iter(outputs.values()))
+        return self._merged(outputs, B, To)
 
     def encode(self, frames: torch.Tensor, B: int, To: int, inputs: EncoderInputs) -> EncoderOutput:
         raise NotImplementedError

@@ -6,12 +6,11 @@ from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
-from ..camera import Camera
 from ..exceptions import GeoPropError
 from ..kinematics import RobotModel
 from .adapter import GeoPropAdapter
 from .baselines import HeatmapEncoder, NoProprioEncoder, RawStateEncoder, RCPEEncoder, VanillaEncoder
-from .encoder_base import EncoderSettings, StateVisionEncoder
+from .encoder_base import CameraInput, EncoderSettings, StateVisionEncoder
 
 ENCODERS: dict[str, tuple[type[StateVisionEncoder], dict[str, Any]]] = {
     "geoprop": (GeoPropAdapter, {"variant": "full"}),
@@ -29,7 +28,7 @@ ENCODERS: dict[str, tuple[type[StateVisionEncoder], dict[str, Any]]] = {
 def build_encoder(
     name: str,
     urdf: RobotModel | str | Path | None = None,
-    camera: Camera | str | Path | None = None,
+    camera: CameraInput | None = None,
     settings: EncoderSettings | None = None,
     **options: Any,
 ) -> StateVisionEncoder:
