@@ -79,8 +79,17 @@ def _validate_collect(args: argparse.Namespace) -> None:
                 raise GeoPropError(
                     f"--marker: robot {args.robot!r} has no tabletop.marker in its spec (robots/panda.yaml has one)"
                 )
-    elif args.marker:
-        raise GeoPropError(f"--marker is a tabletop option; the {args.env} env has no marker")
+        if args.wrist_camera:
+            from .sim.scene import tabletop_layout
+
+            if tabletop_layout(args.robot).wrist_camera is None:
+                raise GeoPropError(
+                    f"--wrist-camera: robot {args.robot!r} has no tabletop.wrist_camera in its spec "
+                    "(robots/panda.yaml and robots/so101.yaml have one)"
+                )
+    elif args.marker or args.wrist_camera:
+        option = "--marker" if args.marker else "--wrist-camera"
+        raise GeoPropError(f"{option} is a tabletop option; the {args.env} env has none")
     check_task(args.env, args.task)
     out = Path(args.out)
     if out.exists() and not (args.overwrite or args.append):
@@ -171,6 +180,7 @@ def _collect(args: argparse.Namespace) -> int:
         append=args.append,
         out_format=args.format,
         marker=args.marker,
+        wrist_camera=args.wrist_camera,
     )
     added = f"added {report.succeeded} demos to" if args.append else f"wrote {report.succeeded} demos to"
     print(
@@ -296,6 +306,11 @@ def _add_collect(sub: argparse._SubParsersAction) -> None:
         ("--robot", "panda", "tabletop robot spec"),
         ("--seed", 0, "first episode seed; with --append, seeds already in the dataset are skipped"),
         ("--marker", False, "tabletop: the robot's ArUco marker on its gripper (its spec's tabletop.marker)"),
+        (
+            "--wrist-camera",
+            False,
+            "tabletop: also record the eye-in-hand camera 'wrist' (its spec's tabletop.wrist_camera)",
+        ),
         ("--quiet", False, "no progress bar"),
         ("--overwrite", False, "replace an existing dataset at --out, atomically"),
         ("--append", False, "add episodes to the existing compatible dataset at --out, atomically"),

@@ -626,9 +626,12 @@ class StateVisionEncoder(nn.Module):
             T_world_link = model(q[:, -To:]).matrix[..., 0, :, :]  # (B, To, 4, 4)
         return camera.mount.T_cam_world(T_world_link)
 
-    def _identity_view(self, camera: Camera) -> Camera:
-        """``camera`` with identity extrinsics (a mounted camera projects points in its own frame),
-        kept per camera object so that its projection constants stay cached."""
+    def projecting_camera(self, camera: Camera) -> Camera:
+        """The camera the encoder projects with: ``camera`` itself, or for a mounted camera its
+        copy with identity extrinsics (the points are moved into its frame first), kept per camera
+        object so that its projection constants stay cached."""
+        if camera.mount is None:
+            return camera
         hit = self._identity_views.get(id(camera))
         if hit is None or hit[0] is not camera:
             if len(self._identity_views) > 16:
@@ -685,7 +688,7 @@ class StateVisionEncoder(nn.Module):
                         "extrinsics do not apply to it"
                     )
                 frame_motions = self._mount_poses(cam, q, To)
-                projecting = self._identity_view(cam)
+                projecting = self.projecting_camera(cam)
             else:
                 projecting = cam
             inputs = EncoderInputs(

@@ -23,6 +23,8 @@ STATE_MODES = ("joint", "cartesian")
 STATE_MODE_OF_ENV = {"tabletop": "joint", "metaworld": "cartesian"}
 #: what the UNet predicts from a noised chunk: the noise (Diffusion Policy's choice) or the clean chunk
 PREDICTION_TYPES = ("epsilon", "sample")
+#: config fields added after policies were first saved, with the value that reproduces those policies
+ADDED_WITH_OLD_BEHAVIOUR = {"cameras": None, "separate_backbones": False}
 
 
 @dataclass
@@ -40,7 +42,11 @@ class PolicyConfig:
         ee_position_key: the observation key of the EE position in ``cartesian`` mode (``ee_pos``;
             MetaWorld also records ``tcp_pos``, the point between the fingers): what is
             projected and what the state MLPs read as [x, y, z].
-        camera: name of the dataset/env camera the policy sees.
+        camera: name of the dataset/env camera the policy sees (with ``cameras``: the first).
+        cameras: several dataset/env cameras the policy sees, in token order (e.g.
+            ``("front", "wrist")``; a camera mounted on a link follows FK); None: ``camera`` alone.
+        separate_backbones: with several cameras, one backbone per camera instead of a shared one
+            (LeRobot's ``use_separate_rgb_encoder_per_camera``).
         image_size: (W, H) the images are resized to before cropping (None: as recorded).
         crop_size: (W, H) of the random crop in training / centre crop at inference (DP's
             augmentation; None: no crop). Each crop shifts its camera's principal point.
@@ -75,6 +81,8 @@ class PolicyConfig:
     robot: str | None = None  # robot spec name or path (None: the dataset's robot)
     ee_position_key: str = "ee_pos"  # cartesian mode: observation key of the EE position (MetaWorld: or tcp_pos)
     camera: str | None = None  # dataset camera the policy sees (None: the first)
+    cameras: tuple[str, ...] | None = None  # several cameras in token order (None: camera alone)
+    separate_backbones: bool = False  # several cameras: one backbone per camera (else shared)
     image_size: tuple[int, int] | None = None  # (W, H) to resize the images to before cropping (None: as recorded)
     crop_size: tuple[int, int] | None = (
         84,
@@ -139,6 +147,13 @@ class PolicyConfig:
                     raise GeoPropError(f"{name} must be (W, H) with both >= 16, got {value}")
                 setattr(self, name, value)
         self.down_dims = tuple(int(d) for d in self.down_dims)
+        if self.cameras is not None:
+            cams = (self.cameras,) if isinstance(self.cameras, str) else tuple(str(c) for c in self.cameras)
+            if not cams or len(set(cams)) != len(cams):
+                raise GeoPropError(f"cameras must name distinct cameras, got {list(cams)}")
+            if self.camera is not None and self.camera != cams[0]:
+                raise GeoPropError(f"camera={self.camera!r} must be the first of cameras={list(cams)} (or None)")
+            self.cameras, self.camera = cams, cams[0]
         if not isinstance(self.ee_position_key, str) or not self.ee_position_key:
             raise GeoPropError(
                 f"ee_position_key must be an observation key such as 'ee_pos', got {self.ee_position_key!r}"
@@ -148,6 +163,13 @@ class PolicyConfig:
                 "relative_actions=True needs state_mode='joint' (joint targets relative to the joint state); "
                 f"state_mode={self.state_mode!r} actions are used as recorded"
             )
+
+    @property
+    def camera_names(self) -> tuple[str, ...] | None:
+        """The cameras the policy sees, in token order (None while ``camera`` is unresolved)."""
+        if self.cameras is not None:
+            return self.cameras
+        return (self.camera,) if self.camera is not None else None
 
     @property
     def uses_relative_actions(self) -> bool:
@@ -169,6 +191,7 @@ class PolicyConfig:
             global_pool_level=self.global_pool_level,
             sampling_stride=self.sampling_stride,
             num_arms=1 if self.state_mode == "cartesian" else None,
+            separate_backbones=self.separate_backbones,
             **({"backbone_width": self.backbone_width, "backbone_norm": self.backbone_norm} if resnet else {}),
         )
 
@@ -230,14 +253,15 @@ class PolicyConfig:
         unknown = sorted(set(data) - known)
         if unknown:
             raise GeoPropError(f"unknown policy config keys {unknown}; known: {sorted(known)}")
-        missing = sorted(known - set(data))
+        # fields added since, whose defaults are what every policy written before them did
+        missing = sorted(known - set(data) - set(ADDED_WITH_OLD_BEHAVIOUR))
         if missing:  # a default here could silently change what an older policy does
             raise GeoPropError(
                 f"policy config misses {missing}: it was written by another geoprop-fk version; "
                 "add them with the values that policy was trained with"
             )
         values = dict(data)
-        for key in ("image_size", "crop_size", "down_dims"):
+        for key in ("image_size", "crop_size", "down_dims", "cameras"):
             if values.get(key) is not None:
                 values[key] = tuple(values[key])
         return cls(**values)

@@ -1,6 +1,7 @@
 """``DiffusionPolicy``: Diffusion Policy (Chi et al., 2023) around any geoprop-fk encoder.
 
-- Observation: a window of ``obs_horizon`` images of one camera and ``state_frames`` state frames
+- Observation: a window of ``obs_horizon`` images of one camera (or of each of several,
+  ``config.cameras``, e.g. front + wrist) and ``state_frames`` state frames
   (the look-ahead needs more history than the images), exactly as :class:`DemoWindowDataset`
   yields it, so a dataset sample or an env observation goes in as it is (uint8 HWC images;
   conversion, resize, crop and normalisation happen here).
@@ -13,7 +14,8 @@
   DDIM sampling at inference (diffusers' schedulers).
 - ``save_pretrained(dir)`` / ``DiffusionPolicy.from_pretrained(dir)``: config.json,
   model.safetensors (normalisation statistics included), camera.json (the calibration of the
-  recorded images) and robot.yaml (the robot spec) - loadable without the training code.
+  recorded images; with several cameras the first, and cameras.json all of them) and robot.yaml
+  (the robot spec) - loadable without the training code.
 """
 
 from __future__ import annotations
@@ -28,13 +30,13 @@ import numpy as np
 import torch
 from torch import nn
 
-from ..camera import Camera
+from ..camera import Camera, CameraRig
 from ..data.layout import image_key
 from ..exceptions import GeoPropError
 from ..kinematics.robot import as_robot_model
 from ..nn import build_encoder
 from ..nn.backbones import ChannelsLastMaxPool2d
-from ..nn.encoder_base import StateVisionEncoder
+from ..nn.encoder_base import StateVisionEncoder, as_camera_rig
 from .actions import clamp_to_limits, executed_actions
 from .config import PolicyConfig
 from .control import ActionQueue, ObservationHistory, stack_windows
@@ -42,18 +44,32 @@ from .ddim import DDIMUpdate
 from .observation import PolicyView, cartesian_proprio, state_tail
 from .unet1d import ConditionalUnet1D
 
-CONFIG_FILE, WEIGHTS_FILE, CAMERA_FILE, ROBOT_FILE, STATS_FILE = (
+CONFIG_FILE, WEIGHTS_FILE, CAMERA_FILE, ROBOT_FILE, STATS_FILE, RIG_FILE = (
     "config.json",
     "model.safetensors",
     "camera.json",
     "robot.yaml",
     "stats.json",
+    "cameras.json",
 )
 #: Action dimensions whose dataset range is below twice this are centred, not scaled up.
 _MIN_ACTION_HALF_RANGE = 1e-4
-#: Optional batch entry: per-sample camera extrinsics T_cam_world (B, 4, 4) of the images,
-#: passed to the encoder's ``extrinsics`` (the training loop's extrinsic-drift augmentation).
+#: Optional batch entry: per-sample camera extrinsics T_cam_world (B, 4, 4) of the images (of the
+#: first camera with several), passed to the encoder's ``extrinsics`` (the training loop's
+#: extrinsic-drift augmentation).
 EXTRINSICS_KEY = "T_cam_world"
+
+
+def _policy_rig(config: PolicyConfig, camera: Camera | CameraRig | Mapping[str, Camera]) -> CameraRig:
+    """The cameras of a policy, named and ordered as its config says."""
+    if isinstance(camera, Camera) and not config.cameras:
+        return CameraRig({config.camera or camera.name: camera})
+    rig = as_camera_rig(camera)
+    names = config.camera_names or tuple(rig)
+    missing = [n for n in names if n not in rig]
+    if missing or len(rig) != len(names):
+        raise GeoPropError(f"the policy sees cameras {list(names)} but was given calibrations of {list(rig)}")
+    return CameraRig({n: rig[n] for n in names})
 
 
 class DiffusionPolicy(nn.Module):
@@ -61,7 +77,8 @@ class DiffusionPolicy(nn.Module):
 
     Args:
         config: the policy's :class:`PolicyConfig` (``action_dim`` set).
-        camera: calibration of the recorded images (the policy resizes/crops and adapts it).
+        camera: calibration of the recorded images (the policy resizes/crops and adapts it); with
+            ``config.cameras``, a CameraRig or mapping name -> Camera holding each of them.
         action_stats: {"min": (action_dim,), "max": (action_dim,)} from the dataset.
         proprio_stats: {"min": (A*8,), "max": (A*8,)} of the proprio vector, or None.
         robot: robot spec name/path for ``joint`` mode (default ``config.robot``).
@@ -70,7 +87,7 @@ class DiffusionPolicy(nn.Module):
     def __init__(
         self,
         config: PolicyConfig,
-        camera: Camera,
+        camera: Camera | CameraRig | Mapping[str, Camera],
         action_stats: Mapping[str, Any] | None = None,
         proprio_stats: Mapping[str, Any] | None = None,
         robot: str | Path | None = None,
@@ -81,14 +98,18 @@ class DiffusionPolicy(nn.Module):
         if config.action_dim is None or config.action_dim < 1:
             raise GeoPropError(f"config.action_dim must be set from the dataset, got {config.action_dim}")
         self.config = config
-        self.view = PolicyView(camera, config.image_size, config.crop_size)
+        #: each camera as the encoder sees it, in token order
+        self.views = {
+            name: PolicyView(cam, config.image_size, config.crop_size)
+            for name, cam in _policy_rig(config, camera).items()
+        }
         self.robot_source = robot if robot is not None else config.robot
         if config.state_mode == "joint" and self.robot_source is None:
             raise GeoPropError("state_mode='joint' needs a robot spec (config.robot or robot=...)")
         self.encoder: StateVisionEncoder = build_encoder(
             config.encoder,
             self.robot_source if config.state_mode == "joint" else None,
-            self.nominal_camera,
+            self.nominal_camera if len(self.views) == 1 else {n: v.nominal_camera for n, v in self.views.items()},
             config.encoder_settings(),
             **config.encoder_options(),
         )
@@ -127,13 +148,23 @@ class DiffusionPolicy(nn.Module):
 
     # ------------------------------------------------------------------ cameras, sizes and keys
     @property
+    def view(self) -> PolicyView:
+        """The (first) camera as the encoder sees it."""
+        return next(iter(self.views.values()))
+
+    @property
     def camera(self) -> Camera:
-        """The calibration of the recorded images (raw size)."""
+        """The calibration of the recorded images (raw size; with several cameras the first's)."""
         return self.view.camera
 
     @property
+    def cameras(self) -> CameraRig:
+        """The calibrations of every camera's recorded images, in token order."""
+        return CameraRig({name: view.camera for name, view in self.views.items()})
+
+    @property
     def nominal_camera(self) -> Camera:
-        """The camera of the policy's centre-cropped input."""
+        """The camera of the policy's centre-cropped input (the first's with several)."""
         return self.view.nominal_camera
 
     @property
@@ -144,13 +175,19 @@ class DiffusionPolicy(nn.Module):
 
     @property
     def image_key(self) -> str:
-        return image_key(self.camera.name if self.config.camera is None else self.config.camera)
+        """The frame key of the (first) camera's images."""
+        return self.image_keys[0]
+
+    @property
+    def image_keys(self) -> list[str]:
+        """The frame keys of every camera's images (``img_<camera>``), in token order."""
+        return [image_key(name) for name in self.views]
 
     @property
     def observation_keys(self) -> list[str]:
         cfg = self.config
         state = ["qpos"] if cfg.state_mode == "joint" else [cfg.ee_position_key, "ee_quat_wxyz", "gripper"]
-        return [self.image_key, *state]
+        return [*self.image_keys, *state]
 
     def set_action_stats(self, stats: Mapping[str, Any]) -> None:
         low = torch.as_tensor(np.asarray(stats["min"], dtype=np.float32)).reshape(-1)
@@ -191,21 +228,38 @@ class DiffusionPolicy(nn.Module):
         self,
         batch: Mapping[str, torch.Tensor],
         train: bool,
-        camera: Camera | None = None,
+        camera: Camera | Mapping[str, Camera] | None = None,
         generator: torch.Generator | None = None,
     ) -> tuple[torch.Tensor, dict[str, Any]]:
         """A batch of windows -> (images (B, To, 3, h, w), keyword arguments of the encoder).
 
         ``camera``: a calibration of the recorded images to use instead of the trained one (a
-        drifted camera at evaluation time; the rendered images stay the same). A batch entry
-        ``T_cam_world`` (B, 4, 4) gives each sample its own extrinsics (:data:`EXTRINSICS_KEY`).
+        drifted camera at evaluation time; the rendered images stay the same); with several
+        cameras, a Camera replaces the one of its name and a mapping those it names. A batch
+        entry ``T_cam_world`` (B, 4, 4) gives each sample its own extrinsics (:data:`EXTRINSICS_KEY`;
+        the first camera's with several). With several cameras, the images and the encoder's
+        ``camera`` and ``intrinsics`` are mappings camera name -> value.
         """
         cfg = self.config
-        key = self.image_key
-        if key not in batch:
-            raise GeoPropError(f"the batch has no images {key!r} (keys: {sorted(batch)})")
         device = self.action_centre.device
-        images, kwargs = self.view.encoder_images(batch[key], cfg.obs_horizon, train, camera, generator, device)
+        replacements = self._camera_replacements(camera)
+        per_camera: dict[str, tuple[torch.Tensor, dict[str, Any]]] = {}
+        for name, view in self.views.items():
+            key = image_key(name)
+            if key not in batch:
+                raise GeoPropError(f"the batch has no images {key!r} (keys: {sorted(batch)})")
+            per_camera[name] = view.encoder_images(
+                batch[key], cfg.obs_horizon, train, replacements.get(name), generator, device
+            )
+        if len(per_camera) == 1:
+            images, kwargs = next(iter(per_camera.values()))
+        else:
+            images = {name: x for name, (x, _) in per_camera.items()}
+            moved = {name: kw["camera"] for name, (_, kw) in per_camera.items() if kw["camera"] is not None}
+            kwargs = {
+                "camera": moved or None,
+                "intrinsics": {name: kw["intrinsics"] for name, (_, kw) in per_camera.items()},
+            }
         th = self.state_frames
 
         def state(name: str) -> torch.Tensor:
@@ -217,7 +271,8 @@ class DiffusionPolicy(nn.Module):
             return state_tail(batch[name], th, name, hint).to(device)
 
         if EXTRINSICS_KEY in batch:  # per-sample T_cam_world (B, 4, 4), e.g. train-time extrinsic drifts
-            kwargs["extrinsics"] = torch.as_tensor(batch[EXTRINSICS_KEY])  # the encoder keeps them beside the camera
+            T = torch.as_tensor(batch[EXTRINSICS_KEY])  # the encoder keeps them beside the camera
+            kwargs["extrinsics"] = T if len(self.views) == 1 else {next(iter(self.views)): T}
         if "valid" in batch:
             kwargs["valid"] = torch.as_tensor(batch["valid"])[:, -th:].to(device)
         if self.encoder.uses_state:
@@ -229,11 +284,25 @@ class DiffusionPolicy(nn.Module):
                 kwargs["ee_positions"] = kwargs["proprio"][..., :3]
         return images, kwargs
 
+    def _camera_replacements(self, camera: Camera | Mapping[str, Camera] | None) -> dict[str, Camera]:
+        """A per-call calibration -> {camera name: Camera} (one camera: it replaces the policy's)."""
+        if camera is None:
+            return {}
+        names = list(self.views)
+        if isinstance(camera, Camera):
+            if len(names) == 1:
+                return {names[0]: camera}
+            camera = {camera.name: camera}
+        unknown = sorted(set(camera) - set(names))
+        if unknown:
+            raise GeoPropError(f"no camera {unknown} in the policy; its cameras: {names}")
+        return dict(camera)
+
     def condition(
         self,
         batch: Mapping[str, torch.Tensor],
         train: bool,
-        camera: Camera | None = None,
+        camera: Camera | Mapping[str, Camera] | None = None,
         generator: torch.Generator | None = None,
     ) -> torch.Tensor:
         """The UNet's global condition (B, F)."""
@@ -293,7 +362,8 @@ class DiffusionPolicy(nn.Module):
         if compile_step:
             if self.encoder.uses_camera:  # cache the projection constants as floats now, so that the
                 # compiled encode finds them cached rather than breaking its graph at Tensor.item()
-                self.encoder.camera.projection_constants(torch.float32, self.action_centre.device)
+                for cam in self.encoder.cameras.values():
+                    self.encoder.projecting_camera(cam).projection_constants(torch.float32, self.action_centre.device)
             self.encoder.encode = torch.compile(self.encoder.encode, dynamic=False)
             self._compiled_denoise = torch.compile(self._denoise, dynamic=False)
         elif compile_unet:
@@ -311,7 +381,7 @@ class DiffusionPolicy(nn.Module):
     def predict_action(
         self,
         batch: Mapping[str, torch.Tensor],
-        camera: Camera | None = None,
+        camera: Camera | Mapping[str, Camera] | None = None,
         generator: torch.Generator | None = None,
         noise: torch.Tensor | None = None,
     ) -> torch.Tensor:
@@ -359,7 +429,7 @@ class DiffusionPolicy(nn.Module):
         self._history = self.new_history()
         self._actions.clear()
 
-    def select_action(self, obs: Mapping[str, Any], camera: Camera | None = None) -> np.ndarray:
+    def select_action(self, obs: Mapping[str, Any], camera: Camera | Mapping[str, Camera] | None = None) -> np.ndarray:
         """One control step: push the env observation, return the next action (action_dim,).
 
         Keeps the observation and action queues; a new chunk is sampled every
@@ -385,6 +455,8 @@ class DiffusionPolicy(nn.Module):
         save_file(state, str(out / WEIGHTS_FILE))
         (out / CONFIG_FILE).write_text(json.dumps(self.config.to_dict(), indent=2) + "\n")
         self.camera.save(out / CAMERA_FILE)
+        if len(self.views) > 1:
+            self.cameras.save(out / RIG_FILE)
         robot = self.encoder.robot
         spec = getattr(robot, "spec", None) if robot is not None else None
         if spec is not None and getattr(spec, "source", None) is not None:
@@ -409,7 +481,8 @@ class DiffusionPolicy(nn.Module):
                 raise GeoPropError(f"{src} is not a saved policy: {name} is missing")
         config = PolicyConfig.from_dict(json.loads((src / CONFIG_FILE).read_text()))
         robot = src / ROBOT_FILE if (src / ROBOT_FILE).is_file() else config.robot
-        policy = cls(config, Camera.from_file(src / CAMERA_FILE), robot=robot)
+        camera = CameraRig.from_file(src / RIG_FILE) if config.cameras else Camera.from_file(src / CAMERA_FILE)
+        policy = cls(config, camera, robot=robot)
         state = load_file(str(src / WEIGHTS_FILE), device=str(map_location))
         missing, unexpected = policy.load_state_dict(state, strict=False)
         if missing or unexpected:

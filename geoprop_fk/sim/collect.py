@@ -40,15 +40,19 @@ def make_env(
     robot: str = "panda",
     render_images: bool = True,
     marker: bool = False,
+    wrist_camera: bool = False,
 ) -> Any:
     """A TabletopEnv or MetaWorldEnv by kind (``marker``: the tabletop robot's ArUco marker on its
-    gripper)."""
+    gripper; ``wrist_camera``: the tabletop robot's eye-in-hand camera ``wrist`` besides the others)."""
     if kind == "tabletop":
         from .tabletop import TabletopEnv
 
-        return TabletopEnv(robot, task, image_size=image_size, render_images=render_images, marker=marker)
-    if marker:
-        raise GeoPropError(f"marker=True is a tabletop option; the {kind} env has no marker")
+        return TabletopEnv(
+            robot, task, image_size=image_size, render_images=render_images, marker=marker, wrist_camera=wrist_camera
+        )
+    if marker or wrist_camera:
+        option = "marker" if marker else "wrist_camera"
+        raise GeoPropError(f"{option}=True is a tabletop option; the {kind} env has none")
     if kind == "metaworld":
         from .metaworld_env import MetaWorldEnv
 
@@ -133,6 +137,7 @@ def collect_demos(
     append: bool = False,
     out_format: str = "zarr",
     marker: bool = False,
+    wrist_camera: bool = False,
 ) -> CollectionReport:
     """Collect ``n`` successful expert demonstrations (failed ones are dropped and counted,
     and a new seed is tried, up to ``max_attempts`` = 2n by default).
@@ -148,12 +153,28 @@ def collect_demos(
 
     ``marker``: the robot carries its ArUco marker (robots/panda.yaml's ``tabletop.marker``) in
     the images; the dataset's ``marker`` attribute holds it (None without).
+
+    ``wrist_camera``: also record the robot's eye-in-hand camera (its spec's
+    ``tabletop.wrist_camera``) as ``img_wrist``; the dataset's ``cameras`` attribute holds its
+    intrinsics and mount (link, ``T_link_cam``), without fixed extrinsics: they follow FK.
     """
     if out_format not in OUT_FORMATS:
         raise GeoPropError(f"unknown dataset format {out_format!r}; choose one of {OUT_FORMATS}")
     if out_format == "lerobot":
         return _collect_lerobot(
-            kind, task, n, Path(out), image_size, seed, robot, max_attempts, progress, overwrite, append, marker
+            kind,
+            task,
+            n,
+            Path(out),
+            image_size,
+            seed,
+            robot,
+            max_attempts,
+            progress,
+            overwrite,
+            append,
+            marker,
+            wrist_camera,
         )
     import time
 
@@ -172,9 +193,12 @@ def collect_demos(
         if kind == "tabletop":
             wanted["robot"] = robot
         _check_compatible({k: existing.attrs.get(k) for k in wanted}, wanted, out)
-    env = make_env(kind, task, image_size, robot, marker=marker)
+    env = make_env(kind, task, image_size, robot, marker=marker, wrist_camera=wrist_camera)
     max_attempts = max_attempts or 2 * n
-    cameras = {name: cam.to_dict() for name, cam in env.cameras.items()}
+    # a mounted camera's calibration is its intrinsics and mount: its pose at reset says nothing
+    cameras = {
+        name: (cam.intrinsics_only() if cam.mount is not None else cam).to_dict() for name, cam in env.cameras.items()
+    }
     attrs = {
         "env": kind,
         "task": task,
@@ -253,6 +277,7 @@ def _collect_lerobot(
     overwrite: bool,
     append: bool,
     marker: bool = False,
+    wrist_camera: bool = False,
 ) -> CollectionReport:
     """``collect_demos`` into a temporary zarr store, then converted to a LeRobotDataset at ``out``."""
     import time
@@ -280,6 +305,7 @@ def _collect_lerobot(
             progress,
             out_format="zarr",
             marker=marker,
+            wrist_camera=wrist_camera,
         )
         write_lerobot_dataset(report.path, out, overwrite=overwrite)
     finally:

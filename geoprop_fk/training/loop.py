@@ -69,9 +69,11 @@ def resolve_policy_config(config: PolicyConfig, store: EpisodeStore) -> PolicyCo
     cameras = sorted(attrs.get("cameras", {}))
     if not cameras:
         raise DatasetError(f"{store.path}: the dataset records no camera calibration (attrs['cameras'])")
-    camera = config.camera or cameras[0]
-    if camera not in cameras:
-        raise DatasetError(f"{store.path}: no camera {camera!r} in the dataset; it has {cameras}")
+    wanted = config.camera_names or (cameras[0],)
+    missing = [name for name in wanted if name not in cameras]
+    if missing:
+        raise DatasetError(f"{store.path}: no camera {missing[0]!r} in the dataset; it has {cameras}")
+    camera = wanted[0]
     action_dim = int(np.prod(store.array("action").shape[1:]))
     if config.action_dim is not None and config.action_dim != action_dim:
         raise DatasetError(
@@ -135,8 +137,9 @@ def build_policy(cfg: TrainConfig) -> tuple[DiffusionPolicy, DemoWindowDataset, 
     # A zarr store or a local LeRobotDataset (a real one needs policy.robot and cameras; see open_episode_source).
     store = open_episode_source(cfg.dataset, robot=cfg.policy.robot, cameras=cfg.cameras or None)
     pcfg = resolve_policy_config(cfg.policy, store)
-    camera = Camera.from_dict(store.attrs["cameras"][pcfg.camera])
-    policy = DiffusionPolicy(pcfg, camera)
+    rig = {name: Camera.from_dict(store.attrs["cameras"][name]) for name in pcfg.camera_names}
+    camera = rig[pcfg.camera]
+    policy = DiffusionPolicy(pcfg, camera if len(rig) == 1 else rig)
     _check_joint_order(policy, store)
     n = store.n_episodes
     n_val = min(cfg.val_episodes, n - 1)
