@@ -109,3 +109,18 @@ def test_configs_written_before_the_camera_fields_load_as_one_camera_policies() 
     old.pop("d_model")
     with pytest.raises(GeoPropError, match=r"policy config misses \['d_model'\]"):
         PolicyConfig.from_dict(old)
+
+
+def test_evaluation_renders_every_camera_the_policy_sees(wrist_dataset: Path, tmp_path: Path) -> None:
+    from geoprop_fk.evaluation import evaluate_policy
+
+    cfg = train_config(
+        wrist_dataset,
+        tmp_path / "run",
+        steps=2,
+        checkpoint_every=2,
+        val_every=2,
+        policy=tiny_policy_config(camera=None, cameras=("front", "wrist")),
+    )
+    result = evaluate_policy(train(cfg).policy_dir, "tabletop", "press_button", n_episodes=2, n_envs=1, max_steps=10)
+    assert len(result.episodes) == 2 and all(e.steps == 10 for e in result.episodes)

@@ -5,7 +5,7 @@ Gymnasium's vector envs share observations through flat spaces, so the env's nes
 ...}`` (what :class:`geoprop_fk.policy.ObservationHistory` reads), restricted to the keys the
 policy needs, and ``info`` keeps only ``success``, ``step`` and, at reset, the episode's ``initial_config`` (object
 and goal positions as JSON text; no Camera objects through pipes).
-Only the policy's camera is rendered.
+Only the policy's cameras are rendered.
 """
 
 from __future__ import annotations
@@ -53,6 +53,9 @@ class EvaluationEnv(gym.Env):
         camera_moves: ``{env seed: (T_cam_world (4, 4) as lists, step)}``: in that episode the
             rendered camera moves there at that step (0: from the first frame); it is back at
             its own pose at every reset.
+        extra_cameras: further cameras the policy sees, rendered every step beside
+            ``camera_name`` (tabletop; ``wrist``: the robot's eye-in-hand camera). Camera moves
+            and detection apply to ``camera_name`` alone.
     """
 
     metadata = {"render_modes": []}
@@ -71,6 +74,7 @@ class EvaluationEnv(gym.Env):
         marker_detection: tuple[int, int] | None = None,
         keypoints: str | None = None,
         camera_moves: dict[int, tuple[list[list[float]], int]] | None = None,
+        extra_cameras: tuple[str, ...] = (),
     ) -> None:
         super().__init__()
         if torch_threads is not None and multiprocessing.parent_process() is not None:
@@ -83,19 +87,28 @@ class EvaluationEnv(gym.Env):
             from ..sim.tabletop import TabletopEnv
 
             cameras = tabletop_cameras(robot)  # the robot's scene cameras (the SO-101 has its own)
-            if camera_name not in cameras:
-                raise GeoPropError(f"the tabletop has no camera {camera_name!r}; cameras: {sorted(cameras)}")
+            names = [camera_name, *extra_cameras]
+            unknown = [n for n in names if n not in cameras and n != "wrist"]
+            if unknown:
+                raise GeoPropError(
+                    f"the tabletop has no camera {unknown[0]!r}; cameras: {sorted(cameras)} and 'wrist' (eye-in-hand)"
+                )
             self.env: Any = TabletopEnv(
                 robot,
                 task,
                 image_size=image_size,
-                cameras={camera_name: cameras[camera_name]},
+                cameras={n: cameras[n] for n in names if n != "wrist"},
                 max_steps=max_steps,
                 marker=marker or marker_detection is not None,
+                wrist_camera="wrist" in names,
             )
         elif kind == "metaworld":
             from ..sim.metaworld_env import MetaWorldEnv
 
+            if extra_cameras:
+                raise GeoPropError(
+                    f"the metaworld env renders one camera; the policy also asks for {list(extra_cameras)}"
+                )
             self.env = MetaWorldEnv(task, image_size=image_size, camera_name=camera_name, max_steps=max_steps or 500)
         else:
             raise GeoPropError(f"unknown environment kind {kind!r}; choose one of {ENV_KINDS}")
