@@ -36,7 +36,8 @@ class EvaluatedPolicyConfig(Protocol):
 
     encoder: str  # encoder name (geoprop, vanilla, ...)
     robot: str | None  # robot spec name or path (joint mode)
-    camera: str | None  # the env camera the policy sees
+    camera: str | None  # the env camera the policy sees (its first, with several)
+    cameras: tuple[str, ...] | None  # every env camera the policy sees, in order (None: camera alone)
     state_mode: str  # joint | cartesian
     obs_horizon: int  # To: image frames per decision
     action_horizon: int  # Ta: actions per predicted chunk

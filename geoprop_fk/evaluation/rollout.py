@@ -254,8 +254,9 @@ def evaluate_policy(
     if marker and env_kind != "tabletop":
         raise GeoPropError(f"marker=True puts the marker on the tabletop robot's gripper; the {env_kind} env has none")
     env_options: dict[str, Any] = {"marker": True} if marker else {}
-    if len(getattr(policy, "views", ())) > 1:  # the policy's other cameras (e.g. the wrist) render beside it
-        env_options["extra_cameras"] = tuple(policy.views)[1:]
+    seen = getattr(policy.config, "cameras", None) or ()
+    if len(seen) > 1:  # the policy's other cameras (e.g. the wrist) render beside its first
+        env_options["extra_cameras"] = tuple(seen)[1:]
     if moves or tracking:
         env_options["camera_moves"] = moves
     if tracking is not None:

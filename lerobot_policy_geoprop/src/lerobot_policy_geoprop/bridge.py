@@ -108,8 +108,13 @@ class LeRobotPolicyBridge:
         return image_key(self.config.camera)
 
     @property
+    def image_keys(self) -> list[str]:
+        """``img_<camera>`` of every camera the policy sees, in its order."""
+        return [image_key(name) for name in (self.config.cameras or (self.config.camera,))]
+
+    @property
     def observation_keys(self) -> list[str]:
-        return [self.image_key, "qpos"]
+        return [*self.image_keys, "qpos"]
 
     @property
     def state_frames(self) -> int:
@@ -139,17 +144,16 @@ class LeRobotPolicyBridge:
         """Our window batch -> LeRobot's observation batch (images [0, 1] CHW, state in dataset units)."""
         import torch
 
-        images = torch.as_tensor(batch[self.image_key])
-        if images.dtype != torch.uint8 or images.shape[-1] != 3:
-            raise GeoPropError(
-                f"{self.image_key} must be uint8 (B, T, H, W, 3), got {images.dtype} {tuple(images.shape)}"
-            )
+        out = {}
+        for camera in self.config.cameras or (self.config.camera,):
+            key = image_key(camera)
+            images = torch.as_tensor(batch[key])
+            if images.dtype != torch.uint8 or images.shape[-1] != 3:
+                raise GeoPropError(f"{key} must be uint8 (B, T, H, W, 3), got {images.dtype} {tuple(images.shape)}")
+            out[f"observation.images.{camera}"] = images.movedim(-1, -3).float() / 255.0
         qpos = torch.as_tensor(batch["qpos"], dtype=torch.float64)
-        state = self.state_map.from_robot(qpos).to(torch.float32)
-        return {
-            f"observation.images.{self.config.camera}": images.movedim(-1, -3).float() / 255.0,
-            "observation.state": state,
-        }
+        out["observation.state"] = self.state_map.from_robot(qpos).to(torch.float32)
+        return out
 
     def predict_action(
         self,

@@ -42,6 +42,15 @@ class GeopropDiffusionConfig(DiffusionConfig):
         camera_file: calibration (JSON/YAML camera file) of that camera's recorded images. None:
             the calibration stored in the dataset's metadata (geoprop-fk's LeRobot writer puts it
             there); one of the two is required.
+        cameras: several cameras the encoder sees, in token order (``["front", "wrist"]``; ``["*"]``:
+            every ``observation.images.*`` of the dataset); None: ``camera`` alone. Each camera's
+            images go through the backbone (shared, or one per camera with LeRobot's
+            ``use_separate_rgb_encoder_per_camera``) and give that camera's tokens from its own
+            calibration. A wrist camera is declared by its calibration's mount (the link it sits
+            on and ``T_link_cam``, as ``geoprop-fk calibrate handeye --eye-in-hand`` writes it):
+            its extrinsics then follow FK of the state at every frame.
+        camera_files: {camera: calibration file} for ``cameras`` (a camera missing here takes
+            the dataset's metadata, as ``camera_file`` does).
         backbone_width: ResNet stem width (64 = standard ResNet, 16 = the CPU miniature).
         d_model: token width of the encoder.
         global_pool_level: the backbone level that LeRobot's ``spatial_softmax_num_keypoints``
@@ -63,6 +72,8 @@ class GeopropDiffusionConfig(DiffusionConfig):
     robot: str | None = None
     camera: str | None = None
     camera_file: str | None = None
+    cameras: list[str] | None = None
+    camera_files: dict[str, str] | None = None
     backbone_width: int = 16
     d_model: int = 64
     global_pool_level: int = -1
@@ -96,6 +107,18 @@ class GeopropDiffusionConfig(DiffusionConfig):
         for name in ("history", "lookahead_steps", "history_stride", "backbone_width", "d_model"):
             if int(getattr(self, name)) < 1:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
+        if self.cameras is not None:
+            self.cameras = [str(c) for c in self.cameras]
+            if (
+                not self.cameras
+                or len(set(self.cameras)) != len(self.cameras)
+                or ("*" in self.cameras and len(self.cameras) > 1)
+            ):
+                raise ValueError(
+                    f"cameras must name distinct cameras (or be ['*'] for all of them), got {self.cameras}"
+                )
+            if self.camera is not None and self.cameras != ["*"] and self.camera != self.cameras[0]:
+                raise ValueError(f"camera={self.camera!r} must be the first of cameras={self.cameras} (or None)")
 
     # ------------------------------------------------------------------ geometry of the windows
     def policy_config(self) -> PolicyConfig:
@@ -105,9 +128,14 @@ class GeopropDiffusionConfig(DiffusionConfig):
         def wh(hw: tuple[int, int] | None) -> tuple[int, int] | None:
             return None if hw is None else (int(hw[1]), int(hw[0]))
 
-        same = "encoder robot camera backbone_width d_model global_pool_level history lookahead_steps history_stride"
+        same = "encoder robot backbone_width d_model global_pool_level history lookahead_steps history_stride"
+        # several cameras: their names (["*"]: the dataset's, once the features are known)
+        names = self.camera_names if self.cameras is not None else []
         return PolicyConfig(
             **{name: getattr(self, name) for name in (*same.split(), "state_hidden", "n_action_steps", "down_dims")},
+            camera=names[0] if names else self.camera,
+            cameras=tuple(names) if len(names) > 1 else None,
+            separate_backbones=self.use_separate_rgb_encoder_per_camera,
             image_size=wh(self.resize_shape),
             crop_size=wh(self.crop_shape),
             backbone=self.vision_backbone,
@@ -130,7 +158,9 @@ class GeopropDiffusionConfig(DiffusionConfig):
 
     @property
     def image_key(self) -> str:
-        """``observation.images.<camera>`` of the camera the encoder sees."""
+        """``observation.images.<camera>`` of the (first) camera the encoder sees."""
+        if self.cameras is not None and self.cameras != ["*"]:
+            return f"{OBS_IMAGES}.{self.cameras[0]}"
         if self.camera is not None:
             return f"{OBS_IMAGES}.{self.camera}"
         if not self.image_features:
@@ -141,13 +171,29 @@ class GeopropDiffusionConfig(DiffusionConfig):
     def camera_name(self) -> str:
         return self.image_key.removeprefix(f"{OBS_IMAGES}.")
 
+    @property
+    def camera_names(self) -> list[str]:
+        """The cameras the encoder sees, in token order (``cameras``, else ``camera`` / the first)."""
+        if self.cameras is None:
+            return [self.camera_name] if (self.camera is not None or self.image_features) else []
+        if self.cameras == ["*"]:
+            return [key.removeprefix(f"{OBS_IMAGES}.") for key in self.image_features]
+        return list(self.cameras)
+
+    @property
+    def image_keys(self) -> list[str]:
+        """``observation.images.<camera>`` of every camera the encoder sees."""
+        return [f"{OBS_IMAGES}.{name}" for name in self.camera_names]
+
     def validate_features(self) -> None:
         super().validate_features()
         if self.robot_state_feature is None:
             raise ValueError(
                 f"the policy needs {OBS_STATE!r} among its input features, got {sorted(self.input_features)}"
             )
-        if self.image_key not in self.image_features:
-            raise ValueError(
-                f"camera {self.camera!r}: no {self.image_key!r} among the images {sorted(self.image_features)}"
-            )
+        for key in self.image_keys if self.cameras is not None else [self.image_key]:
+            if key not in self.image_features:
+                raise ValueError(
+                    f"camera {key.removeprefix(OBS_IMAGES + '.')!r}: no {key!r} among the images "
+                    f"{sorted(self.image_features)}"
+                )

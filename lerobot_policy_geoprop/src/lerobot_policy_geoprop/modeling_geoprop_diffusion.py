@@ -8,18 +8,21 @@ LeRobot's own pieces do the rest: ``DiffusionModel``'s conditional UNet, noise s
   ``encoder(images, q, valid, intrinsics).flat`` (B, F) of a geoprop-fk encoder, where q (B, Th, J)
   are the joint angles in radians that the dataset's ``observation.state`` (B, Th, S), in dataset
   units, maps to by feature name (the robot spec's ``lerobot:`` section), and the images are the
-  last ``n_obs_steps`` frames of one camera, resized and cropped by geoprop-fk's
-  ``ImagePreprocessor`` (a random crop per sample in training shifts that sample's principal point).
+  last ``n_obs_steps`` frames of one camera (or of each of ``config.cameras``, each with its own
+  calibration), resized and cropped by geoprop-fk's ``ImagePreprocessor`` (a random crop per
+  sample in training shifts that sample's principal point).
 - The state window is ``config.state_frames`` long (the look-ahead's history); LeRobot's
   ``observation.state`` of ``n_obs_steps`` frames is its tail, so LeRobot's checks hold.
-- ``save_pretrained`` also writes ``camera.json`` (the calibration of the recorded images) and,
-  for a spec given as a file, ``robot.yaml``; ``from_pretrained`` reads them back.
+- ``save_pretrained`` also writes ``camera.json`` (the calibration of the recorded images; with
+  several cameras the first's, and ``camera_<name>.json`` for each) and, for a spec given as a
+  file, ``robot.yaml``; ``from_pretrained`` reads them back.
 """
 
 from __future__ import annotations
 
 import shutil
 from collections import deque
+from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
@@ -35,7 +38,7 @@ from lerobot.policies.pretrained import PreTrainedPolicy
 from lerobot.utils.constants import ACTION, OBS_IMAGES, OBS_STATE
 from torch import Tensor
 
-from geoprop_fk.camera import Camera
+from geoprop_fk.camera import Camera, CameraRig
 from geoprop_fk.nn import build_encoder
 from geoprop_fk.nn.encoder_base import StateVisionEncoder
 from geoprop_fk.policy import NormalisedOffsets, PolicyView, executed_actions, proprio_range, state_tail
@@ -50,21 +53,34 @@ STATE_VALID = "observation.state_valid"
 CAMERA_FILE, ROBOT_FILE = "camera.json", "robot.yaml"
 
 
+def camera_file_name(camera: str) -> str:
+    """The file a saved several-camera policy keeps camera ``camera``'s calibration in."""
+    return f"camera_{camera}.json"
+
+
 class GeopropDiffusionModel(DiffusionModel):
     """LeRobot's DiffusionModel with a geoprop-fk encoder as its global conditioning.
 
     Args:
         config: the policy config (features set).
-        camera: calibration of the recorded images of ``config.image_key``.
+        camera: calibration of the recorded images of ``config.image_key``; with several cameras
+            ``{camera: Camera}`` for each of ``config.camera_names``.
     """
 
-    def __init__(self, config: GeopropDiffusionConfig, camera: Camera) -> None:
+    def __init__(self, config: GeopropDiffusionConfig, camera: Camera | Mapping[str, Camera]) -> None:
         torch.nn.Module.__init__(self)  # DiffusionModel.__init__ would build LeRobot's RGB encoder
         self.config = config
         ours = config.policy_config()
-        self.view = PolicyView(camera, ours.image_size, ours.crop_size)
+        cameras = {config.camera_name: camera} if isinstance(camera, Camera) else dict(camera)
+        #: each camera as the encoder sees it, in token order
+        self.views = {name: PolicyView(cam, ours.image_size, ours.crop_size) for name, cam in cameras.items()}
+        nominal = {name: view.nominal_camera for name, view in self.views.items()}
         self.encoder: StateVisionEncoder = build_encoder(
-            config.encoder, config.robot, self.nominal_camera, ours.encoder_settings(), **ours.encoder_options()
+            config.encoder,
+            config.robot,
+            self.nominal_camera if len(nominal) == 1 else nominal,
+            ours.encoder_settings(),
+            **ours.encoder_options(),
         )
         #: Th, the state frames per sample (the dataset's window: config.observation_delta_indices)
         self.state_frames = self.encoder.state_frames_needed(config.n_obs_steps)
@@ -95,13 +111,23 @@ class GeopropDiffusionModel(DiffusionModel):
         self.num_inference_steps = config.num_inference_steps or self.noise_scheduler.config.num_train_timesteps
 
     @property
+    def view(self) -> PolicyView:
+        """The (first) camera as the encoder sees it."""
+        return next(iter(self.views.values()))
+
+    @property
     def camera(self) -> Camera:
-        """The calibration of the recorded images."""
+        """The calibration of the recorded images (the first camera's with several)."""
         return self.view.camera
 
     @property
+    def cameras(self) -> CameraRig:
+        """The calibrations of every camera's recorded images, in token order."""
+        return CameraRig({name: view.camera for name, view in self.views.items()})
+
+    @property
     def nominal_camera(self) -> Camera:
-        """The camera of the encoder's centre-cropped input."""
+        """The camera of the encoder's centre-cropped input (the first's with several)."""
         return self.view.nominal_camera
 
     def joint_angles(self, state: Tensor) -> Tensor:
@@ -109,23 +135,46 @@ class GeopropDiffusionModel(DiffusionModel):
         assert self.state_map is not None
         return self.state_map.to_robot(state.float())
 
-    def global_condition(self, batch: dict[str, Tensor], camera: Camera | None = None) -> Tensor:
+    def global_condition(self, batch: dict[str, Tensor], camera: Camera | Mapping[str, Camera] | None = None) -> Tensor:
         """The UNet's condition (B, F).
 
         Args:
-            batch: ``observation.images.<camera>`` (B, T, 3, H, W) in [0, 1] (T >= To), else
-                ``observation.images`` (B, T, n_cams, 3, H, W) (LeRobot's stack of all cameras),
-                ``observation.state_window`` (B, Th, S) in dataset units (else
-                ``observation.state``), optional ``observation.state_valid`` (B, Th) bool.
-            camera: a calibration of the recorded images to use instead of the trained one (drift).
+            batch: ``observation.images.<camera>`` (B, T, 3, H, W) in [0, 1] (T >= To) of each
+                camera the encoder sees, else ``observation.images`` (B, T, n_cams, 3, H, W)
+                (LeRobot's stack of all cameras), ``observation.state_window`` (B, Th, S) in
+                dataset units (else ``observation.state``), optional ``observation.state_valid``
+                (B, Th) bool.
+            camera: a calibration of the recorded images to use instead of the trained one
+                (drift); with several cameras a Camera replaces the one of its name, a mapping
+                those it names.
         """
         cfg = self.config
-        if cfg.image_key in batch:
-            images = batch[cfg.image_key]
-        else:  # LeRobot's stack of every camera (B, T, n_cams, 3, H, W)
-            images = batch[OBS_IMAGES][:, :, list(cfg.image_features).index(cfg.image_key)]
         train = self.training and cfg.crop_is_random
-        images, kwargs = self.view.encoder_images(images, cfg.n_obs_steps, train, camera)
+        if camera is None:
+            replacements: dict[str, Camera] = {}
+        elif isinstance(camera, Camera):
+            replacements = {camera.name if len(self.views) > 1 else next(iter(self.views)): camera}
+        else:
+            replacements = dict(camera)
+        unknown = sorted(set(replacements) - set(self.views))
+        if unknown:
+            raise ValueError(f"no camera {unknown} in the policy; its cameras: {list(self.views)}")
+        per_camera = {}
+        for name, view in self.views.items():
+            key = f"{OBS_IMAGES}.{name}"
+            if key in batch:
+                images = batch[key]
+            elif OBS_IMAGES in batch:  # LeRobot's stack of every camera (B, T, n_cams, 3, H, W)
+                images = batch[OBS_IMAGES][:, :, list(cfg.image_features).index(key)]
+            else:
+                raise ValueError(f"the batch has no images {key!r} (keys: {sorted(batch)})")
+            per_camera[name] = view.encoder_images(images, cfg.n_obs_steps, train, replacements.get(name))
+        if len(per_camera) == 1:
+            images, kwargs = next(iter(per_camera.values()))
+        else:
+            images = {name: x for name, (x, _) in per_camera.items()}
+            moved = {name: kw["camera"] for name, (_, kw) in per_camera.items() if kw["camera"] is not None}
+            kwargs = {"camera": moved or None, "intrinsics": {n: kw["intrinsics"] for n, (_, kw) in per_camera.items()}}
         if self.encoder.uses_state:
             kwargs["q"] = self.joint_angles(
                 state_tail(batch.get(STATE_WINDOW, batch[OBS_STATE]), self.state_frames, "state")
@@ -172,7 +221,7 @@ class GeopropDiffusionPolicy(DiffusionPolicy):
                 f"relative_actions needs the action names to equal the state names, got actions "
                 f"{config.action_names} and states {config.state_names}"
             )
-        camera = _policy_camera(config, dataset_meta)
+        camera = _policy_cameras(config, dataset_meta)
         self._queues: dict[str, deque] | None = None
         self._observed = 0
         self.diffusion = GeopropDiffusionModel(config, camera)
@@ -207,8 +256,13 @@ class GeopropDiffusionPolicy(DiffusionPolicy):
 
     @property
     def camera(self) -> Camera:
-        """The calibration of the recorded images."""
+        """The calibration of the recorded images (the first camera's with several)."""
         return self.diffusion.camera
+
+    @property
+    def cameras(self) -> CameraRig:
+        """The calibrations of every camera the encoder sees, in token order."""
+        return self.diffusion.cameras
 
     # ------------------------------------------------------------------ training
     def _windows(self, batch: dict[str, Tensor]) -> dict[str, Tensor]:
@@ -260,12 +314,15 @@ class GeopropDiffusionPolicy(DiffusionPolicy):
 
     @torch.no_grad()
     def predict_window_chunk(
-        self, batch: dict[str, Tensor], noise: Tensor | None = None, camera: Camera | None = None
+        self,
+        batch: dict[str, Tensor],
+        noise: Tensor | None = None,
+        camera: Camera | Mapping[str, Camera] | None = None,
     ) -> Tensor:
         """The whole chunk (B, horizon, action_dim), normalised, from an explicit window (no queues).
 
         Args:
-            batch: ``observation.images.<camera>`` (B, To.., 3, H, W) in [0, 1] (the policy's camera
+            batch: ``observation.images.<camera>`` (B, To.., 3, H, W) in [0, 1] (the policy's cameras
                 only), ``observation.state``
                 (B, Th, S) in dataset units, optional ``observation.state_valid`` (B, Th) bool.
             noise: the initial sample (B, horizon, action_dim) (None: drawn).
@@ -282,6 +339,9 @@ class GeopropDiffusionPolicy(DiffusionPolicy):
     def _save_pretrained(self, save_directory: Path) -> None:
         super()._save_pretrained(save_directory)
         self.camera.save(Path(save_directory) / CAMERA_FILE)
+        if len(self.cameras) > 1:
+            for name, cam in self.cameras.items():
+                cam.save(Path(save_directory) / camera_file_name(name))
         robot = self.config.robot
         if robot is not None and Path(robot).suffix in (".yaml", ".yml") and Path(robot).is_file():
             shutil.copyfile(robot, Path(save_directory) / ROBOT_FILE)
@@ -296,6 +356,9 @@ class GeopropDiffusionPolicy(DiffusionPolicy):
             config = PreTrainedConfig.from_pretrained(pretrained_name_or_path)
         if (src / CAMERA_FILE).is_file():
             config.camera_file = str(src / CAMERA_FILE)
+        saved = {name: src / camera_file_name(name) for name in (config.cameras or [])}
+        if config.cameras and all(path.is_file() for path in saved.values()):
+            config.camera_files = {name: str(path) for name, path in saved.items()}
         if (src / ROBOT_FILE).is_file():
             config.robot = str(src / ROBOT_FILE)
         kwargs.setdefault("strict", True)
@@ -317,16 +380,31 @@ def _fill_names(config: GeopropDiffusionConfig, meta: Any) -> None:
         setattr(config, attr, names)
 
 
-def _policy_camera(config: GeopropDiffusionConfig, meta: Any) -> Camera:
-    if config.camera_file is not None:
-        return Camera.from_file(config.camera_file)
-    camera = dataset_camera(meta, config.camera_name) if meta is not None else None
-    if camera is None:
+def _policy_cameras(config: GeopropDiffusionConfig, meta: Any) -> Camera | dict[str, Camera]:
+    """The calibration of the camera the encoder sees, or {camera: calibration} of several."""
+    if config.cameras is None:
+        if config.camera_file is not None:
+            return Camera.from_file(config.camera_file)
+        return _dataset_calibration(config.camera_name, meta, "camera_file")
+    files = config.camera_files or {}
+    names = config.camera_names
+    unknown = sorted(set(files) - set(names))
+    if unknown:
+        raise ValueError(f"camera_files names cameras {unknown} that the policy does not see ({names})")
+    return {
+        name: Camera.from_file(files[name]) if name in files else _dataset_calibration(name, meta, "camera_files")
+        for name in names
+    }
+
+
+def _dataset_calibration(camera: str, meta: Any, option: str) -> Camera:
+    found = dataset_camera(meta, camera) if meta is not None else None
+    if found is None:
         raise ValueError(
-            f"no calibration for camera {config.camera_name!r}: set camera_file (a camera JSON/YAML) or use a "
+            f"no calibration for camera {camera!r}: set {option} (a camera JSON/YAML) or use a "
             "dataset whose metadata stores it (geoprop-fk collect --format lerobot)"
         )
-    return camera
+    return found
 
 
 def dataset_columns(meta: Any) -> dict[str, np.ndarray]:
