@@ -37,9 +37,7 @@ def side() -> Camera:
 
 def wrist() -> Camera:
     spec = tabletop_layout("panda").wrist_camera
-    f = 0.5 * SIZE / np.tan(np.radians(spec.fovy_deg) / 2)
-    K = np.array([[f, 0.0, (SIZE - 1) / 2], [0.0, f, (SIZE - 1) / 2], [0.0, 0.0, 1.0]])
-    return Camera(K, None, SIZE, SIZE, name="wrist").mounted(spec.link, spec.T_link_cam)
+    return Camera.from_fovy(spec.fovy_deg, SIZE, SIZE, name="wrist").mounted(spec.link, spec.T_link_cam)
 
 
 def rig_images(names: list[str], seed: int = 0, B: int = 2) -> dict[str, torch.Tensor]:

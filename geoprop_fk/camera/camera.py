@@ -350,13 +350,22 @@ class Camera:
             raise CameraError(
                 f"MuJoCo camera {camera_name!r} is defined by sensorsize/focal; only fovy cameras are supported (set fovy)"
             )
-        fovy = math.radians(float(model.cam_fovy[cam.id]))
-        fy = 0.5 * height / math.tan(0.5 * fovy)
-        K = np.array([[fy, 0.0, (width - 1) / 2.0], [0.0, fy, (height - 1) / 2.0], [0.0, 0.0, 1.0]])
         xmat = np.asarray(data.cam_xmat[cam.id], dtype=np.float64).reshape(3, 3)
         R = (xmat @ np.diag([1.0, -1.0, -1.0])).T
         t = -R @ np.asarray(data.cam_xpos[cam.id], dtype=np.float64)
-        return cls(K, make_T(R, t), width, height, name=camera_name)
+        return cls.from_fovy(float(model.cam_fovy[cam.id]), width, height, make_T(R, t), name=camera_name)
+
+    @classmethod
+    def from_fovy(
+        cls, fovy_deg: float, width: int, height: int, T_cam_world: ArrayLike | None = None, name: str | None = None
+    ) -> Camera:
+        """A pinhole camera of vertical field of view ``fovy_deg`` as MuJoCo renders one:
+        ``fy = 0.5 H / tan(fovy / 2)``, ``fx = fy``, principal point ((W - 1) / 2, (H - 1) / 2)."""
+        if not 0.0 < float(fovy_deg) < 180.0:
+            raise CameraError(f"camera {name or 'camera'!r}: fovy_deg must be in (0, 180), got {fovy_deg}")
+        fy = 0.5 * height / math.tan(0.5 * math.radians(float(fovy_deg)))
+        K = np.array([[fy, 0.0, (width - 1) / 2.0], [0.0, fy, (height - 1) / 2.0], [0.0, 0.0, 1.0]])
+        return cls(K, T_cam_world, width, height, name=name)
 
     @classmethod
     def from_file(cls, path: str | Path, T_cam_world: ArrayLike | None = None) -> Camera:
