@@ -35,6 +35,11 @@ to Vanilla), because the 2-core machine is shared and noisy.
    ``TemporalConvTranspose1d`` as unfold + matmul), the ResNet stem's max-pool
    (``ChannelsLastMaxPool2d``) at batch 1 (2 frames) and at the training batch, and one DDIM
    update (``DDIMUpdate`` against ``DDIMScheduler.step``).
+6. Two cameras (``--sections cameras``): ``predict_action`` at batch 1 and 10 DDIM steps with
+   the front camera alone and with front + the Panda's wrist camera (mounted on ``panda_hand``,
+   its extrinsics from FK at every frame), Vanilla and GeoProp, eager and after
+   ``optimize_for_inference(compile_step=True)``, all interleaved: GeoProp's overhead over Vanilla
+   per camera set (the target: at most 10% with two cameras on the compiled path).
 
 Batches are synthetic but in the dataset's format (uint8 HWC images at the recorded size, qpos
 (B, Th, 8) near the Panda's home pose so the EE is in view, valid, action (B, Ta, 8)), so data
@@ -59,7 +64,7 @@ import torch
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from common import interleaved_median_seconds, print_table  # noqa: E402
 
-from geoprop_fk.camera import Camera  # noqa: E402
+from geoprop_fk.camera import Camera, CameraRig  # noqa: E402
 from geoprop_fk.kinematics import RobotModel  # noqa: E402
 from geoprop_fk.policy import DiffusionPolicy, PolicyConfig  # noqa: E402
 from geoprop_fk.policy.ddim import DDIMUpdate  # noqa: E402
@@ -71,10 +76,22 @@ Batch = dict[str, torch.Tensor]
 
 
 # ---------------------------------------------------------------------------- set-up
+def wrist_camera(recorded_size: int) -> Camera:
+    """The Panda's wrist camera (robots/panda.yaml's ``tabletop.wrist_camera``) at ``recorded_size`` px."""
+    from geoprop_fk.sim.scene import tabletop_layout
+
+    spec = tabletop_layout("panda").wrist_camera
+    camera = Camera.from_fovy(spec.fovy_deg, recorded_size, recorded_size, name="wrist")
+    return camera.mounted(spec.link, spec.T_link_cam)
+
+
 def build_policy(config: PolicyConfig, recorded_size: int, seed: int = 0) -> DiffusionPolicy:
-    """A policy for images recorded at ``recorded_size`` px (square), joint actions of the Panda."""
+    """A policy for images recorded at ``recorded_size`` px (square), joint actions of the Panda
+    (with ``config.cameras = ("front", "wrist")``: the front camera and the wrist camera)."""
     torch.manual_seed(seed)
-    camera = Camera.from_file(CALIB).for_policy_input(recorded_size)
+    camera: Camera | CameraRig = Camera.from_file(CALIB).for_policy_input(recorded_size).renamed("front")
+    if config.cameras:
+        camera = CameraRig([camera, wrist_camera(recorded_size)])
     policy = DiffusionPolicy(config, camera)
     robot = RobotModel.from_spec("panda")
     home = robot.home()
@@ -89,10 +106,14 @@ def synthetic_batch(policy: DiffusionPolicy, batch: int, recorded_size: int, see
     cfg = policy.config
     home = RobotModel.from_spec("panda").home()
     th = policy.state_frames
-    return {
-        policy.image_key: torch.randint(
+    images = {
+        key: torch.randint(
             0, 256, (batch, cfg.obs_horizon, recorded_size, recorded_size, 3), generator=gen, dtype=torch.uint8
-        ),
+        )
+        for key in policy.image_keys
+    }
+    return {
+        **images,
         "qpos": (home + 0.05 * torch.randn(batch, th, home.numel(), generator=gen)).double(),
         "valid": torch.ones(batch, th, dtype=torch.bool),
         "action": (home + 0.1 * torch.randn(batch, cfg.action_horizon, home.numel(), generator=gen)).double(),
@@ -332,6 +353,58 @@ def latency(size: int, repeats: int, steps_list: tuple[int, ...], threads_list: 
     return rows, parts
 
 
+def camera_latency(size: int, repeats: int) -> list[list[str]]:
+    """``predict_action`` (batch 1, 10 DDIM steps) with one and two cameras, Vanilla and GeoProp,
+    eager and compiled step, timed interleaved; rows per (camera set, path)."""
+    sets = {"front": None, "front + wrist": ("front", "wrist")}
+    policies, batches = {}, {}
+    for label, cameras in sets.items():
+        for name in ("vanilla", "geoprop"):
+            for path in ("eager", "compiled step"):
+                config = PolicyConfig(encoder=name, action_dim=8, robot="panda", cameras=cameras)
+                policy = build_policy(config, size).eval()
+                batches[label, name] = synthetic_batch(policy, 1, size)
+                if path == "compiled step":
+                    t0 = time.perf_counter()
+                    policy.optimize_for_inference(compile_step=True)
+                    policy.predict_action(batches[label, name])
+                    print(f"{name}, {label}: compile_step, first call {time.perf_counter() - t0:.1f} s", flush=True)
+                policies[label, name, path] = policy
+    fns = {key: (lambda p=p, b=batches[key[:2]]: p.predict_action(b)) for key, p in policies.items()}
+    with torch.no_grad():
+        res = interleaved_median_seconds(fns, repeats, warmup=2)
+        # the compiled step acts as the eager policy of the same weights (same initial noise)
+        noise = torch.randn(1, 16, 8, generator=torch.Generator().manual_seed(0))
+        differs = {
+            (label, name): float(
+                (
+                    policies[label, name, "compiled step"].predict_action(batches[label, name], noise=noise)
+                    - policies[label, name, "eager"].predict_action(batches[label, name], noise=noise)
+                )
+                .abs()
+                .max()
+            )
+            for label in sets
+            for name in ("vanilla", "geoprop")
+        }
+    rows = []
+    for label in sets:
+        for path in ("eager", "compiled step"):
+            vanilla, geoprop = res[label, "vanilla", path], res[label, "geoprop", path]
+            diff = "" if path == "eager" else f"{max(differs[label, 'vanilla'], differs[label, 'geoprop']):.1e}"
+            rows.append(
+                [
+                    label,
+                    path,
+                    f"{vanilla * 1e3:.1f}",
+                    f"{geoprop * 1e3:.1f}",
+                    f"{(geoprop / vanilla - 1) * 100:+.1f}%",
+                    diff,
+                ]
+            )
+    return rows
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--quick", action="store_true", help="fewer repeats and encoders (a smoke run)")
@@ -342,7 +415,7 @@ def main() -> None:
     parser.add_argument(
         "--sections",
         nargs="+",
-        choices=("throughput", "variants", "latency", "unet", "kernels"),
+        choices=("throughput", "variants", "latency", "unet", "kernels", "cameras"),
         default=["throughput", "variants", "latency"],
         help="which parts to run (default: all)",
     )
@@ -379,6 +452,13 @@ def main() -> None:
         unet_section(11 if quick else 21)
     if "kernels" in args.sections:
         kernels_section(51 if quick else 201)
+    if "cameras" in args.sections:
+        rows = camera_latency(96, 11 if quick else 31)
+        print(
+            f"\n6. One and two cameras, predict_action at batch 1, 10 DDIM steps, {args.threads} thread(s), ms (median)"
+        )
+        header = ["cameras", "inference path", "Vanilla ms", "GeoProp ms", "GeoProp overhead", "max |action - eager|"]
+        print_table(header, rows)
     print(f"\ntotal {time.perf_counter() - t_start:.0f} s")
 
 
