@@ -9,7 +9,9 @@
 #
 # Usage (from the repo root):
 #   bash examples/so101_lerobot.sh [--out DIR] [--demos N] [--size PX] [--steps S] [--batch B]
-#                                  [--episodes E] [--max-steps M] [--envs K]
+#                                  [--episodes E] [--max-steps M] [--envs K] [--wrist]
+# --wrist: also record the SO-101's wrist camera (robots/so101.yaml's tabletop.wrist_camera, on
+# gripper_link; its calibration and mount go into meta/geoprop.json) and train on front + wrist.
 # Defaults are the quick setting (~10-15 min on 2 CPU cores). VENV (default .venv) is the venv
 # with lerobot, geoprop-fk and the plugin installed. The hub stays off; LeRobot's caches go to
 # DIR/hf unless HF_LEROBOT_HOME / HF_HOME are set. torch runs 1 thread per process unless
@@ -25,6 +27,7 @@ BATCH=32
 EPISODES=20
 MAX_STEPS=""
 ENVS=2
+WRIST=""
 TASK=press_button
 while [[ $# -gt 0 ]]; do
   case "$1" in
@@ -36,7 +39,8 @@ while [[ $# -gt 0 ]]; do
     --episodes) EPISODES=$2; shift 2 ;;
     --max-steps) MAX_STEPS=$2; shift 2 ;;
     --envs) ENVS=$2; shift 2 ;;
-    -h|--help) sed -n 2,16p "$0"; exit 0 ;;
+    --wrist) WRIST=1; shift ;;
+    -h|--help) sed -n 2,18p "$0"; exit 0 ;;
     *) echo "so101_lerobot.sh: unknown argument '$1' (see --help)" >&2; exit 2 ;;
   esac
 done
@@ -79,11 +83,17 @@ run() {
   printf '%s\t%s\t%s\t%s\n' "$name" "$(awk "BEGIN {print $end - $start}")" "$load" "$*" >>"$TIMES"
 }
 
+COLLECT_ARGS=()
+CAMERA_ARGS=(--policy.camera=front)
+if [[ -n "$WRIST" ]]; then
+  COLLECT_ARGS=(--wrist-camera)
+  CAMERA_ARGS=("--policy.cameras=[front, wrist]")
+fi
 run collect "$VENV/bin/geoprop-fk" collect --robot so101 --task "$TASK" --n "$DEMOS" --size "$SIZE" \
-  --format lerobot --out "$OUT/demos" --quiet
+  --format lerobot --out "$OUT/demos" --quiet "${COLLECT_ARGS[@]}"
 
 VIDEO_BACKEND=$("$PY" -c 'from geoprop_fk.data.lerobot_format import video_backend; print(video_backend())')
-run train "$VENV/bin/lerobot-train" --policy.type=geoprop_diffusion --policy.robot=so101 --policy.camera=front \
+run train "$VENV/bin/lerobot-train" --policy.type=geoprop_diffusion --policy.robot=so101 "${CAMERA_ARGS[@]}" \
   "--policy.crop_shape=[$CROP, $CROP]" "--policy.down_dims=[64, 128, 256]" --policy.horizon=16 \
   --policy.n_action_steps=8 --policy.noise_scheduler_type=DDIM --policy.num_inference_steps=10 \
   --policy.optimizer_lr=1e-3 --policy.scheduler_warmup_steps=50 --policy.device=cpu --policy.push_to_hub=false \

@@ -29,7 +29,7 @@ SETUP_LINES = ("make demo", "make test")
 
 #: README lines that another test runs (at a tiny size): the SO-101 LeRobot script takes ~15 min
 #: at its default size; tests/test_so101_lerobot.py runs it end to end.
-COVERED_ELSEWHERE = ("bash examples/so101_lerobot.sh",)
+COVERED_ELSEWHERE = ("bash examples/so101_lerobot.sh", "bash examples/so101_lerobot.sh --wrist")
 
 #: Prefixes of the command lines that are executed.
 COMMAND_PREFIXES = (".venv/bin/geoprop-fk", "geoprop-fk", ".venv/bin/lerobot-train")

@@ -36,14 +36,15 @@ def test_script_refuses_unknown_arguments_and_an_existing_output(tmp_path: Path)
 
 
 @pytest.mark.slow  # 3 subprocesses importing LeRobot + 2 short rollouts (~110 s on 2 shared cores)
-def test_so101_lerobot_script_runs_end_to_end(tmp_path: Path) -> None:
+@pytest.mark.parametrize("wrist", [False, True], ids=["front", "front+wrist"])
+def test_so101_lerobot_script_runs_end_to_end(wrist: bool, tmp_path: Path) -> None:
     from lerobot.datasets.lerobot_dataset import LeRobotDatasetMetadata
     from safetensors.torch import load_file
 
     from geoprop_fk.sim.tabletop import TabletopEnv
 
     out = tmp_path / "run"
-    proc = run_script(["--out", str(out), "--envs", "1", *TINY], tmp_path)
+    proc = run_script(["--out", str(out), "--envs", "1", *TINY, *(["--wrist"] if wrist else [])], tmp_path)
     assert proc.returncode == 0, proc.stdout[-2000:] + proc.stderr[-4000:]
     summary = json.loads((out / "summary.json").read_text())
     assert list(summary["steps"]) == STEPS
@@ -64,7 +65,7 @@ def test_so101_lerobot_script_runs_end_to_end(tmp_path: Path) -> None:
     meta = LeRobotDatasetMetadata("local/so101_press_button", root=out / "demos")
     assert meta.total_episodes == 2 and meta.features["observation.state"]["names"][0] == "shoulder_pan.pos"
     attrs = json.loads((out / "demos" / "meta" / "geoprop.json").read_text())["attrs"]
-    assert attrs["robot"] == "so101" and sorted(attrs["cameras"]) == ["front", "side"]
+    assert attrs["robot"] == "so101" and sorted(attrs["cameras"]) == ["front", "side", *(["wrist"] if wrist else [])]
     scene = TabletopEnv("so101", "press_button", image_size=(48, 48), render_images=False).camera("front")
     assert np.allclose(attrs["cameras"]["front"]["T_cam_world"], scene.T_cam_world.double().numpy())
     # The reference has the trained policy's config and processors but other weights.
@@ -72,6 +73,10 @@ def test_so101_lerobot_script_runs_end_to_end(tmp_path: Path) -> None:
     untrained = out / "untrained"
     config = json.loads((trained / "config.json").read_text())
     assert config["type"] == "geoprop_diffusion" and config["robot"] == "so101"
+    assert config["cameras"] == (["front", "wrist"] if wrist else None)
+    if wrist:  # the wrist camera is declared by its mount on the SO-101's gripper link, saved with the policy
+        saved = json.loads((trained / "camera_wrist.json").read_text())
+        assert saved["mount"]["link"] == "gripper_link" and saved["T_cam_world"] is None
     assert json.loads((untrained / "config.json").read_text())["state_names"] == config["state_names"]
     a, b = load_file(trained / "model.safetensors"), load_file(untrained / "model.safetensors")
     assert a.keys() == b.keys() and any(not (a[k] == b[k]).all() for k in a)
