@@ -32,6 +32,7 @@ def ensure_demos(
     refuse_other: bool = False,
     progress: bool = False,
     marker: bool = False,
+    wrist_camera: bool = False,
 ) -> Path:
     """``n`` demonstrations of ``task`` from seed ``seed`` at ``path``: reused when the dataset there
     holds exactly those, collected (replacing it) otherwise.
@@ -39,7 +40,8 @@ def ensure_demos(
     ``refuse_other``: a dataset of another task, size or seed, or with more demos, is refused
     instead of replaced (a study's data is not overwritten by a different setting).
     ``marker``: demonstrations with the robot's ArUco marker on the gripper (a dataset with or
-    without one counts as another setting).
+    without one counts as another setting). ``wrist_camera``: also record the robot's eye-in-hand
+    camera ``wrist`` (likewise part of the setting).
     """
     from .data import DatasetError, EpisodeStore
     from .sim.collect import collect_demos
@@ -52,6 +54,7 @@ def ensure_demos(
             held = (attrs.get("task"), list(attrs.get("image_size", [])), attrs.get("seed"))
             same = held == (task, size, seed) and robot in (None, attrs.get("robot"))
             same = same and bool(attrs.get("marker")) == marker
+            same = same and ("wrist" in attrs.get("cameras", {})) == wrist_camera
             if same and store.n_episodes == n:
                 print(f"{path}: reusing {n} demos", flush=True)
                 return path
@@ -67,7 +70,17 @@ def ensure_demos(
     chosen = {"robot": robot} if robot is not None else {}  # None: the env's default robot
     size_wh = (image_size, image_size)
     report = collect_demos(
-        env, task, n, path, image_size=size_wh, seed=seed, progress=progress, overwrite=True, marker=marker, **chosen
+        env,
+        task,
+        n,
+        path,
+        image_size=size_wh,
+        seed=seed,
+        progress=progress,
+        overwrite=True,
+        marker=marker,
+        wrist_camera=wrist_camera,
+        **chosen,
     )
     if report.succeeded < n:
         raise GeoPropError(f"the {task} expert gave {report.succeeded} of {n} demos ({report.failed} failed)")
