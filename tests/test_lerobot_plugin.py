@@ -374,22 +374,23 @@ def test_select_action_marks_the_copies_before_the_first_frame_invalid(made: dic
 
 
 # ---------------------------------------------------------------- lerobot-train and evaluation
-@pytest.fixture(scope="module")
-def checkpoint(demos: dict[str, Path], lerobot_env: dict[str, str], tmp_path_factory: pytest.TempPathFactory) -> Path:
-    """3 steps of ``lerobot-train --policy.type=geoprop_diffusion`` on the demos."""
-    out = tmp_path_factory.mktemp("train") / "run"
-    cmd = [str(Path(sys.executable).with_name("lerobot-train")), "--policy.type=geoprop_diffusion", *TINY_CLI]
-    cmd += [
-        f"--dataset.repo_id={REPO_ID}",
-        f"--dataset.root={demos['lerobot']}",
-        f"--dataset.video_backend={video_backend()}",
-    ]
+def lerobot_train(root: Path, out: Path, env: dict[str, str], policy_cli: list[str] = TINY_CLI) -> Path:
+    """3 steps of ``lerobot-train --policy.type=geoprop_diffusion`` on the LeRobotDataset at
+    ``root`` -> the checkpoint's ``pretrained_model`` folder."""
+    cmd = [str(Path(sys.executable).with_name("lerobot-train")), "--policy.type=geoprop_diffusion", *policy_cli]
+    cmd += [f"--dataset.repo_id={REPO_ID}", f"--dataset.root={root}", f"--dataset.video_backend={video_backend()}"]
     cmd += ["--steps=3", "--batch_size=4", "--num_workers=0", "--save_freq=3", "--log_freq=1", "--eval_freq=0"]
     cmd += ["--wandb.enable=false", f"--output_dir={out}"]
-    run = subprocess.run(cmd, env=lerobot_env, capture_output=True, text=True, timeout=600)
+    run = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=600)
     assert run.returncode == 0, run.stderr[-3000:]
     assert "step:3 " in run.stdout + run.stderr
     return out / "checkpoints" / "000003" / "pretrained_model"
+
+
+@pytest.fixture(scope="module")
+def checkpoint(demos: dict[str, Path], lerobot_env: dict[str, str], tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """3 steps of ``lerobot-train --policy.type=geoprop_diffusion`` on the demos."""
+    return lerobot_train(demos["lerobot"], tmp_path_factory.mktemp("train") / "run", lerobot_env)
 
 
 @pytest.mark.slow  # lerobot-train in a subprocess (~40 s on 2 cores)

@@ -5,8 +5,6 @@ calibration per camera, save/load, ``lerobot-train`` and ``geoprop-fk evaluate``
 from __future__ import annotations
 
 import json
-import subprocess
-import sys
 from pathlib import Path
 from typing import Any
 
@@ -16,9 +14,19 @@ from lerobot.datasets.lerobot_dataset import LeRobotDatasetMetadata
 from lerobot.policies.factory import make_policy, make_pre_post_processors
 
 from geoprop_fk.camera import Camera
-from geoprop_fk.data.lerobot_format import video_backend, write_lerobot_dataset
+from geoprop_fk.data.lerobot_format import write_lerobot_dataset
 from lerobot_policy_geoprop import GeopropDiffusionPolicy
-from tests.test_lerobot_plugin import REPO_ID, ROBOT, SIZE, TASK, TINY_CLI, dataset_for, first_batch, tiny_config
+from tests.test_lerobot_plugin import (
+    REPO_ID,
+    ROBOT,
+    SIZE,
+    TASK,
+    TINY_CLI,
+    dataset_for,
+    first_batch,
+    lerobot_train,
+    tiny_config,
+)
 from tests.test_lerobot_plugin import lerobot_env as lerobot_env  # noqa: F401 - the fixture
 
 CAMERAS = ["front", "wrist"]
@@ -108,20 +116,8 @@ def test_lerobot_train_on_front_and_wrist_and_evaluate(
     lerobot_env: dict[str, str],  # noqa: F811
     tmp_path: Path,
 ) -> None:
-    out = tmp_path / "run"
-    cli = [arg for arg in TINY_CLI if not arg.startswith("--policy.camera=")]
-    cmd = [str(Path(sys.executable).with_name("lerobot-train")), "--policy.type=geoprop_diffusion", *cli]
-    cmd += ["--policy.cameras=[front, wrist]"]
-    cmd += [
-        f"--dataset.repo_id={REPO_ID}",
-        f"--dataset.root={wrist_demos}",
-        f"--dataset.video_backend={video_backend()}",
-    ]
-    cmd += ["--steps=3", "--batch_size=4", "--num_workers=0", "--save_freq=3", "--log_freq=1", "--eval_freq=0"]
-    cmd += ["--wandb.enable=false", f"--output_dir={out}"]
-    run = subprocess.run(cmd, env=lerobot_env, capture_output=True, text=True, timeout=600)
-    assert run.returncode == 0, run.stderr[-3000:]
-    checkpoint = out / "checkpoints" / "000003" / "pretrained_model"
+    cli = [arg for arg in TINY_CLI if not arg.startswith("--policy.camera=")] + ["--policy.cameras=[front, wrist]"]
+    checkpoint = lerobot_train(wrist_demos, tmp_path / "run", lerobot_env, cli)
     policy = GeopropDiffusionPolicy.from_pretrained(checkpoint)
     assert list(policy.cameras) == CAMERAS and policy.cameras["wrist"].mount is not None
 
