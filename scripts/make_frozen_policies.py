@@ -2,6 +2,7 @@
 a fixed observation stream and the actions each policy gave on it when they were made.
 
     MUJOCO_GL=egl HF_HUB_OFFLINE=1 OMP_NUM_THREADS=1 .venv/bin/python scripts/make_frozen_policies.py
+    ... scripts/make_frozen_policies.py --only geoprop_front_wrist   # add one new kind, keep the rest
 
 A refactor of the policy code must keep what users saved before it: every folder here has to load
 with the code of the day and give the recorded actions. Run this only to add a new kind of policy,
@@ -11,7 +12,8 @@ What is written under ``tests/data/frozen_policies/`` (about 5 MB in all):
 
 - ``native/<name>/``: ``DiffusionPolicy.save_pretrained`` folders trained a few steps on two
   simulator demos: every encoder in joint mode on the tabletop (press_button, Panda, 48 px), and
-  GeoProp in cartesian mode on MetaWorld (sweep-into, ``tcp_pos``, sample prediction);
+  GeoProp in cartesian mode on MetaWorld (sweep-into, ``tcp_pos``, sample prediction), and GeoProp
+  on the front and the wrist camera (``geoprop_front_wrist``; demos and stream with the wrist camera);
 - ``lerobot/geoprop/``: the ``pretrained_model`` folder of a 3-step ``lerobot-train`` run of the
   ``geoprop_diffusion`` plugin (weights, config, camera, LeRobot's processors);
 - ``<folder>/expected.safetensors``: the observation stream (``obs.<t>.<key>``), the initial
@@ -22,6 +24,7 @@ What is written under ``tests/data/frozen_policies/`` (about 5 MB in all):
 
 from __future__ import annotations
 
+import argparse
 import json
 import os
 import shutil
@@ -58,11 +61,11 @@ def tiny_policy(**overrides: object):
     return PolicyConfig(**{**settings, **overrides})
 
 
-def env_stream(kind: str, task: str, seed: int) -> list[dict]:
+def env_stream(kind: str, task: str, seed: int, wrist_camera: bool = False) -> list[dict]:
     """``STEPS`` env observations of one episode under small random actions (the env's own format)."""
     from geoprop_fk.sim.collect import make_env
 
-    env = make_env(kind, task, image_size=(SIZE, SIZE))
+    env = make_env(kind, task, image_size=(SIZE, SIZE), wrist_camera=wrist_camera)
     try:
         obs, _ = env.reset(seed=seed)
         rng = np.random.default_rng(seed)
@@ -89,7 +92,9 @@ def flat_stream(stream: list[dict]) -> dict[str, torch.Tensor]:
     return out
 
 
-def native(name: str, kind: str, task: str, demos: Path, policy_overrides: dict, work: Path) -> None:
+def native(
+    name: str, kind: str, task: str, demos: Path, policy_overrides: dict, work: Path, wrist_camera: bool = False
+) -> None:
     from geoprop_fk.policy import DiffusionPolicy, stack_windows
     from geoprop_fk.training import TrainConfig, train
 
@@ -110,7 +115,7 @@ def native(name: str, kind: str, task: str, demos: Path, policy_overrides: dict,
     shutil.rmtree(folder, ignore_errors=True)
     shutil.copytree(train(cfg).policy_dir, folder)
     policy = DiffusionPolicy.from_pretrained(folder).eval()
-    stream = env_stream(kind, task, seed=10_000)
+    stream = env_stream(kind, task, seed=10_000, wrist_camera=wrist_camera)
     history = policy.new_history()
     for obs in stream[-policy.state_frames :]:
         history.push(obs)
@@ -168,9 +173,16 @@ def lerobot(demos: Path, work: Path) -> None:
     print(f"lerobot/geoprop: {len(stream)} actions", flush=True)
 
 
-def main() -> int:
+def main(argv: list[str] | None = None) -> int:
     from geoprop_fk.nn import ENCODERS
     from geoprop_fk.sim.collect import collect_demos
+
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--only", nargs="+", default=None, help="make only these (a new kind); keep the others")
+    only = parser.parse_args(argv).only
+
+    def wanted(name: str) -> bool:
+        return only is None or name in only
 
     torch.set_num_threads(1)
     with tempfile.TemporaryDirectory(prefix="frozen_") as tmp:
@@ -179,22 +191,31 @@ def main() -> int:
             "tabletop", "press_button", 2, work / "tabletop.zarr", image_size=(SIZE, SIZE), progress=False
         ).path
         for encoder in ENCODERS:
-            native(encoder, "tabletop", "press_button", tabletop, {"encoder": encoder}, work)
-        metaworld = collect_demos(
-            "metaworld", "sweep-into", 2, work / "metaworld.zarr", image_size=(SIZE, SIZE), progress=False
-        ).path
-        cartesian = {
-            "encoder": "geoprop",
-            "camera": "corner",
-            "state_mode": "cartesian",
-            "ee_position_key": "tcp_pos",
-            "prediction_type": "sample",
-            "sampling_stride": 4,
-            "lookahead_steps": 8,
-            "history_stride": 2,
-        }
-        native("geoprop_cartesian_metaworld", "metaworld", "sweep-into", metaworld, cartesian, work)
-        lerobot(tabletop, work)
+            if wanted(encoder):
+                native(encoder, "tabletop", "press_button", tabletop, {"encoder": encoder}, work)
+        if wanted("geoprop_front_wrist"):
+            with_wrist = collect_demos(
+                "tabletop", "press_button", 2, work / "wrist.zarr", (SIZE, SIZE), progress=False, wrist_camera=True
+            ).path
+            two = {"encoder": "geoprop", "camera": None, "cameras": ("front", "wrist")}
+            native("geoprop_front_wrist", "tabletop", "press_button", with_wrist, two, work, wrist_camera=True)
+        if wanted("geoprop_cartesian_metaworld"):
+            metaworld = collect_demos(
+                "metaworld", "sweep-into", 2, work / "metaworld.zarr", image_size=(SIZE, SIZE), progress=False
+            ).path
+            cartesian = {
+                "encoder": "geoprop",
+                "camera": "corner",
+                "state_mode": "cartesian",
+                "ee_position_key": "tcp_pos",
+                "prediction_type": "sample",
+                "sampling_stride": 4,
+                "lookahead_steps": 8,
+                "history_stride": 2,
+            }
+            native("geoprop_cartesian_metaworld", "metaworld", "sweep-into", metaworld, cartesian, work)
+        if wanted("lerobot"):
+            lerobot(tabletop, work)
     manifest = {
         "made_with": "scripts/make_frozen_policies.py",
         "policies": sorted(str(p.parent.relative_to(OUT)) for p in OUT.rglob("expected.safetensors")),
