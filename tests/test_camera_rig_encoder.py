@@ -6,7 +6,6 @@ from __future__ import annotations
 
 from pathlib import Path
 
-import numpy as np
 import pytest
 import torch
 
@@ -121,6 +120,20 @@ def test_a_wrist_cameras_pixels_follow_fk_at_every_frame(robot: RobotModel) -> N
     ).mean()
 
 
+def test_a_camera_mounted_on_another_link_per_call_follows_that_links_fk(robot: RobotModel) -> None:
+    enc = GeoPropAdapter(robot, CameraRig([front(), wrist()]), settings=SETTINGS).eval()
+    q, imgs = home_history(robot), rig_images(["front", "wrist"])
+    spec = tabletop_layout("panda").wrist_camera
+    on_link7 = wrist().intrinsics_only().mounted("panda_link7", spec.T_link_cam)
+    with torch.no_grad():
+        out = enc(imgs, q, camera=on_link7)
+    link7 = robot.link_model(["panda_link7"])
+    at = on_link7.at_link_pose(link7(q[0, -1]).matrix[0].double())
+    uv, _, _ = at.project(robot(q[0, -1]).position.double())
+    torch.testing.assert_close(out.per_camera["wrist"].uv_px[0, -1].double(), uv, rtol=0, atol=1e-3)
+    assert enc.cameras["wrist"].mount.link == "panda_hand"  # the encoder's own camera is unchanged
+
+
 def test_gradients_flow_through_the_mount_to_the_joint_values(robot: RobotModel) -> None:
     """d(wrist pixel of the look-ahead point)/dq through FK of the hand and of the EE, against
     central finite differences (float64)."""
@@ -186,7 +199,9 @@ def test_bad_rig_inputs_are_refused_with_what_was_wrong(robot: RobotModel) -> No
     T = front().T_cam_world.expand(2, 4, 4)
     with pytest.raises(CameraError, match="'wrist' is mounted on 'panda_hand': its extrinsics follow FK"):
         mounted(rig_images(["front", "wrist"]), q, extrinsics={"wrist": T})
-    with pytest.raises(CameraError, match="may not change which links cameras are mounted on"):
-        mounted.set_camera(wrist().intrinsics_only().renamed("wrist").mounted("panda_link7", np.eye(4)))
+    with pytest.raises(GeoPropError, match="mounted on link 'panda_hand'.*needs the robot"):
+        GeoPropAdapter(None, front(), variant="base", settings=EncoderSettings(num_arms=1))(
+            images(), ee_positions=torch.zeros(2, 2, 1, 3), camera=wrist().renamed("front")
+        )
     with pytest.raises(JointInputError, match="pass exactly one of q"):
         mounted(rig_images(["front", "wrist"]))

@@ -250,17 +250,12 @@ class StateVisionEncoder(nn.Module):
         )
         # a learned embedding per camera, added to its tokens (only with several cameras)
         self.camera_embedding = nn.Parameter(torch.randn(len(names), d_model) * 0.02) if len(names) > 1 else None
+        # FK of the links that cameras are mounted on (non-persistent buffers only: no state-dict keys)
         self._mount_links: list[str] = []
-        self.mount_models = None  # FK of the links that cameras are mounted on (non-persistent buffers only)
-        mounted = [c for c in (rig.values() if rig is not None and self.uses_camera else []) if c.mount is not None]
-        if mounted:
-            if self.robot is None:
-                raise GeoPropError(
-                    f"camera {mounted[0].name!r} is mounted on link {mounted[0].mount.link!r}: its extrinsics follow "
-                    "FK of the joint states, so the encoder needs the robot (joint-state mode), not Cartesian state"
-                )
-            self._mount_links = sorted({c.mount.link for c in mounted})
-            self.mount_models = nn.ModuleList([self.robot.link_model([link]) for link in self._mount_links])
+        self.mount_models = nn.ModuleList()
+        for cam in rig.values() if rig is not None and self.uses_camera else []:
+            if cam.mount is not None:
+                self._mount_model(cam)
         self._identity_views: dict[int, tuple[Camera, Camera]] = {}
         self.grids = self.backbone.grids(*self.image_size)
         self.target_grid: FeatureGrid = self.grids[self.backbone.sampling_level]
@@ -336,14 +331,10 @@ class StateVisionEncoder(nn.Module):
     def set_camera(self, camera: CameraInput) -> None:
         """Replace the encoder's camera for good (a new calibration): one Camera (with several
         cameras: the one of its name) or several. For one call, pass ``camera=`` to ``forward``
-        instead. A camera's mount may not change here (its FK model is built with the encoder)."""
+        instead."""
         rig = self._call_cameras(camera)
         if rig is None:
             raise GeoPropError(f"{type(self).__name__} was built without a camera; build it with one")
-        old = {n: (c.mount.link if c.mount is not None else None) for n, c in self.cameras.items()}
-        new = {n: (c.mount.link if c.mount is not None else None) for n, c in rig.items()}
-        if self.uses_camera and old != new:
-            raise CameraError(f"set_camera may not change which links cameras are mounted on: {old} -> {new}")
         self.cameras = rig
 
     # ------------------------------------------------------------------ state normalisation
@@ -613,15 +604,29 @@ class StateVisionEncoder(nn.Module):
         """The backbone of the camera of ``inputs`` (the shared one unless per-camera backbones)."""
         return inputs.backbone if inputs.backbone is not None else self.backbone
 
+    def _mount_model(self, camera: Camera) -> RobotModel:
+        """FK of the link ``camera`` is mounted on (built at its first use, then kept)."""
+        assert camera.mount is not None
+        link = camera.mount.link
+        if link not in self._mount_links:
+            if self.robot is None:
+                raise GeoPropError(
+                    f"camera {camera.name!r} is mounted on link {link!r}: its extrinsics follow FK of the joint "
+                    "states, so the encoder needs the robot (joint-state mode), not Cartesian state"
+                )
+            self.mount_models.append(self.robot.link_model([link]))
+            self._mount_links.append(link)
+        return self.mount_models[self._mount_links.index(link)]
+
     def _mount_poses(self, camera: Camera, q: torch.Tensor | None, To: int) -> torch.Tensor:
         """A mounted camera's T_cam_world (B, To, 4, 4) at the newest To joint states of q (B, Th, J)."""
-        assert camera.mount is not None and self.mount_models is not None
+        assert camera.mount is not None
+        model = self._mount_model(camera)  # refuses an encoder without a robot first
         if q is None:
             raise JointInputError(
                 f"camera {camera.name!r} is mounted on {camera.mount.link!r}: pass q (joint states), its pose follows FK"
             )
         q = q[:, None] if q.dim() == 2 else q
-        model = self.mount_models[self._mount_links.index(camera.mount.link)]
         with _full_precision(q):
             T_world_link = model(q[:, -To:]).matrix[..., 0, :, :]  # (B, To, 4, 4)
         return camera.mount.T_cam_world(T_world_link)
