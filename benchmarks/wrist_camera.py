@@ -32,6 +32,12 @@ evaluation episode's initial configuration with every demonstration's.
     .venv/bin/python benchmarks/wrist_camera.py            # the 12 runs, then the report
     .venv/bin/python benchmarks/wrist_camera.py --report   # the report from the result files
     .venv/bin/python benchmarks/wrist_camera.py --quick    # machinery check: tiny, numbers mean nothing
+    .venv/bin/python benchmarks/wrist_camera.py --geometry # where GeoProp's points fall in each view
+
+``--geometry`` (after the runs) reads a trained front + wrist GeoProp policy of each seed on its
+own demonstrations' windows: per camera, how often the EE and the look-ahead point are in view of
+the centre crop, how far the look-ahead point lands from the EE (median, in cells of the grounding
+grid) and how far the EE's grounded pixel moves over a demonstration (cells).
 """
 
 from __future__ import annotations
@@ -197,10 +203,66 @@ def report(scale: Scale, results: Path) -> str:
     return "\n".join(lines) + "\n"
 
 
+def geometry(scale: Scale, out: Path) -> str:
+    """Per seed and camera: the EE and look-ahead point's visibility in the crop, the look-ahead
+    distance and the EE's path length in grid cells, from a trained front + wrist GeoProp policy
+    on its demonstrations (every window, centre crop)."""
+    import numpy as np
+    import torch
+
+    from geoprop_fk.data import DemoWindowDataset, EpisodeStore
+    from geoprop_fk.policy import DiffusionPolicy, stack_windows
+
+    lines = [
+        "| seed | camera | EE in view % | look-ahead in view % | look-ahead - EE, median cells | EE path per demo, median cells |",
+        "|---|---|---|---|---|---|",
+    ]
+    for seed in scale.seeds:
+        folder = out / run_name("geoprop", "front+wrist", seed) / "train" / "policy"
+        if not (folder / "config.json").is_file():
+            continue
+        policy = DiffusionPolicy.from_pretrained(folder).eval()
+        store = EpisodeStore(out / f"demos_s{seed}.zarr")
+        windows = DemoWindowDataset(
+            store,
+            obs_horizon=policy.config.obs_horizon,
+            action_horizon=policy.config.action_horizon,
+            obs_keys=policy.observation_keys,
+            state_frames=policy.state_frames,
+        )
+        per: dict[str, dict[str, list]] = {n: {"vis": [], "vis_pred": [], "ahead": [], "uv": []} for n in policy.views}
+        episode = np.array([e for *_, e in windows.index])  # the demonstration of every window
+        with torch.no_grad():
+            for start in range(0, len(windows), 64):
+                batch = stack_windows([windows[i] for i in range(start, min(start + 64, len(windows)))])
+                images, kwargs = policy.encoder_inputs(batch, train=False)
+                out_ = policy.encoder(images, **kwargs)
+                for name, cam_out in out_.per_camera.items():
+                    stride = policy.encoder.target_grid.stride
+                    per[name]["vis"].append(cam_out.visible[:, -1, 0].numpy())
+                    per[name]["vis_pred"].append(cam_out.visible_pred[:, -1, 0].numpy())
+                    gap = (cam_out.uv_pred_px - cam_out.uv_px)[:, -1, 0].norm(dim=-1) / stride
+                    per[name]["ahead"].append(gap.numpy())
+                    per[name]["uv"].append(cam_out.uv_px[:, -1, 0].numpy() / stride)
+        for name, values in per.items():
+            vis, vis_pred = np.concatenate(values["vis"]), np.concatenate(values["vis_pred"])
+            ahead, uv = np.concatenate(values["ahead"]), np.concatenate(values["uv"])
+            lengths = [
+                float(np.linalg.norm(np.diff(uv[episode == e], axis=0), axis=1).sum()) for e in np.unique(episode)
+            ]
+            lines.append(
+                f"| {seed} | {name} | {100 * vis.mean():.0f} | {100 * vis_pred.mean():.0f} | "
+                f"{np.median(ahead[vis & vis_pred]) if (vis & vis_pred).any() else float('nan'):.2f} | "
+                f"{np.median(lengths):.1f} |"
+            )
+    return "\n".join(lines) + "\n"
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--quick", action="store_true", help="machinery check (tiny; numbers mean nothing)")
     parser.add_argument("--report", action="store_true", help="only the report from the result files")
+    parser.add_argument("--geometry", action="store_true", help="where GeoProp's points fall in each camera's view")
     parser.add_argument("--out", default=None, help="demos and runs (default outputs/wrist_camera/<scale>)")
     parser.add_argument(
         "--results", default=None, help="result files (default benchmarks/results/wrist_camera for mini)"
@@ -210,6 +272,9 @@ def main(argv: list[str] | None = None) -> int:
     scale = scale_of(args.quick)
     out = Path(args.out) if args.out else Path("outputs") / "wrist_camera" / scale.name
     results = Path(args.results) if args.results else (RESULTS if scale.name == "mini" else out / "results")
+    if args.geometry:
+        print(geometry(scale, out))
+        return 0
     if not args.report:
         for seed in scale.seeds:
             for variant in VARIANTS:
