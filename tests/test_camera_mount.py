@@ -39,6 +39,15 @@ def test_a_wrist_cameras_projection_matches_the_renderer_at_several_joint_states
     assert np.median(every) < 0.25 and every.max() < 0.5, (np.median(every), every.max())
 
 
+def test_a_wrist_cameras_projection_of_the_ee_matches_the_renderer(panda: RobotModel) -> None:
+    """The EE (panda_hand_tcp, the point GeoProp grounds) in the wrist camera, from our FK of the EE
+    and of the hand, against the centroid MuJoCo renders of a 3 mm sphere on it (the encoders'
+    wrist pixels equal these projections: test_camera_rig_encoder)."""
+    errors = mounted_camera_check(near_home(panda, 4, seed=1), n_markers=2, ee_marker_m=0.003)
+    ee = np.array([e[0] for e in errors])
+    assert np.isfinite(ee).all() and ee.max() < 0.25, ee
+
+
 def test_the_mounted_extrinsics_are_the_rigid_inverse_of_link_times_mount(panda: RobotModel) -> None:
     links = panda.link_model(["panda_hand"])
     q = torch.as_tensor(near_home(panda, 4, seed=1))

@@ -162,13 +162,19 @@ def mounted_camera_check(
     n_markers: int = 16,
     radius_m: float = 0.008,
     seed: int = 4,
+    ee_marker_m: float | None = None,
 ) -> list[np.ndarray]:
     """A camera fixed to a Panda link (``camera``, a spec with ``link``; default: the Panda's
     tabletop wrist camera, robots/panda.yaml), rendered by MuJoCo in that body, against our model
     of it: MuJoCo's intrinsics, ``Camera.mounted(link, T_link_cam)`` and our FK of the link at each
     joint state of ``configurations`` (C, J). Small spheres (sites) on and above the table are
     rendered alone (nothing occludes them) and their segmentation centroids compared with their
-    projections. Returns per configuration the pixel errors (M_c,) of the spheres wholly in view."""
+    projections. Returns per configuration the pixel errors (M_c,) of the spheres wholly in view.
+
+    ``ee_marker_m``: also a sphere of that radius on the EE frame (the point GeoProp projects; it
+    moves with the camera, so keep it small: a near sphere's centroid is off its centre's
+    projection by about ``f (r / d)^2 tan(angle)``); its error, from our FK of the EE, is then the
+    first entry of each configuration's array (NaN when not wholly in view)."""
     import mujoco
 
     from .scene import add_camera, tabletop_layout
@@ -185,10 +191,14 @@ def mounted_camera_check(
     sphere = mujoco.mjtGeom.mjGEOM_SPHERE
     for i, p in enumerate(markers):
         spec.worldbody.add_site(name=f"marker{i}", type=sphere, size=[radius_m, 0, 0], pos=p.tolist(), group=4)
+    if ee_marker_m is not None:
+        spec.body(robot.ee_links[0]).add_site(name="ee_marker", type=sphere, size=[ee_marker_m, 0, 0], group=4)
     spec.worldbody.add_light(pos=[0, 0, 3])
     model = spec.compile()
     data = mujoco.MjData(model)
     site_ids = [model.site(f"marker{i}").id for i in range(n_markers)]
+    if ee_marker_m is not None:
+        site_ids.insert(0, model.site("ee_marker").id)
     opt = mujoco.MjvOption()
     opt.geomgroup[:] = 0
     opt.sitegroup[:] = 0
@@ -205,7 +215,10 @@ def mounted_camera_check(
             mujoco.mj_forward(model, data)
             intrinsics = Camera.from_mujoco(model, data, "wrist", W, H)
             model_of_it = intrinsics.mounted(link, T_link_cam).at_link_pose(links(torch.as_tensor(q)).matrix[0])
-            uv, _, visible = model_of_it.project(markers)
+            points = markers
+            if ee_marker_m is not None:
+                points = np.concatenate((robot(torch.as_tensor(q)).position[:1].numpy(), markers))
+            uv, _, visible = model_of_it.project(points)
             seen = []
             for k, site in enumerate(site_ids):
                 model.site_group[site] = 5  # this sphere alone: the others would hide parts of it
@@ -216,6 +229,8 @@ def mounted_camera_check(
                 touches_edge = len(xs) and (min(xs.min(), ys.min()) == 0 or xs.max() == W - 1 or ys.max() == H - 1)
                 if visible[k] and len(xs) >= 4 and not touches_edge:  # a clipped disc's centroid is biased
                     seen.append(float(np.hypot(xs.mean() - uv[k, 0], ys.mean() - uv[k, 1])))
+                elif k == 0 and ee_marker_m is not None:
+                    seen.append(float("nan"))
             errors.append(np.array(seen))
     finally:
         renderer.close()
