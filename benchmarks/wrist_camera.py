@@ -276,6 +276,7 @@ def main(argv: list[str] | None = None) -> int:
         print(geometry(scale, out))
         return 0
     if not args.report:
+        git_commit()  # cached now: the result files record the checkout the runs started from
         for seed in scale.seeds:
             for variant in VARIANTS:
                 for cameras in CAMERA_SETS:
