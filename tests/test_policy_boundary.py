@@ -21,7 +21,7 @@ FROZEN = Path(__file__).resolve().parent / "data" / "frozen_policies"
 #: Every name the plugin imports from geoprop-fk (module -> names): all public. A new one belongs
 #: here only if it is public in its module (the test checks that too).
 PLUGIN_IMPORTS_FROM_CORE = {
-    "geoprop_fk.camera": {"Camera"},
+    "geoprop_fk.camera": {"Camera", "CameraRig"},
     "geoprop_fk.data": {"image_key"},
     "geoprop_fk.data.lerobot_format": {"METADATA_FILE"},
     "geoprop_fk.data.lerobot_names": {"StateNameMap"},
