@@ -202,7 +202,7 @@ class Camera:
                 self.width,
                 self.height,
                 self.dist.to(dtype=dtype, device=device) if self.dist is not None else None,
-                as_floats=not differentiable,
+                constant=not differentiable,
             )
             if differentiable:
                 return consts

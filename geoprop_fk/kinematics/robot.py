@@ -280,6 +280,7 @@ class RobotModel(torch.nn.Module):
             "T_joint_ee": np.array([tree.frames[f].T_joint_frame for f in self.ee_links]),
             "T_world_base": T_world_base,
             "eye3": np.eye(3),
+            "one": np.array(1.0),  # 1 - cos as a tensor op: a Python 1.0 would be converted at every call
         }
         grips = self.grippers  # per arm; an arm without a gripper: index 0, open 1, closed 0, mask 0
         grip_idx = [user[g.joint] if g is not None else 0 for g in grips]
@@ -529,7 +530,7 @@ class RobotModel(torch.nn.Module):
         if self._affine_joint_map:
             qc = qc * self.mimic_mult[:, None] + self.mimic_offset[:, None]
         q_rev = qc * self.is_revolute[:, None] if self._has_prismatic else qc
-        coef = [torch.sin(q_rev), 1.0 - torch.cos(q_rev)]
+        coef = [torch.sin(q_rev), self.one - torch.cos(q_rev)]
         if self._has_prismatic:
             coef.append(qc * self.is_prismatic[:, None])
         # One batched matmul over joints: (Jc, N, C) @ (Jc, C, 16) + A0 -> (Jc, N, 16).
