@@ -290,6 +290,10 @@ class RobotModel(torch.nn.Module):
             gripper_mask=np.array([1.0 if g is not None else 0.0 for g in grips]),
         )
         self.register_buffer("src_index", torch.tensor(src, dtype=torch.long), persistent=False)
+        # the chain's joints as one run of the user's columns (a serial arm's usual case): a slice,
+        # a view, instead of an index op at every call
+        contiguous = bool(src) and src == list(range(src[0], src[0] + len(src)))
+        self._src_slice = slice(src[0], src[0] + len(src)) if contiguous else None
         self.register_buffer("gripper_index", torch.tensor(grip_idx, dtype=torch.long), persistent=False)
         self._ee_joint = [tree.frames[f].joint for f in self.ee_links]
         lim = np.array([tree.joint_limits[nm] for nm in self.joint_names], dtype=np.float64)
@@ -526,7 +530,7 @@ class RobotModel(torch.nn.Module):
             # + an exact 0 that depends on q, so backward through a constant pose gives 0, not an error
             T = T + q_flat[:, :0].sum(-1)[:, None, None, None]
             return T.view(*batch_shape, self.num_arms, 4, 4)
-        qc = q_flat[:, self.src_index].T  # (Jc, N) tree order
+        qc = (q_flat[:, self._src_slice] if self._src_slice is not None else q_flat[:, self.src_index]).T  # (Jc, N)
         if self._affine_joint_map:
             qc = qc * self.mimic_mult[:, None] + self.mimic_offset[:, None]
         q_rev = qc * self.is_revolute[:, None] if self._has_prismatic else qc
