@@ -33,6 +33,7 @@ PLUGIN_IMPORTS_FROM_CORE = {
         "ObservationHistory",
         "PolicyConfig",
         "PolicyView",
+        "encoder_images_of_views",
         "executed_actions",
         "proprio_range",
         "state_tail",

@@ -9,7 +9,13 @@ from .actions import NormalisedOffsets, clamp_to_limits, executed_actions
 from .config import PolicyConfig
 from .control import ActionQueue, ObservationHistory, stack_windows
 from .diffusion import DiffusionPolicy
-from .observation import PolicyView, cartesian_proprio, proprio_range, state_tail
+from .observation import (
+    PolicyView,
+    cartesian_proprio,
+    encoder_images_of_views,
+    proprio_range,
+    state_tail,
+)
 from .preprocess import ImagePreprocessor, policy_camera
 from .unet1d import ConditionalUnet1D
 
@@ -24,6 +30,7 @@ __all__ = [
     "PolicyView",
     "cartesian_proprio",
     "clamp_to_limits",
+    "encoder_images_of_views",
     "executed_actions",
     "image_key",
     "observation_record",

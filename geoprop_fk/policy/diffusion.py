@@ -41,7 +41,7 @@ from .actions import clamp_to_limits, executed_actions
 from .config import PolicyConfig
 from .control import ActionQueue, ObservationHistory, stack_windows
 from .ddim import DDIMUpdate
-from .observation import PolicyView, cartesian_proprio, state_tail
+from .observation import PolicyView, cartesian_proprio, encoder_images_of_views, state_tail
 from .unet1d import ConditionalUnet1D
 
 CONFIG_FILE, WEIGHTS_FILE, CAMERA_FILE, ROBOT_FILE, STATS_FILE, RIG_FILE = (
@@ -242,24 +242,16 @@ class DiffusionPolicy(nn.Module):
         """
         cfg = self.config
         device = self.action_centre.device
-        replacements = self._camera_replacements(camera)
-        per_camera: dict[str, tuple[torch.Tensor, dict[str, Any]]] = {}
-        for name, view in self.views.items():
+
+        def frames_of(name: str) -> torch.Tensor:
             key = image_key(name)
             if key not in batch:
                 raise GeoPropError(f"the batch has no images {key!r} (keys: {sorted(batch)})")
-            per_camera[name] = view.encoder_images(
-                batch[key], cfg.obs_horizon, train, replacements.get(name), generator, device
-            )
-        if len(per_camera) == 1:
-            images, kwargs = next(iter(per_camera.values()))
-        else:
-            images = {name: x for name, (x, _) in per_camera.items()}
-            moved = {name: kw["camera"] for name, (_, kw) in per_camera.items() if kw["camera"] is not None}
-            kwargs = {
-                "camera": moved or None,
-                "intrinsics": {name: kw["intrinsics"] for name, (_, kw) in per_camera.items()},
-            }
+            return batch[key]
+
+        images, kwargs = encoder_images_of_views(
+            self.views, frames_of, cfg.obs_horizon, train, camera, generator, device
+        )
         th = self.state_frames
 
         def state(name: str) -> torch.Tensor:
@@ -283,20 +275,6 @@ class DiffusionPolicy(nn.Module):
                 kwargs["proprio"] = cartesian_proprio(pos, quat, grip, batch_dims=2)
                 kwargs["ee_positions"] = kwargs["proprio"][..., :3]
         return images, kwargs
-
-    def _camera_replacements(self, camera: Camera | Mapping[str, Camera] | None) -> dict[str, Camera]:
-        """A per-call calibration -> {camera name: Camera} (one camera: it replaces the policy's)."""
-        if camera is None:
-            return {}
-        names = list(self.views)
-        if isinstance(camera, Camera):
-            if len(names) == 1:
-                return {names[0]: camera}
-            camera = {camera.name: camera}
-        unknown = sorted(set(camera) - set(names))
-        if unknown:
-            raise GeoPropError(f"no camera {unknown} in the policy; its cameras: {names}")
-        return dict(camera)
 
     def condition(
         self,

@@ -4,6 +4,7 @@ the state window, the proprio vector and its range), built the same way by the n
 
 from __future__ import annotations
 
+from collections.abc import Callable, Mapping
 from typing import Any
 
 import numpy as np
@@ -52,6 +53,47 @@ class PolicyView:
             frames = frames.to(device)  # uint8 moves, not float
         out, K = self.preprocess(frames, nominal, train, generator)
         return out, {"camera": nominal if camera is not None else None, "intrinsics": K}
+
+
+def camera_replacements(
+    views: Mapping[str, PolicyView], camera: Camera | Mapping[str, Camera] | None
+) -> dict[str, Camera]:
+    """A per-call calibration -> {camera name: Camera}: a Camera replaces a one-camera policy's
+    camera, or with several the one of its name; a mapping replaces the cameras it names."""
+    if camera is None:
+        return {}
+    names = list(views)
+    if isinstance(camera, Camera):
+        camera = {names[0] if len(names) == 1 else camera.name: camera}
+    unknown = sorted(set(camera) - set(names))
+    if unknown:
+        raise GeoPropError(f"no camera {unknown} in the policy; its cameras: {names}")
+    return dict(camera)
+
+
+def encoder_images_of_views(
+    views: Mapping[str, PolicyView],
+    frames_of: Callable[[str], torch.Tensor | np.ndarray],
+    obs_horizon: int,
+    train: bool,
+    camera: Camera | Mapping[str, Camera] | None = None,
+    generator: torch.Generator | None = None,
+    device: torch.device | str | None = None,
+) -> tuple[torch.Tensor | dict[str, torch.Tensor], dict[str, Any]]:
+    """Every camera's recorded frames (``frames_of(name)``, (B, T, ...)) -> (the encoder's images,
+    its ``camera`` and ``intrinsics`` keywords): as :meth:`PolicyView.encoder_images` gives them
+    for one camera, mappings camera name -> value for several (``camera`` as
+    :func:`camera_replacements` takes it)."""
+    replacements = camera_replacements(views, camera)
+    per_camera = {
+        name: view.encoder_images(frames_of(name), obs_horizon, train, replacements.get(name), generator, device)
+        for name, view in views.items()
+    }
+    if len(per_camera) == 1:
+        return next(iter(per_camera.values()))
+    moved = {name: kw["camera"] for name, (_, kw) in per_camera.items() if kw["camera"] is not None}
+    intrinsics = {name: kw["intrinsics"] for name, (_, kw) in per_camera.items()}
+    return {name: x for name, (x, _) in per_camera.items()}, {"camera": moved or None, "intrinsics": intrinsics}
 
 
 def state_tail(window: torch.Tensor | np.ndarray, frames: int, name: str, hint: str = "") -> torch.Tensor:

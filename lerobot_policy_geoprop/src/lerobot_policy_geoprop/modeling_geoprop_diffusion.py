@@ -41,7 +41,14 @@ from torch import Tensor
 from geoprop_fk.camera import Camera, CameraRig
 from geoprop_fk.nn import build_encoder
 from geoprop_fk.nn.encoder_base import StateVisionEncoder
-from geoprop_fk.policy import NormalisedOffsets, PolicyView, executed_actions, proprio_range, state_tail
+from geoprop_fk.policy import (
+    NormalisedOffsets,
+    PolicyView,
+    encoder_images_of_views,
+    executed_actions,
+    proprio_range,
+    state_tail,
+)
 
 from .configuration_geoprop_diffusion import GeopropDiffusionConfig
 from .state_map import BoundStateMap, dataset_camera, dataset_robot
@@ -150,31 +157,16 @@ class GeopropDiffusionModel(DiffusionModel):
         """
         cfg = self.config
         train = self.training and cfg.crop_is_random
-        if camera is None:
-            replacements: dict[str, Camera] = {}
-        elif isinstance(camera, Camera):
-            replacements = {camera.name if len(self.views) > 1 else next(iter(self.views)): camera}
-        else:
-            replacements = dict(camera)
-        unknown = sorted(set(replacements) - set(self.views))
-        if unknown:
-            raise ValueError(f"no camera {unknown} in the policy; its cameras: {list(self.views)}")
-        per_camera = {}
-        for name, view in self.views.items():
+
+        def frames_of(name: str) -> Tensor:
             key = f"{OBS_IMAGES}.{name}"
             if key in batch:
-                images = batch[key]
-            elif OBS_IMAGES in batch:  # LeRobot's stack of every camera (B, T, n_cams, 3, H, W)
-                images = batch[OBS_IMAGES][:, :, list(cfg.image_features).index(key)]
-            else:
-                raise ValueError(f"the batch has no images {key!r} (keys: {sorted(batch)})")
-            per_camera[name] = view.encoder_images(images, cfg.n_obs_steps, train, replacements.get(name))
-        if len(per_camera) == 1:
-            images, kwargs = next(iter(per_camera.values()))
-        else:
-            images = {name: x for name, (x, _) in per_camera.items()}
-            moved = {name: kw["camera"] for name, (_, kw) in per_camera.items() if kw["camera"] is not None}
-            kwargs = {"camera": moved or None, "intrinsics": {n: kw["intrinsics"] for n, (_, kw) in per_camera.items()}}
+                return batch[key]
+            if OBS_IMAGES in batch:  # LeRobot's stack of every camera (B, T, n_cams, 3, H, W)
+                return batch[OBS_IMAGES][:, :, list(cfg.image_features).index(key)]
+            raise ValueError(f"the batch has no images {key!r} (keys: {sorted(batch)})")
+
+        images, kwargs = encoder_images_of_views(self.views, frames_of, cfg.n_obs_steps, train, camera)
         if self.encoder.uses_state:
             kwargs["q"] = self.joint_angles(
                 state_tail(batch.get(STATE_WINDOW, batch[OBS_STATE]), self.state_frames, "state")
