@@ -210,7 +210,7 @@ def geometry(scale: Scale, out: Path) -> str:
     import numpy as np
     import torch
 
-    from geoprop_fk.data import DemoWindowDataset, EpisodeStore
+    from geoprop_fk.data import EpisodeStore
     from geoprop_fk.policy import DiffusionPolicy, stack_windows
 
     lines = [
@@ -223,13 +223,7 @@ def geometry(scale: Scale, out: Path) -> str:
             continue
         policy = DiffusionPolicy.from_pretrained(folder).eval()
         store = EpisodeStore(out / f"demos_s{seed}.zarr")
-        windows = DemoWindowDataset(
-            store,
-            obs_horizon=policy.config.obs_horizon,
-            action_horizon=policy.config.action_horizon,
-            obs_keys=policy.observation_keys,
-            state_frames=policy.state_frames,
-        )
+        windows = policy.demo_windows(store)
         per: dict[str, dict[str, list]] = {n: {"vis": [], "vis_pred": [], "ahead": [], "uv": []} for n in policy.views}
         episode = np.array([e for *_, e in windows.index])  # the demonstration of every window
         with torch.no_grad():

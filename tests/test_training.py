@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 import torch
 
-from geoprop_fk.data import DatasetError, DemoWindowDataset, EpisodeStore
+from geoprop_fk.data import DatasetError, EpisodeStore
 from geoprop_fk.exceptions import GeoPropError
 from geoprop_fk.nn import ENCODERS
 from geoprop_fk.policy import DiffusionPolicy, PolicyConfig, stack_windows
@@ -411,13 +411,7 @@ def test_evaluation_env_observations_reach_the_policy_as_the_recorded_frames(dat
     policy.eval()
     store = EpisodeStore(dataset)
     episode, seed = store.episode_slices()[1], int(store.episode_seeds[1])
-    windows = DemoWindowDataset(
-        dataset,
-        obs_horizon=policy.config.obs_horizon,
-        action_horizon=policy.config.action_horizon,
-        obs_keys=policy.observation_keys,
-        state_frames=policy.state_frames,
-    )
+    windows = policy.demo_windows(dataset)
     recorded = windows.data  # the episode store's arrays, read once by the dataset
     env = EvaluationEnv("tabletop", "press_button", (SIZE, SIZE), "front", policy.observation_keys)
     history = policy.new_history()

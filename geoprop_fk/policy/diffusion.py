@@ -24,7 +24,7 @@ import json
 import shutil
 from collections.abc import Mapping
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import torch
@@ -43,6 +43,9 @@ from .control import ActionQueue, ObservationHistory, stack_windows
 from .ddim import DDIMUpdate
 from .observation import PolicyView, cartesian_proprio, encoder_images_of_views, state_tail
 from .unet1d import ConditionalUnet1D
+
+if TYPE_CHECKING:
+    from ..data.dataset import DemoWindowDataset
 
 CONFIG_FILE, WEIGHTS_FILE, CAMERA_FILE, ROBOT_FILE, STATS_FILE, RIG_FILE = (
     "config.json",
@@ -188,6 +191,20 @@ class DiffusionPolicy(nn.Module):
         cfg = self.config
         state = ["qpos"] if cfg.state_mode == "joint" else [cfg.ee_position_key, "ee_quat_wxyz", "gripper"]
         return [*self.image_keys, *state]
+
+    def demo_windows(self, source: Any, episode_indices: list[int] | None = None) -> DemoWindowDataset:
+        """The training windows of a demonstration store (zarr path, LeRobotDataset folder or an
+        opened store) as this policy reads them: its horizons, state window and observation keys."""
+        from ..data.dataset import DemoWindowDataset
+
+        return DemoWindowDataset(
+            source,
+            obs_horizon=self.config.obs_horizon,
+            action_horizon=self.config.action_horizon,
+            obs_keys=self.observation_keys,
+            state_frames=self.state_frames,
+            episode_indices=episode_indices,
+        )
 
     def set_action_stats(self, stats: Mapping[str, Any]) -> None:
         low = torch.as_tensor(np.asarray(stats["min"], dtype=np.float32)).reshape(-1)

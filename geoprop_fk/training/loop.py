@@ -150,18 +150,8 @@ def build_policy(cfg: TrainConfig) -> tuple[DiffusionPolicy, DemoWindowDataset, 
     if crop is not None and (crop[0] > ref[0] or crop[1] > ref[1]):
         raise GeoPropError(f"policy.crop_size {crop} is larger than the images {tuple(ref)} of {store.path}")
 
-    def windows(episodes: list[int]) -> DemoWindowDataset:
-        return DemoWindowDataset(
-            store,  # opened (and its videos decoded) once for both splits
-            obs_horizon=pcfg.obs_horizon,
-            action_horizon=pcfg.action_horizon,
-            obs_keys=policy.observation_keys,
-            state_frames=policy.state_frames,
-            episode_indices=episodes,
-        )
-
-    train_ds = windows(train_eps)
-    val_ds = windows(val_eps) if val_eps else None
+    train_ds = policy.demo_windows(store, train_eps)  # the store opened (its videos decoded) once for both
+    val_ds = policy.demo_windows(store, val_eps) if val_eps else None
     if pcfg.uses_relative_actions:
         policy.set_action_stats(normaliser_stats(train_ds.action_offsets("qpos")))
     else:
