@@ -97,6 +97,25 @@ def test_intrinsics_on_noise_free_renders(intr_capture: Capture) -> None:
     assert "RMS reprojection error" in result.report()
 
 
+def test_rendered_corners_lie_on_their_true_projections(intr_capture: Capture) -> None:
+    """The renders' corners are where the board model says: detected corners against the true
+    camera's projection of the true board pose. A board whose dark squares stood proud of the
+    plate moved each oblique view's corners together by up to 0.17 px (a per-view bias that
+    ends up in the calibration); the flat board's is under 0.03 px."""
+    from geoprop_fk.calibration import read_image
+
+    biases, errors = [], []
+    for path, T_world_board in zip(intr_capture.images, intr_capture.T_world_board, strict=True):
+        corners, ids = detect_corners(read_image(path), BOARD)
+        world = (T_world_board @ np.c_[BOARD.object_points(), np.ones(BOARD.n_corners)].T).T[:, :3]
+        uv, _, _ = intr_capture.camera.project(world[ids])
+        error = corners - np.asarray(uv)
+        biases.append(float(np.linalg.norm(error.mean(0))))
+        errors.append(error)
+    rms = float(np.sqrt(np.mean(np.sum(np.concatenate(errors) ** 2, 1))))
+    assert max(biases) < 0.05 and rms < 0.15, (max(biases), rms)
+
+
 def test_extrinsics_from_a_board_at_a_known_pose(intr_capture: Capture) -> None:
     intrinsics = calibrate_intrinsics(intr_capture.folder, BOARD).camera
     camera, rms = extrinsics_from_board_pose(intrinsics, intr_capture.images[3], BOARD, intr_capture.T_world_board[3])

@@ -9,8 +9,9 @@ Two kinds of capture session, saved like a user's (images + joint states), plus 
   (robots/panda.yaml's ``tabletop.wrist_camera``); the arm is moved by IK to camera poses 30-50
   cm from the board, looking at it from up to 35 deg off vertical.
 
-The board is built from geometry (a white plate and black square tiles), so its corners are
-exactly where the board model says; images are rendered with 8x multisampling.
+The board is built from geometry (dark and white square tiles flush with each other on a white
+plate), so its corners are exactly where the board model says; images are rendered with 8x
+multisampling.
 Files: ``view_000.png`` ..., ``joints.json`` {"joint_names", "q"} (handeye, eye-in-hand),
 ``truth.json`` {"camera", "board", "T_ee_board" | "T_world_board" | "T_link_cam" and "link" with
 "T_world_board" (eye-in-hand: the camera's pose in the EE link's frame)}.
@@ -37,20 +38,39 @@ from .scene import CameraSpec, build_scene, mat_to_quat
 CALIB_CAMERA = CameraSpec((1.25, 0.15, 0.75), (0.45, 0.0, 0.3), 50.0)
 
 
-def add_board(body: mujoco.MjsBody, board: CheckerBoard, margin: float = 0.02, thickness: float = 0.004) -> None:
+def add_board(
+    body: mujoco.MjsBody, board: CheckerBoard, margin: float = 0.02, thickness: float = 0.004, tile: float = 0.0004
+) -> None:
     """Attach a checkerboard to ``body``: board frame = body frame (see ``geoprop_fk.boards``);
-    the printed side faces -z."""
+    the printed side faces -z and lies in the plane z = 0.
+
+    Every square, dark and white, and the white margin around them are boxes of the same
+    thickness ``tile`` with their faces in z = 0, backed by a white plate: the printed side is
+    flat. (Dark tiles standing ``tile`` proud of a white plate showed their side faces in oblique
+    views and moved every corner of a view the same way: a bias of 0.06-0.17 px per view against
+    0.01-0.03 px with the flat board, measured against the corners' true projections.)
+    """
     s = board.square_m
-    width, height = (board.cols + 1) * s + 2 * margin, (board.rows + 1) * s + 2 * margin
     box = mujoco.mjtGeom.mjGEOM_BOX
-    centre = [(board.cols - 1) * s / 2, (board.rows - 1) * s / 2, thickness / 2]
-    size = [width / 2, height / 2, thickness / 2]
-    body.add_geom(type=box, size=size, pos=centre, rgba=[0.95, 0.95, 0.95, 1], contype=0, conaffinity=0)
+    white, dark = [0.95, 0.95, 0.95, 1], [0.05, 0.05, 0.05, 1]
+    grid_w, grid_h = (board.cols + 1) * s, (board.rows + 1) * s  # the squares span [-s, cols s] x [-s, rows s]
+    centre_x, centre_y = (board.cols - 1) * s / 2, (board.rows - 1) * s / 2
+    width, height = grid_w + 2 * margin, grid_h + 2 * margin
+
+    def add(pos: list[float], half: list[float], rgba: list[float]) -> None:
+        body.add_geom(type=box, size=half, pos=pos, rgba=rgba, contype=0, conaffinity=0)
+
+    plate = thickness - tile
+    add([centre_x, centre_y, tile + plate / 2], [width / 2, height / 2, plate / 2], white)
     for i in range(board.cols + 1):
         for j in range(board.rows + 1):
-            if (i + j) % 2 == 0:  # the dark squares
-                pos, dark = [(i - 0.5) * s, (j - 0.5) * s, -0.0002], [0.05, 0.05, 0.05, 1]
-                body.add_geom(type=box, size=[s / 2, s / 2, 0.0002], pos=pos, rgba=dark, contype=0, conaffinity=0)
+            add([(i - 0.5) * s, (j - 0.5) * s, tile / 2], [s / 2, s / 2, tile / 2], dark if (i + j) % 2 == 0 else white)
+    left, right = -s - margin / 2, board.cols * s + margin / 2
+    bottom, top = -s - margin / 2, board.rows * s + margin / 2
+    for x in (left, right):
+        add([x, centre_y, tile / 2], [margin / 2, height / 2, tile / 2], white)
+    for y in (bottom, top):
+        add([centre_x, y, tile / 2], [grid_w / 2, margin / 2, tile / 2], white)
 
 
 @dataclass
