@@ -11,6 +11,17 @@ from ..boards import Board, CharucoSpec, CheckerBoard
 from ..exceptions import CalibrationError
 
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff")
+#: cornerSubPix's half window, as a fraction of the smallest spacing between neighbouring corners
+#: in the view, and its bounds in px. A window that reaches the far edges of the squares around a
+#: corner pulls it off; up to that, a larger window averages more pixels. On rendered views with
+#: known corners (BENCHMARKS.md, "Corner detection") the error was lowest with a half window of
+#: about 0.55 spacings: at 8-10 px spacing 5 px (0.098 px RMS) against 0.176 for 6 and 0.461
+#: for 7; at 12-15 px spacing 7 px (0.085) against 0.098 for 5.
+SUBPIX_WINDOW_FRACTION = 0.55
+SUBPIX_HALF_WINDOW_PX = (2, 7)
+#: A checkerboard corner further than this fraction of the local corner spacing from where its
+#: grid neighbours put it is a misdetection and is dropped.
+MISPLACED_FRACTION = 0.25
 
 
 def read_image(path: str | Path) -> np.ndarray:
@@ -31,9 +42,68 @@ def list_images(folder: str | Path) -> list[Path]:
     return sorted(p for p in folder.iterdir() if p.suffix.lower() in IMAGE_SUFFIXES)
 
 
-def detect_corners(gray: np.ndarray, board: Board) -> tuple[np.ndarray, np.ndarray] | None:
+def subpix_half_window(corners: np.ndarray, pattern_size: tuple[int, int]) -> int:
+    """cornerSubPix's half window (px) for a view: ``SUBPIX_WINDOW_FRACTION`` of the smallest
+    distance between grid neighbours among ``corners`` ((cols * rows, 2) px, row by row), within
+    ``SUBPIX_HALF_WINDOW_PX``."""
+    cols, rows = pattern_size
+    grid = np.asarray(corners, dtype=np.float64).reshape(rows, cols, 2)
+    spacing = min(
+        float(np.linalg.norm(np.diff(grid, axis=0), axis=2).min()),
+        float(np.linalg.norm(np.diff(grid, axis=1), axis=2).min()),
+    )
+    low, high = SUBPIX_HALF_WINDOW_PX
+    return int(np.clip(np.floor(SUBPIX_WINDOW_FRACTION * spacing), low, high))
+
+
+def misplaced_corners(corners: np.ndarray, pattern_size: tuple[int, int]) -> np.ndarray:
+    """Indices of the checkerboard corners that their grid neighbours place elsewhere.
+
+    Each corner is predicted by the homography from grid coordinates to pixels fitted to the
+    corners up to two rows and columns away (itself excluded); one that lies more than
+    ``MISPLACED_FRACTION`` of the local corner spacing from its prediction is misplaced. The worst
+    such corner is removed and the others are checked again without it, until none is left, so a
+    misdetection does not condemn its neighbours. Local fits keep lens distortion out of the test.
+
+    Args:
+        corners: (cols * rows, 2) px, row by row as ``cv2.findChessboardCorners`` gives them.
+        pattern_size: (cols, rows) inner corners.
+    Returns:
+        (K,) int64 indices, sorted.
+    """
+    import cv2
+
+    cols, rows = pattern_size
+    grid = np.stack(np.meshgrid(np.arange(cols), np.arange(rows)), -1).reshape(-1, 2).astype(np.float64)
+    pts = np.asarray(corners, dtype=np.float64).reshape(-1, 2)
+    kept = np.ones(len(pts), dtype=bool)
+    while True:
+        worst, worst_ratio = -1, MISPLACED_FRACTION
+        for k in np.flatnonzero(kept):
+            near = kept & (np.abs(grid - grid[k]).max(1) <= 2)
+            near[k] = False
+            if near.sum() < 6:
+                continue
+            H, _ = cv2.findHomography(grid[near], pts[near], 0)
+            if H is None:
+                continue
+            predicted = cv2.perspectiveTransform(grid[k][None, None], H)[0, 0]
+            steps = cv2.perspectiveTransform(np.array([[grid[k] + (1, 0), grid[k] + (0, 1)]]), H)[0] - predicted
+            ratio = np.linalg.norm(pts[k] - predicted) / max(float(np.linalg.norm(steps, axis=1).min()), 1e-6)
+            if ratio > worst_ratio:
+                worst, worst_ratio = k, ratio
+        if worst < 0:
+            return np.flatnonzero(~kept).astype(np.int64)
+        kept[worst] = False
+
+
+def detect_corners(gray: np.ndarray, board: Board, source: str = "the image") -> tuple[np.ndarray, np.ndarray] | None:
     """Detect board corners: (corners (N, 2) float64 px, ids (N,) indices into
-    ``board.object_points()``), or None when the board is not found."""
+    ``board.object_points()``), or None when the board is not found.
+
+    Checkerboard corners that their grid neighbours place elsewhere (:func:`misplaced_corners`)
+    are dropped with a warning naming ``source``; a view with more than a quarter of its corners
+    misplaced is not used (None)."""
     import cv2
 
     if isinstance(board, CheckerBoard):
@@ -41,9 +111,26 @@ def detect_corners(gray: np.ndarray, board: Board) -> tuple[np.ndarray, np.ndarr
         found, corners = cv2.findChessboardCorners(gray, board.pattern_size, flags=flags)
         if not found:
             return None
+        half = subpix_half_window(corners.reshape(-1, 2), board.pattern_size)
         criteria = (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_MAX_ITER, 100, 1e-4)
-        corners = cv2.cornerSubPix(gray, corners, (5, 5), (-1, -1), criteria)
-        return corners.reshape(-1, 2).astype(np.float64), np.arange(board.n_corners)
+        corners = cv2.cornerSubPix(gray, corners, (half, half), (-1, -1), criteria)
+        corners = corners.reshape(-1, 2).astype(np.float64)
+        bad = misplaced_corners(corners, board.pattern_size)
+        if len(bad) > board.n_corners // 4:
+            warnings.warn(
+                f"{source}: {len(bad)} of {board.n_corners} checkerboard corners disagree with their neighbours "
+                "(a misdetected board); not using this view",
+                stacklevel=2,
+            )
+            return None
+        if len(bad):
+            warnings.warn(
+                f"{source}: dropped {len(bad)} checkerboard corner(s) {bad.tolist()} (row-major indices) that their "
+                f"grid neighbours place more than {MISPLACED_FRACTION:g} of a square away (misdetections)",
+                stacklevel=2,
+            )
+        ids = np.setdiff1d(np.arange(board.n_corners), bad)
+        return corners[ids], ids
     if isinstance(board, CharucoSpec):
         detector = cv2.aruco.CharucoDetector(board.opencv_board())
         corners, ids, _, _ = detector.detectBoard(gray)
@@ -61,7 +148,7 @@ def detect_in_files(
 
     found = {}
     for path in tqdm(paths, desc="detect corners", unit="img", disable=not progress or len(paths) < 10, leave=False):
-        result = detect_corners(read_image(path), board)
+        result = detect_corners(read_image(path), board, source=str(path))
         if result is None:
             warnings.warn(f"no {type(board).__name__} found in {path}; skipping it", stacklevel=2)
             continue
