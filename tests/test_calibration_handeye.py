@@ -123,13 +123,21 @@ def test_without_refinement_the_real_rms_is_reported(
 
 
 # ---------------------------------------------------------------- joint refinement
+def focal_length_off(camera: Camera, fraction: float) -> Camera:
+    """``camera`` with fx and fy too long by ``fraction`` (an intrinsics file from a session of
+    few views: 20 views leave 0.05-0.16%, BENCHMARKS.md)."""
+    K = camera.K.numpy().copy()
+    K[0, 0] *= 1 + fraction
+    K[1, 1] *= 1 + fraction
+    return Camera(K, None, camera.width, camera.height, camera.dist, camera.name)
+
+
 def test_joint_refinement_of_intrinsics_and_extrinsics(
     robot: RobotModel, he_capture: Capture, session: IntrinsicsResult, detections: tuple
 ) -> None:
-    alone = hand_eye_from_detections(session.camera, robot, he_capture.q, *detections, BOARD)
-    joint = hand_eye_from_detections(
-        session.camera, robot, he_capture.q, *detections, BOARD, intrinsics_session=session
-    )
+    start = focal_length_off(session.camera, 0.002)
+    alone = hand_eye_from_detections(start, robot, he_capture.q, *detections, BOARD)
+    joint = hand_eye_from_detections(start, robot, he_capture.q, *detections, BOARD, intrinsics_session=session)
     truth = he_capture.camera
     mm, deg = pose_errors(joint.camera, truth)
     mm_cv, deg_cv = pose_errors(joint.opencv_camera, truth)
@@ -138,7 +146,28 @@ def test_joint_refinement_of_intrinsics_and_extrinsics(
     mm_alone, deg_alone = pose_errors(alone.camera, truth)  # refined with the session's intrinsics held fixed
     assert mm < mm_alone and deg < deg_alone, (mm, deg, mm_alone, deg_alone)
     assert joint.refinement.rms_intrinsics_after_px < 0.2  # the board session still fits
-    assert abs(joint.camera.fx / truth.fx - 1) < 0.002 and "intrinsics refined" in joint.report()
+    assert abs(joint.camera.fx / truth.fx - 1) < 0.0005 and "intrinsics refined" in joint.report()
+    assert "intrinsics held fixed" in alone.report() and "intrinsics held fixed" not in joint.report()
+
+
+def test_fixed_intrinsics_move_the_camera_along_its_axis_by_the_focal_error_times_depth(
+    robot: RobotModel, he_capture: Capture, session: IntrinsicsResult, detections: tuple
+) -> None:
+    """What the report's "intrinsics held fixed" line says: with the intrinsics session's focal
+    length, the camera's position error lies along its optical axis and is the focal length's
+    relative error times the board's depth (a focal length too long puts the camera too far back)."""
+    start = focal_length_off(session.camera, 0.002)
+    result = hand_eye_from_detections(start, robot, he_capture.q, *detections, BOARD)
+    truth = he_capture.camera
+    T_world_board = robot(torch.as_tensor(he_capture.q)).matrix[:, 0].numpy() @ he_capture.T_ee_board
+    centre_world = T_world_board[:, :3, :3] @ BOARD.object_points().mean(0) + T_world_board[:, :3, 3]
+    depth = (centre_world @ truth.T_cam_world.numpy()[:3, :3].T + truth.T_cam_world.numpy()[:3, 3])[:, 2]
+    assert result.board_depth_m == pytest.approx(depth.mean(), abs=0.01)
+    focal_error = start.fx / truth.fx - 1
+    error_cam = truth.T_cam_world.numpy()[:3, :3] @ (result.camera.position_world - truth.position_world).numpy()
+    along_axis_m = float(error_cam[2])  # + towards the scene
+    assert along_axis_m == pytest.approx(-focal_error * depth.mean(), abs=0.3e-3), (along_axis_m, focal_error)
+    assert np.linalg.norm(error_cam[:2]) < abs(along_axis_m), error_cam
 
 
 # ---------------------------------------------------------------- command line

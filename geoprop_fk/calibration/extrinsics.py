@@ -175,6 +175,8 @@ class HandEyeResult:
     rms_px_pnp: float = float("nan")  # per-view PnP RMS with these intrinsics (free board pose per view)
     rms_px_free: float = float("nan")  # RMS of a camera calibrated on these views (the detections' floor)
     warnings: list[str] = field(default_factory=list)
+    board_depth_m: float = float("nan")  # mean depth of the board's centre in the camera over the views
+    intrinsics_fixed: bool = True  # the given intrinsics were kept (not refined with the views)
 
     def report(self) -> str:
         stage = "refined" if self.refinement is not None else "not refined"
@@ -188,6 +190,20 @@ class HandEyeResult:
             else f"camera position in the {self.camera.mount.link} frame: "
             f"{np.round(self.camera.mount.T_link_cam[:3, 3], 4).tolist()} m",
         ]
+        if self.intrinsics_fixed and np.isfinite(self.board_depth_m):
+            # A focal length too long by a fraction e puts the camera e x depth too far back (Z = f S / s
+            # for a board of size S seen s px wide): the intrinsics' error ends up in the position,
+            # along the optical axis (BENCHMARKS.md).
+            remedy = (
+                "more intrinsics views narrow the focal length down"
+                if self.camera.mount is not None
+                else "--intrinsics-images refines the focal length with both sessions"
+            )
+            lines.append(
+                f"intrinsics held fixed: each 0.1% of focal-length error moves the camera by "
+                f"{self.board_depth_m:.2f} mm along its optical axis at this session's mean board depth of "
+                f"{self.board_depth_m:.2f} m ({remedy})"
+            )
         if isinstance(self.refinement, JointRefinementResult):
             c = self.camera
             lines.append(
@@ -215,6 +231,12 @@ def _mean_pose(Ts: Sequence[np.ndarray]) -> np.ndarray:
     U, _, Vt = np.linalg.svd(sum(T[:3, :3] for T in Ts))
     R = U @ np.diag([1.0, 1.0, np.linalg.det(U @ Vt)]) @ Vt
     return make_T(R, np.mean([T[:3, 3] for T in Ts], 0))
+
+
+def _mean_board_depth_m(T_cam_board: Sequence[np.ndarray], board: Board) -> float:
+    """Mean z of the board's centre in the camera frame over the views (m)."""
+    centre = board.object_points().mean(0)
+    return float(np.mean([(T[:3, :3] @ centre + T[:3, 3])[2] for T in T_cam_board]))
 
 
 def _pose_residuals(
@@ -352,7 +374,8 @@ def hand_eye_from_detections(
             result_camera = Camera(K, refinement.T_cam_base, camera.width, camera.height, camera.dist, camera.name)
             result_board = refinement.T_ee_board
             rms_result = refinement.rms_after_px
-    if result_camera is not opencv_camera and not torch.equal(result_camera.K, camera.K):  # refined intrinsics
+    intrinsics_fixed = bool(torch.equal(result_camera.K, camera.K))
+    if not intrinsics_fixed:  # the board poses with the refined intrinsics
         T_cam_board = [board_pose_in_camera(result_camera, c, i, board)[0] for c, i in zip(corners, ids, strict=True)]
     mm, deg = _pose_residuals(result_camera.T_cam_world.numpy(), result_board, T_link, T_cam_board)
     if rms_result > HOPELESS_RMS_PX or deg > HOPELESS_RESIDUAL_DEG:
@@ -390,6 +413,8 @@ def hand_eye_from_detections(
         rms_pnp,
         rms_free,
         notes,
+        _mean_board_depth_m(T_cam_board, board),
+        intrinsics_fixed,
     )
 
 
