@@ -1,6 +1,6 @@
 """Calibration accuracy on rendered 640x480 captures with known ground truth.
 
-    .venv/bin/python benchmarks/calibration.py [--captures 5] [--noise-draws 3]
+    .venv/bin/python benchmarks/calibration.py [--captures 5] [--noise-draws 3] [--first-capture 0] [--fovy 50]
 
 The path a user takes, end to end, per capture seed: intrinsics from an intrinsics session of
 the same camera (20 rendered board views), then hand-eye (board on the Panda's gripper, 30
@@ -11,7 +11,9 @@ cy freed on the hand-eye views (``--refine-intrinsics``); and the joint refineme
 intrinsics and extrinsics over both sessions (``--intrinsics-images DIR``). Targets for the
 refined camera pose on noise-free renders: <= 0.5 mm and <= 0.03 deg, beating OpenCV alone.
 Then the same with Gaussian corner noise of 0.5 px on the hand-eye views plus joint noise of
-0.001 rad (targets 5 mm / 0.3 deg).
+0.001 rad (targets 5 mm / 0.3 deg). ``--first-capture`` and ``--fovy`` give sessions other than
+the default five (capture seeds 5-9, a 55 deg camera, ...) to check that a figure holds on
+sessions nothing was tuned on.
 """
 
 from __future__ import annotations
@@ -38,7 +40,8 @@ from geoprop_fk.calibration import (  # noqa: E402
 )
 from geoprop_fk.calibration.extrinsics import rotation_angle_deg  # noqa: E402
 from geoprop_fk.kinematics import RobotModel  # noqa: E402
-from geoprop_fk.sim.calib_views import render_capture  # noqa: E402
+from geoprop_fk.sim.calib_views import CALIB_CAMERA, render_capture  # noqa: E402
+from geoprop_fk.sim.scene import CameraSpec  # noqa: E402
 
 BOARD = CheckerBoard(9, 6, 0.025)
 TARGET_MM, TARGET_DEG = 0.5, 0.03
@@ -73,22 +76,36 @@ def main() -> None:
     parser.add_argument("--noise-draws", type=int, default=3, help="noise draws per capture (default: 3)")
     parser.add_argument("--handeye-views", type=int, default=30, help="hand-eye views (default: 30)")
     parser.add_argument("--intrinsics-views", type=int, default=20, help="intrinsics views (default: 20)")
+    parser.add_argument("--first-capture", type=int, default=0, help="seed of the first capture (default: 0)")
+    parser.add_argument(
+        "--fovy",
+        type=float,
+        default=CALIB_CAMERA.fovy_deg,
+        help=f"camera's vertical field of view in deg (default: {CALIB_CAMERA.fovy_deg:g})",
+    )
     args = parser.parse_args()
     warnings.simplefilter("ignore")
     robot = RobotModel.from_spec("panda", dtype=torch.float64)
+    spec = CameraSpec(CALIB_CAMERA.eye, CALIB_CAMERA.target, args.fovy)
     intr_rows, clean_rows, noisy_rows = [], [], []
     clean: dict[str, list[tuple[float, float]]] = {v: [] for v in VARIANTS}
     noisy: dict[str, list[tuple[float, float]]] = {v: [] for v in VARIANTS}
     beats, joint_seconds = 0, []
     with tempfile.TemporaryDirectory() as tmp:
-        for seed in range(args.captures):
-            cap = render_capture(Path(tmp) / f"intr{seed}", "intrinsics", args.intrinsics_views, seed=seed)
+        for seed in range(args.first_capture, args.first_capture + args.captures):
+            views = args.intrinsics_views
+            cap = render_capture(Path(tmp) / f"intr{seed}", "intrinsics", views, seed=seed, camera_spec=spec)
             session = calibrate_intrinsics(cap.folder, BOARD)
-            he = render_capture(Path(tmp) / f"he{seed}", "handeye", args.handeye_views, seed=100 + seed)
+            he = render_capture(
+                Path(tmp) / f"he{seed}", "handeye", args.handeye_views, seed=100 + seed, camera_spec=spec
+            )
             truth = he.camera
             found = [detect_corners(read_image(p), BOARD) for p in he.images]
-            corners0, ids = [c for c, _ in found], [i for _, i in found]
-            out = run_variants(session, robot, he.q, corners0, ids)
+            keep = [k for k, f in enumerate(found) if f is not None]  # views with the board, as the CLI keeps
+            corners0, ids, q0 = [found[k][0] for k in keep], [found[k][1] for k in keep], he.q[keep]
+            in_ids = [session.detections[k][1] for k in session.used]
+            dropped = sum(BOARD.n_corners - len(i) for i in ids + in_ids)
+            out = run_variants(session, robot, q0, corners0, ids)
             joint_seconds.append(out["seconds"])
             errors = {v: pose_error(c, truth) for v, c in out["cameras"].items()}
             for v in VARIANTS:
@@ -107,12 +124,13 @@ def main() -> None:
                     f"{c.cy - truth.cy:+.2f} -> {jc.cy - truth.cy:+.2f}",
                     f"{session.rms_px:.3f}",
                     f"{out['joint'].rms_px_opencv:.3f} -> {out['joint'].rms_px_refined:.3f}",
+                    f"{len(session.used)}/{args.intrinsics_views} + {len(keep)}/{len(he.images)}, {dropped}",
                 ]
             )
             rng = np.random.default_rng(seed)
             for k in range(args.noise_draws):
                 corners = [c + rng.normal(0, 0.5, c.shape) for c in corners0]
-                q = he.q + rng.normal(0, 0.001, he.q.shape)
+                q = q0 + rng.normal(0, 0.001, q0.shape)
                 out = run_variants(session, robot, q, corners, ids)
                 errors = {v: pose_error(c, truth) for v, c in out["cameras"].items()}
                 for v in VARIANTS:
@@ -136,6 +154,7 @@ def main() -> None:
             "cy err px",
             "intrinsics RMS px",
             "hand-eye RMS px (OpenCV -> joint)",
+            "views used (intrinsics + hand-eye), corners dropped",
         ],
         intr_rows,
     )
