@@ -15,7 +15,7 @@ IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff")
 #: in the view, and its bounds in px. A window that reaches the far edges of the squares around a
 #: corner pulls it off; up to that, a larger window averages more pixels. On rendered views with
 #: known corners (BENCHMARKS.md, "Corner detection") the error was lowest with a half window of
-#: about 0.55 spacings: at 8-10 px spacing 5 px (0.098 px RMS) against 0.176 for 6 and 0.461
+#: about 0.55 spacings: at 8-10 px spacing 5 px (0.098 px RMS) against 0.176 for 6 and 1.145
 #: for 7; at 12-15 px spacing 7 px (0.085) against 0.098 for 5.
 SUBPIX_WINDOW_FRACTION = 0.55
 SUBPIX_HALF_WINDOW_PX = (2, 7)
