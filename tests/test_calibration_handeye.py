@@ -261,13 +261,50 @@ def test_eye_in_hand_recovers_a_rendered_sessions_mount(eih_capture: Capture, ro
     np.testing.assert_allclose(
         result.T_ee_board, np.array(truth["T_world_board"]), atol=1e-3
     )  # the board, in the base frame
-    with pytest.raises(CalibrationError, match="eye-to-hand only"):
-        hand_eye_from_detections(
-            intrinsics, robot, eih_capture.q[keep], corners, ids, BOARD, eye_in_hand=True, intrinsics_session=object()
-        )
 
 
-def test_cli_handeye_eye_in_hand_writes_a_mounted_camera(tmp_path: Path, eih_capture: Capture) -> None:
+@pytest.fixture(scope="module")
+def wrist_intr_capture(tmp_path_factory: pytest.TempPathFactory) -> Capture:
+    """An intrinsics session of a camera with the wrist camera's intrinsics (a fixed camera: the
+    user holds the board in front of the wrist camera)."""
+    from geoprop_fk.sim.calib_views import CALIB_CAMERA
+    from geoprop_fk.sim.scene import CameraSpec, tabletop_layout
+
+    spec = CameraSpec(CALIB_CAMERA.eye, CALIB_CAMERA.target, tabletop_layout("panda").wrist_camera.fovy_deg)
+    return render_capture(tmp_path_factory.mktemp("wrist_intr"), "intrinsics", 12, seed=6, camera_spec=spec)
+
+
+@pytest.fixture(scope="module")
+def wrist_session(wrist_intr_capture: Capture) -> IntrinsicsResult:
+    return calibrate_intrinsics(wrist_intr_capture.folder, BOARD)
+
+
+def test_eye_in_hand_joint_refinement_recovers_the_focal_length_and_the_mount(
+    eih_capture: Capture, wrist_session: IntrinsicsResult, robot: RobotModel
+) -> None:
+    """The intrinsics refined with both sessions (``--intrinsics-images`` with ``--eye-in-hand``):
+    from a focal length 0.3% off, the fixed-intrinsics fit carries the error into the mount along
+    the optical axis; the joint fit recovers the focal length and the mount."""
+    found = [detect_corners(read_image(p), BOARD) for p in eih_capture.images]
+    keep = [i for i, f in enumerate(found) if f is not None]
+    corners, ids, q = [found[i][0] for i in keep], [found[i][1] for i in keep], eih_capture.q[keep]
+    start = focal_length_off(wrist_session.camera, 0.003)
+    fixed = hand_eye_from_detections(start, robot, q, corners, ids, BOARD, eye_in_hand=True)
+    joint = hand_eye_from_detections(
+        start, robot, q, corners, ids, BOARD, eye_in_hand=True, intrinsics_session=wrist_session
+    )
+    mm_fixed, deg_fixed = mount_errors(fixed.camera, eih_capture.folder)
+    mm, deg = mount_errors(joint.camera, eih_capture.folder)
+    assert mm_fixed > 0.5, mm_fixed  # 0.3% of a 0.3-0.5 m board depth
+    assert mm < 0.5 and deg < 0.05 and mm < mm_fixed / 2, (mm, deg, mm_fixed, deg_fixed)
+    assert abs(joint.camera.fx / eih_capture.camera.fx - 1) < 0.001
+    assert joint.camera.mount is not None and not joint.camera.has_extrinsics
+    assert "intrinsics refined" in joint.report() and "intrinsics held fixed" in fixed.report()
+
+
+def test_cli_handeye_eye_in_hand_writes_a_mounted_camera(
+    tmp_path: Path, eih_capture: Capture, wrist_intr_capture: Capture
+) -> None:
     intrinsics = Camera(eih_capture.camera.K, None, 640, 480, name="wrist").save(tmp_path / "wrist_intrinsics.yaml")
     out = tmp_path / "wrist.json"
     argv = ["calibrate", "handeye", "--eye-in-hand", "--images", str(eih_capture.folder)]
@@ -275,4 +312,7 @@ def test_cli_handeye_eye_in_hand_writes_a_mounted_camera(tmp_path: Path, eih_cap
     assert main([*argv, "--intrinsics", str(intrinsics), "--png", str(tmp_path / "view.png")]) == 0
     mm, deg = mount_errors(Camera.from_file(out), eih_capture.folder)
     assert mm < 0.3 and deg < 0.03 and (tmp_path / "view.png").is_file()
-    assert main([*argv, "--intrinsics-images", str(eih_capture.folder)]) == 2  # refused before any work
+    out.unlink()
+    assert main([*argv, "--intrinsics-images", str(wrist_intr_capture.folder)]) == 0  # intrinsics refined too
+    mm, deg = mount_errors(Camera.from_file(out), eih_capture.folder)
+    assert mm < 0.5 and deg < 0.05, (mm, deg)

@@ -279,11 +279,6 @@ def _handeye(args: argparse.Namespace) -> int:
     out = _out(args.out)
     if args.no_refine and (args.refine_intrinsics or intrinsics_folder):
         raise CalibrationError("--no-refine cannot be combined with --refine-intrinsics or --intrinsics-images")
-    if args.eye_in_hand and intrinsics_folder:
-        raise CalibrationError(
-            "--eye-in-hand takes the intrinsics as a camera file (--intrinsics; `calibrate intrinsics` writes one), "
-            "not --intrinsics-images"
-        )
 
     import numpy as np
     import torch

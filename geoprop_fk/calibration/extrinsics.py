@@ -194,15 +194,10 @@ class HandEyeResult:
             # A focal length too long by a fraction e puts the camera e x depth too far back (Z = f S / s
             # for a board of size S seen s px wide): the intrinsics' error ends up in the position,
             # along the optical axis (BENCHMARKS.md).
-            remedy = (
-                "more intrinsics views narrow the focal length down"
-                if self.camera.mount is not None
-                else "--intrinsics-images refines the focal length with both sessions"
-            )
             lines.append(
                 f"intrinsics held fixed: each 0.1% of focal-length error moves the camera by "
                 f"{self.board_depth_m:.2f} mm along its optical axis at this session's mean board depth of "
-                f"{self.board_depth_m:.2f} m ({remedy})"
+                f"{self.board_depth_m:.2f} m (--intrinsics-images refines the focal length with both sessions)"
             )
         if isinstance(self.refinement, JointRefinementResult):
             c = self.camera
@@ -301,11 +296,6 @@ def hand_eye_from_detections(
         )
     if len(q) < 3:
         raise CalibrationError(f"hand-eye calibration needs at least 3 views with the board, got {len(q)}")
-    if eye_in_hand and intrinsics_session is not None:
-        raise CalibrationError(
-            "eye-in-hand calibration takes the intrinsics as a camera file; refining them with an intrinsics session "
-            "(--intrinsics-images) is eye-to-hand only"
-        )
     T_base_ee = robot(torch.as_tensor(q)).matrix[:, arm].numpy()
     check_motion_diversity(T_base_ee)
     pnp = [board_pose_in_camera(camera, c, i, board) for c, i in zip(corners, ids, strict=True)]
@@ -347,7 +337,9 @@ def hand_eye_from_detections(
             raise CalibrationError(f"intrinsics session: no detections/board poses for views {missing}")
         # Extrinsics first (fixed intrinsics): a start close to the optimum, and the hand-eye
         # residual scale (detection plus joint-reading noise) that weighs the two sessions.
-        start = refine_hand_eye(*views, camera, T_cam_base, T_ee_board, False, arm, verbose=verbose)
+        start = refine_hand_eye(
+            *views, camera, T_cam_base, T_ee_board, False, arm, verbose=verbose, eye_in_hand=eye_in_hand
+        )
         if start.rms_after_px > start.rms_before_px:
             start = RefinementResult(T_cam_base, T_ee_board, camera.K.numpy(), rms_cv, rms_cv, 0)
         refinement = refine_intrinsics_and_hand_eye(
@@ -361,6 +353,7 @@ def hand_eye_from_detections(
             arm,
             verbose=verbose,
             sigma_px=(max(start.rms_after_px, 1e-3), max(intrinsics_session.rms_px, 1e-3)),
+            eye_in_hand=eye_in_hand,
         )
         if refinement.rms_after_px <= rms_cv:
             result_camera, result_board = refinement.camera, refinement.T_ee_board

@@ -196,10 +196,10 @@ def _pinhole(p_cam: torch.Tensor, K: torch.Tensor, coeffs: list[torch.Tensor]) -
 
 @dataclass
 class JointRefinementResult:
-    """Intrinsics and eye-to-hand extrinsics fitted to an intrinsics session and a hand-eye
-    session together. RMS values are over the hand-eye views' FK-predicted corners (px)."""
+    """Intrinsics and hand-eye extrinsics fitted to an intrinsics session and a hand-eye session
+    together. RMS values are over the hand-eye views' FK-predicted corners (px)."""
 
-    camera: Camera  # refined K and distortion, T_cam_world = camera from robot base
+    camera: Camera  # refined K and distortion; T_cam_world = camera from robot base (eye-in-hand: from EE)
     T_ee_board: np.ndarray
     T_cam_board_intrinsics: list[np.ndarray]  # refined board poses of the intrinsics session
     rms_before_px: float
@@ -225,6 +225,7 @@ def refine_intrinsics_and_hand_eye(
     max_iterations: int = 50,
     verbose: bool = False,
     sigma_px: tuple[float, float] | None = None,
+    eye_in_hand: bool = False,
 ) -> JointRefinementResult:
     """LM over both sessions: fx, fy, cx, cy, the estimated distortion terms, ``T_cam_base``,
     ``T_ee_board`` and one board pose per intrinsics view.
@@ -241,6 +242,9 @@ def refine_intrinsics_and_hand_eye(
             divided by its scale (maximum likelihood for Gaussian errors), so a session with noisy
             detections or joint readings cannot drag the intrinsics away from a clean board
             session. Default: each session's RMS at the start.
+        eye_in_hand: the camera on the EE and the board fixed in the base frame, as in
+            :func:`refine_hand_eye` (``T_cam_base`` is then ``T_cam_ee``, ``T_ee_board``
+            ``T_base_board``).
     """
     dt = torch.float64
     if len(intrinsics_corners) != len(intrinsics_T_cam_board) or len(intrinsics_corners) != len(intrinsics_ids):
@@ -248,7 +252,7 @@ def refine_intrinsics_and_hand_eye(
             f"intrinsics session: {len(intrinsics_corners)} corner sets, {len(intrinsics_ids)} id sets and "
             f"{len(intrinsics_T_cam_board)} board poses; they must pair one to one"
         )
-    T_ee = robot(torch.as_tensor(np.asarray(q, dtype=np.float64))).matrix[:, arm].detach()  # (V, 4, 4)
+    T_ee = _link_poses(robot, q, arm, eye_in_hand)  # (V, 4, 4)
     he_pts = torch.as_tensor(board_points, dtype=dt)
     he_view = torch.cat([torch.full((len(i),), v, dtype=torch.long) for v, i in enumerate(ids)])
     he_p = he_pts[torch.as_tensor(np.concatenate(ids), dtype=torch.long)]  # (M, 3)
