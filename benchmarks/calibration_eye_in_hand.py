@@ -8,10 +8,11 @@ the wrist camera's intrinsics (20 rendered board views; ``calibrate intrinsics``
 ``calibrate handeye --eye-in-hand`` (the board on the table, the Panda's wrist camera of
 robots/panda.yaml, 20 views of an independent session) with THOSE intrinsics, never the true
 ones. On the same detections, side by side: OpenCV's calibrateHandEye alone (Park, Tsai,
-Daniilidis) and our refinement on the board corners' reprojection (started from Park, the
-default). The error is the camera's pose in the EE link's frame (the mount) against the truth:
-position mm / rotation deg. Target (issue): <= 0.5 mm and <= 0.05 deg median. Then the same with
-0.5 px Gaussian corner noise and 0.001 rad joint noise.
+Daniilidis), our refinement on the board corners' reprojection (started from Park, the
+default), and the joint refinement of intrinsics and mount over both sessions
+(``--intrinsics-images``). The error is the camera's pose in the EE link's frame (the mount)
+against the truth: position mm / rotation deg. Target (issue): <= 0.5 mm and <= 0.05 deg
+median. Then the same with 0.5 px Gaussian corner noise and 0.001 rad joint noise.
 """
 
 from __future__ import annotations
@@ -43,7 +44,13 @@ from geoprop_fk.sim.scene import CameraSpec, tabletop_layout  # noqa: E402
 
 BOARD = CheckerBoard(9, 6, 0.025)
 TARGET_MM, TARGET_DEG = 0.5, 0.05
-VARIANTS = ("OpenCV Park", "OpenCV Tsai", "OpenCV Daniilidis", "ours (refined)")
+VARIANTS = (
+    "OpenCV Park",
+    "OpenCV Tsai",
+    "OpenCV Daniilidis",
+    "ours (refined)",
+    "ours, joint with the intrinsics session",
+)
 
 
 def mount_error(camera: object, T_true: np.ndarray) -> tuple[float, float]:
@@ -51,13 +58,21 @@ def mount_error(camera: object, T_true: np.ndarray) -> tuple[float, float]:
     return 1000 * float(np.linalg.norm(T[:3, 3] - T_true[:3, 3])), rotation_angle_deg(T[:3, :3].T @ T_true[:3, :3])
 
 
-def run_variants(intrinsics: object, robot: RobotModel, q: np.ndarray, corners: list, ids: list) -> dict:
+def run_variants(session: object, robot: RobotModel, q: np.ndarray, corners: list, ids: list) -> dict:
+    """The mounted camera of each variant on the same detections (``session``: the intrinsics
+    session's IntrinsicsResult)."""
     out = {}
     for method, name in (("park", VARIANTS[0]), ("tsai", VARIANTS[1]), ("daniilidis", VARIANTS[2])):
-        result = hand_eye_from_detections(intrinsics, robot, q, corners, ids, BOARD, method=method, eye_in_hand=True)
+        result = hand_eye_from_detections(
+            session.camera, robot, q, corners, ids, BOARD, method=method, eye_in_hand=True
+        )
         out[name] = result.opencv_camera
         if method == "park":
             out[VARIANTS[3]] = result.camera
+    joint = hand_eye_from_detections(
+        session.camera, robot, q, corners, ids, BOARD, eye_in_hand=True, intrinsics_session=session
+    )
+    out[VARIANTS[4]] = joint.camera
     return out
 
 
@@ -84,9 +99,7 @@ def main() -> None:
             keep = [i for i, f in enumerate(found) if f is not None]
             corners0, ids = [found[i][0] for i in keep], [found[i][1] for i in keep]
             q0 = eih.q[keep]
-            errors = {
-                v: mount_error(c, T_true) for v, c in run_variants(session.camera, robot, q0, corners0, ids).items()
-            }
+            errors = {v: mount_error(c, T_true) for v, c in run_variants(session, robot, q0, corners0, ids).items()}
             for v in VARIANTS:
                 clean[v].append(errors[v])
             fx_err = 100 * (session.camera.fx / eih.camera.fx - 1)
@@ -98,9 +111,7 @@ def main() -> None:
             for k in range(args.noise_draws):
                 corners = [c + rng.normal(0, 0.5, c.shape) for c in corners0]
                 q = q0 + rng.normal(0, 0.001, q0.shape)
-                errors = {
-                    v: mount_error(c, T_true) for v, c in run_variants(session.camera, robot, q, corners, ids).items()
-                }
+                errors = {v: mount_error(c, T_true) for v, c in run_variants(session, robot, q, corners, ids).items()}
                 for v in VARIANTS:
                     noisy[v].append(errors[v])
                 noisy_rows.append([str(seed), str(k)] + [f"{errors[v][0]:.3f} / {errors[v][1]:.4f}" for v in VARIANTS])
@@ -120,9 +131,10 @@ def main() -> None:
             summary.append([v, f"{np.median(mm):.3f}", f"{mm.max():.3f}", f"{np.median(deg):.4f}", f"{deg.max():.4f}"])
         print(f"\nSummary, {label}")
         print_table(["variant", "median mm", "max mm", "median deg", "max deg"], summary)
-    mm, deg = np.array(clean[VARIANTS[3]]).T
-    met = np.median(mm) <= TARGET_MM and np.median(deg) <= TARGET_DEG
-    print(f"\nours, noise-free: target (median <= {TARGET_MM} mm, {TARGET_DEG} deg) {'met' if met else 'NOT met'}")
+    for v in VARIANTS[3:]:
+        mm, deg = np.array(clean[v]).T
+        met = np.median(mm) <= TARGET_MM and np.median(deg) <= TARGET_DEG
+        print(f"\n{v}, noise-free: target (median <= {TARGET_MM} mm, {TARGET_DEG} deg) {'met' if met else 'NOT met'}")
 
 
 if __name__ == "__main__":
