@@ -4,11 +4,12 @@ dropped, without condemning good corners (also under strong lens distortion)."""
 from __future__ import annotations
 
 import warnings
+from pathlib import Path
 
 import numpy as np
 import pytest
 
-from geoprop_fk.calibration import CheckerBoard, detect_corners
+from geoprop_fk.calibration import CheckerBoard, detect_corners, detect_in_files
 from geoprop_fk.calibration.detect import MISPLACED_FRACTION, misplaced_corners, subpix_half_window
 from geoprop_fk.camera import Camera
 from geoprop_fk.camera.transforms import look_at
@@ -84,7 +85,7 @@ def test_detect_corners_drops_a_misdetection_and_names_the_view(monkeypatch: pyt
     np.testing.assert_allclose(found[0], np.delete(corners, 20, axis=0))
 
 
-def test_a_board_with_many_misplaced_corners_is_not_used(monkeypatch: pytest.MonkeyPatch) -> None:
+def test_a_board_with_many_misplaced_corners_is_not_used(monkeypatch: pytest.MonkeyPatch, tmp_path: Path) -> None:
     import cv2
 
     sub_pix = cv2.cornerSubPix
@@ -95,8 +96,17 @@ def test_a_board_with_many_misplaced_corners_is_not_used(monkeypatch: pytest.Mon
         return out
 
     monkeypatch.setattr(cv2, "cornerSubPix", scrambling)
-    with pytest.warns(UserWarning, match=r"view_002\.png: \d+ of 54 checkerboard corners disagree"):
+    with pytest.warns(UserWarning, match=r"view_002\.png: more than 13 of 54 checkerboard corners disagree"):
         assert detect_corners(rendered_board_image(), BOARD, source="view_002.png") is None
+    # the same view among files: one warning, which says why (not also "no board found")
+    folder = tmp_path / "views"
+    folder.mkdir()
+    cv2.imwrite(str(folder / "view_002.png"), rendered_board_image())
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        assert detect_in_files([folder / "view_002.png"], BOARD, progress=False) == {}
+    messages = [str(w.message) for w in caught]
+    assert len(messages) == 1 and "disagree with their neighbours" in messages[0], messages
     with warnings.catch_warnings():
         warnings.simplefilter("error")
         monkeypatch.setattr(cv2, "cornerSubPix", sub_pix)
@@ -133,6 +143,17 @@ def test_the_sub_pixel_window_follows_the_corner_spacing(spacing: float, half: i
     cols, rows = np.meshgrid(np.arange(BOARD.cols), np.arange(BOARD.rows))
     corners = np.stack([100 + spacing * cols, 50 + spacing * rows], -1).reshape(-1, 2)
     assert subpix_half_window(corners, BOARD.pattern_size) == half
+
+
+def test_a_misplaced_corner_does_not_shrink_the_window() -> None:
+    """The window comes from the spacing of the corners that agree with their neighbours: one
+    corner pulled 0.7 spacings towards its neighbour would otherwise halve it."""
+    cols, rows = np.meshgrid(np.arange(BOARD.cols), np.arange(BOARD.rows))
+    corners = np.stack([100 + 14.0 * cols, 50 + 14.0 * rows], -1).reshape(-1, 2)
+    corners[20] += (0.7 * 14.0, 0.0)
+    assert subpix_half_window(corners, BOARD.pattern_size) == 2
+    bad = misplaced_corners(corners, BOARD.pattern_size)
+    assert bad.tolist() == [20] and subpix_half_window(corners, BOARD.pattern_size, bad) == 7
 
 
 @pytest.mark.parametrize("square_px", [6.5, 8.0, 13.0])

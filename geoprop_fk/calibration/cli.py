@@ -320,7 +320,11 @@ def _handeye(args: argparse.Namespace) -> int:
     path = result.camera.save(out)
     print(f"wrote {path}")
     if args.png:
-        found = detect_corners(read_image(images[0]), board)
+        import warnings
+
+        with warnings.catch_warnings():  # its dropped corners were warned about during the calibration
+            warnings.simplefilter("ignore")
+            found = detect_corners(read_image(images[0]), board)
         if found is not None:
             T_ee = robot(torch.as_tensor(q[0])).matrix[0].numpy()
             # eye-in-hand: the board fixed in the base frame, the camera where FK puts the EE

@@ -14,9 +14,10 @@ IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff")
 #: cornerSubPix's half window, as a fraction of the smallest spacing between neighbouring corners
 #: in the view, and its bounds in px. A window that reaches the far edges of the squares around a
 #: corner pulls it off; up to that, a larger window averages more pixels. On rendered views with
-#: known corners (BENCHMARKS.md, "Corner detection") the error was lowest with a half window of
-#: about 0.55 spacings: at 8-10 px spacing 5 px (0.098 px RMS) against 0.176 for 6 and 1.145
-#: for 7; at 12-15 px spacing 7 px (0.085) against 0.098 for 5.
+#: known corners (BENCHMARKS.md, "Corner detection") the error fell as the half window grew to
+#: about 0.6 spacings and jumped past that (8-10 px spacing: 0.098 px RMS for 5 px, 0.176 for 6,
+#: 1.145 for 7; 12-15 px: 0.085 for 7 against 0.098 for 5); 0.55, rounded down, keeps clear of
+#: the jump.
 SUBPIX_WINDOW_FRACTION = 0.55
 SUBPIX_HALF_WINDOW_PX = (2, 7)
 #: A checkerboard corner further than this fraction of the local corner spacing from where its
@@ -42,21 +43,29 @@ def list_images(folder: str | Path) -> list[Path]:
     return sorted(p for p in folder.iterdir() if p.suffix.lower() in IMAGE_SUFFIXES)
 
 
-def subpix_half_window(corners: np.ndarray, pattern_size: tuple[int, int]) -> int:
+def subpix_half_window(corners: np.ndarray, pattern_size: tuple[int, int], exclude: np.ndarray | None = None) -> int:
     """cornerSubPix's half window (px) for a view: ``SUBPIX_WINDOW_FRACTION`` of the smallest
     distance between grid neighbours among ``corners`` ((cols * rows, 2) px, row by row), within
-    ``SUBPIX_HALF_WINDOW_PX``."""
+    ``SUBPIX_HALF_WINDOW_PX``. Pairs with a corner in ``exclude`` (indices) are not measured, so
+    one misplaced corner does not shrink the window of the whole view."""
     cols, rows = pattern_size
     grid = np.asarray(corners, dtype=np.float64).reshape(rows, cols, 2)
-    spacing = min(
-        float(np.linalg.norm(np.diff(grid, axis=0), axis=2).min()),
-        float(np.linalg.norm(np.diff(grid, axis=1), axis=2).min()),
-    )
+    ok = np.ones(rows * cols, dtype=bool)
+    if exclude is not None and len(exclude):
+        ok[np.asarray(exclude, dtype=np.int64)] = False
+    ok = ok.reshape(rows, cols)
+    distances = [
+        np.linalg.norm(np.diff(grid, axis=0), axis=2)[ok[1:] & ok[:-1]],
+        np.linalg.norm(np.diff(grid, axis=1), axis=2)[ok[:, 1:] & ok[:, :-1]],
+    ]
+    measured = np.concatenate(distances)
+    if not len(measured):
+        return SUBPIX_HALF_WINDOW_PX[0]
     low, high = SUBPIX_HALF_WINDOW_PX
-    return int(np.clip(np.floor(SUBPIX_WINDOW_FRACTION * spacing), low, high))
+    return int(np.clip(np.floor(SUBPIX_WINDOW_FRACTION * float(measured.min())), low, high))
 
 
-def misplaced_corners(corners: np.ndarray, pattern_size: tuple[int, int]) -> np.ndarray:
+def misplaced_corners(corners: np.ndarray, pattern_size: tuple[int, int], limit: int | None = None) -> np.ndarray:
     """Indices of the checkerboard corners that their grid neighbours place elsewhere.
 
     Each corner is predicted by the homography from grid coordinates to pixels fitted to the
@@ -68,6 +77,7 @@ def misplaced_corners(corners: np.ndarray, pattern_size: tuple[int, int]) -> np.
     Args:
         corners: (cols * rows, 2) px, row by row as ``cv2.findChessboardCorners`` gives them.
         pattern_size: (cols, rows) inner corners.
+        limit: stop once more than this many are found (the caller refuses the view then).
     Returns:
         (K,) int64 indices, sorted.
     """
@@ -95,6 +105,8 @@ def misplaced_corners(corners: np.ndarray, pattern_size: tuple[int, int]) -> np.
         if worst < 0:
             return np.flatnonzero(~kept).astype(np.int64)
         kept[worst] = False
+        if limit is not None and int((~kept).sum()) > limit:
+            return np.flatnonzero(~kept).astype(np.int64)
 
 
 def detect_corners(gray: np.ndarray, board: Board, source: str = "the image") -> tuple[np.ndarray, np.ndarray] | None:
@@ -103,54 +115,69 @@ def detect_corners(gray: np.ndarray, board: Board, source: str = "the image") ->
 
     Checkerboard corners that their grid neighbours place elsewhere (:func:`misplaced_corners`)
     are dropped with a warning naming ``source``; a view with more than a quarter of its corners
-    misplaced is not used (None)."""
+    misplaced is not used (None, with a warning)."""
+    found, notes = detect_corners_with_notes(gray, board, source)
+    for note in notes:
+        warnings.warn(note, stacklevel=2)
+    return found
+
+
+def detect_corners_with_notes(
+    gray: np.ndarray, board: Board, source: str
+) -> tuple[tuple[np.ndarray, np.ndarray] | None, list[str]]:
+    """:func:`detect_corners`, with its warnings returned instead of issued: (detections or None,
+    the warnings' texts)."""
     import cv2
 
     if isinstance(board, CheckerBoard):
         flags = cv2.CALIB_CB_ADAPTIVE_THRESH | cv2.CALIB_CB_NORMALIZE_IMAGE
         found, corners = cv2.findChessboardCorners(gray, board.pattern_size, flags=flags)
         if not found:
-            return None
-        half = subpix_half_window(corners.reshape(-1, 2), board.pattern_size)
+            return None, []
+        limit = board.n_corners // 4
+        raw = corners.reshape(-1, 2).astype(np.float64)
+        half = subpix_half_window(raw, board.pattern_size, misplaced_corners(raw, board.pattern_size, limit))
         criteria = (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_MAX_ITER, 100, 1e-4)
         corners = cv2.cornerSubPix(gray, corners, (half, half), (-1, -1), criteria)
         corners = corners.reshape(-1, 2).astype(np.float64)
-        bad = misplaced_corners(corners, board.pattern_size)
-        if len(bad) > board.n_corners // 4:
-            warnings.warn(
-                f"{source}: {len(bad)} of {board.n_corners} checkerboard corners disagree with their neighbours "
-                "(a misdetected board); not using this view",
-                stacklevel=2,
-            )
-            return None
+        bad = misplaced_corners(corners, board.pattern_size, limit)
+        if len(bad) > limit:
+            return None, [
+                f"{source}: more than {limit} of {board.n_corners} checkerboard corners disagree with their "
+                "neighbours (a misdetected board); not using this view"
+            ]
+        notes = []
         if len(bad):
-            warnings.warn(
+            notes.append(
                 f"{source}: dropped {len(bad)} checkerboard corner(s) {bad.tolist()} (row-major indices) that their "
-                f"grid neighbours place more than {MISPLACED_FRACTION:g} of a square away (misdetections)",
-                stacklevel=2,
+                f"grid neighbours place more than {MISPLACED_FRACTION:g} of a square away (misdetections)"
             )
         ids = np.setdiff1d(np.arange(board.n_corners), bad)
-        return corners[ids], ids
+        return (corners[ids], ids), notes
     if isinstance(board, CharucoSpec):
         detector = cv2.aruco.CharucoDetector(board.opencv_board())
         corners, ids, _, _ = detector.detectBoard(gray)
         if ids is None or len(ids) < 6:
-            return None
-        return corners.reshape(-1, 2).astype(np.float64), ids.reshape(-1).astype(np.int64)
+            return None, []
+        return (corners.reshape(-1, 2).astype(np.float64), ids.reshape(-1).astype(np.int64)), []
     raise CalibrationError(f"unsupported board {board!r}")
 
 
 def detect_in_files(
     paths: list[Path], board: Board, progress: bool = True
 ) -> dict[Path, tuple[np.ndarray, np.ndarray]]:
-    """Detect in every file; files without a board are skipped with a warning naming them."""
+    """Detect in every file; files without a board, or whose board :func:`detect_corners` refuses,
+    are skipped with a warning naming them."""
     from tqdm import tqdm
 
     found = {}
     for path in tqdm(paths, desc="detect corners", unit="img", disable=not progress or len(paths) < 10, leave=False):
-        result = detect_corners(read_image(path), board, source=str(path))
+        result, notes = detect_corners_with_notes(read_image(path), board, str(path))
+        for note in notes:
+            warnings.warn(note, stacklevel=2)
         if result is None:
-            warnings.warn(f"no {type(board).__name__} found in {path}; skipping it", stacklevel=2)
+            if not notes:
+                warnings.warn(f"no {type(board).__name__} found in {path}; skipping it", stacklevel=2)
             continue
         found[path] = result
     return found

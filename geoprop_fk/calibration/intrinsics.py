@@ -12,7 +12,7 @@ from ..boards import Board, CheckerBoard
 from ..camera import Camera
 from ..camera.transforms import make_T
 from ..exceptions import CalibrationError
-from .detect import detect_corners, detect_in_files, list_images, read_image
+from .detect import detect_corners_with_notes, detect_in_files, list_images, read_image
 
 Detections = dict[str, tuple[np.ndarray, np.ndarray]]  # view name -> (corners (N, 2), ids (N,))
 COVERAGE_GRID = (8, 6)
@@ -66,7 +66,8 @@ def _wrong_board_hint(gray: np.ndarray, board: Board) -> str:
             cols >= 2
             and rows >= 2
             and cols != rows
-            and detect_corners(gray, CheckerBoard(cols, rows, board.square_m)) is not None
+            and detect_corners_with_notes(gray, CheckerBoard(cols, rows, board.square_m), "")[0]
+            is not None  # a probe: no warnings
         ):
             return f"; the images show a {cols}x{rows} inner-corner board, not {board.cols}x{board.rows} (count inner corners, not squares)"
     return ""
