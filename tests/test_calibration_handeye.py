@@ -125,7 +125,7 @@ def test_without_refinement_the_real_rms_is_reported(
 # ---------------------------------------------------------------- joint refinement
 def focal_length_off(camera: Camera, fraction: float) -> Camera:
     """``camera`` with fx and fy too long by ``fraction`` (an intrinsics file from a session of
-    few views: 20 views leave 0.05-0.16%, BENCHMARKS.md)."""
+    few views: 20 views leave up to 0.18%, BENCHMARKS.md)."""
     K = camera.K.numpy().copy()
     K[0, 0] *= 1 + fraction
     K[1, 1] *= 1 + fraction
@@ -168,6 +168,7 @@ def test_fixed_intrinsics_move_the_camera_along_its_axis_by_the_focal_error_time
     along_axis_m = float(error_cam[2])  # + towards the scene
     assert along_axis_m == pytest.approx(-focal_error * depth.mean(), abs=0.3e-3), (along_axis_m, focal_error)
     assert np.linalg.norm(error_cam[:2]) < abs(along_axis_m), error_cam
+    assert f"moves the camera by {result.board_depth_m:.2f} mm along its optical axis" in result.report()
 
 
 # ---------------------------------------------------------------- command line
@@ -299,11 +300,12 @@ def test_eye_in_hand_joint_refinement_recovers_the_focal_length_and_the_mount(
     assert mm < 0.5 and deg < 0.05 and mm < mm_fixed / 2, (mm, deg, mm_fixed, deg_fixed)
     assert abs(joint.camera.fx / eih_capture.camera.fx - 1) < 0.001
     assert joint.camera.mount is not None and not joint.camera.has_extrinsics
+    assert not joint.intrinsics_fixed and fixed.intrinsics_fixed
     assert "intrinsics refined" in joint.report() and "intrinsics held fixed" in fixed.report()
 
 
 def test_cli_handeye_eye_in_hand_writes_a_mounted_camera(
-    tmp_path: Path, eih_capture: Capture, wrist_intr_capture: Capture
+    tmp_path: Path, eih_capture: Capture, wrist_intr_capture: Capture, capsys: pytest.CaptureFixture
 ) -> None:
     intrinsics = Camera(eih_capture.camera.K, None, 640, 480, name="wrist").save(tmp_path / "wrist_intrinsics.yaml")
     out = tmp_path / "wrist.json"
@@ -313,6 +315,8 @@ def test_cli_handeye_eye_in_hand_writes_a_mounted_camera(
     mm, deg = mount_errors(Camera.from_file(out), eih_capture.folder)
     assert mm < 0.3 and deg < 0.03 and (tmp_path / "view.png").is_file()
     out.unlink()
+    capsys.readouterr()
     assert main([*argv, "--intrinsics-images", str(wrist_intr_capture.folder)]) == 0  # intrinsics refined too
+    assert "intrinsics refined with the intrinsics session" in capsys.readouterr().out
     mm, deg = mount_errors(Camera.from_file(out), eih_capture.folder)
     assert mm < 0.5 and deg < 0.05, (mm, deg)

@@ -67,7 +67,7 @@ def extrinsics_from_board_pose(
     Returns the calibrated camera and the RMS reprojection error (px).
     """
     gray = read_image(image) if isinstance(image, (str, Path)) else image
-    found = detect_corners(gray, board)
+    found = detect_corners(gray, board, source=str(image) if isinstance(image, (str, Path)) else "the image")
     if found is None:
         raise CalibrationError(f"no board found in {image if isinstance(image, (str, Path)) else 'the image'}")
     T_cam_board, rms = board_pose_in_camera(camera, *found, board)
@@ -190,16 +190,23 @@ class HandEyeResult:
             else f"camera position in the {self.camera.mount.link} frame: "
             f"{np.round(self.camera.mount.T_link_cam[:3, 3], 4).tolist()} m",
         ]
+        joint = isinstance(self.refinement, JointRefinementResult)
         if self.intrinsics_fixed and np.isfinite(self.board_depth_m):
             # A focal length too long by a fraction e puts the camera e x depth too far back (Z = f S / s
             # for a board of size S seen s px wide): the intrinsics' error ends up in the position,
             # along the optical axis (BENCHMARKS.md).
-            lines.append(
-                f"intrinsics held fixed: each 0.1% of focal-length error moves the camera by "
-                f"{self.board_depth_m:.2f} mm along its optical axis at this session's mean board depth of "
-                f"{self.board_depth_m:.2f} m (--intrinsics-images refines the focal length with both sessions)"
+            mm_per_tenth_percent = 1e-3 * self.board_depth_m * 1e3
+            remedy = (
+                "the refinement with the intrinsics session did not lower the hand-eye RMS and was not kept"
+                if joint
+                else "refining with an intrinsics session, --intrinsics-images, removes it"
             )
-        if isinstance(self.refinement, JointRefinementResult):
+            lines.append(
+                f"intrinsics held fixed: each 0.1% of focal-length error moves the camera by {mm_per_tenth_percent:.2f} "
+                f"mm along its optical axis (a focal length too long puts it too far from the board) at this "
+                f"session's mean board depth of {self.board_depth_m:.2f} m; {remedy}"
+            )
+        if joint and not self.intrinsics_fixed:
             c = self.camera
             lines.append(
                 f"intrinsics refined with the intrinsics session (its RMS {self.refinement.rms_intrinsics_before_px:.3f} -> "
@@ -358,6 +365,9 @@ def hand_eye_from_detections(
         if refinement.rms_after_px <= rms_cv:
             result_camera, result_board = refinement.camera, refinement.T_ee_board
             rms_result = refinement.rms_after_px
+        elif start.rms_after_px < rms_cv:  # the joint fit did not help: the extrinsics-only refinement
+            result_camera, result_board = camera.with_extrinsics(start.T_cam_base), start.T_ee_board
+            rms_result = start.rms_after_px
     elif refine:
         refinement = refine_hand_eye(
             *views, camera, T_cam_base, T_ee_board, refine_intrinsics, arm, verbose=verbose, eye_in_hand=eye_in_hand
