@@ -50,6 +50,8 @@ def add_board(
     views and moved every corner of a view the same way: a bias of 0.06-0.17 px per view against
     0.01-0.03 px with the flat board, measured against the corners' true projections.)
     """
+    if not 0 < tile < thickness:
+        raise GeoPropError(f"the board's tiles must be thinner than the board: tile {tile} m, thickness {thickness} m")
     s = board.square_m
     box = mujoco.mjtGeom.mjGEOM_BOX
     white, dark = [0.95, 0.95, 0.95, 1], [0.05, 0.05, 0.05, 1]
