@@ -16,7 +16,8 @@ true corners (the true camera's projection of the true board pose) against:
 
 Corners more than 3 px off with a 5 px half window (the earlier fixed window) are misdetections:
 they are left out of the RMS columns and listed, with what ``detect_corners`` made of them
-(dropped, or kept and how far off). The default sessions are the ones the sub-pixel
+(dropped, or kept and how far off). Last, how many views ``detect_corners`` refused and how many
+corners it dropped, good ones among them. The default sessions are the ones the sub-pixel
 window was chosen on.
 """
 
@@ -81,7 +82,7 @@ def main() -> None:
     flags = cv2.CALIB_CB_ADAPTIVE_THRESH | cv2.CALIB_CB_NORMALIZE_IMAGE
     criteria = (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_MAX_ITER, 100, 1e-4)
     rows: list[tuple[float, str, float, float]] = []  # (spacing, method, sum of squared errors / n, bias)
-    misdetections, views, kept_far = [], 0, 0
+    misdetections, views, kept_far, refused, dropped_total, dropped_good = [], 0, 0, 0, 0, 0
     with tempfile.TemporaryDirectory() as tmp:
         for seed, fovy in sessions:
             spec = CameraSpec(CALIB_CAMERA.eye, CALIB_CAMERA.target, fovy)
@@ -104,6 +105,13 @@ def main() -> None:
                         warnings.simplefilter("ignore")
                         detected = detect_corners(gray, BOARD)
                     far = np.flatnonzero(np.linalg.norm(results["half 5"] - uv, axis=1) > MISDETECTION_PX)
+                    raw_far = np.linalg.norm(initial.reshape(-1, 2) - uv, axis=1) > MISDETECTION_PX
+                    if detected is None:
+                        refused += 1
+                    else:
+                        dropped = np.setdiff1d(np.arange(BOARD.n_corners), detected[1])
+                        dropped_total += len(dropped)
+                        dropped_good += int(sum(k not in far and not raw_far[k] for k in dropped))
                     for k in far:
                         error = float(np.linalg.norm(results["half 5"][k] - uv[k]))
                         if detected is None or k not in detected[1]:
@@ -158,7 +166,11 @@ def main() -> None:
         print_table(["session", "view", "corner", "error px (half window 5)", "detect_corners"], misdetections)
     else:
         print("none")
-    print(f"detect_corners kept {kept_far} corners more than {MISDETECTION_PX:g} px off in all {views} views")
+    print(
+        f"detect_corners over all {views} views: refused {refused} views; dropped {dropped_total} corners, of which "
+        f"{dropped_good} were within {MISDETECTION_PX:g} px of the truth both as found and after cornerSubPix with a "
+        f"5 px half window (good corners dropped); kept {kept_far} corners more than {MISDETECTION_PX:g} px off"
+    )
 
 
 if __name__ == "__main__":
