@@ -173,3 +173,72 @@ def test_small_squares_are_located_to_a_tenth_of_a_pixel(square_px: float) -> No
         criteria = (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_MAX_ITER, 100, 1e-4)
         fixed = cv2.cornerSubPix(image, initial, (5, 5), (-1, -1), criteria).reshape(-1, 2)
         assert np.linalg.norm(fixed - truth, axis=1).max() > 1.0
+
+
+def distorted_noisy_view(rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+    """A board image as a camera might give it: a random pose (tilt up to 55 deg, squares of
+    about 6-30 px), barrel distortion (x_u = x_d (1 + 0.25 r_d^2) in normalised coordinates,
+    focal length 500 px), 0.5-1.5 px of blur and Gaussian noise of 6 grey levels; and its true
+    corners (54, 2)."""
+    import cv2
+
+    square, margin = 40, 60
+    h, w = (BOARD.rows + 1) * square + 2 * margin, (BOARD.cols + 1) * square + 2 * margin
+    board = np.full((h, w), 230, np.uint8)
+    for i in range(BOARD.cols + 1):
+        for j in range(BOARD.rows + 1):
+            if (i + j) % 2 == 0:
+                board[
+                    margin + j * square : margin + (j + 1) * square, margin + i * square : margin + (i + 1) * square
+                ] = 25
+    K = np.array([[500.0, 0, 320], [0, 500.0, 240], [0, 0, 1]])
+    axis = rng.normal(size=3)
+    R = cv2.Rodrigues(axis / np.linalg.norm(axis) * np.radians(rng.uniform(0, 55)))[0]
+    t = np.array([rng.uniform(-0.1, 0.1), rng.uniform(-0.08, 0.08), rng.uniform(0.4, 1.6)])
+    metres = 0.025 / square  # board image pixel -> metres, board centred
+    H = K @ np.c_[R[:, :2], t] @ np.array([[metres, 0, -w * metres / 2], [0, metres, -h * metres / 2], [0, 0, 1]])
+    undistorted = cv2.warpPerspective(board, H, (640, 480), flags=cv2.INTER_AREA, borderValue=120)
+    ys, xs = np.mgrid[0:480, 0:640].astype(np.float32)
+    xn, yn = (xs - 320) / 500, (ys - 240) / 500
+    grow = 1 + 0.25 * (xn**2 + yn**2)
+    image = cv2.remap(undistorted, xn * grow * 500 + 320, yn * grow * 500 + 240, cv2.INTER_LINEAR, borderValue=120)
+    image = cv2.GaussianBlur(image, (0, 0), rng.uniform(0.5, 1.5))
+    image = np.clip(image + rng.normal(0, 6, image.shape), 0, 255).astype(np.uint8)
+    cols, rows = np.meshgrid(np.arange(1, BOARD.cols + 1), np.arange(1, BOARD.rows + 1))
+    board_px = np.stack([margin + cols * square - 0.5, margin + rows * square - 0.5, np.ones(cols.shape)], -1)
+    projected = board_px.reshape(-1, 3) @ H.T
+    target = (projected[:, :2] / projected[:, 2:] - (320, 240)) / 500  # undistorted, normalised
+    x = target.copy()
+    for _ in range(50):  # the distorted point whose undistortion is the target
+        x = target / (1 + 0.25 * (x**2).sum(1, keepdims=True))
+    return image, x * 500 + (320, 240)
+
+
+def test_on_noisy_distorted_views_only_misdetections_are_dropped() -> None:
+    """60 views unlike the renders (blur, noise, strong barrel distortion): every corner kept is
+    within a pixel of the truth, and no good corner is dropped (each dropped one had been found
+    more than 2 px off). In these 60 none is dropped; a tighter neighbour test would drop good
+    ones here."""
+    import cv2
+
+    rng = np.random.default_rng(0)
+    seen = 0
+    for _ in range(60):
+        image, truth = distorted_noisy_view(rng)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            found = detect_corners(image, BOARD)
+        if found is None:
+            continue
+        seen += 1
+        ok, raw = cv2.findChessboardCorners(
+            image, BOARD.pattern_size, flags=cv2.CALIB_CB_ADAPTIVE_THRESH | cv2.CALIB_CB_NORMALIZE_IMAGE
+        )
+        raw = raw.reshape(-1, 2)
+        if np.linalg.norm(raw - truth[::-1], axis=1).mean() < np.linalg.norm(raw - truth, axis=1).mean():
+            truth = truth[::-1]  # the detector read the grid from the other end
+        corners, ids = found
+        assert np.linalg.norm(corners - truth[ids], axis=1).max() < 1.0
+        dropped = np.setdiff1d(np.arange(BOARD.n_corners), ids)
+        assert (np.linalg.norm(raw[dropped] - truth[dropped], axis=1) > 2.0).all()
+    assert seen >= 50
