@@ -36,6 +36,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from common import print_table  # noqa: E402
 
 from geoprop_fk.calibration import CheckerBoard, detect_corners, read_image  # noqa: E402
+from geoprop_fk.calibration.detect import smallest_corner_spacing_px  # noqa: E402
 from geoprop_fk.kinematics import RobotModel  # noqa: E402
 from geoprop_fk.sim.calib_views import CALIB_CAMERA, render_capture  # noqa: E402
 from geoprop_fk.sim.scene import CameraSpec  # noqa: E402
@@ -56,14 +57,6 @@ def true_corners(capture: object, robot: RobotModel) -> np.ndarray:
     obj = BOARD.object_points()
     return np.stack(
         [np.asarray(capture.camera.project(obj @ T[:3, :3].T + T[:3, 3])[0]) for T in poses]  # type: ignore[attr-defined]
-    )
-
-
-def smallest_spacing_px(uv: np.ndarray) -> float:
-    grid = uv.reshape(BOARD.rows, BOARD.cols, 2)
-    return min(
-        float(np.linalg.norm(np.diff(grid, axis=0), axis=2).min()),
-        float(np.linalg.norm(np.diff(grid, axis=1), axis=2).min()),
     )
 
 
@@ -96,7 +89,7 @@ def main() -> None:
                         continue
                     views += 1
                     uv = truth[v]
-                    spacing = smallest_spacing_px(uv)
+                    spacing = smallest_corner_spacing_px(uv, BOARD.pattern_size)
                     results = {
                         f"half {h}": cv2.cornerSubPix(gray, initial.copy(), (h, h), (-1, -1), criteria).reshape(-1, 2)
                         for h in HALF_WINDOWS

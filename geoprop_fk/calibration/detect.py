@@ -43,26 +43,37 @@ def list_images(folder: str | Path) -> list[Path]:
     return sorted(p for p in folder.iterdir() if p.suffix.lower() in IMAGE_SUFFIXES)
 
 
-def subpix_half_window(corners: np.ndarray, pattern_size: tuple[int, int], exclude: np.ndarray | None = None) -> int:
-    """cornerSubPix's half window (px) for a view: ``SUBPIX_WINDOW_FRACTION`` of the smallest
-    distance between grid neighbours among ``corners`` ((cols * rows, 2) px, row by row), within
-    ``SUBPIX_HALF_WINDOW_PX``. Pairs with a corner in ``exclude`` (indices) are not measured, so
-    one misplaced corner does not shrink the window of the whole view."""
+def smallest_corner_spacing_px(
+    corners: np.ndarray, pattern_size: tuple[int, int], exclude: np.ndarray | None = None
+) -> float | None:
+    """The smallest distance (px) between grid neighbours among ``corners`` ((cols * rows, 2),
+    row by row); pairs with a corner in ``exclude`` (indices) are not measured. None when no pair
+    is left."""
     cols, rows = pattern_size
     grid = np.asarray(corners, dtype=np.float64).reshape(rows, cols, 2)
     ok = np.ones(rows * cols, dtype=bool)
     if exclude is not None and len(exclude):
         ok[np.asarray(exclude, dtype=np.int64)] = False
     ok = ok.reshape(rows, cols)
-    distances = [
-        np.linalg.norm(np.diff(grid, axis=0), axis=2)[ok[1:] & ok[:-1]],
-        np.linalg.norm(np.diff(grid, axis=1), axis=2)[ok[:, 1:] & ok[:, :-1]],
-    ]
-    measured = np.concatenate(distances)
-    if not len(measured):
-        return SUBPIX_HALF_WINDOW_PX[0]
+    measured = np.concatenate(
+        [
+            np.linalg.norm(np.diff(grid, axis=0), axis=2)[ok[1:] & ok[:-1]],
+            np.linalg.norm(np.diff(grid, axis=1), axis=2)[ok[:, 1:] & ok[:, :-1]],
+        ]
+    )
+    return float(measured.min()) if len(measured) else None
+
+
+def subpix_half_window(corners: np.ndarray, pattern_size: tuple[int, int], exclude: np.ndarray | None = None) -> int:
+    """cornerSubPix's half window (px) for a view: ``SUBPIX_WINDOW_FRACTION`` of the smallest
+    distance between grid neighbours among ``corners`` ((cols * rows, 2) px, row by row), within
+    ``SUBPIX_HALF_WINDOW_PX``. Pairs with a corner in ``exclude`` (indices) are not measured, so
+    one misplaced corner does not shrink the window of the whole view."""
     low, high = SUBPIX_HALF_WINDOW_PX
-    return int(np.clip(np.floor(SUBPIX_WINDOW_FRACTION * float(measured.min())), low, high))
+    spacing = smallest_corner_spacing_px(corners, pattern_size, exclude)
+    if spacing is None:
+        return low
+    return int(np.clip(np.floor(SUBPIX_WINDOW_FRACTION * spacing), low, high))
 
 
 def misplaced_corners(corners: np.ndarray, pattern_size: tuple[int, int], limit: int | None = None) -> np.ndarray:
