@@ -93,8 +93,9 @@ def main() -> None:
     beats, joint_seconds = 0, []
     with tempfile.TemporaryDirectory() as tmp:
         for seed in range(args.first_capture, args.first_capture + args.captures):
-            views = args.intrinsics_views
-            cap = render_capture(Path(tmp) / f"intr{seed}", "intrinsics", views, seed=seed, camera_spec=spec)
+            cap = render_capture(
+                Path(tmp) / f"intr{seed}", "intrinsics", args.intrinsics_views, seed=seed, camera_spec=spec
+            )
             session = calibrate_intrinsics(cap.folder, BOARD)
             he = render_capture(
                 Path(tmp) / f"he{seed}", "handeye", args.handeye_views, seed=100 + seed, camera_spec=spec

@@ -50,18 +50,22 @@ def test_a_misdetected_corner_is_found_and_its_neighbours_kept(k1: float) -> Non
     assert misplaced_corners(nudged, BOARD.pattern_size).tolist() == []
 
 
-def rendered_board_image() -> np.ndarray:
-    """A synthetic image of the board, straight on (white margin, 20 px squares)."""
-    square, margin = 20, 30
+def board_image(square: int, margin: int, light: int = 255, dark: int = 0) -> np.ndarray:
+    """The board drawn straight on: ``square`` px squares, a ``margin`` px border."""
     h, w = (BOARD.rows + 1) * square + 2 * margin, (BOARD.cols + 1) * square + 2 * margin
-    img = np.full((h, w), 255, np.uint8)
+    img = np.full((h, w), light, np.uint8)
     for i in range(BOARD.cols + 1):
         for j in range(BOARD.rows + 1):
             if (i + j) % 2 == 0:
                 img[
                     margin + j * square : margin + (j + 1) * square, margin + i * square : margin + (i + 1) * square
-                ] = 0
+                ] = dark
     return img
+
+
+def rendered_board_image() -> np.ndarray:
+    """A synthetic image of the board, straight on (white margin, 20 px squares)."""
+    return board_image(20, 30)
 
 
 def test_detect_corners_drops_a_misdetection_and_names_the_view(monkeypatch: pytest.MonkeyPatch) -> None:
@@ -183,14 +187,8 @@ def distorted_noisy_view(rng: np.random.Generator) -> tuple[np.ndarray, np.ndarr
     import cv2
 
     square, margin = 40, 60
-    h, w = (BOARD.rows + 1) * square + 2 * margin, (BOARD.cols + 1) * square + 2 * margin
-    board = np.full((h, w), 230, np.uint8)
-    for i in range(BOARD.cols + 1):
-        for j in range(BOARD.rows + 1):
-            if (i + j) % 2 == 0:
-                board[
-                    margin + j * square : margin + (j + 1) * square, margin + i * square : margin + (i + 1) * square
-                ] = 25
+    board = board_image(square, margin, light=230, dark=25)
+    h, w = board.shape
     K = np.array([[500.0, 0, 320], [0, 500.0, 240], [0, 0, 1]])
     axis = rng.normal(size=3)
     R = cv2.Rodrigues(axis / np.linalg.norm(axis) * np.radians(rng.uniform(0, 55)))[0]
