@@ -195,7 +195,7 @@ class HandEyeResult:
             # A focal length too long by a fraction e puts the camera e x depth too far back (Z = f S / s
             # for a board of size S seen s px wide): the intrinsics' error ends up in the position,
             # along the optical axis (BENCHMARKS.md).
-            mm_per_tenth_percent = 1e-3 * self.board_depth_m * 1e3
+            mm_per_tenth_percent = self.board_depth_m  # 0.1% of D metres is D mm
             remedy = (
                 "the refinement with the intrinsics session did not lower the hand-eye RMS and was not kept"
                 if joint
@@ -203,8 +203,8 @@ class HandEyeResult:
             )
             lines.append(
                 f"intrinsics held fixed: each 0.1% of focal-length error moves the camera by {mm_per_tenth_percent:.2f} "
-                f"mm along its optical axis (a focal length too long puts it too far from the board) at this "
-                f"session's mean board depth of {self.board_depth_m:.2f} m; {remedy}"
+                f"mm along its optical axis (a focal length too long puts it too far from the board) at the "
+                f"views' mean board depth of {self.board_depth_m:.2f} m; {remedy}"
             )
         if joint and not self.intrinsics_fixed:
             c = self.camera
