@@ -404,3 +404,30 @@ def test_a_metric_added_in_one_place_reaches_every_table(monkeypatch: pytest.Mon
 
 def res_of(result: EvaluationResult):  # an evaluate function that returns ``result`` at every point
     return lambda *args, **kwargs: result
+
+
+def test_drift_sweep_inputs_are_checked_before_any_evaluation() -> None:
+    """Wrong types and values for the sweep give a GeoPropError naming them, not a bare error later."""
+    from geoprop_fk.assets import CALIB_DIR
+
+    camera = Camera.from_file(CALIB_DIR / "panda_front.json")
+    points = np.array([[0.45, 0.0, 0.25], [0.5, 0.1, 0.2]])
+    for kwargs, message in (
+        ({"stride": 0}, "stride must be"),
+        ({"stride": -16}, "stride must be"),
+        ({"stride": 8, "cells": (-1.0,)}, "cells must be"),
+        ({"stride": 8, "cells": ()}, "cells must be"),
+        ({"stride": 8, "points_world": np.zeros((0, 3))}, r"points_world .* got shape \(0, 3\)"),
+        ({"stride": 8, "points_world": points[:, :2]}, r"got shape \(2, 2\)"),
+        ({"stride": 8, "max_rotation_deg": 0.0}, "caps must be > 0"),
+    ):
+        with pytest.raises(GeoPropError, match=message):
+            drift_grid_in_cells(camera, **{"points_world": points, **kwargs})
+    with pytest.raises(GeoPropError, match="must be a number"):
+        DriftPoint("translation", "x", "2.5")  # type: ignore[arg-type]
+    evaluate = FakeEvaluate()
+    with pytest.raises(GeoPropError, match=r"points must be DriftPoints.*got tuple"):
+        sweep_drifts(object(), "tabletop", "t", [("translation", "x", 2.5)], 4, evaluate=evaluate)
+    with pytest.raises(GeoPropError, match="do not pass drift="):
+        sweep_drifts(object(), "tabletop", "t", drift_grid(), 4, evaluate=evaluate, drift=DriftSetting())
+    assert evaluate.calls == []

@@ -91,6 +91,35 @@ def test_random_drifts_have_the_magnitude_and_are_seeded() -> None:
     assert "x3" in setting.label()
 
 
+@pytest.mark.parametrize(
+    ("kwargs", "message"),
+    [
+        ({"translation_m": 0.02}, "three finite numbers in m"),
+        ({"translation_m": (0.0, 0.02)}, "three finite numbers in m"),
+        ({"rotation_deg": (0.0, float("nan"), 0.0)}, "three finite numbers in deg"),
+        ({"translation_m": "0,0,0.02"}, "three finite numbers in m"),
+        ({"translation_m": (0.0, 0.0, 0.02), "samples": 3}, "must be one number in m"),
+        ({"translation_m": -0.01, "rotation_deg": 1.0, "samples": 3}, ">= 0 m"),
+        ({"samples": -1}, "samples must be an int >= 0"),
+        ({"samples": 1.5}, "samples must be an int >= 0"),
+    ],
+)
+def test_a_drift_setting_checks_its_values_when_built(kwargs: dict, message: str) -> None:
+    with pytest.raises(GeoPropError, match=message):
+        DriftSetting(**kwargs)
+
+
+def test_a_drift_setting_stores_floats_and_round_trips() -> None:
+    fixed = DriftSetting([0, 0, 1], rotation_deg=np.array([0, 2, 0]))  # lists and arrays are read as triples
+    assert fixed.translation_m == (0.0, 0.0, 1.0) and fixed.rotation_deg == (0.0, 2.0, 0.0)
+    assert DriftSetting.from_dict(fixed.to_dict()) == fixed
+    assert DriftSetting.random(0.02, 1, samples=2) == DriftSetting(0.02, 1.0, 2, 0)
+    with pytest.raises(GeoPropError, match="samples >= 1"):
+        DriftSetting.random(0.02, 1.0, samples=0)
+    with pytest.raises(GeoPropError, match="one number in m"):
+        DriftSetting.random("0.01", 1.0, samples=2)  # type: ignore[arg-type]
+
+
 # ---------------------------------------------------------------- rollouts with tiny untrained policies
 def save_tiny_policy(directory: Path, encoder: str) -> Path:
     """An untrained tabletop policy (seeded weights); action statistics from the env's limits."""
@@ -245,6 +274,17 @@ def test_cli_refuses_a_folder_that_is_not_a_policy(tmp_path: Path, capsys: pytes
 def test_evaluate_refuses_a_policy_of_the_other_state_mode(policies: dict[str, Path]) -> None:
     with pytest.raises(GeoPropError, match="state_mode='cartesian'"):
         evaluate_policy(policies["vanilla"], "metaworld", "pick-place", 1, progress=False)
+
+
+def test_evaluate_refuses_a_drift_that_is_not_a_drift_setting(policies: dict[str, Path]) -> None:
+    from geoprop_fk.evaluation.drift_study import DriftPoint
+
+    with pytest.raises(GeoPropError, match=r"drift= must be a DriftSetting.*got tuple"):
+        evaluate_policy(policies["geoprop"], "tabletop", TASK, 1, drift=(0.0, 0.0, 0.02), progress=False)
+    with pytest.raises(GeoPropError, match=r"point.setting\(\)"):
+        evaluate_policy(policies["geoprop"], "tabletop", TASK, 1, drift=DriftPoint("translation", "x", 1.0))
+    with pytest.raises(GeoPropError, match="camera_move= must be a DriftSetting"):
+        evaluate_policy(policies["geoprop"], "tabletop", TASK, 1, camera_move={"translation_m": 0.01})
 
 
 # ---------------------------------------------------------------- success counting and staggered resets

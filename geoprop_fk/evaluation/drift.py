@@ -13,6 +13,8 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
 
+import numpy as np
+
 from ..camera import Camera
 from ..exceptions import GeoPropError
 
@@ -50,15 +52,52 @@ class DriftSetting:
     samples: int = 0
     seed: int = 0
 
+    def __post_init__(self) -> None:
+        """Checks the values and stores them as floats: three per vector for a fixed drift, one
+        magnitude >= 0 each for random drifts."""
+        if isinstance(self.samples, bool) or not isinstance(self.samples, (int, np.integer)) or self.samples < 0:
+            raise GeoPropError(f"DriftSetting samples must be an int >= 0 (0: one fixed drift), got {self.samples!r}")
+        if isinstance(self.seed, bool) or not isinstance(self.seed, (int, np.integer)):
+            raise GeoPropError(f"DriftSetting seed must be an int, got {self.seed!r}")
+        object.__setattr__(self, "samples", int(self.samples))
+        object.__setattr__(self, "seed", int(self.seed))
+        for name, unit in (("translation_m", "m"), ("rotation_deg", "deg")):
+            value = getattr(self, name)
+            object.__setattr__(
+                self, name, self._magnitude(name, value, unit) if self.samples else self._vector(name, value, unit)
+            )
+
+    @staticmethod
+    def _vector(name: str, value: Any, unit: str) -> tuple[float, float, float]:
+        example = "(0, 0, 0.02)" if unit == "m" else "(0, 1.5, 0)"
+        try:
+            values = tuple(float(v) for v in value)
+        except (TypeError, ValueError):
+            values = ()
+        if len(values) != 3 or not all(math.isfinite(v) for v in values) or isinstance(value, str):
+            raise GeoPropError(
+                f"DriftSetting {name} of a fixed drift (samples=0) must be three finite numbers in {unit} "
+                f"along the camera axes, e.g. {example}, got {value!r}; for random drifts of one magnitude "
+                "use DriftSetting.random"
+            )
+        return values  # type: ignore[return-value]
+
+    @staticmethod
+    def _magnitude(name: str, value: Any, unit: str) -> float:
+        if isinstance(value, (bool, str)) or not isinstance(value, (int, float, np.integer, np.floating)):
+            raise GeoPropError(
+                f"DriftSetting {name} of random drifts (samples > 0) must be one number in {unit}, got {value!r}"
+            )
+        if not (math.isfinite(value) and value >= 0):
+            raise GeoPropError(f"DriftSetting {name} of random drifts must be finite and >= 0 {unit}, got {value!r}")
+        return float(value)
+
     @classmethod
     def random(cls, translation_m: float, rotation_deg: float, samples: int, seed: int = 0) -> DriftSetting:
-        if samples < 1:
-            raise GeoPropError(f"random drifts need samples >= 1, got {samples}")
-        if not (translation_m >= 0 and rotation_deg >= 0):
-            raise GeoPropError(
-                f"random drift magnitudes must be >= 0, got translation {translation_m} m, rotation {rotation_deg} deg"
-            )
-        return cls(float(translation_m), float(rotation_deg), int(samples), int(seed))
+        """``samples`` random drifts, each ``translation_m`` metres and ``rotation_deg`` degrees."""
+        if isinstance(samples, bool) or not isinstance(samples, (int, np.integer)) or samples < 1:
+            raise GeoPropError(f"random drifts need samples >= 1 (an int), got {samples!r}")
+        return cls(translation_m, rotation_deg, samples, seed)
 
     def cameras(self, camera: Camera) -> list[Camera]:
         """The drifted copies of ``camera`` (one per sample; one for a fixed drift)."""

@@ -51,6 +51,8 @@ class DriftPoint:
     magnitude: float
 
     def __post_init__(self) -> None:
+        if isinstance(self.magnitude, (bool, str)) or not isinstance(self.magnitude, (int, float, np.number)):
+            raise GeoPropError(f"drift magnitude must be a number (cm or deg), got {self.magnitude!r}")
         if self.kind not in KINDS:
             raise GeoPropError(f"drift kind must be one of {sorted(KINDS)}, got {self.kind!r}")
         axes = KINDS[self.kind][1]
@@ -116,7 +118,25 @@ def drift_grid_in_cells(
     the others). Magnitudes are found by bisection on the measured median shift and rounded to
     two significant digits; each axis starts with its zero. Axes that cannot reach a target
     within the caps stop at the cap.
+
+    Args:
+        camera: the camera the policy is given (its crop's, whose pixels are the feature grid's).
+        points_world: (N, 3) EE positions in metres, N >= 1 (e.g. a dataset's).
+        stride: the feature grid's cell size in that camera's pixels (> 0).
+        cells: target shifts in cells (> 0).
     """
+    pts = np.asarray(points_world, dtype=np.float64)
+    if pts.ndim != 2 or pts.shape[1] != 3 or len(pts) == 0 or not np.isfinite(pts).all():
+        raise GeoPropError(f"points_world must be finite (N >= 1, 3) positions in metres, got shape {pts.shape}")
+    if not (isinstance(stride, (int, float, np.number)) and math.isfinite(stride) and stride > 0):
+        raise GeoPropError(f"stride must be the feature cell size in px (> 0), got {stride!r}")
+    if not len(cells) or not all(math.isfinite(c) and c > 0 for c in cells):
+        raise GeoPropError(f"cells must be target shifts in feature cells, each > 0, got {tuple(cells)!r}")
+    if not (max_translation_cm > 0 and max_rotation_deg > 0):
+        raise GeoPropError(
+            f"the caps must be > 0, got max_translation_cm={max_translation_cm!r}, max_rotation_deg={max_rotation_deg!r}"
+        )
+    points_world = pts
     out: list[DriftPoint] = []
     for kind, axes, cap in (
         ("translation", translation_axes, max_translation_cm),
@@ -254,6 +274,15 @@ def sweep_drifts(
         from .rollout import evaluate_policy as evaluate
     if n_episodes < 1:
         raise GeoPropError(f"n_episodes must be >= 1, got {n_episodes}")
+    points = list(points)
+    for point in points:
+        if not isinstance(point, DriftPoint):
+            raise GeoPropError(
+                f"points must be DriftPoints (drift_grid, drift_grid_in_cells, or DriftPoint('translation', 'x', "
+                f"2.5) for 2.5 cm), got {type(point).__name__} {point!r}"
+            )
+    if "drift" in evaluate_kwargs:
+        raise GeoPropError("sweep_drifts sets each evaluation's drift= from points; do not pass drift=")
     if isinstance(policy, (str, Path)):
         from .evaluated_policy import load_policy
 

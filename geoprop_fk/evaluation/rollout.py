@@ -99,13 +99,24 @@ def _camera_name(policy: Any) -> str:
     return policy.config.camera or policy.camera.name
 
 
+def _drift_setting(name: str, value: Any) -> DriftSetting:
+    """``value`` if it is a DriftSetting; a clear error naming ``name`` otherwise."""
+    if isinstance(value, DriftSetting):
+        return value
+    hint = " (a DriftPoint's is point.setting())" if hasattr(value, "setting") else ""
+    raise GeoPropError(
+        f"{name}= must be a DriftSetting, e.g. DriftSetting(translation_m=(0, 0, 0.02)) for 2 cm along the "
+        f"optical axis{hint}, got {type(value).__name__} {value!r}"
+    )
+
+
 def _resolve_cameras(
     policy: Any, camera: Camera | Sequence[Camera] | None, drift: DriftSetting | None
 ) -> list[Camera] | None:
     if camera is not None and drift is not None:
         raise GeoPropError("give camera= (a drifted camera) or drift= (a drift of the policy's camera), not both")
     if drift is not None:
-        return drift.cameras(policy.camera)
+        return _drift_setting("drift", drift).cameras(policy.camera)
     if camera is None:
         return None
     cameras = [camera] if isinstance(camera, Camera) else list(camera)
@@ -138,7 +149,7 @@ def _camera_moves(
         )
     if move_step < 0:
         raise GeoPropError(f"move_step must be >= 0, got {move_step}")
-    moved = camera_move.cameras(policy.camera)
+    moved = _drift_setting("camera_move", camera_move).cameras(policy.camera)
     return {s: (moved[i % len(moved)].T_cam_world.double().tolist(), int(move_step)) for i, s in enumerate(seeds)}
 
 
