@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import re
 import sys
 from collections.abc import Callable, Sequence
 from pathlib import Path
@@ -367,6 +368,23 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+_NEGATIVE_LIST = re.compile(r"^-\.?\d[^,]*(,[^,]*)+$")
+
+
+def attach_negative_lists(argv: list[str]) -> list[str]:
+    """``--opt -0.02,0,0`` -> ``--opt=-0.02,0,0``: argparse reads a value that starts with ``-``
+    as an option unless it is one plain number, so a comma list starting with a negative number
+    would be refused ("expected one argument"). No option name holds a comma, so no option is
+    joined by mistake."""
+    out: list[str] = []
+    for token in argv:
+        if out and out[-1].startswith("--") and "=" not in out[-1] and _NEGATIVE_LIST.match(token):
+            out[-1] = f"{out[-1]}={token}"
+        else:
+            out.append(token)
+    return out
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     if argv and argv[0] in PASSTHROUGH_COMMANDS:
@@ -375,7 +393,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         except USER_ERRORS as err:
             print(f"geoprop-fk {argv[0]}: error: {err}", file=sys.stderr)
             return 2
-    args = build_parser().parse_args(argv)
+    args = build_parser().parse_args(attach_negative_lists(argv))
     try:
         validate = getattr(args, "validate", None)
         if validate is not None:

@@ -197,3 +197,15 @@ def test_main_job_runs_end_to_end_and_resumes(tmp_path: Path, capsys: pytest.Cap
     assert "reusing the trained policy" not in changed
     saved = json.loads((tmp_path / "train" / "policy" / "config.json").read_text())
     assert saved["global_pool_level"] == 0
+
+
+def test_a_comma_list_may_start_with_a_negative_number() -> None:
+    """``--drift-translation -0.02,0,0`` reads as the value (argparse alone takes it for an option);
+    a single negative number and other options stay as they are."""
+    from geoprop_fk.cli import attach_negative_lists, build_parser
+
+    argv = ["evaluate", "--policy", "p", "--task", "press_button", "--drift-translation", "-0.02,0,0"]
+    argv += ["--drift-rotation", "-1.5,0,.5", "--seed", "-3", "--quiet"]
+    args = build_parser().parse_args(attach_negative_lists(argv))
+    assert (args.drift_translation, args.drift_rotation, args.seed, args.quiet) == ("-0.02,0,0", "-1.5,0,.5", -3, True)
+    assert attach_negative_lists(["--a=-1,2", "--b", "-x,y", "-1,2"]) == ["--a=-1,2", "--b", "-x,y", "-1,2"]
