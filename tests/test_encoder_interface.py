@@ -196,6 +196,86 @@ def test_a_batch_with_every_ee_out_of_view_warns_once(camera: Camera, robot: Rob
         enc(images(), ee_positions=far, proprio=proprio)  # once only
 
 
+def test_joint_states_of_another_type_or_dtype_are_converted(camera: Camera, robot: RobotModel) -> None:
+    """NumPy and list joint states are read as tensors; float64 ones are converted to the FK's
+    float32 once with a warning, and give the float32 tokens."""
+    enc = GeoPropAdapter(robot, camera).eval()
+    q, imgs = home_history(robot), images()
+    reference = enc(imgs, q).tokens
+    assert torch.allclose(enc(imgs, q.numpy()).tokens, reference)
+    assert torch.allclose(enc(imgs, q.tolist()).tokens, reference)
+    with pytest.warns(UserWarning, match=r"q is torch.float64 .* converting q"):
+        assert torch.allclose(enc(imgs, q.double()).tokens, reference, atol=1e-6)
+    with pytest.raises(JointInputError, match=r"q must be \(B=2, Th, J=8\) or \(B=2, J\), got \(5, 8\)"):
+        enc(imgs, q[0])  # the shape given, not the reshaped one
+
+
+def test_an_adapter_keeps_its_own_robot_model(camera: Camera, robot: RobotModel) -> None:
+    """.to(float64) on one adapter leaves the caller's RobotModel and other adapters as they were."""
+    first, second = GeoPropAdapter(robot, camera), GeoPropAdapter(robot, camera).to(torch.float64)
+    assert first.robot is not robot and second.robot.dtype == torch.float64
+    assert robot.dtype == torch.float32 and first.robot.dtype == torch.float32
+    robot.proprio(home_history(robot))  # still float32
+
+
+def test_state_inputs_that_would_give_garbage_are_refused_or_flagged(camera: Camera, robot: RobotModel) -> None:
+    enc = GeoPropAdapter(robot, camera).eval()
+    q, imgs = home_history(robot), images()
+    gripper = torch.full((2, 5, 1), 0.5)
+    with pytest.raises(JointInputError, match="gripper contains nan/inf"):
+        enc(imgs, q, gripper=torch.full((2, 5, 1), float("nan")))
+    with pytest.warns(UserWarning, match=r"gripper openings span \[80, 80\]; expected the normalised opening"):
+        enc(imgs, q, gripper=gripper * 160)
+    pos = robot.proprio(q)
+    with pytest.raises(JointInputError, match="proprio contains nan/inf"):
+        enc(imgs, ee_positions=pos[..., :3], proprio=torch.full_like(pos, float("nan")))
+    one_arm = enc(imgs, ee_positions=pos[:, :, 0, :3], proprio=pos[:, :, 0])  # (B, Th, 8) of one arm
+    assert torch.allclose(one_arm.tokens, enc(imgs, ee_positions=pos[..., :3], proprio=pos).tokens)
+    with pytest.raises(JointInputError, match=r"valid must be a bool tensor .* got torch.float32"):
+        enc(imgs, q, valid=torch.ones(2, 5))
+    with pytest.raises(
+        JointInputError, match=r"valid row 1 is \[1, 1, 1, 0, 0\]: a row's valid frames must be its last"
+    ):
+        enc(imgs, q, valid=torch.tensor([[True] * 5, [True, True, True, False, False]]))
+    with pytest.raises(GeoPropError, match="look channels-last"):
+        enc(imgs.permute(0, 1, 3, 4, 2), q)
+    with pytest.raises(GeoPropError, match="images hold no frame"):
+        enc(imgs[:0], q[:0])
+    K = torch.as_tensor(camera.K).expand(2, 3, 3).clone()
+    K[1] = 0.0
+    with pytest.raises(GeoPropError, match=r"intrinsics\[1\] = .* is not a camera matrix"):
+        enc(imgs, q, intrinsics=K)
+    degrees = q * 57.3
+    with pytest.warns(UserWarning, match="outside the joint limits of panda .* degrees instead of radians"):
+        enc(imgs, degrees)
+
+
+def test_an_adapter_is_built_from_any_robot_reference(camera: Camera, robot: RobotModel, tmp_path: Path) -> None:
+    """A URDF needs its EE link, and the error says how to give it; a URDF file with another
+    suffix is read as URDF; a spec takes other EE links; a RobotModel must keep its own."""
+    from geoprop_fk.exceptions import RobotSpecError
+
+    urdf = Path(robot.spec.description_path)
+    with pytest.raises(RobotSpecError, match=r"settings=EncoderSettings\(ee_links=\('tool0',\)\)"):
+        GeoPropAdapter(urdf, camera)
+    copy = tmp_path / "panda.URDF"
+    copy.write_text(urdf.read_text())
+    links = EncoderSettings(ee_links="panda_link7")  # one link: a tuple of one
+    assert links.ee_links == ("panda_link7",)
+    assert GeoPropAdapter(copy, camera, settings=links).robot.ee_links == ["panda_link7"]
+    assert GeoPropAdapter("panda", camera, settings=links).robot.ee_links == ["panda_link7"]
+    with pytest.raises(RobotSpecError, match=r"ee_links=\['panda_link7'\] but the RobotModel given ends at"):
+        GeoPropAdapter(robot, camera, settings=links)
+    with pytest.raises(RobotSpecError, match="xacro"):
+        GeoPropAdapter(tmp_path / "panda.urdf.xacro", camera, settings=links)
+    with pytest.raises(GeoPropError, match="d_model .* must be a positive int, got 0"):
+        EncoderSettings(d_model=0)
+    with pytest.raises(GeoPropError, match="film_hidden"):
+        GeoPropAdapter(robot, camera, film_hidden=0)
+    with pytest.raises(GeoPropError, match="unknown GeoProp variant 'ful'"):
+        GeoPropAdapter.state_frames_for(2, variant="ful")
+
+
 # ---------------------------------------------------------------- look-ahead settings
 @pytest.mark.parametrize(("ahead", "stride"), [(1, 1), (3, 1), (4, 2), (1, 3)])
 def test_lookahead_is_exact_on_quadratics_for_any_horizon_and_stride(ahead: int, stride: int) -> None:

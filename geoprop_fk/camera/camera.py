@@ -149,8 +149,8 @@ class Camera:
         if self._T_cam_world is None and self.mount is not None:
             raise CameraError(
                 f"camera {self.name!r} is mounted on {self.mount.link!r} and has no fixed T_cam_world: its extrinsics "
-                "follow FK, camera.at_link_pose(T_world_link) gives them at a joint state (the policies and the "
-                "adapter take cameras fixed in the world for now)"
+                "follow FK: camera.at_link_pose(T_world_link) gives them at a joint state (the adapter and the "
+                "policies take a mounted camera as it is and place it from the joint states they are given)"
             )
         if self._T_cam_world is None:
             raise CameraError(f"camera {self.name!r} has intrinsics only (no T_cam_world); {NO_EXTRINSICS_HINT}")

@@ -578,6 +578,8 @@ class RobotModel(torch.nn.Module):
     def gripper_opening(self, q: torch.Tensor) -> torch.Tensor:
         """Normalised gripper opening per arm in [0, 1] (1 = open), (..., A); 0 for arms without one."""
         q = self.check_q(q)
+        if self.num_joints == 0:  # EE links behind fixed joints only: no gripper joint to read
+            return torch.zeros((*q.shape[:-1], self.num_arms), dtype=q.dtype, device=q.device)
         g = (q[..., self.gripper_index] - self.gripper_closed) / (self.gripper_open - self.gripper_closed)
         return g.clamp(0.0, 1.0) * self.gripper_mask
 
@@ -602,17 +604,73 @@ class RobotModel(torch.nn.Module):
         return f"name={self.name!r}, joints={self.num_joints}, arms={self.ee_links}, dtype={self.dtype}"
 
 
-def as_robot_model(robot: RobotModel | str | Path, **kwargs: object) -> RobotModel:
-    """Accept a RobotModel, a spec name/path, or a URDF path/XML (then ``ee_links=`` is required)."""
-    if isinstance(robot, RobotModel):
-        return robot
+def description_kind(robot: str | Path) -> str:
+    """What a robot reference names: ``"urdf"`` (URDF XML or file), ``"mjcf"`` (MJCF XML or
+    file) or ``"spec"`` (a spec name or YAML file). An existing file is read, whatever its
+    suffix (``robot.URDF``, a copy without one); a missing one goes by its suffix.
+
+    Raises:
+        RobotSpecError: a xacro file (it must be expanded to a URDF first).
+    """
     text = str(robot)
-    if text.lstrip().startswith("<") or text.endswith(".urdf"):
-        if "ee_links" not in kwargs:
-            raise RobotSpecError("building from a URDF needs ee_links=[...] (the EE link per arm)")
-        return RobotModel.from_urdf(text, **kwargs)  # type: ignore[arg-type]
-    if text.endswith(".xml"):
-        if "ee_links" not in kwargs:
-            raise RobotSpecError("building from an MJCF needs ee_links=[...] (the EE body/site per arm)")
-        return RobotModel.from_mjcf(text, **kwargs)  # type: ignore[arg-type]
-    return RobotModel.from_spec(text, **kwargs)  # type: ignore[arg-type]
+    head = text.lstrip()
+    if head.startswith("<"):
+        return "mjcf" if head.startswith("<mujoco") or "<mujoco" in head[:2000] else "urdf"
+    path = Path(text).expanduser()
+    suffix = path.suffix.lower()
+    if suffix == ".xacro":
+        raise RobotSpecError(f"{path} is a xacro file; expand it to a URDF first (xacro {path.name} > robot.urdf)")
+    if suffix in (".yaml", ".yml"):
+        return "spec"
+    if path.is_file():
+        with open(path, "rb") as file:
+            start = file.read(4096).decode("utf-8", errors="replace")
+        if "<mujoco" in start:
+            return "mjcf"
+        if "<robot" in start:
+            return "urdf"
+    if suffix == ".urdf":
+        return "urdf"
+    if suffix == ".xml":
+        return "mjcf"
+    return "spec"
+
+
+def as_robot_model(robot: RobotModel | str | Path, **kwargs: object) -> RobotModel:
+    """Accept a RobotModel, a spec name/path, or a URDF/MJCF path or XML (then ``ee_links=`` is
+    required). ``ee_links=`` with a spec replaces its arms' EE links; with a RobotModel it must
+    be the model's own."""
+    links = kwargs.get("ee_links")
+    links = [links] if isinstance(links, str) else list(links) if links is not None else None  # type: ignore[call-overload]
+    if isinstance(robot, RobotModel):
+        if links is not None and links != list(robot.ee_links):
+            raise RobotSpecError(
+                f"ee_links={links} but the RobotModel given ends at {list(robot.ee_links)}; build the model "
+                "with those links (RobotModel.from_urdf(urdf, ee_links=...)) or leave ee_links out"
+            )
+        return robot
+    kind = description_kind(robot)
+    text = str(robot)
+    if kind in ("urdf", "mjcf"):
+        if links is None:
+            what = "link" if kind == "urdf" else "body/site"
+            raise RobotSpecError(
+                f"building from a{'' if kind == 'urdf' else 'n'} {kind.upper()} needs ee_links=[...] (the EE {what} per arm)"
+            )
+        build = RobotModel.from_urdf if kind == "urdf" else RobotModel.from_mjcf
+        return build(text, **{**kwargs, "ee_links": links})  # type: ignore[arg-type]
+    if links is None:
+        return RobotModel.from_spec(text, **kwargs)  # type: ignore[arg-type]
+    from dataclasses import replace
+
+    from .spec import load_spec
+
+    spec = load_spec(text)
+    if len(links) != len(spec.arms):
+        raise RobotSpecError(
+            f"ee_links={links} names {len(links)} link(s) but robot spec {spec.name!r} has {len(spec.arms)} arm(s) "
+            f"({[arm.name for arm in spec.arms]}): give one EE link per arm"
+        )
+    arms = tuple(replace(arm, ee_link=link) for arm, link in zip(spec.arms, links, strict=True))
+    rest = {k: v for k, v in kwargs.items() if k != "ee_links"}
+    return RobotModel.from_spec(replace(spec, arms=arms), **rest)  # type: ignore[arg-type]

@@ -57,12 +57,19 @@ def _token(d_model: int) -> nn.Parameter:
     return nn.Parameter(torch.randn(d_model) * 0.02)
 
 
+def _check_variant(variant: str) -> None:
+    if variant not in VARIANTS:
+        raise GeoPropError(f"unknown GeoProp variant {variant!r}; choose one of {sorted(VARIANTS)}")
+
+
 class GeoPropAdapter(StateVisionEncoder):
     """GeoProp encoder: images + joint-state history -> tokens (B, N, D).
 
     Args:
-        urdf: RobotModel, spec name (``"panda"``), URDF path or XML (with ``ee_links``), or None
-            for Cartesian state (pass ``ee_positions`` and ``proprio`` to forward; set ``num_arms``).
+        urdf: RobotModel (the adapter keeps its own copy), spec name (``"panda"``), URDF path or
+            XML (then name its EE link per arm: ``settings=EncoderSettings(ee_links=("tool0",))``),
+            or None for Cartesian state (pass ``ee_positions`` and ``proprio`` to forward; set
+            ``settings.num_arms``).
         camera: Camera or camera-file path, for the images the policy sees; or several cameras
             (a CameraRig or a mapping name -> Camera, e.g. front + a wrist camera mounted on the
             hand): tokens per (camera, arm), each from that camera's own calibration.
@@ -86,8 +93,11 @@ class GeoPropAdapter(StateVisionEncoder):
         film_hidden: int = 64,
         settings: EncoderSettings | None = None,
     ) -> None:
-        if variant not in VARIANTS:
-            raise GeoPropError(f"unknown GeoProp variant {variant!r}; choose one of {sorted(VARIANTS)}")
+        _check_variant(variant)
+        if isinstance(film_hidden, bool) or not isinstance(film_hidden, int) or film_hidden < 1:
+            raise GeoPropError(
+                f"film_hidden (each FiLM MLP's hidden width) must be a positive int, got {film_hidden!r}"
+            )
         super().__init__(urdf, camera, settings=settings)
         d_model = self.d_model
         self.variant = variant
@@ -127,6 +137,7 @@ class GeoPropAdapter(StateVisionEncoder):
         lookahead_steps: int = 1,
         history_stride: int = 1,
     ) -> int:
+        _check_variant(variant)
         if not VARIANTS[variant].motion:
             return obs_horizon
         return obs_horizon + QuadraticExtrapolator(history, steps_ahead=lookahead_steps, stride=history_stride).span - 1

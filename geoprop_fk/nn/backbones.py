@@ -35,9 +35,33 @@ def _load_weights(module: nn.Module, weights_path: str | Path | None, name: str)
         raise GeoPropError(
             f"backbone {name}: weights file not found: {path} (no downloads are possible; give a local file)"
         )
-    state = torch.load(path, map_location="cpu", weights_only=True)
+    try:
+        state = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as err:  # torch's unpickling refusal, a corrupt or non-torch file: one line naming the file
+        first = str(err).strip().splitlines()[0] if str(err).strip() else type(err).__name__
+        raise GeoPropError(
+            f"backbone {name}: {path} is not a state dict of tensors torch.load(weights_only=True) can read "
+            f"(save one with torch.save(model.state_dict(), path)): {first}"
+        ) from err
     if isinstance(state, dict) and "state_dict" in state:
         state = state["state_dict"]
+    if not isinstance(state, dict):
+        raise GeoPropError(f"backbone {name}: {path} holds a {type(state).__name__}, not a state dict")
+    own = module.state_dict()
+    mismatched = [
+        (k, tuple(v.shape), tuple(own[k].shape))
+        for k, v in state.items()
+        if k in own and isinstance(v, torch.Tensor) and v.shape != own[k].shape and not k.startswith(("fc.", "head."))
+    ]
+    if mismatched:
+        key, theirs, ours = mismatched[0]
+        raise GeoPropError(
+            f"backbone {name}: {path} does not fit this backbone ({len(mismatched)} weights of another shape, e.g. "
+            f"{key}: {theirs} in the file, {ours} here); a standard torchvision ResNet checkpoint needs backbone_width=64"
+        )
+    state = {
+        k: v for k, v in state.items() if not (k in own and k.startswith(("fc.", "head.")) and v.shape != own[k].shape)
+    }
     missing, unexpected = module.load_state_dict(state, strict=False)
     relevant_missing = [k for k in missing if not k.startswith(("fc.", "head."))]
     if relevant_missing:

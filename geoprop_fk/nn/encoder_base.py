@@ -46,6 +46,7 @@ Positions used for projection are never normalised.
 
 from __future__ import annotations
 
+import copy
 import warnings
 from collections.abc import Mapping
 from dataclasses import dataclass
@@ -57,8 +58,9 @@ from torch import nn
 
 from ..camera import Camera, CameraRig, FeatureGrid
 from ..camera.projection import MIN_DEPTH
-from ..exceptions import CameraError, GeoPropError, JointInputError
+from ..exceptions import CameraError, GeoPropError, JointInputError, RobotSpecError
 from ..kinematics import RobotModel, as_robot_model
+from ..kinematics.robot import description_kind
 from .backbones import Backbone, build_backbone
 from .film import PROPRIO_DIM
 
@@ -161,6 +163,16 @@ class EncoderSettings:
     sampling_stride: int | None = None
     separate_backbones: bool = False
 
+    def __post_init__(self) -> None:
+        if isinstance(self.ee_links, str):  # one link: a tuple of one, not of its letters
+            object.__setattr__(self, "ee_links", (self.ee_links,))
+        elif self.ee_links is not None:
+            object.__setattr__(self, "ee_links", tuple(str(link) for link in self.ee_links))
+        if isinstance(self.d_model, bool) or not isinstance(self.d_model, int) or self.d_model < 1:
+            raise GeoPropError(
+                f"EncoderSettings d_model (the token width) must be a positive int, got {self.d_model!r}"
+            )
+
 
 def _full_precision(x: torch.Tensor) -> torch.autocast:
     """A context that switches autocast off for ``x``'s device (geometry stays in x's dtype)."""
@@ -226,7 +238,7 @@ class StateVisionEncoder(nn.Module):
         super().__init__()
         self.robot: RobotModel | None = None
         if urdf is not None:
-            self.robot = as_robot_model(urdf, **({"ee_links": list(ee_links)} if ee_links else {}))
+            self.robot = self._robot_model(urdf, ee_links)
         if num_arms is not None and self.robot is not None and num_arms != self.robot.num_arms:
             raise GeoPropError(f"num_arms={num_arms} but robot {self.robot.name} has {self.robot.num_arms} arms")
         self.num_arms = self.robot.num_arms if self.robot is not None else int(num_arms or 1)
@@ -264,6 +276,21 @@ class StateVisionEncoder(nn.Module):
         self.register_buffer("proprio_centre", torch.zeros(self.num_arms, PROPRIO_DIM))
         self.register_buffer("proprio_half_range", torch.ones(self.num_arms, PROPRIO_DIM))
         self._warned = set()
+
+    def _robot_model(self, urdf: RobotModel | str | Path, ee_links: tuple[str, ...] | None) -> RobotModel:
+        """The encoder's own RobotModel: built from a spec, URDF or MJCF, or a copy of the one
+        given (``.to()`` on the encoder moves and casts its copy, never the caller's model)."""
+        if isinstance(urdf, RobotModel):
+            as_robot_model(urdf, **({"ee_links": list(ee_links)} if ee_links else {}))  # checks ee_links
+            return copy.deepcopy(urdf)
+        kind = description_kind(urdf)
+        if kind != "spec" and not ee_links:
+            raise RobotSpecError(
+                f"{type(self).__name__} built from a {kind.upper()} needs its end-effector link per arm: pass "
+                "settings=EncoderSettings(ee_links=('tool0',)) with your URDF's tool or flange link (a spec name "
+                "such as 'panda' names its own)"
+            )
+        return as_robot_model(urdf, **({"ee_links": list(ee_links)} if ee_links else {}))
 
     def _new_backbone(self, settings: EncoderSettings) -> Backbone:
         backbone = build_backbone(
@@ -418,6 +445,13 @@ class StateVisionEncoder(nn.Module):
         if images.dim() == 4:
             images = images[:, None]
         B, To, C, H, W = images.shape
+        if B == 0 or To == 0:
+            raise GeoPropError(f"images hold no frame (shape {tuple(images.shape)}): need B >= 1 and To >= 1")
+        if C != 3 and W == 3:
+            raise GeoPropError(
+                f"images of shape {tuple(images.shape)} look channels-last; pass (B, To, 3, H, W) "
+                "(e.g. images.permute(0, 1, 4, 2, 3))"
+            )
         if (W, H) != self.image_size:
             raise GeoPropError(
                 f"images are {W}x{H} but the encoder (and its camera) expect {self.image_size[0]}x{self.image_size[1]}"
@@ -461,12 +495,11 @@ class StateVisionEncoder(nn.Module):
         if q is not None:
             if self.robot is None:
                 raise JointInputError("this encoder was built without a robot model; pass ee_positions instead of q")
-            if q.dim() == 2:
-                q = q[:, None]
-            if q.dim() != 3 or q.shape[0] != B:
-                raise JointInputError(f"q must be (B={B}, Th, J={self.robot.num_joints}), got {tuple(q.shape)}")
+            q = self._joint_states(q, B)
+            gripper = self._gripper(gripper)
             with _full_precision(q):  # FK in float32/64 even under bf16 autocast (mm-level errors otherwise)
                 p = self.robot.proprio(q, gripper)  # (B, Th, A, 8)
+            self._warn_outside_limits(q)
             positions = p[..., :3]
         else:
             if ee_positions.dim() == 3:
@@ -482,21 +515,91 @@ class StateVisionEncoder(nn.Module):
                     )
                 p = None
             else:
+                if A == 1 and proprio.dim() == 3:
+                    proprio = proprio[:, :, None]  # (B, Th, 8) of one arm, as ee_positions (B, Th, 3)
                 if proprio.shape != (*positions.shape[:-1], PROPRIO_DIM):
                     raise JointInputError(
                         f"proprio must be {(*positions.shape[:-1], PROPRIO_DIM)}, got {tuple(proprio.shape)}"
                     )
+                if not bool(torch.isfinite(proprio).all()):
+                    raise JointInputError("proprio contains nan/inf")
                 p = proprio
         Th = positions.shape[1]
         if Th < To:
             raise JointInputError(f"the state history has {Th} frames but the images have {To}; need at least {To}")
         if not torch.isfinite(positions).all():
             raise JointInputError("end-effector positions contain nan/inf")
-        if valid is not None and valid.shape != (B, Th):
-            raise JointInputError(f"valid must be (B={B}, Th={Th}) bool, got {tuple(valid.shape)}")
+        if valid is not None:
+            self._check_valid(valid, B, Th)
         if p is not None:
             p = self.normalise_proprio(p)
         return positions, p
+
+    def _joint_states(self, q: Any, B: int) -> torch.Tensor:
+        """q (B, Th, J) or (B, J), a tensor, array or list -> (B, Th, J) in the robot's dtype
+        (converted once with a warning); warns once when values lie far outside the joint limits."""
+        assert self.robot is not None
+        if not isinstance(q, torch.Tensor):
+            try:
+                q = torch.as_tensor(q, dtype=self.robot.dtype, device=self.robot.device)
+            except (TypeError, ValueError, RuntimeError) as err:
+                raise JointInputError(f"q must be numeric joint states (B, Th, J), got {type(q).__name__}") from err
+        given = tuple(q.shape)
+        if q.dim() == 2:
+            q = q[:, None]
+        if q.dim() != 3 or q.shape[0] != B:
+            raise JointInputError(f"q must be (B={B}, Th, J={self.robot.num_joints}) or (B={B}, J), got {given}")
+        if q.is_floating_point() and q.dtype != self.robot.dtype:
+            self._warn_once(
+                f"q dtype {q.dtype}",
+                f"q is {q.dtype} but the encoder's robot model computes FK in {self.robot.dtype}; converting q "
+                f"(pass {self.robot.dtype} joint states; encoder.robot.to(dtype) sets the FK's precision)",
+                depth=3,
+            )
+            q = q.to(self.robot.dtype)
+        return q
+
+    def _warn_outside_limits(self, q: torch.Tensor) -> None:
+        """Warn once when valid joint states ``q`` lie outside the joint limits (degrees for radians?)."""
+        assert self.robot is not None
+        if "joint limits" in self._warned:
+            return
+        try:
+            self.robot.check_limits(q.detach(), what="q")
+        except JointInputError as err:
+            self._warn_once("joint limits", f"{err} (the FK is computed all the same)", depth=3)
+
+    def _gripper(self, gripper: Any) -> torch.Tensor | None:
+        """A gripper opening override (B, Th, A), checked: finite, and in [0, 1] with a warning otherwise."""
+        if gripper is None:
+            return None
+        g = torch.as_tensor(gripper)
+        if not bool(torch.isfinite(g).all()):
+            raise JointInputError("gripper contains nan/inf (expected the normalised opening, 0 closed .. 1 open)")
+        low, high = (float(g.min()), float(g.max())) if g.numel() else (0.0, 0.0)
+        if low < -0.05 or high > 1.05:
+            self._warn_once(
+                "gripper range",
+                f"gripper openings span [{low:.3g}, {high:.3g}]; expected the normalised opening in [0, 1] "
+                "(0 closed, 1 open), not percent or metres",
+                depth=3,
+            )
+        return g
+
+    @staticmethod
+    def _check_valid(valid: Any, B: int, Th: int) -> None:
+        """``valid`` (B, Th) bool: True on the real frames, which are each row's last ones (padding first)."""
+        if not isinstance(valid, torch.Tensor) or valid.dtype != torch.bool:
+            kind = valid.dtype if isinstance(valid, torch.Tensor) else type(valid).__name__
+            raise JointInputError(f"valid must be a bool tensor (B={B}, Th={Th}), got {kind} (use mask.bool())")
+        if valid.shape != (B, Th):
+            raise JointInputError(f"valid must be (B={B}, Th={Th}) bool, got {tuple(valid.shape)}")
+        if bool((valid[:, :-1] & ~valid[:, 1:]).any()):
+            row = int((valid[:, :-1] & ~valid[:, 1:]).any(1).nonzero()[0])
+            raise JointInputError(
+                f"valid row {row} is {valid[row].int().tolist()}: a row's valid frames must be its last ones "
+                "(padding at the start of the history, False before True)"
+            )
 
     def _intrinsics(self, intrinsics: torch.Tensor | None, B: int, camera: Camera | None) -> torch.Tensor | None:
         if intrinsics is None or not self.uses_camera:  # encoders without a camera ignore it, as the camera
@@ -508,6 +611,15 @@ class StateVisionEncoder(nn.Module):
             K = K.expand(B, 3, 3)
         if K.shape != (B, 3, 3) or not bool(torch.isfinite(K).all()):
             raise CameraError(f"intrinsics must be finite per-sample K of shape (B={B}, 3, 3), got {tuple(K.shape)}")
+        Kd = K.detach()
+        zeros = Kd[:, 1, 0].abs() + Kd[:, 2, :2].abs().sum(-1)
+        bad = (Kd[:, 0, 0] <= 0) | (Kd[:, 1, 1] <= 0) | (zeros > 0) | (Kd[:, 2, 2] != 1)
+        if bool(bad.any()):
+            b = int(bad.nonzero()[0])
+            raise CameraError(
+                f"intrinsics[{b}] = {Kd[b].tolist()} is not a camera matrix: expected [[fx, s, cx], [0, fy, cy], "
+                "[0, 0, 1]] with fx, fy > 0 (as a Camera's K)"
+            )
         return K
 
     def _extrinsic_motions(self, extrinsics: torch.Tensor | None, B: int, camera: Camera | None) -> torch.Tensor | None:
