@@ -91,6 +91,10 @@ def test_sampling_at_a_cell_centre_returns_that_cell(stride: int, camera: Camera
         for n in range(2):
             c, r = cells[b, n].long().tolist()
             assert torch.allclose(out[b, n], feature[b, :, r, c], atol=2e-6)
+    with pytest.raises(GeoPropError, match=r"feature must be \(B, C, H=\d+, W=\d+\) for this grid"):
+        sample_at_pixels(torch.randn(3, 16, grid.height + 1, grid.width), grid, grid.to_pixels(cells))
+    with pytest.raises(GeoPropError, match=r"uv_px must be \(B=3, N, 2\)"):
+        sample_at_pixels(feature, grid, grid.to_pixels(cells)[:2])
 
 
 @pytest.mark.parametrize(
@@ -390,6 +394,20 @@ def test_local_backbone_weights_are_loaded(tmp_path: Path, camera: Camera, robot
     torch.save(net.state_dict(), tmp_path / "r18.pth")
     adapter = GeoPropAdapter(robot, camera, settings=EncoderSettings(backbone_weights=tmp_path / "r18.pth"))
     assert torch.equal(adapter.backbone.stem[0].weight, net.conv1.weight)
+
+
+def test_weight_files_that_do_not_fit_are_refused_naming_the_file(
+    tmp_path: Path, camera: Camera, robot: RobotModel
+) -> None:
+    import torchvision
+
+    torch.save(torchvision.models.resnet18(weights=None).state_dict(), tmp_path / "r18.pth")
+    narrow = EncoderSettings(backbone_weights=tmp_path / "r18.pth", backbone_width=16)
+    with pytest.raises(GeoPropError, match=r"r18.pth does not fit this backbone .* needs backbone_width=64"):
+        GeoPropAdapter(robot, camera, settings=narrow)
+    torch.save(torchvision.models.resnet18(weights=None), tmp_path / "module.pth")  # a pickled module
+    with pytest.raises(GeoPropError, match=r"module.pth is not a state dict of tensors"):
+        GeoPropAdapter(robot, camera, settings=EncoderSettings(backbone_weights=tmp_path / "module.pth"))
 
 
 def test_adapter_accepts_spec_name_and_camera_file() -> None:

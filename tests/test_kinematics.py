@@ -282,6 +282,8 @@ def test_ee_behind_fixed_joints_only_has_its_constant_pose(shape: tuple[int, ...
     T_base[:3, 3] = torch.tensor([1.0, 2.0, 3.0])
     moved = model(torch.zeros(*shape, 0, dtype=torch.float64), T_world_base=T_base).matrix
     assert torch.allclose(moved, (T_base @ _sensor_pose()).expand(*shape, 1, 4, 4), atol=1e-15)
+    p = model.proprio(torch.zeros(*shape, 0, dtype=torch.float64))  # no gripper joint: opening 0
+    assert p.shape == (*shape, 1, 8) and torch.equal(p[..., 7], torch.zeros(*shape, 1, dtype=torch.float64))
 
 
 def test_fixed_only_ee_keeps_gradients_working(rng: torch.Generator) -> None:
