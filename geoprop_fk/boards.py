@@ -112,5 +112,8 @@ def parse_board(text: str, square_m: float | None = None) -> Board:
             f"board must be 'COLSxROWS' inner corners (e.g. 9x6) or a board YAML, got {text!r}"
         ) from err
     if square_m is None:
-        raise CalibrationError("a checkerboard given as COLSxROWS needs the square size in metres")
+        raise CalibrationError(
+            f"a checkerboard given as {text} needs the square size in metres, the edge of one square (--square 0.025 "
+            "on the command line, square_m=0.025 in Python)"
+        )
     return CheckerBoard(cols, rows, square_m)

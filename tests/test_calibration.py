@@ -288,9 +288,40 @@ def test_too_few_views_and_wrong_board(tmp_path: Path, intr_capture: Capture) ->
         parse_board("9x6")
 
 
-def test_unreadable_image_is_named(tmp_path: Path) -> None:
+def test_unreadable_images_are_skipped_by_name_and_hidden_copies_ignored(tmp_path: Path, intr_capture: Capture) -> None:
+    """A corrupt file is skipped with a warning naming it (the others calibrate); macOS's ``._``
+    copies are not images of the session; a folder of unreadable files says so."""
+    from geoprop_fk.calibration.detect import list_images, read_image
+
     (tmp_path / "broken.png").write_bytes(b"not a png")
     with pytest.raises(CalibrationError, match=r"cannot read image file .*broken\.png"):
+        read_image(tmp_path / "broken.png")
+    with pytest.raises(CalibrationError, match="none of the image files"), pytest.warns(UserWarning, match="broken"):
+        calibrate_intrinsics(tmp_path, BOARD)
+    for p in intr_capture.images[:6]:
+        shutil.copy(p, tmp_path / p.name)
+    (tmp_path / "._view_000.png").write_bytes(b"\x00\x05\x16\x07")  # an AppleDouble file
+    with pytest.warns(UserWarning, match=r"skipping 1 file\(s\) that cannot be read as images .*'broken.png'"):
+        result = calibrate_intrinsics(tmp_path, BOARD)
+    assert len(result.used) == 6 and result.skipped == ["broken.png"]
+    assert "._view_000.png" not in [p.name for p in list_images(tmp_path)]
+
+
+def test_images_are_listed_with_their_numbers_in_order(tmp_path: Path) -> None:
+    """Hand-eye pairs images with joint rows in this order: img_2 before img_10."""
+    from geoprop_fk.calibration.detect import list_images
+
+    for name in ("img_10.png", "img_2.png", "img_1.jpg", "img_0.PNG", "notes.txt"):
+        (tmp_path / name).write_bytes(b"")
+    assert [p.name for p in list_images(tmp_path)] == ["img_0.PNG", "img_1.jpg", "img_2.png", "img_10.png"]
+
+
+def test_mixed_image_sizes_name_the_files_of_each_size(tmp_path: Path) -> None:
+    import cv2
+
+    for name, shape in (("a.png", (480, 640)), ("b.png", (480, 640)), ("c.png", (240, 320))):
+        cv2.imwrite(str(tmp_path / name), np.zeros(shape, np.uint8))
+    with pytest.raises(CalibrationError, match=r"320x240: 1 image\(s\), e.g. \['c.png'\]; 640x480: 2 image\(s\)"):
         calibrate_intrinsics(tmp_path, BOARD)
 
 

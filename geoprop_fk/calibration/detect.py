@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import re
 import warnings
 from pathlib import Path
 
@@ -36,11 +37,20 @@ def read_image(path: str | Path) -> np.ndarray:
     return img
 
 
+def natural_key(path: Path) -> list[int | str]:
+    """Sort key of a file name with its numbers compared as numbers (``img_2`` before ``img_10``)."""
+    return [int(part) if part.isdigit() else part for part in re.split(r"(\d+)", path.name)]
+
+
 def list_images(folder: str | Path) -> list[Path]:
+    """The image files of ``folder`` (by suffix, :data:`IMAGE_SUFFIXES`) in natural name order
+    (numbers compared as numbers: the order hand-eye pairs them with the joint rows). Hidden
+    files (``.name``, e.g. macOS's ``._view_000.png`` copies) are left out."""
     folder = Path(folder)
     if not folder.is_dir():
         raise CalibrationError(f"image folder not found: {folder}")
-    return sorted(p for p in folder.iterdir() if p.suffix.lower() in IMAGE_SUFFIXES)
+    images = [p for p in folder.iterdir() if p.suffix.lower() in IMAGE_SUFFIXES and not p.name.startswith(".")]
+    return sorted(images, key=natural_key)
 
 
 def smallest_corner_spacing_px(

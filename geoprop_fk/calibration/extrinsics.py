@@ -37,8 +37,9 @@ HOPELESS_RESIDUAL_DEG = 5.0
 #: OpenCV's closed-form hand-eye solvers (cv2.CALIB_HAND_EYE_<NAME>).
 HAND_EYE_METHODS = ("tsai", "park", "horaud", "daniilidis")
 HINT = (
-    "check the joint order (joint_names in the joints file must name the values in each row) and the intrinsics "
-    "(a camera file calibrated for this camera at this image size)"
+    "check the joint order (joint_names in the joints file must name the values in each row), that each image pairs "
+    "with its joint row (images in name order, numbers compared as numbers), the board's square size, and the "
+    "intrinsics (a camera file calibrated for this camera at this image size)"
 )
 
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import warnings
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -12,10 +13,18 @@ from ..boards import Board, CheckerBoard
 from ..camera import Camera
 from ..camera.transforms import make_T
 from ..exceptions import CalibrationError
-from .detect import detect_corners_with_notes, detect_in_files, list_images, read_image
+from .detect import IMAGE_SUFFIXES, detect_corners_with_notes, detect_in_files, list_images, read_image
 
 Detections = dict[str, tuple[np.ndarray, np.ndarray]]  # view name -> (corners (N, 2), ids (N,))
 COVERAGE_GRID = (8, 6)
+#: OpenCV's distortion coefficients in order (4, 5, 8, 12 or 14 of them).
+DISTORTION_NAMES = ("k1", "k2", "p1", "p2", "k3", "k4", "k5", "k6", "s1", "s2", "s3", "s4", "tx", "ty")
+#: Rules of thumb of :meth:`IntrinsicsResult.checks` (OpenCV's and common calibration guides'
+#: advice; the project's rendered sessions of 20 views pass all of them).
+GOOD_VIEWS = 10
+GOOD_COVERAGE = 0.5
+GOOD_FOCAL_SIGMA = 0.005  # fraction of the focal length
+GOOD_CENTRE_SIGMA_PX = 3.0
 
 
 @dataclass
@@ -36,15 +45,44 @@ class IntrinsicsResult:
     def report(self) -> str:
         c = self.camera
         worst = sorted(self.per_view_px.items(), key=lambda kv: -kv[1])[:3]
+        dist = c.dist.numpy() if c.dist is not None else None
+        names = DISTORTION_NAMES[: len(dist)] if dist is not None else ()
         lines = [
             f"views used {len(self.used)}, rejected {len(self.rejected)} {self.rejected}, no board {len(self.skipped)} {self.skipped}",
             f"RMS reprojection error {self.rms_px:.3f} px; worst views {[(k, round(v, 3)) for k, v in worst]}",
-            f"fx = {c.fx:.2f} +- {self.std['fx']:.2f}, fy = {c.fy:.2f} +- {self.std['fy']:.2f} px",
+            f"fx = {c.fx:.2f} +- {self.std['fx']:.2f}, fy = {c.fy:.2f} +- {self.std['fy']:.2f} px (+- 1 sigma)",
             f"cx = {c.cx:.2f} +- {self.std['cx']:.2f}, cy = {c.cy:.2f} +- {self.std['cy']:.2f} px",
-            f"distortion {np.round(c.dist.numpy(), 5).tolist() if c.dist is not None else 'none'}",
+            "distortion "
+            + (", ".join(f"{n} {v:.5g}" for n, v in zip(names, dist, strict=True)) if dist is not None else "none"),
             f"image coverage by corners {100 * self.coverage:.0f}% of an {COVERAGE_GRID[0]}x{COVERAGE_GRID[1]} grid",
         ]
+        lines += [f"check: {note}" for note in self.checks()]
         return "\n".join(lines)
+
+    def checks(self) -> list[str]:
+        """Rules of thumb a calibration should pass; each one missed is a sentence saying why it
+        matters and what to do (empty when all pass). The RMS error alone says how well the
+        views fit, not how well the camera is known."""
+        c, notes = self.camera, []
+        if len(self.used) < GOOD_VIEWS:
+            notes.append(
+                f"only {len(self.used)} views: a low RMS over few views means little (the fit has as many unknowns "
+                f"to bend); take {GOOD_VIEWS} or more, tilted and spread over the image"
+            )
+        if self.coverage < GOOD_COVERAGE:
+            notes.append(
+                f"the corners cover {100 * self.coverage:.0f}% of the image: distortion is then extrapolated at the "
+                "edges; add views with the board near the image's edges and corners"
+            )
+        focal = max(self.std["fx"] / c.fx, self.std["fy"] / c.fy)
+        centre = max(self.std["cx"], self.std["cy"])
+        if focal > GOOD_FOCAL_SIGMA or centre > GOOD_CENTRE_SIGMA_PX:
+            notes.append(
+                f"the focal length (+- {100 * focal:.2f}%) or principal point (+- {centre:.1f} px) is uncertain (rules "
+                f"of thumb: under {100 * GOOD_FOCAL_SIGMA:.1f}% and {GOOD_CENTRE_SIGMA_PX:g} px); add views with the "
+                "board tilted 20-45 deg towards the camera, at several distances"
+            )
+        return notes
 
 
 def coverage(points: list[np.ndarray], width: int, height: int) -> float:
@@ -57,20 +95,35 @@ def coverage(points: list[np.ndarray], width: int, height: int) -> float:
     return float(hit.mean())
 
 
-def _wrong_board_hint(gray: np.ndarray, board: Board) -> str:
-    """A hint when a checkerboard of another size is in the image (squares vs inner corners)."""
+def _wrong_board_hint(grays: Sequence[np.ndarray], board: Board) -> str:
+    """A hint when a checkerboard of a neighbouring size is in one of the images (squares counted
+    instead of inner corners, or one row or column off); a plain hint for a checkerboard otherwise."""
     if not isinstance(board, CheckerBoard):
         return ""
-    for cols, rows in [(board.cols - 1, board.rows - 1), (board.cols + 1, board.rows + 1)]:
-        if (
-            cols >= 2
-            and rows >= 2
-            and cols != rows
-            and detect_corners_with_notes(gray, CheckerBoard(cols, rows, board.square_m), "")[0]
-            is not None  # a probe: no warnings
-        ):
-            return f"; the images show a {cols}x{rows} inner-corner board, not {board.cols}x{board.rows} (count inner corners, not squares)"
-    return ""
+    sizes = [
+        (board.cols + dc, board.rows + dr)
+        for dc, dr in ((-1, -1), (1, 1), (-1, 0), (0, -1), (1, 0), (0, 1))
+        if board.cols + dc >= 2 and board.rows + dr >= 2 and board.cols + dc != board.rows + dr
+    ]
+    for gray in grays:
+        for cols, rows in sizes:
+            if detect_corners_with_notes(gray, CheckerBoard(cols, rows, board.square_m), "")[0] is not None:
+                return f"; the images show a {cols}x{rows} inner-corner board, not {board.cols}x{board.rows} (count inner corners, not squares)"
+    return (
+        "; a checkerboard is found only when all its inner corners are in view and unoccluded (a ChArUco board, "
+        "--board calib/boards/<file>.yaml, works with part of it in view)"
+    )
+
+
+def supported_distortion(dist: np.ndarray) -> np.ndarray:
+    """OpenCV's coefficients without trailing zeros beyond the first count a Camera keeps
+    (5, 8 or 12): ``calibrateCameraExtended`` returns 14 for the rational model, the thin-prism
+    and tilt terms zero unless asked for."""
+    coeffs = np.asarray(dist, dtype=np.float64).reshape(-1)
+    for n in (5, 8, 12):
+        if len(coeffs) >= n and not np.any(coeffs[n:]):
+            return coeffs[:n]
+    return coeffs
 
 
 def calibrate_intrinsics_from_detections(
@@ -119,7 +172,7 @@ def calibrate_intrinsics_from_detections(
         per_view = per_view.reshape(-1)
     std = std_int.reshape(-1)
     extrinsics = {k: make_T(cv2.Rodrigues(rv)[0], tv.reshape(-1)) for k, rv, tv in zip(used, rvecs, tvecs, strict=True)}
-    camera = Camera(K, None, width, height, dist=dist.reshape(-1), name=name)
+    camera = Camera(K, None, width, height, dist=supported_distortion(dist), name=name)
     return IntrinsicsResult(
         camera=camera,
         rms_px=float(rms),
@@ -142,23 +195,52 @@ def calibrate_intrinsics(
     rational: bool = False,
     name: str = "camera",
     tangential: bool = False,
+    progress: bool = True,
 ) -> IntrinsicsResult:
-    """Intrinsics from a folder (or list) of board images.
+    """Intrinsics from a folder (or list) of board images. Files that cannot be read are skipped
+    with a warning naming them (and listed with the views without a board).
 
     Raises:
-        CalibrationError: unreadable images, mixed image sizes, too few views with the board (with
-            a hint when the board spec does not match the images).
+        CalibrationError: no images, mixed image sizes (with the files of each size), too few
+            views with the board (with a hint when the board spec does not match the images).
     """
     paths = list_images(images) if isinstance(images, (str, Path)) else [Path(p) for p in images]
     if not paths:
-        raise CalibrationError(f"no images found in {images}")
-    sizes = {read_image(p).shape[::-1] for p in paths}
+        others = sorted(p.name for p in Path(images).iterdir())[:5] if isinstance(images, (str, Path)) else []
+        raise CalibrationError(
+            f"no images found in {images} (image files end in {', '.join(IMAGE_SUFFIXES)})"
+            + (f"; it holds {others}" if others else "")
+        )
+    sizes: dict[tuple[int, int], list[str]] = {}
+    unreadable = []
+    for path in paths:
+        try:
+            height, width = read_image(path).shape[:2]
+        except CalibrationError:
+            unreadable.append(path)
+            continue
+        sizes.setdefault((width, height), []).append(path.name)
+    if unreadable:
+        warnings.warn(
+            f"skipping {len(unreadable)} file(s) that cannot be read as images (corrupt or not images): "
+            f"{[p.name for p in unreadable[:5]]}",
+            stacklevel=2,
+        )
+        paths = [p for p in paths if p not in unreadable]
+    if not paths:
+        raise CalibrationError(f"none of the image files in {images} can be read")
     if len(sizes) != 1:
-        raise CalibrationError(f"all images must have one size, found {sorted(sizes)}")
-    found = detect_in_files(paths, board)
-    skipped = [p.name for p in paths if p not in found]
+        listing = "; ".join(
+            f"{w}x{h}: {len(names)} image(s), e.g. {names[:3]}" for (w, h), names in sorted(sizes.items())
+        )
+        raise CalibrationError(
+            f"all images of a calibration must have one size (one camera, one resolution): {listing}"
+        )
+    found = detect_in_files(paths, board, progress=progress)
+    skipped = [p.name for p in paths if p not in found] + [p.name for p in unreadable]
     if len(found) < min_views:
-        hint = _wrong_board_hint(read_image(paths[0]), board) if len(found) < len(paths) / 2 else ""
+        missed = [p for p in paths if p not in found][:3]
+        hint = _wrong_board_hint([read_image(p) for p in missed], board) if len(found) < len(paths) / 2 else ""
         raise CalibrationError(
             f"found the board in {len(found)} of {len(paths)} images; calibration needs at least {min_views}{hint}"
         )
