@@ -385,8 +385,24 @@ def attach_negative_lists(argv: list[str]) -> list[str]:
     return out
 
 
+def _one_line_warning(message: Warning | str, category: type[Warning], *_: object, **__: object) -> str:
+    """A warning as the command line prints it: ``warning: <message>``, without the source line."""
+    return f"warning: {message}\n"
+
+
 def main(argv: Sequence[str] | None = None) -> int:
-    argv = list(sys.argv[1:] if argv is None else argv)
+    """Run one command; warnings print as ``warning: <message>`` lines while it runs."""
+    import warnings
+
+    formatwarning = warnings.formatwarning
+    warnings.formatwarning = _one_line_warning  # type: ignore[assignment]
+    try:
+        return _run(list(sys.argv[1:] if argv is None else argv))
+    finally:
+        warnings.formatwarning = formatwarning
+
+
+def _run(argv: list[str]) -> int:
     if argv and argv[0] in PASSTHROUGH_COMMANDS:
         try:
             return int(importlib.import_module(PASSTHROUGH_COMMANDS[argv[0]]).run(argv[1:]))

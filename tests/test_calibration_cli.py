@@ -14,6 +14,7 @@ import pytest
 from geoprop_fk.cli import build_parser, main
 
 COMMANDS = ["intrinsics", "handeye", "board-pose", "render"]
+BOARD_FILE = Path(__file__).resolve().parent.parent / "calib" / "boards" / "checker_9x6_25mm.yaml"
 
 
 def _calibrate_parsers() -> dict[str, argparse.ArgumentParser]:
@@ -147,6 +148,50 @@ def test_bad_options_give_one_line_before_any_work(tmp_path: Path, capsys: pytes
             "--image .*file not found",
         ),
         (["render", "--out", str(joints)], "is a file"),
+        (
+            ["intrinsics", "--images", str(joints), *board, "--out", str(tmp_path / "c.json")],
+            "is a file; give the folder",
+        ),
+        (
+            [
+                "intrinsics",
+                "--images",
+                str(images),
+                "--board",
+                "9x6",
+                "--square",
+                "25",
+                "--out",
+                str(tmp_path / "c.json"),
+            ],
+            r"--square 25.0 m is over 0.5 m: the square size is in metres \(a 25 mm square is --square 0.025\)",
+        ),
+        (
+            ["intrinsics", "--images", str(images), "--board", str(BOARD_FILE), "--square", "0.03", "--out", "c.json"],
+            "--square 0.03 goes with a COLSxROWS board",
+        ),
+        (["intrinsics", "--images", str(images), *board, "--out", str(intr)], r"intr.json exists .* --overwrite"),
+        (["intrinsics", "--images", str(images), *board, "--out", str(joints / "c.json")], r"joints.json is a file"),
+        (
+            ["intrinsics", "--images", str(images), *board, "--out", str(tmp_path / "c.json"), "--png", "corners"],
+            "--png corners: give a .png file path",
+        ),
+        (
+            [
+                "handeye",
+                "--eye-in-hand",
+                "--images",
+                str(images),
+                "--joints",
+                str(joints),
+                "--intrinsics",
+                str(intr),
+                *board,
+                "--out",
+                str(tmp_path / "c.yaml"),
+            ],
+            "only JSON camera files carry a mount",
+        ),
         (["render", "--out", str(tmp_path / "r"), "--views", "0"], "--views must be at least 1"),
         (["render", "--out", str(tmp_path / "r"), "--fovy", "200"], "--fovy must be a field of view"),
         (
@@ -181,3 +226,36 @@ def test_render_shows_progress(tmp_path: Path, capsys: pytest.CaptureFixture, ki
         )
         wide = json.loads((tmp_path / "wide" / "truth.json").read_text())["camera"]
         assert wide["K"][1][1] < 0.8 * truth["camera"]["K"][1][1]  # a shorter focal length
+
+
+def test_a_rendered_session_or_camera_file_is_not_replaced_unasked(
+    tmp_path: Path, capsys: pytest.CaptureFixture
+) -> None:
+    """render refuses a folder holding a session (its views would be calibrated with the new ones)
+    and --overwrite replaces exactly its files; intrinsics refuses an existing camera file, and
+    --rational writes the 8 coefficients a Camera keeps; a camera file of another image size is
+    refused before hand-eye or board-pose work."""
+    from geoprop_fk.camera import Camera
+
+    out = tmp_path / "intr"
+    render = ["calibrate", "render", "--out", str(out), "--views", "8", "--quiet"]
+    assert main(render) == 0
+    capsys.readouterr()
+    assert main([*render[:-2], "2", "--quiet"]) == 2
+    assert "already holds a rendered session (9 files" in capsys.readouterr().err
+    (out / "notes.txt").write_text("mine")
+    assert main([*render, "--overwrite"]) == 0
+    assert len(list(out.glob("view_*.png"))) == 8 and (out / "notes.txt").exists()
+    camera = tmp_path / "cam.json"
+    args = ["calibrate", "intrinsics", "--images", str(out), "--board", "9x6", "--square", "0.025", "--quiet"]
+    assert main([*args, "--out", str(camera), "--rational"]) == 0
+    printed = capsys.readouterr().out
+    assert Camera.from_file(camera).dist.shape == (8,) and "distortion k1 " in printed and "k6 " in printed
+    assert "check: only 8 views" in printed  # fewer than the rule of thumb's 10
+    assert main([*args, "--out", str(camera)]) == 2 and "exists" in capsys.readouterr().err
+    small = Camera.from_file(camera).resized(320, 240).save(tmp_path / "small.json")
+    pose = tmp_path / "pose.json"
+    pose.write_text(json.dumps({"T_world_board": [[1, 0, 0, 0], [0, 1, 0, 0], [0, 0, 1, 0], [0, 0, 0, 1]]}))
+    bp = ["calibrate", "board-pose", "--image", str(out / "view_000.png"), "--board-pose", str(pose)]
+    assert main([*bp, "--intrinsics", str(small), "--board", "9x6", "--square", "0.025", "--out", "x.json"]) == 2
+    assert "is a camera for 320x240 images but view_000.png is 640x480" in capsys.readouterr().err

@@ -190,7 +190,9 @@ def test_cli_handeye_with_a_ros_intrinsics_file_and_arm_joints_only(
     assert "LM iteration" in printed.out and "detect corners" in printed.err  # progress
     mm, deg = pose_errors(Camera.from_file(out), he_capture.camera)
     assert mm < 2.0 and deg < 0.1
-    assert main([*argv, "--intrinsics", str(ros), *ARGS_BOARD, "--out", str(out), "--no-refine", "--quiet"]) == 0
+    again = [*argv, "--intrinsics", str(ros), *ARGS_BOARD, "--out", str(out), "--no-refine", "--quiet"]
+    assert main(again) == 2 and "exists" in capsys.readouterr().err  # a camera file is not replaced unasked
+    assert main([*again, "--overwrite"]) == 0
     printed = capsys.readouterr().out
     assert "nan" not in printed and "not refined" in printed and "LM iteration" not in printed
 

@@ -13,6 +13,8 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
+import warnings
 from pathlib import Path
 from typing import Any
 
@@ -41,6 +43,9 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         )
         p.add_argument("--square", type=float, default=None, help="square size in metres (with COLSxROWS)")
 
+    def overwrite_arg(p: argparse.ArgumentParser, what: str = "an existing --out camera file") -> None:
+        p.add_argument("--overwrite", action="store_true", help=f"replace {what} (refused otherwise)")
+
     def command(name: str, text: str) -> argparse.ArgumentParser:
         return csub.add_parser(name, help=text, formatter_class=DefaultsFormatter)
 
@@ -49,10 +54,17 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     board_args(intr)
     intr.add_argument("--out", required=True, help="camera file to write (e.g. calib/my_camera.json)")
     intr.add_argument("--min-views", type=int, default=5, help="fewest views with the board")
-    intr.add_argument("--reject-px", type=float, default=1.0, help="drop views with a larger RMS error (px)")
+    intr.add_argument(
+        "--reject-px",
+        type=float,
+        default=1.0,
+        help="drop views whose RMS error exceeds max(this, 3 x the median view's) px, then calibrate again",
+    )
     intr.add_argument("--rational", action="store_true", help="rational distortion model (8 coefficients)")
     intr.add_argument("--tangential", action="store_true", help="also estimate tangential distortion p1, p2")
     intr.add_argument("--png", default=None, help="write detected/reprojected corners of the worst view")
+    overwrite_arg(intr)
+    intr.add_argument("--quiet", action="store_true", help="no progress bar")
     intr.set_defaults(func=_intrinsics)
 
     he = command(
@@ -60,7 +72,12 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         "hand-eye extrinsics: eye-to-hand (board on the gripper, camera fixed) or --eye-in-hand (camera on the "
         "gripper, board fixed)",
     )
-    he.add_argument("--images", required=True, help="folder of board images (sorted by name)")
+    he.add_argument(
+        "--images",
+        required=True,
+        help="folder of board images, paired with the rows of --joints in name order (numbers in names compare "
+        "as numbers: img_2 before img_10)",
+    )
     he.add_argument(
         "--joints",
         required=True,
@@ -91,6 +108,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         "is mounted on the robot's EE link (its extrinsics follow FK)",
     )
     he.add_argument("--png", default=None, help="write detected vs FK-reprojected corners of one view")
+    overwrite_arg(he, "an existing --out camera file other than --intrinsics")
     he.add_argument("--quiet", action="store_true", help="no progress output")
     he.set_defaults(func=_handeye)
 
@@ -102,6 +120,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     bp.add_argument("--board-pose", required=True, help="JSON with T_world_board (4x4)")
     board_args(bp)
     bp.add_argument("--out", required=True, help="camera file to write")
+    overwrite_arg(bp, "an existing --out camera file other than --intrinsics")
     bp.set_defaults(func=_board_pose)
 
     pm = command("print-marker", "the PNG to print of a robot spec's ArUco marker (tabletop.marker), to scale")
@@ -155,6 +174,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         help="markerless: a keypoint detector folder (train-keypoints) instead of the marker",
     )
     tr.add_argument("--quiet", action="store_true", help="no progress bar")
+    overwrite_arg(tr, "an existing --camera-out camera file")
     tr.set_defaults(func=_track)
 
     ren = command("render", "render a capture session in the simulator (with ground truth)")
@@ -175,12 +195,15 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     ren.add_argument("--views", type=int, default=20, help="number of views")
     ren.add_argument("--seed", type=int, default=0, help="random seed of the board poses")
     ren.add_argument("--quiet", action="store_true", help="no progress bar")
+    overwrite_arg(ren, "the rendered session already in --out (its views, joints.json and truth.json)")
     ren.set_defaults(func=_render)
 
 
 # ---------------------------------------------------------------- validation (before any work)
 def _folder(path: str, option: str) -> Path:
     folder = Path(path).expanduser()
+    if folder.is_file():
+        raise CalibrationError(f"{option} {path} is a file; give the folder that holds the images")
     if not folder.is_dir():
         raise CalibrationError(f"{option} {path}: folder not found")
     return folder
@@ -198,26 +221,84 @@ def _positive(value: float, option: str) -> None:
         raise CalibrationError(f"{option} must be positive, got {value}")
 
 
+#: A square edge above this (m) is taken for millimetres or centimetres typed as metres.
+LARGEST_SQUARE_M = 0.5
+
+
 def _board(args: argparse.Namespace) -> Any:
     from ..boards import parse_board
 
+    if args.square is not None:
+        if Path(args.board).suffix in (".yaml", ".yml"):
+            raise CalibrationError(
+                f"--square {args.square} goes with a COLSxROWS board; the board file {args.board} sets its own square_m"
+            )
+        if args.square > LARGEST_SQUARE_M:
+            raise CalibrationError(
+                f"--square {args.square} m is over {LARGEST_SQUARE_M} m: the square size is in metres "
+                f"(a 25 mm square is --square 0.025)"
+            )
     return parse_board(args.board, args.square)
 
 
-def _out(path: str, option: str = "--out") -> Path:
+def _writable(path: Path, option: str) -> None:
+    """Refuse, before any work, an output path whose folder cannot be made or written."""
+    ancestor = path.parent
+    while not ancestor.exists() and ancestor != ancestor.parent:
+        ancestor = ancestor.parent
+    if not ancestor.is_dir():
+        raise CalibrationError(f"{option} {path}: {ancestor} is a file, so the folder {path.parent} cannot be made")
+    if not os.access(ancestor, os.W_OK | os.X_OK):
+        raise CalibrationError(f"{option} {path}: the folder {ancestor} is not writable")
+
+
+def _out(path: str, option: str = "--out", overwrite: bool = False, may_replace: Path | None = None) -> Path:
+    """A camera file to write: a .json/.yaml path whose folder can be written; an existing file is
+    refused unless ``overwrite`` or it is ``may_replace`` (the file the command reads, updated)."""
     out = Path(path).expanduser()
     if out.is_dir():
         raise CalibrationError(f"{option} {path} is a folder; give a camera file path (e.g. calib/my_camera.json)")
     if out.suffix not in (".json", ".yaml", ".yml"):
         raise CalibrationError(f"{option} {path}: camera files end in .json, .yaml or .yml")
+    _writable(out, option)
+    replacing = may_replace is not None and out.exists() and out.resolve() == may_replace.resolve()
+    if out.exists() and not overwrite and not replacing:
+        raise CalibrationError(
+            f"{option} {path} exists (a camera file holds a calibration); give --overwrite to replace it, or another path"
+        )
     return out
+
+
+def _png(path: str | None, option: str = "--png") -> Path | None:
+    if path is None:
+        return None
+    png = Path(path).expanduser()
+    if png.suffix.lower() != ".png" or png.is_dir():
+        raise CalibrationError(f"{option} {path}: give a .png file path")
+    _writable(png, option)
+    return png
+
+
+def _same_size(images: list[Path], camera: Any, option: str) -> None:
+    """Refuse a camera file made for another image size than the images' (first image read)."""
+    from .detect import read_image
+
+    if not images:
+        return
+    height, width = read_image(images[0]).shape[:2]
+    if (camera.width, camera.height) != (width, height):
+        raise CalibrationError(
+            f"{option} is a camera for {camera.width}x{camera.height} images but {images[0].name} is {width}x{height}; "
+            "calibrate the intrinsics at the images' resolution (or rescale K with camera.resized)"
+        )
 
 
 # ---------------------------------------------------------------- commands
 def _intrinsics(args: argparse.Namespace) -> int:
     folder = _folder(args.images, "--images")
     board = _board(args)
-    out = _out(args.out)
+    out = _out(args.out, overwrite=args.overwrite)
+    png = _png(args.png)
     _positive(args.min_views, "--min-views")
     _positive(args.reject_px, "--reject-px")
 
@@ -226,7 +307,14 @@ def _intrinsics(args: argparse.Namespace) -> int:
     from .report_png import save_corner_png
 
     result = calibrate_intrinsics(
-        folder, board, args.min_views, args.reject_px, args.rational, name=out.stem, tangential=args.tangential
+        folder,
+        board,
+        args.min_views,
+        args.reject_px,
+        args.rational,
+        name=out.stem,
+        tangential=args.tangential,
+        progress=not args.quiet,
     )
     print(result.report())
     path = result.camera.save(out)
@@ -235,9 +323,9 @@ def _intrinsics(args: argparse.Namespace) -> int:
         worst = max(result.per_view_px, key=result.per_view_px.get)
         corners, ids = result.detections[worst]  # the worst view is one of the used ones
         reproj, _, _ = result.camera.with_extrinsics(result.extrinsics[worst]).project(board.object_points()[ids])
-        label = f"{worst}: {result.per_view_px[worst]:.3f} px RMS"
-        save_corner_png(args.png, read_image(folder / worst), corners, reproj, label)
-        print(f"wrote {args.png}")
+        label = f"{worst}: {result.per_view_px[worst]:.3f} px RMS (green: detected, red: reprojected)"
+        save_corner_png(png, read_image(folder / worst), corners, reproj, label)
+        print(f"wrote {png}")
     return 0
 
 
@@ -276,7 +364,13 @@ def _handeye(args: argparse.Namespace) -> int:
     intrinsics_file = _file(args.intrinsics, "--intrinsics") if args.intrinsics else None
     intrinsics_folder = _folder(args.intrinsics_images, "--intrinsics-images") if args.intrinsics_images else None
     board = _board(args)
-    out = _out(args.out)
+    out = _out(args.out, overwrite=args.overwrite, may_replace=intrinsics_file)
+    png = _png(args.png)
+    if args.eye_in_hand and out.suffix != ".json":
+        raise CalibrationError(
+            f"--out {args.out}: an --eye-in-hand camera is mounted on the EE link, and only JSON camera files carry a "
+            "mount; give a .json path"
+        )
     if args.no_refine and (args.refine_intrinsics or intrinsics_folder):
         raise CalibrationError("--no-refine cannot be combined with --refine-intrinsics or --intrinsics-images")
 
@@ -297,31 +391,32 @@ def _handeye(args: argparse.Namespace) -> int:
     session = None
     if intrinsics_file is not None:
         camera = Camera.from_file(intrinsics_file).intrinsics_only()
+        _same_size(images, camera, f"--intrinsics {args.intrinsics}")
     else:
         say(f"intrinsics from {intrinsics_folder} ...")
         session = calibrate_intrinsics(intrinsics_folder, board, name=out.stem)
         say(session.report())
         camera = session.camera
     say(f"hand-eye from {len(images)} images in {folder} ...")
-    result = calibrate_hand_eye(
-        camera,
-        robot,
-        images,
-        q,
-        board,
-        progress=not args.quiet,
-        refine=not args.no_refine,
-        refine_intrinsics=args.refine_intrinsics,
-        intrinsics_session=session,
-        verbose=not args.quiet,
-        eye_in_hand=args.eye_in_hand,
-    )
+    with warnings.catch_warnings():
+        warnings.filterwarnings("ignore", message="the hand-eye reprojection RMS")  # the report prints it
+        result = calibrate_hand_eye(
+            camera,
+            robot,
+            images,
+            q,
+            board,
+            progress=not args.quiet,
+            refine=not args.no_refine,
+            refine_intrinsics=args.refine_intrinsics,
+            intrinsics_session=session,
+            verbose=not args.quiet,
+            eye_in_hand=args.eye_in_hand,
+        )
     print(result.report())
     path = result.camera.save(out)
     print(f"wrote {path}")
-    if args.png:
-        import warnings
-
+    if png is not None:
         with warnings.catch_warnings():  # its dropped corners were warned about during the calibration
             warnings.simplefilter("ignore")
             found = detect_corners(read_image(images[0]), board)
@@ -333,13 +428,13 @@ def _handeye(args: argparse.Namespace) -> int:
             pts = (T_world @ np.c_[board.object_points(), np.ones(board.n_corners)].T).T[:, :3]
             reproj, _, _ = seen_by.project(pts[found[1]])
             save_corner_png(
-                args.png,
+                png,
                 read_image(images[0]),
                 found[0],
                 reproj,
                 f"{images[0].name}: FK-predicted (red) vs detected (green)",
             )
-            print(f"wrote {args.png}")
+            print(f"wrote {png}")
     return 0
 
 
@@ -348,7 +443,7 @@ def _board_pose(args: argparse.Namespace) -> int:
     intrinsics = _file(args.intrinsics, "--intrinsics")
     pose_file = _file(args.board_pose, "--board-pose")
     board = _board(args)
-    out = _out(args.out)
+    out = _out(args.out, overwrite=args.overwrite, may_replace=intrinsics)
 
     import numpy as np
 
@@ -362,6 +457,7 @@ def _board_pose(args: argparse.Namespace) -> int:
     if T.shape != (4, 4):
         raise CalibrationError(f"{args.board_pose}: T_world_board must be 4x4, got shape {T.shape}")
     camera = Camera.from_file(intrinsics).intrinsics_only()
+    _same_size([image], camera, f"--intrinsics {args.intrinsics}")
     calibrated, rms = extrinsics_from_board_pose(camera, image, board, T)
     print(
         f"PnP RMS reprojection error {rms:.3f} px; camera position {np.round(calibrated.position_world.numpy(), 4).tolist()} m"
@@ -450,7 +546,7 @@ def _track(args: argparse.Namespace) -> int:
     plot = Path(args.plot) if args.plot else None
     if plot is not None and plot.suffix.lower() != ".png":
         raise CalibrationError(f"--plot {args.plot}: give a .png path")
-    camera_out = _out(args.camera_out, "--camera-out") if args.camera_out else None
+    camera_out = _out(args.camera_out, "--camera-out", overwrite=args.overwrite) if args.camera_out else None
     from .track_dataset import track_dataset
 
     track = track_dataset(dataset, args.camera, args.robot, progress=not args.quiet, keypoints=args.keypoints)
@@ -463,12 +559,42 @@ def _track(args: argparse.Namespace) -> int:
     return 0
 
 
+#: What ``calibrate render`` writes into its folder (an --overwrite removes these only).
+RENDERED_FILES = ("view_*.png", "joints.json", "truth.json")
+
+
+def _clear_rendered_session(folder: Path, overwrite: bool) -> None:
+    """Refuse a folder that already holds images or a rendered session: calibrating it would mix
+    the old views with the new ones. ``overwrite`` removes a rendered session's files first (and
+    nothing else)."""
+    from .detect import list_images
+
+    if not folder.is_dir():
+        return
+    rendered = sorted({p for pattern in RENDERED_FILES for p in folder.glob(pattern)})
+    if rendered and not overwrite:
+        raise CalibrationError(
+            f"--out {folder} already holds a rendered session ({len(rendered)} files, e.g. {rendered[0].name}); the "
+            "old views would be calibrated with the new ones: give --overwrite to replace it, or another folder"
+        )
+    for path in rendered:
+        path.unlink()
+    others = list_images(folder)
+    if others:
+        raise CalibrationError(
+            f"--out {folder} holds {len(others)} other image(s) (e.g. {others[0].name}) that would be calibrated with "
+            "the rendered views; give an empty folder"
+        )
+
+
 def _render(args: argparse.Namespace) -> int:
     if args.views < 1:
         raise CalibrationError(f"--views must be at least 1, got {args.views}")
     out = Path(args.out).expanduser()
     if out.exists() and not out.is_dir():
         raise CalibrationError(f"--out {args.out} is a file; give a folder for the rendered session")
+    _writable(out / "truth.json", "--out")
+    _clear_rendered_session(out, args.overwrite)
 
     from ..sim.calib_views import CALIB_CAMERA, render_capture
     from ..sim.scene import CameraSpec
