@@ -117,12 +117,25 @@ def load_average() -> list[float]:
         return []
 
 
-def settings_diff(saved: Any, current: Any, prefix: str = "") -> list[str]:
-    """Dotted keys whose values differ, with both values."""
+def _absent_means() -> dict[str, Any]:
+    """Dotted setting keys that files written before the key existed lack, with the value that
+    reproduces what those runs did (the policy config's fields added since, e.g.
+    ``policy.separate_backbones``: False)."""
+    from geoprop_fk.policy.config import ADDED_WITH_OLD_BEHAVIOUR
+
+    return {f"policy.{key}": value for key, value in ADDED_WITH_OLD_BEHAVIOUR.items()}
+
+
+def settings_diff(saved: Any, current: Any, prefix: str = "", absent: dict[str, Any] | None = None) -> list[str]:
+    """Dotted keys whose values differ, with both values. A key the saved settings lack counts
+    as its :func:`_absent_means` value (a field added since, whose default is what the run did)."""
+    absent = _absent_means() if absent is None else absent
     if isinstance(saved, dict) and isinstance(current, dict):
         out = []
         for key in sorted(set(saved) | set(current)):
-            out += settings_diff(saved.get(key), current.get(key), f"{prefix}{key}.")
+            dotted = f"{prefix}{key}"
+            old = saved[key] if key in saved else absent.get(dotted)
+            out += settings_diff(old, current.get(key), f"{dotted}.", absent)
         return out
     return [] if saved == current else [f"{prefix[:-1]}: saved {saved!r}, now {current!r}"]
 

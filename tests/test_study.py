@@ -665,3 +665,31 @@ def test_pilot_records_each_cell_and_writes_its_report(tmp_path: Path, monkeypat
     assert "| t1 | press_button | geoprop | 3/10 (30%) | 1600 |" in text and text.count("| t1 |") == 8
     assert "| press_button | 64/56 | ee_pos | 4 | 14 | 0.91 [0.80, 1.00] | 9 |" in text
     assert text.rstrip().endswith("1600 steps.")
+
+
+def test_results_md_is_what_the_report_writes_from_the_tracked_result_files(tmp_path: Path) -> None:
+    """RESULTS.md comes back unchanged (its header's date and figure folders aside) from the
+    tracked result files: a code change that makes the report refuse or drop the cells that ran
+    (a policy setting added since, say) fails here instead of emptying the tables at the next
+    ``benchmarks/study.py --report``."""
+    results = BENCH / "results"
+    path = study_report.write_report(
+        sp.MINI,
+        sp.plan(sp.MINI),
+        results / "study" / "mini",
+        tmp_path / "RESULTS.md",
+        "benchmarks/study.py --report",
+        study.result_status,
+        drift_dir=results / "drift",
+        pilot=results / "pilot" / "PILOT.md",
+    )
+
+    def body(text: str) -> list[str]:
+        """The lines after the "Written by ... on <date>" header, figure links by file name."""
+        lines = [line for line in text.splitlines()[3:] if not line.startswith("Run the study")]
+        lines = [line.replace(f"{BENCH.parent}/", "") for line in lines]  # paths outside the report's folder
+        return [re.sub(r"\]\((?:[^)]*/)?([^/)]+\.png)\)", r"](\1)", line) for line in lines]
+
+    written = path.read_text()
+    assert "## Refused cells (0" in written
+    assert body(written) == body((BENCH.parent / "RESULTS.md").read_text())
