@@ -341,6 +341,12 @@ def test_drift_figure_is_written(tmp_path: Path) -> None:
     fig = plot_drift_curves(table, {"Vanilla": (0.5, 0.3, 0.7), "No-Proprio": (0.4, 0.2, 0.6)}, "t", tmp_path / "d.png")
     assert (tmp_path / "d.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert [len(ax.get_lines()) for ax in fig.axes] == [3 + 2, 3 + 2]  # three axes + two dashed baselines per panel
+    table["cells"] = table["magnitude"] / 2.0  # a sweep table with each point's shift in feature cells
+    fig = plot_drift_curves(table, {"Vanilla": (0.5, 0.3, 0.7)}, "t", tmp_path / "cells.png")
+    assert [len(ax.get_lines()) for ax in fig.axes] == [3 + 1] * 4  # a second row against feature cells
+    assert "feature cells" in fig.axes[2].get_xlabel() and "cm" in fig.axes[0].get_xlabel()
+    x_cells = fig.axes[2].get_lines()[0].get_xdata()
+    assert np.allclose(x_cells, np.asarray(fig.axes[0].get_lines()[0].get_xdata()) / 2.0)
 
 
 def _pixels_of(image: np.ndarray, colour: tuple[int, int, int], tol: int = 40) -> int:

@@ -458,41 +458,49 @@ def plot_drift_curves(
 ) -> Any:
     """The two-panel figure: success vs translation (per axis) and vs rotation (per axis) for
     ``policy``, 95% intervals shaded; ``baselines`` {label: (rate, lo, hi)} as dashed horizontal
-    lines with their interval as a light band. Saved as PNG when ``path`` is given.
+    lines with their interval as a light band. When the table has a ``cells`` column (the
+    median shift of the projected EE in feature cells, as the drift notebook adds it), a second
+    row plots the same points against it, so axes of very different cm or degrees compare on
+    the grounding grid. Legends sit under the panels, never over the data. Saved as PNG when
+    ``path`` is given.
 
     Returns:
         the matplotlib Figure.
     """
     import matplotlib.pyplot as plt
 
-    fig, axes = plt.subplots(1, 2, figsize=(11, 4.2), sharey=True)
+    by_cells = "cells" in table.columns
+    rows_of_panels = 2 if by_cells else 1
+    fig, axes = plt.subplots(rows_of_panels, 2, figsize=(13, 4.2 * rows_of_panels), sharey=True, squeeze=False)
     styles = ["--", "-.", ":"]
-    for ax, kind in zip(axes, KINDS, strict=True):
-        rows = table[(table["policy"] == policy) & (table["kind"] == kind)]
-        for axis, group in rows.groupby("axis", sort=False):
-            group = group.sort_values("magnitude")
-            (line,) = ax.plot(group["magnitude"], 100 * group["success"], "o-", label=f"{policy} {axis}")
-            ax.fill_between(
-                group["magnitude"], 100 * group["lo"], 100 * group["hi"], color=line.get_color(), alpha=0.15
+    for row, x in enumerate(["magnitude", "cells"][:rows_of_panels]):
+        for ax, kind in zip(axes[row], KINDS, strict=True):
+            rows = table[(table["policy"] == policy) & (table["kind"] == kind)]
+            for axis, group in rows.groupby("axis", sort=False):
+                group = group.sort_values("magnitude")
+                (line,) = ax.plot(group[x], 100 * group["success"], "o-", label=f"{policy} {axis}")
+                ax.fill_between(group[x], 100 * group["lo"], 100 * group["hi"], color=line.get_color(), alpha=0.15)
+            for i, (label, (rate, lo, hi)) in enumerate(baselines.items()):
+                colour = f"C{7 + i % 3}"
+                ax.axhline(100 * rate, color=colour, ls=styles[i % len(styles)], lw=1.5, label=label)
+                ax.axhspan(100 * lo, 100 * hi, color=colour, alpha=0.07)
+            unit = KINDS[kind][0]
+            ax.set_xlabel(
+                f"{kind} drift ({unit})" if x == "magnitude" else f"{kind} drift (feature cells the EE moves)"
             )
-        for i, (label, (rate, lo, hi)) in enumerate(baselines.items()):
-            colour = f"C{7 + i % 3}"
-            ax.axhline(100 * rate, color=colour, ls=styles[i % len(styles)], lw=1.5, label=label)
-            ax.axhspan(100 * lo, 100 * hi, color=colour, alpha=0.07)
-        unit = KINDS[kind][0]
-        ax.set_xlabel(f"{kind} drift ({unit})")
-        ax.set_title(f"{kind} drift")
-        ax.set_ylim(-3, 103)
-        ax.grid(alpha=0.3)
-        ax.legend(fontsize=8, loc="lower left")
-    axes[0].set_ylabel("success (%), 95% Wilson interval shaded")
+            ax.set_title(f"{kind} drift" + (" in feature cells (median shift)" if x == "cells" else ""))
+            ax.set_ylim(-3, 103)
+            ax.grid(alpha=0.3)
+        axes[row, 0].set_ylabel("success (%), 95% Wilson interval shaded")
+    for ax in axes[-1]:  # each column's legend under its lowest panel, off the data
+        ax.legend(fontsize=8, loc="upper center", bbox_to_anchor=(0.5, -0.16), ncol=3, frameon=False)
     if title:
         fig.suptitle(title)
     fig.tight_layout()
     if path is not None:
         path = Path(path)
         path.parent.mkdir(parents=True, exist_ok=True)
-        fig.savefig(path, dpi=120)
+        fig.savefig(path, dpi=120, bbox_inches="tight")
     return fig
 
 
