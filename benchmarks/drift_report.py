@@ -3,8 +3,8 @@
 Reads ``drift_sweep.csv``, ``drift_augmentation.csv`` and ``drift_summary.json`` (written by
 ``notebooks/drift_robustness.ipynb`` in full mode and copied to ``benchmarks/results/drift/``)
 and returns markdown lines: per task, GeoProp's successes per drift point, the baselines, the
-drift at which GeoProp falls below them, the train-time augmentation and the recovery by
-re-calibration, with the notebook's figures.
+drift at which GeoProp falls below them, the train-time augmentation, the recovery by
+re-calibration and the online calibration under a moving camera, with the notebook's figures.
 """
 
 from __future__ import annotations
@@ -251,7 +251,48 @@ def drift_lines(drift_dir: Path, shown: Callable[[Path], str]) -> list[str]:
             mm, deg = r["pose_error_mm_deg"]
             lines.append(f"| {name} | {mm:.2f}, {deg:.3f} | {_pct(r['success'], r['lo'], r['hi'])} |")
         lines.append("")
-    for name in ("drift_augmentation.png", "drift_recovery.png", "drift_qualitative.png"):
+    lines += online_calibration_lines(summary.get("online_calibration"))
+    for name in (
+        "drift_augmentation.png",
+        "drift_recovery.png",
+        "drift_online_calibration.png",
+        "drift_qualitative.png",
+    ):
         if (drift_dir / name).is_file():
             lines += [f"![{name[:-4]}]({shown(drift_dir / name)})", ""]
+    if "online_calibration" not in summary:
+        lines += [
+            "The kept run predates the notebook's section 5c (the rendered camera itself moves, with and without "
+            "online calibration); a rerun of `benchmarks/drift_notebook.py` adds it here.",
+            "",
+        ]
     return lines
+
+
+def online_calibration_lines(online: dict[str, Any] | None) -> list[str]:
+    """Section 5c's table: success and the final calibration error per drift mode, with and
+    without online calibration from the marker (empty without the summary's entry)."""
+    if not online:
+        return []
+    move = online["move_cm_deg"]
+    lines = [
+        "### The camera itself moves, and online calibration (press_button)",
+        "",
+        f"Each episode a random move of {move:g} cm and {move:g} deg: of the calibration only (the images stay) or "
+        "of the rendered camera (the policy keeps its calibration), with and without online calibration from the "
+        "gripper's marker; the same episodes and moves in all four.",
+        "",
+        "| drift mode | online calibration | success | final calibration error (mm, deg) | uncorrected (mm) |",
+        "|---|---|---|---|---|",
+    ]
+    for r in online["rows"]:
+        mm, deg, raw = (
+            r.get(k) for k in ("final calibration error mm", "final calibration error deg", "uncorrected error mm")
+        )
+        error = "-" if mm is None or (isinstance(mm, float) and math.isnan(mm)) else f"{mm:.2f}, {deg:.3f}"
+        uncorrected = "-" if raw is None or (isinstance(raw, float) and math.isnan(raw)) else f"{raw:.1f}"
+        lines.append(
+            f"| {r['drift mode']} | {r['online calibration']} | {_pct(r['success'], r['lo'], r['hi'])} | {error} | "
+            f"{uncorrected} |"
+        )
+    return [*lines, ""]

@@ -693,3 +693,17 @@ def test_results_md_is_what_the_report_writes_from_the_tracked_result_files(tmp_
     written = path.read_text()
     assert "## Refused cells (0" in written
     assert body(written) == body((BENCH.parent / "RESULTS.md").read_text())
+
+
+def test_the_drift_report_has_the_online_calibration_table_when_the_run_kept_it() -> None:
+    import drift_report
+
+    row = {"drift mode": "camera", "online calibration": "marker", "success": 0.5, "lo": 0.36, "hi": 0.64}
+    rows = [
+        {**row, "final calibration error mm": 0.8, "final calibration error deg": 0.05, "uncorrected error mm": 20.0},
+        {**row, "online calibration": "off", "final calibration error mm": None},
+    ]
+    lines = drift_report.online_calibration_lines({"move_cm_deg": 2.0, "rows": rows})
+    assert "| camera | marker | 50% [36, 64] | 0.80, 0.050 | 20.0 |" in lines
+    assert "| camera | off | 50% [36, 64] | - | - |" in lines
+    assert drift_report.online_calibration_lines(None) == []
