@@ -43,6 +43,10 @@ class CheckerBoard:
     def n_corners(self) -> int:
         return self.cols * self.rows
 
+    def describe(self) -> str:
+        """``"9x6 inner-corner checkerboard"``, for messages."""
+        return f"{self.cols}x{self.rows} inner-corner checkerboard"
+
     def object_points(self) -> np.ndarray:
         """(N, 3) float64 corner positions in the board frame."""
         xs, ys = np.meshgrid(np.arange(self.cols), np.arange(self.rows))
@@ -75,6 +79,10 @@ class CharucoSpec:
     @property
     def n_corners(self) -> int:
         return (self.squares_x - 1) * (self.squares_y - 1)
+
+    def describe(self) -> str:
+        """``"7x5-square ChArUco board (DICT_4X4_50)"``, for messages."""
+        return f"{self.squares_x}x{self.squares_y}-square ChArUco board ({self.dictionary})"
 
     def object_points(self) -> np.ndarray:
         return np.asarray(self.opencv_board().getChessboardCorners(), dtype=np.float64).reshape(-1, 3)

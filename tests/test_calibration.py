@@ -121,6 +121,9 @@ def test_extrinsics_from_a_board_at_a_known_pose(intr_capture: Capture) -> None:
     camera, rms = extrinsics_from_board_pose(intrinsics, intr_capture.images[3], BOARD, intr_capture.T_world_board[3])
     mm, deg = pose_errors(camera, intr_capture.camera)
     assert rms < 0.3 and mm < 2.0 and deg < 0.1, (mm, deg)
+    wrong = CheckerBoard(10, 7, 0.025)  # squares counted instead of inner corners
+    with pytest.raises(CalibrationError, match="no 10x7 inner-corner checkerboard found .* show a 9x6 inner-corner"):
+        extrinsics_from_board_pose(intrinsics, intr_capture.images[3], wrong, intr_capture.T_world_board[3])
 
 
 def test_hand_eye_on_noise_free_renders(intr_capture: Capture, he_capture: Capture, robot: RobotModel) -> None:
@@ -182,7 +185,7 @@ def test_views_without_a_board_drop_their_own_joint_rows(
         cv2.imwrite(str(path), blank)
         images.insert(position, path)
         rows.insert(position, robot.home().double().numpy() + 0.3)  # a pose no image shows
-    with pytest.warns(UserWarning, match="no CheckerBoard found in .*blank_"):
+    with pytest.warns(UserWarning, match="no 9x6 inner-corner checkerboard found in .*blank_"):
         mixed = calibrate_hand_eye(intrinsics, robot, images, np.array(rows), BOARD)
     assert mixed.views == clean.views == len(he_capture.images)
     np.testing.assert_allclose(mixed.camera.T_cam_world.numpy(), clean.camera.T_cam_world.numpy(), atol=1e-9)
@@ -265,7 +268,7 @@ def test_images_without_board_are_skipped_with_a_warning(tmp_path: Path, intr_ca
     for p in intr_capture.images[:6]:
         shutil.copy(p, tmp_path / p.name)
     cv2.imwrite(str(tmp_path / "blank.png"), np.full((480, 640), 128, np.uint8))
-    with pytest.warns(UserWarning, match=r"no CheckerBoard found in .*blank\.png"):
+    with pytest.warns(UserWarning, match=r"no 9x6 inner-corner checkerboard found in .*blank\.png"):
         result = calibrate_intrinsics(tmp_path, BOARD)
     assert result.skipped == ["blank.png"] and len(result.used) == 6
 

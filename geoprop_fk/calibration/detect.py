@@ -198,7 +198,7 @@ def detect_in_files(
             warnings.warn(note, stacklevel=2)
         if result is None:
             if not notes:
-                warnings.warn(f"no {type(board).__name__} found in {path}; skipping it", stacklevel=2)
+                warnings.warn(f"no {board.describe()} found in {path}; skipping it", stacklevel=2)
             continue
         found[path] = result
     return found

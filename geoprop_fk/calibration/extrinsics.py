@@ -70,7 +70,10 @@ def extrinsics_from_board_pose(
     gray = read_image(image) if isinstance(image, (str, Path)) else image
     found = detect_corners(gray, board, source=str(image) if isinstance(image, (str, Path)) else "the image")
     if found is None:
-        raise CalibrationError(f"no board found in {image if isinstance(image, (str, Path)) else 'the image'}")
+        from .intrinsics import wrong_board_hint
+
+        where = image if isinstance(image, (str, Path)) else "the image"
+        raise CalibrationError(f"no {board.describe()} found in {where}{wrong_board_hint([gray], board)}")
     T_cam_board, rms = board_pose_in_camera(camera, *found, board)
     return camera.with_extrinsics(T_cam_board @ invert_T(np.asarray(T_world_board, dtype=np.float64))), rms
 

@@ -95,7 +95,7 @@ def coverage(points: list[np.ndarray], width: int, height: int) -> float:
     return float(hit.mean())
 
 
-def _wrong_board_hint(grays: Sequence[np.ndarray], board: Board) -> str:
+def wrong_board_hint(grays: Sequence[np.ndarray], board: Board) -> str:
     """A hint when a checkerboard of a neighbouring size is in one of the images (squares counted
     instead of inner corners, or one row or column off); a plain hint for a checkerboard otherwise."""
     if not isinstance(board, CheckerBoard):
@@ -240,7 +240,7 @@ def calibrate_intrinsics(
     skipped = [p.name for p in paths if p not in found] + [p.name for p in unreadable]
     if len(found) < min_views:
         missed = [p for p in paths if p not in found][:3]
-        hint = _wrong_board_hint([read_image(p) for p in missed], board) if len(found) < len(paths) / 2 else ""
+        hint = wrong_board_hint([read_image(p) for p in missed], board) if len(found) < len(paths) / 2 else ""
         raise CalibrationError(
             f"found the board in {len(found)} of {len(paths)} images; calibration needs at least {min_views}{hint}"
         )

@@ -145,13 +145,15 @@ def levenberg_marquardt(
     n_points: int | None = None,
     tolerance: float = 1e-10,
     jacobian: Callable[[torch.Tensor], torch.Tensor] | None = None,
+    unit: str = "px",
 ) -> tuple[torch.Tensor, float, float, int]:
     """Minimise ``|residual(theta)|^2`` from theta = 0 (float64, forward-mode Jacobian).
 
     Stops when a step lowers the cost by less than ``tolerance`` times the cost (or none
     lowers it). Returns (theta, cost before, cost after, iterations); ``verbose`` prints the RMS
-    per iteration over ``n_points`` 2-D residuals. ``jacobian(theta)`` (M, n) replaces the
-    dense forward-mode Jacobian (e.g. one that uses the problem's sparsity).
+    per iteration over ``n_points`` 2-D residuals, in ``unit`` (px; "sigma" for residuals
+    divided by their session's RMS). ``jacobian(theta)`` (M, n) replaces the dense forward-mode
+    Jacobian (e.g. one that uses the problem's sparsity).
     """
     n_points = n_points or 1
     jacobian = jacobian or torch.func.jacfwd(residual)
@@ -172,7 +174,7 @@ def levenberg_marquardt(
                 break
             lam *= 5
         if verbose:
-            print(f"  {label} iteration {it}: RMS {np.sqrt(float(r @ r) / n_points):.4f} px, lambda {lam:.1e}")
+            print(f"  {label} iteration {it}: RMS {np.sqrt(float(r @ r) / n_points):.4f} {unit}, lambda {lam:.1e}")
         done = not improved or (cost - cost_new) < tolerance * max(cost, 1e-30)
         cost = float(r @ r)
         if done:
@@ -334,10 +336,11 @@ def refine_intrinsics_and_hand_eye(
         n,
         max_iterations,
         verbose,
-        "joint LM (residuals / sigma)",
+        "joint LM (residuals in units of their session's RMS)",
         len(he_target) + len(in_target),
         tolerance=1e-9,
         jacobian=grouped_jacobian,
+        unit="sigma",
     )
     with torch.no_grad():
         rms_he, rms_in = split_rms(raw_residual(theta))
