@@ -331,12 +331,29 @@ def test_the_plugin_refuses_what_it_cannot_build_naming_the_value(
     names = list(built.state_names)
     with pytest.raises(ValueError, match="relative_actions needs the action names to equal the state names"):
         GeopropDiffusionPolicy(config_with(relative_actions=True, action_names=names[::-1]))
-    with pytest.raises(ValueError, match="no calibration for camera 'front': set camera_file"):
+    with pytest.raises(
+        ValueError, match=r"no calibration for camera 'front' .* --policy.camera_file=path/to/front.json .* calibrate"
+    ):
         GeopropDiffusionPolicy(config_with(camera_file=None))
-    with pytest.raises(ValueError, match=r"config.state_names \(the dataset's observation.state names\) must be set"):
+    with pytest.raises(
+        ValueError, match=r"observation.state has no feature names .* --policy.state_names=.*panda_joint1"
+    ):
         GeopropDiffusionPolicy(config_with(state_names=None, relative_actions=False))
-    with pytest.raises(ValueError, match="encoder 'vanilla' needs a robot spec"):
+    with pytest.raises(ValueError, match=r"encoder 'vanilla' needs a robot spec: give --policy.robot=.*'so101'"):
         GeopropDiffusionPolicy(config_with(encoder="vanilla", robot=None))
+    with pytest.raises(ValueError, match="camera_file must be the path of one camera file"):
+        GeopropDiffusionPolicy(config_with(camera_file={"front": str(camera_file)}))
+    # camera_files for the one camera works as camera_file does
+    assert GeopropDiffusionPolicy(config_with(camera_file=None, camera_files={"front": str(camera_file)})).camera
+    small = made["policy"].camera.resized(made["policy"].camera.width // 2, made["policy"].camera.height // 2)
+    small.save(tmp_path / "small.json")  # the same camera calibrated at half the resolution: rescaled
+    with pytest.warns(UserWarning, match="rescaling K"):
+        rescaled = GeopropDiffusionPolicy(config_with(camera_file=str(tmp_path / "small.json"))).camera
+    assert rescaled.allclose(made["policy"].camera, atol=1e-6)
+    other = made["policy"].camera.resized(made["policy"].camera.width, made["policy"].camera.height // 2)
+    other.save(tmp_path / "other.json")
+    with pytest.raises(ValueError, match="another aspect ratio"):
+        GeopropDiffusionPolicy(config_with(camera_file=str(tmp_path / "other.json")))
     # the same config with the offending value restored builds
     assert GeopropDiffusionPolicy(config_with()).camera.size == made["policy"].camera.size
 

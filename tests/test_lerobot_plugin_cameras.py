@@ -91,6 +91,15 @@ def test_camera_files_override_the_datasets_calibration_per_camera(wrist_demos: 
         make_policy(tiny_config(camera=None, cameras=["front", "top"]), ds_meta=meta)
     every = make_policy(tiny_config(camera=None, cameras=["*"]), ds_meta=meta)
     assert list(every.cameras) == ["front", "side", "wrist"]
+    every.save_pretrained(tmp_path / "every")  # a ["*"] checkpoint loads with the cameras it resolved
+    loaded = GeopropDiffusionPolicy.from_pretrained(tmp_path / "every")
+    assert list(loaded.cameras) == ["front", "side", "wrist"] and loaded.cameras["side"].allclose(every.cameras["side"])
+
+
+def test_cameras_the_policy_does_not_see_leave_its_features(made: dict[str, Any]) -> None:
+    """LeRobot stacks every image feature: the dataset's side camera, which the policy does not
+    read, must not be needed (or size-checked) at select_action."""
+    assert sorted(made["policy"].config.image_features) == [f"observation.images.{c}" for c in sorted(CAMERAS)]
 
 
 def test_save_and_load_keep_every_camera_and_the_actions(made: dict[str, Any], tmp_path: Path) -> None:

@@ -186,14 +186,24 @@ class GeopropDiffusionConfig(DiffusionConfig):
         return [f"{OBS_IMAGES}.{name}" for name in self.camera_names]
 
     def validate_features(self) -> None:
+        """Check the features; cameras the encoder does not see leave ``input_features`` (LeRobot
+        stacks every image feature, so an unused camera of another size, or one missing at
+        ``select_action``, would refuse a policy that never reads it)."""
+        if self.image_features:
+            used = self.image_keys if self.cameras is not None else [self.image_key]
+            for key in used:
+                if key not in self.image_features:
+                    raise ValueError(
+                        f"camera {key.removeprefix(OBS_IMAGES + '.')!r}: no {key!r} among the images "
+                        f"{sorted(self.image_features)}"
+                    )
+            self.input_features = {
+                key: feature
+                for key, feature in self.input_features.items()
+                if key in used or key not in self.image_features
+            }
         super().validate_features()
         if self.robot_state_feature is None:
             raise ValueError(
                 f"the policy needs {OBS_STATE!r} among its input features, got {sorted(self.input_features)}"
             )
-        for key in self.image_keys if self.cameras is not None else [self.image_key]:
-            if key not in self.image_features:
-                raise ValueError(
-                    f"camera {key.removeprefix(OBS_IMAGES + '.')!r}: no {key!r} among the images "
-                    f"{sorted(self.image_features)}"
-                )

@@ -21,6 +21,7 @@ LeRobot's own pieces do the rest: ``DiffusionModel``'s conditional UNet, noise s
 from __future__ import annotations
 
 import shutil
+import warnings
 from collections import deque
 from collections.abc import Mapping
 from pathlib import Path
@@ -98,9 +99,19 @@ class GeopropDiffusionModel(DiffusionModel):
             )
         names = config.state_names
         if names is None:
-            raise ValueError("config.state_names (the dataset's observation.state names) must be set")
+            raise ValueError(
+                "the dataset's observation.state has no feature names (meta/info.json, features.observation.state."
+                "names), and they say which value is which joint: give them with --policy.state_names='[...]' "
+                f"(state_names in Python), in the order of the state vector{_spec_names_hint(config.robot)}"
+            )
         if config.robot is None and self.encoder.uses_state:
-            raise ValueError(f"encoder {config.encoder!r} needs a robot spec: set robot (a spec name or YAML path)")
+            from geoprop_fk.kinematics.spec import available_specs
+
+            raise ValueError(
+                f"encoder {config.encoder!r} needs a robot spec: give --policy.robot=<name or YAML path> (robot in "
+                f"Python); shipped specs: {available_specs()} (a LeRobot dataset's meta.robot_type, e.g. "
+                "so101_follower, names the robot but not a spec)"
+            )
         self.state_map = BoundStateMap(config.robot, names) if config.robot is not None else None
         self.unet = DiffusionConditionalUnet1d(config, global_cond_dim=self.encoder.flat_dim(config.n_obs_steps))
         if config.compile_model:
@@ -348,13 +359,27 @@ class GeopropDiffusionPolicy(DiffusionPolicy):
             config = PreTrainedConfig.from_pretrained(pretrained_name_or_path)
         if (src / CAMERA_FILE).is_file():
             config.camera_file = str(src / CAMERA_FILE)
-        saved = {name: src / camera_file_name(name) for name in (config.cameras or [])}
-        if config.cameras and all(path.is_file() for path in saved.values()):
+        saved = {name: src / camera_file_name(name) for name in (config.camera_names if config.cameras else [])}
+        if saved and all(path.is_file() for path in saved.values()):
             config.camera_files = {name: str(path) for name, path in saved.items()}
         if (src / ROBOT_FILE).is_file():
             config.robot = str(src / ROBOT_FILE)
         kwargs.setdefault("strict", True)
         return super().from_pretrained(pretrained_name_or_path, config=config, **kwargs)
+
+
+def _spec_names_hint(robot: str | None) -> str:
+    """``"; the spec so101 expects [...]"`` (its LeRobot feature names, else its joints), or ""."""
+    if robot is None:
+        return ""
+    try:
+        from geoprop_fk.kinematics.spec import load_spec
+
+        spec = load_spec(robot)
+    except Exception:  # the spec's own error comes later, where it is built
+        return ""
+    names = [f.name for f in spec.lerobot] if spec.lerobot else list(spec.joint_names or [])
+    return f"; the spec {spec.name!r} expects {names}" if names else ""
 
 
 def _fill_names(config: GeopropDiffusionConfig, meta: Any) -> None:
@@ -372,29 +397,82 @@ def _fill_names(config: GeopropDiffusionConfig, meta: Any) -> None:
         setattr(config, attr, names)
 
 
+def camera_file_of(config: GeopropDiffusionConfig) -> dict[str, str]:
+    """{camera: calibration file} the config gives: ``camera_files``, and ``camera_file`` for the
+    first camera when ``camera_files`` does not name it (with one camera or several)."""
+    files = dict(config.camera_files or {})
+    if not isinstance(config.camera_files or {}, dict) or not all(isinstance(v, str) for v in files.values()):
+        raise ValueError(
+            f"camera_files must map camera names to calibration files ({{front: front.json, wrist: wrist.json}}), "
+            f"got {config.camera_files!r}"
+        )
+    if config.camera_file is not None:
+        if not isinstance(config.camera_file, (str, Path)):
+            raise ValueError(f"camera_file must be the path of one camera file, got {config.camera_file!r}")
+        files.setdefault(config.camera_names[0], str(config.camera_file))
+    return files
+
+
 def _policy_cameras(config: GeopropDiffusionConfig, meta: Any) -> Camera | dict[str, Camera]:
-    """The calibration of the camera the encoder sees, or {camera: calibration} of several."""
-    if config.cameras is None:
-        if config.camera_file is not None:
-            return Camera.from_file(config.camera_file)
-        return _dataset_calibration(config.camera_name, meta, "camera_file")
-    files = config.camera_files or {}
+    """The calibration of the camera the encoder sees, or {camera: calibration} of several, each
+    for its recorded images' size (one of the same aspect ratio is rescaled with a warning)."""
+    files = camera_file_of(config)
     names = config.camera_names
     unknown = sorted(set(files) - set(names))
     if unknown:
-        raise ValueError(f"camera_files names cameras {unknown} that the policy does not see ({names})")
-    return {
-        name: Camera.from_file(files[name]) if name in files else _dataset_calibration(name, meta, "camera_files")
-        for name in names
-    }
+        raise ValueError(
+            f"camera_files names cameras {unknown} that the policy does not see ({names}); the policy's cameras "
+            "are set by cameras=[...] (or camera= for one)"
+        )
+    cameras = {}
+    for name in names:
+        cam = Camera.from_file(files[name]) if name in files else _dataset_calibration(name, meta, len(names) > 1)
+        if name in files and cam.name not in (name, "camera") and cam.name in names:
+            warnings.warn(
+                f"camera_files gives camera {name!r} the file {files[name]}, which calibrates camera {cam.name!r}: "
+                "swapped files?",
+                stacklevel=3,
+            )
+        cameras[name] = _for_image_size(config, name, cam)
+    return cameras[names[0]] if config.cameras is None else cameras
 
 
-def _dataset_calibration(camera: str, meta: Any, option: str) -> Camera:
+def _for_image_size(config: GeopropDiffusionConfig, name: str, cam: Camera) -> Camera:
+    """``cam`` for the (W, H) of ``observation.images.<name>``: as it is, rescaled when it is the
+    same image at another resolution (a warning), refused otherwise."""
+    feature = config.image_features.get(f"{OBS_IMAGES}.{name}")
+    if feature is None or len(feature.shape) != 3:
+        return cam
+    height, width = int(feature.shape[1]), int(feature.shape[2])
+    if cam.size == (width, height):
+        return cam
+    if abs(cam.width * height - cam.height * width) <= max(cam.width, cam.height, width, height):
+        warnings.warn(
+            f"camera {name!r}: the calibration is for {cam.width}x{cam.height} images, the dataset's are "
+            f"{width}x{height}; rescaling K to them (the same camera at another resolution)",
+            stacklevel=3,
+        )
+        return cam.resized(width, height)
+    raise ValueError(
+        f"camera {name!r}: the calibration is for {cam.width}x{cam.height} images but the dataset's "
+        f"observation.images.{name} are {width}x{height} (another aspect ratio: another camera or a crop); "
+        "calibrate the camera at the recorded resolution"
+    )
+
+
+def _dataset_calibration(camera: str, meta: Any, several: bool) -> Camera:
     found = dataset_camera(meta, camera) if meta is not None else None
     if found is None:
+        option = (
+            f"--policy.camera_files='{{{camera}: path/to/{camera}.json, ...}}'"
+            if several
+            else f"--policy.camera_file=path/to/{camera}.json"
+        )
         raise ValueError(
-            f"no calibration for camera {camera!r}: set {option} (a camera JSON/YAML) or use a "
-            "dataset whose metadata stores it (geoprop-fk collect --format lerobot)"
+            f"no calibration for camera {camera!r} (the dataset's metadata stores none): give its camera file with "
+            f"{option} (camera_file / camera_files in Python). Make one with `geoprop-fk calibrate intrinsics` and "
+            "then `calibrate handeye` (a camera on the gripper: `calibrate handeye --eye-in-hand`, which writes "
+            "its mount)"
         )
     return found
 
