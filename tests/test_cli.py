@@ -193,7 +193,7 @@ def test_main_job_runs_end_to_end_and_resumes(tmp_path: Path, capsys: pytest.Cap
     assert "reusing" in again and "main job: reusing the trained policy" in again
     assert main([*argv, "--global-pool-level", "0"]) == 0  # other settings: not the same policy
     changed = capsys.readouterr().out
-    assert "is from other settings (policy:" in changed and "training afresh" in changed
+    assert "is from other settings (policy.global_pool_level: -1 -> 0)" in changed and "training afresh" in changed
     assert "reusing the trained policy" not in changed
     saved = json.loads((tmp_path / "train" / "policy" / "config.json").read_text())
     assert saved["global_pool_level"] == 0

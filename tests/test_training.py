@@ -312,6 +312,20 @@ def test_train_command_line(dataset: Path, tmp_path: Path, capsys: pytest.Captur
     assert DiffusionPolicy.from_pretrained(tmp_path / "cli" / "policy").config.down_dims == (32, 64)
     assert main(["train", "--dataset", str(tmp_path / "nope.zarr")]) == 2
     assert "geoprop-fk train: error: dataset not found" in capsys.readouterr().err
+    # a folder that holds a run is not trained over unasked; --resume alone means --resume true
+    assert main(argv) == 2 and "already holds a run" in capsys.readouterr().err
+    assert main([*argv, "--resume"]) == 0 and "had already finished (2 steps)" in capsys.readouterr().out
+    assert main([*argv, "--overwrite", "--steps", "1"]) == 0 and "1/1 steps" in capsys.readouterr().out
+    # bad values: one line naming them, not draccus's traceback
+    for bad, message in (
+        (["--steps", "-1"], "steps must be >= 0, got -1"),
+        (["--steps", "abc"], "`steps`: Couldn't parse 'abc' into an int"),
+        (["--policy.crop_size", "28,28"], 'a tuple or list is written as "[84, 84]"'),
+        (["--policy.encoder", "bogus"], "unknown encoder 'bogus'"),
+    ):
+        assert main([*argv, "--overwrite", *bad]) == 2, bad
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and message in err[0], (bad, err)
 
 
 # ---------------------------------------------------------------- crops and the camera
@@ -607,3 +621,47 @@ def test_train_passes_the_extrinsic_drift_option_to_every_step(
     assert "extrinsic_drift_cm_deg" in (tmp_path / "train_config.yaml").read_text()
     with pytest.raises(GeoPropError, match="extrinsic_drift_cm_deg"):
         train_config(dataset, tmp_path, extrinsic_drift_cm_deg=(-1.0, 0.0))
+
+
+def test_resume_compares_what_a_run_computes_not_where_it_is_spelled(tmp_path: Path) -> None:
+    """The run folder's location is left out, the dataset compared as a file, and a nested
+    config's change named by its dotted key (not both whole configs)."""
+    from geoprop_fk.training.loop import resume_mismatches
+
+    saved = {"out": "rp_run", "dataset": "outputs/demos.zarr", "steps": 4, "policy": {"encoder": "geoprop", "d": 1}}
+    moved = {**saved, "out": str(tmp_path / "elsewhere"), "dataset": "./outputs/demos.zarr"}
+    assert resume_mismatches(saved, moved) == []
+    changed = {**saved, "dataset": "outputs/other.zarr", "policy": {"encoder": "vanilla", "d": 1}}
+    assert resume_mismatches(saved, changed) == [
+        "dataset: 'outputs/demos.zarr' -> 'outputs/other.zarr'",
+        "policy.encoder: 'geoprop' -> 'vanilla'",
+    ]
+
+
+def test_ctrl_c_stops_after_the_step_with_a_checkpoint_that_resume_continues(dataset: Path, tmp_path: Path) -> None:
+    """SIGINT to `geoprop-fk train`: the run stops after the step it was in, writes the checkpoint
+    of that step (not the last periodic one), says how to resume, and --resume finishes it."""
+    import signal
+    import time
+
+    out = tmp_path / "run"
+    argv = [sys.executable, "-m", "geoprop_fk.cli", "train", "--dataset", str(dataset), "--out", str(out)]
+    argv += ["--steps", "400", "--batch_size", "4", "--checkpoint_every", "1000", "--log_every", "1"]
+    argv += ["--progress", "false", "--precision", "fp32", "--policy.crop_size", f"[{CROP}, {CROP}]"]
+    argv += ["--policy.down_dims", "[32, 64]", "--policy.action_horizon", "8", "--policy.n_action_steps", "4"]
+    env = {**os.environ, "OMP_NUM_THREADS": "1"}
+    proc = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
+    metrics = out / "metrics.jsonl"
+    deadline = time.monotonic() + 120
+    while time.monotonic() < deadline and (not metrics.is_file() or len(metrics.read_text().splitlines()) < 3):
+        time.sleep(0.2)
+    proc.send_signal(signal.SIGINT)
+    stdout, stderr = proc.communicate(timeout=120)
+    assert proc.returncode == 0, stderr[-2000:]
+    assert "interrupted; stopping after this step" in stderr and "Traceback" not in stderr
+    stopped = torch.load(out / "checkpoints" / "last.pt", map_location="cpu", weights_only=False)["step"]
+    assert 3 <= stopped < 400 and f"stopped at step {stopped} (resume with --resume true)" in stdout
+    assert [json.loads(line)["step"] for line in metrics.read_text().splitlines()] == list(range(1, stopped + 1))
+    more = [*argv, "--resume", "true", "--stop_after_steps", str(stopped + 2)]
+    resumed = subprocess.run(more, capture_output=True, text=True, env=env, timeout=120)
+    assert resumed.returncode == 0 and f"stopped at step {stopped + 2}" in resumed.stdout, resumed.stderr[-2000:]

@@ -20,7 +20,11 @@ from __future__ import annotations
 
 import json
 import math
+import os
 import shutil
+import signal
+import sys
+import threading
 import time
 from collections.abc import Iterator
 from contextlib import contextmanager
@@ -230,10 +234,37 @@ RESUMABLE_CHANGES = (
 )
 
 
+#: TrainConfig fields that say where a run is, not what it computes (a run folder may be moved).
+LOCATION_FIELDS = ("out",)
+
+
+def _same_file(a: Any, b: Any) -> bool:
+    """Whether two path strings name one file (``outputs/x.zarr`` and ``./outputs/x.zarr``)."""
+    try:
+        return Path(str(a)).resolve() == Path(str(b)).resolve()
+    except (OSError, RuntimeError):
+        return False
+
+
 def resume_mismatches(saved: dict[str, Any], current: dict[str, Any]) -> list[str]:
-    """Fields of the resolved config that differ between a checkpoint and this run."""
-    keys = sorted((set(saved) | set(current)) - set(RESUMABLE_CHANGES))
-    return [f"{k}: {saved.get(k)!r} -> {current.get(k)!r}" for k in keys if saved.get(k) != current.get(k)]
+    """Fields of the resolved config that differ between a checkpoint and this run: dotted keys
+    inside nested configs (``policy.encoder: 'geoprop' -> 'vanilla'``); the dataset compared as
+    a file, the run folder's own location not at all."""
+    keys = sorted((set(saved) | set(current)) - set(RESUMABLE_CHANGES) - set(LOCATION_FIELDS))
+    changes = []
+    for key in keys:
+        old, new = saved.get(key), current.get(key)
+        if old == new or (key == "dataset" and old and new and _same_file(old, new)):
+            continue
+        if isinstance(old, dict) and isinstance(new, dict):
+            changes += [
+                f"{key}.{k}: {old.get(k)!r} -> {new.get(k)!r}"
+                for k in sorted(set(old) | set(new))
+                if old.get(k) != new.get(k)
+            ]
+        else:
+            changes.append(f"{key}: {old!r} -> {new!r}")
+    return changes
 
 
 def config_dict(cfg: TrainConfig) -> dict[str, Any]:
@@ -349,6 +380,53 @@ def _checked_checkpoint(cfg: TrainConfig, total: int, world: int, windows: int) 
 
 
 @contextmanager
+def _stop_on_interrupt(enabled: bool) -> Iterator[list[bool]]:
+    """A first Ctrl-C (SIGINT) sets the flag the loop checks after each whole step, so the run
+    stops there with a checkpoint that ``--resume`` continues (nothing since the last periodic
+    checkpoint is lost); a second one interrupts at once. Only a single-process run in the main
+    thread (processes stopping at different steps would wait for each other forever)."""
+    requested = [False]
+    if not enabled or threading.current_thread() is not threading.main_thread():
+        yield requested
+        return
+    previous, trainer = signal.getsignal(signal.SIGINT), os.getpid()
+
+    def handler(signum: int, frame: Any) -> None:
+        if os.getpid() != trainer:  # a forked data-loader worker: it serves batches until the loop stops
+            return
+        if requested[0]:
+            signal.signal(signal.SIGINT, previous)
+            raise KeyboardInterrupt
+        requested[0] = True
+        print(
+            "\ntrain: interrupted; stopping after this step with a checkpoint (Ctrl-C again to stop at once)",
+            file=sys.stderr,
+            flush=True,
+        )
+
+    signal.signal(signal.SIGINT, handler)
+    try:
+        yield requested
+    finally:
+        signal.signal(signal.SIGINT, previous)
+
+
+def _batches_until_interrupted(batches: Iterator[Any], interrupted: list[bool]) -> Iterator[Any]:
+    """``batches`` until they end, or until the data loader's workers, which a Ctrl-C also
+    reaches, stop after the interrupt flag is set (the step that batch was for never started)."""
+    while True:
+        try:
+            batch = next(batches)
+        except StopIteration:
+            return
+        except RuntimeError:
+            if interrupted[0]:
+                return
+            raise
+        yield batch
+
+
+@contextmanager
 def _ema_weights(ema: Any, policy: DiffusionPolicy) -> Iterator[None]:
     """The policy holds the EMA weights inside the block, its training weights again after it."""
     ema.store(policy.parameters())
@@ -455,39 +533,53 @@ def train(cfg: TrainConfig) -> TrainResult:
     bar = tqdm(total=total, initial=step, desc=f"train {unwrapped.config.encoder}", disable=not (main and cfg.progress))
     t0, samples, last_loss, val = time.perf_counter(), 0, float("nan"), None
     model.train()
-    while step < stop_at:
-        epoch, offset = divmod(step, run.steps_per_epoch)
-        batches = epoch_batches(len(train_ds), cfg.batch_size, world, rank, cfg.seed, epoch)[offset:]
-        # pinned host memory makes the copies to a GPU asynchronous; on a CPU-only machine it is moot
-        pin = torch.cuda.is_available()
-        for batch in torch.utils.data.DataLoader(
-            train_ds, batch_sampler=batches, num_workers=cfg.num_workers, pin_memory=pin
-        ):
-            batch = extrinsic_drift_batch(unwrapped, batch, cfg.extrinsic_drift_cm_deg, drift_rng(cfg.seed, rank, step))
-            with autocast():
-                loss = model(batch, step_generator(cfg.seed, rank, step))
-            accelerator.backward(loss)
-            optimizer.step()
-            scheduler.step()
-            optimizer.zero_grad(set_to_none=True)
-            ema.step(unwrapped.parameters())
-            step += 1
-            samples += len(batch["action"]) * world
-            last_loss = float(loss.detach())
-            rate = samples / max(time.perf_counter() - t0, 1e-9)
-            bar.update(1)
-            bar.set_postfix(loss=f"{last_loss:.4f}", samples_s=f"{rate:.1f}")
-            row = _log_row(cfg, step, epoch, stop_at, last_loss, scheduler.get_last_lr()[0], rate)
-            if main and val_ds is not None and (step % cfg.val_every == 0 or step == total):
-                with _ema_weights(ema, unwrapped):
-                    val = validation_loss(unwrapped, val_ds, cfg.batch_size, cfg.seed, autocast)
-                row = {**(row or {"step": step, "epoch": epoch}), "val_loss": val}
-            if row:
-                metrics.log(row)
-            if step % cfg.checkpoint_every == 0 and step < stop_at:
-                checkpoint()
-            if step >= stop_at:
+    with _stop_on_interrupt(world == 1) as interrupted:
+        while step < stop_at:
+            epoch, offset = divmod(step, run.steps_per_epoch)
+            batches = epoch_batches(len(train_ds), cfg.batch_size, world, rank, cfg.seed, epoch)[offset:]
+            # pinned host memory makes the copies to a GPU asynchronous; on a CPU-only machine it is moot
+            pin = torch.cuda.is_available()
+            loader = torch.utils.data.DataLoader(
+                train_ds, batch_sampler=batches, num_workers=cfg.num_workers, pin_memory=pin
+            )
+            try:
+                batch_iter = iter(loader)
+            except RuntimeError:
+                if not interrupted[0]:
+                    raise
                 break
+            for batch in _batches_until_interrupted(batch_iter, interrupted):
+                batch = extrinsic_drift_batch(
+                    unwrapped, batch, cfg.extrinsic_drift_cm_deg, drift_rng(cfg.seed, rank, step)
+                )
+                with autocast():
+                    loss = model(batch, step_generator(cfg.seed, rank, step))
+                accelerator.backward(loss)
+                optimizer.step()
+                scheduler.step()
+                optimizer.zero_grad(set_to_none=True)
+                ema.step(unwrapped.parameters())
+                step += 1
+                samples += len(batch["action"]) * world
+                last_loss = float(loss.detach())
+                rate = samples / max(time.perf_counter() - t0, 1e-9)
+                bar.update(1)
+                bar.set_postfix(loss=f"{last_loss:.4f}", samples_s=f"{rate:.1f}")
+                row = _log_row(cfg, step, epoch, stop_at, last_loss, scheduler.get_last_lr()[0], rate)
+                if main and val_ds is not None and (step % cfg.val_every == 0 or step == total):
+                    with _ema_weights(ema, unwrapped):
+                        val = validation_loss(unwrapped, val_ds, cfg.batch_size, cfg.seed, autocast)
+                    row = {**(row or {"step": step, "epoch": epoch}), "val_loss": val}
+                if row:
+                    metrics.log(row)
+                if step % cfg.checkpoint_every == 0 and step < stop_at:
+                    checkpoint()
+                if interrupted[0]:
+                    stop_at = step  # the checkpoint after the loop is this step's
+                if step >= stop_at:
+                    break
+            if interrupted[0]:  # also when the loader's workers stopped before the next batch
+                stop_at = step
     bar.close()
     checkpoint()
     seconds = time.perf_counter() - t0
