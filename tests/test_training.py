@@ -310,6 +310,10 @@ def test_train_command_line(dataset: Path, tmp_path: Path, capsys: pytest.Captur
     assert main(argv) == 0
     assert "train: finished; 2/2 steps" in capsys.readouterr().out
     assert DiffusionPolicy.from_pretrained(tmp_path / "cli" / "policy").config.down_dims == (32, 64)
+    umask = os.umask(0)
+    os.umask(umask)
+    modes = {p.name: p.stat().st_mode & 0o777 for p in (tmp_path / "cli" / "policy").iterdir()}
+    assert set(modes.values()) == {0o666 & ~umask}, modes  # the weights as readable as the config
     assert main(["train", "--dataset", str(tmp_path / "nope.zarr")]) == 2
     assert "geoprop-fk train: error: dataset not found" in capsys.readouterr().err
     # a folder that holds a run is not trained over unasked; --resume alone means --resume true

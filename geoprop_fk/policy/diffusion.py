@@ -21,6 +21,7 @@
 from __future__ import annotations
 
 import json
+import os
 import shutil
 from collections.abc import Mapping
 from pathlib import Path
@@ -73,6 +74,14 @@ def _policy_rig(config: PolicyConfig, camera: Camera | CameraRig | Mapping[str, 
     if missing or len(rig) != len(names):
         raise GeoPropError(f"the policy sees cameras {list(names)} but was given calibrations of {list(rig)}")
     return CameraRig({n: rig[n] for n in names})
+
+
+def _readable_as_umask_allows(path: Path) -> None:
+    """Give ``path`` the mode a plain file write gets (0644 under umask 022): safetensors 0.8
+    writes its file 0600, so a policy folder shared with another user or container would not load."""
+    umask = os.umask(0)
+    os.umask(umask)
+    path.chmod(0o666 & ~umask)
 
 
 class DiffusionPolicy(nn.Module):
@@ -448,6 +457,7 @@ class DiffusionPolicy(nn.Module):
         out.mkdir(parents=True, exist_ok=True)
         state = {k: v.detach().cpu().contiguous() for k, v in self.state_dict().items()}
         save_file(state, str(out / WEIGHTS_FILE))
+        _readable_as_umask_allows(out / WEIGHTS_FILE)
         (out / CONFIG_FILE).write_text(json.dumps(self.config.to_dict(), indent=2) + "\n")
         self.camera.save(out / CAMERA_FILE)
         if len(self.views) > 1:

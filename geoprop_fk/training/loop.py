@@ -52,7 +52,9 @@ from .config import TrainConfig
 
 @dataclass
 class TrainResult:
-    """What a run produced."""
+    """What a run produced. ``policy_dir`` holds the policy to use (the EMA of the weights, as
+    Diffusion Policy evaluates); ``policy`` is this process's model with its raw training weights,
+    which act differently: load ``DiffusionPolicy.from_pretrained(result.policy_dir)`` to act."""
 
     policy_dir: Path | None
     steps: int
