@@ -188,6 +188,10 @@ def _collect(args: argparse.Namespace) -> int:
         f"{added} {report.path} ({report.steps} steps; {report.total_episodes} episodes in the dataset), "
         f"{report.failed} failed and dropped, {report.seconds:.1f} s"
     )
+    if report.interrupted:
+        more = f"--append --n {args.n - report.succeeded}" if args.format == "zarr" else "another --out"
+        print(f"collect: interrupted; the demos recorded before it are kept: add the others with {more}")
+        return 130
     return 0
 
 

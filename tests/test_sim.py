@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from dataclasses import replace
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -292,3 +293,32 @@ def test_env_kind_of_names_each_tasks_environment_and_refuses_unknown_ones() -> 
     assert env_kind_of("push-wall") == "metaworld" and env_kind_of("sweep-into-v3") == "metaworld"
     with pytest.raises(GeoPropError, match="unknown task 'push_wall'.*press_button.*push-wall"):
         env_kind_of("push_wall")
+
+
+def test_ctrl_c_during_collect_keeps_the_finished_demos(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """A Ctrl-C (KeyboardInterrupt) in the third demo: the two finished ones are written, the
+    command says how to add the rest (exit 130), and --append continues with new seeds."""
+    import geoprop_fk.sim.collect as collect
+    from geoprop_fk.cli import main
+    from geoprop_fk.data import EpisodeStore
+
+    record, calls = collect.record_episode, []
+
+    def interrupted_third(*args: object, **kwargs: object) -> object:
+        calls.append(1)
+        if len(calls) == 3:
+            raise KeyboardInterrupt
+        return record(*args, **kwargs)
+
+    monkeypatch.setattr(collect, "record_episode", interrupted_third)
+    out = tmp_path / "demos.zarr"
+    argv = ["collect", "--task", "press_button", "--n", "5", "--size", "32", "--out", str(out), "--quiet"]
+    with pytest.warns(UserWarning, match="interrupted: keeping the 2 of 5 demos"):
+        assert main(argv) == 130
+    assert "wrote 2 demos" in (printed := capsys.readouterr().out) and "--append --n 3" in printed
+    assert EpisodeStore(out).n_episodes == 2
+    monkeypatch.setattr(collect, "record_episode", record)
+    assert main([*argv[:4], "1", *argv[5:], "--append"]) == 0
+    assert EpisodeStore(out).n_episodes == 3

@@ -31,6 +31,7 @@ class CollectionReport:
     steps: int
     seconds: float
     total_episodes: int
+    interrupted: bool = False  # a Ctrl-C stopped the collection; the finished demos were written
 
 
 def make_env(
@@ -231,6 +232,7 @@ def collect_demos(
     failed = steps = attempt = 0
     next_seed = seed
     bar = tqdm(total=n, desc=f"collect {task}", unit="demo", disable=not progress)
+    interrupted = False
     try:
         while len(writer.episodes) - n_before < n and attempt < max_attempts:
             while next_seed in used:
@@ -247,13 +249,19 @@ def collect_demos(
                 failed += 1
                 failed_seeds.append(episode_seed)
             bar.set_postfix(failed=failed)
+    except KeyboardInterrupt:  # keep the demos already recorded; the one in progress is dropped
+        interrupted = True
+        if len(writer.episodes) == n_before:
+            raise
     finally:
         bar.close()
         env.close()
     added = len(writer.episodes) - n_before
     if not added:
         raise GeoPropError(f"the {task} expert failed all {attempt} attempts; nothing was written to {out}")
-    if added < n:
+    if interrupted:
+        warnings.warn(f"interrupted: keeping the {added} of {n} demos recorded so far", stacklevel=2)
+    elif added < n:
         warnings.warn(f"only {added} of {n} demos succeeded in {attempt} attempts", stacklevel=2)
     writer.attrs.update(
         n_failed=int(writer.attrs.get("n_failed", 0)) + failed if existing is not None else failed,
@@ -261,7 +269,9 @@ def collect_demos(
         failed_seeds=failed_seeds,
     )
     path = writer.save()
-    return CollectionReport(path, added, failed, steps, time.perf_counter() - t0, len(writer.episodes))
+    return CollectionReport(
+        path, added, failed, steps, time.perf_counter() - t0, len(writer.episodes), interrupted=interrupted
+    )
 
 
 def _collect_lerobot(
@@ -311,5 +321,11 @@ def _collect_lerobot(
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
     return CollectionReport(
-        out, report.succeeded, report.failed, report.steps, time.perf_counter() - t0, report.total_episodes
+        out,
+        report.succeeded,
+        report.failed,
+        report.steps,
+        time.perf_counter() - t0,
+        report.total_episodes,
+        interrupted=report.interrupted,
     )
