@@ -314,6 +314,17 @@ def test_train_command_line(dataset: Path, tmp_path: Path, capsys: pytest.Captur
     os.umask(umask)
     modes = {p.name: p.stat().st_mode & 0o777 for p in (tmp_path / "cli" / "policy").iterdir()}
     assert set(modes.values()) == {0o666 & ~umask}, modes  # the weights as readable as the config
+    import shutil
+
+    from safetensors.torch import load_file, save_file
+
+    other = shutil.copytree(tmp_path / "cli" / "policy", tmp_path / "other")
+    state = load_file(str(other / "model.safetensors"))
+    key = next(k for k, v in state.items() if v.dim() == 2)
+    state[key] = torch.zeros(state[key].shape[0] + 1, state[key].shape[1])  # weights of another run's size
+    save_file(state, str(other / "model.safetensors"))
+    with pytest.raises(GeoPropError, match=rf"1 weights of another shape, e.g. {key}"):
+        DiffusionPolicy.from_pretrained(other)
     assert main(["train", "--dataset", str(tmp_path / "nope.zarr")]) == 2
     assert "geoprop-fk train: error: dataset not found" in capsys.readouterr().err
     # a folder that holds a run is not trained over unasked; --resume alone means --resume true

@@ -489,6 +489,16 @@ class DiffusionPolicy(nn.Module):
         camera = CameraRig.from_file(src / RIG_FILE) if config.cameras else Camera.from_file(src / CAMERA_FILE)
         policy = cls(config, camera, robot=robot)
         state = load_file(str(src / WEIGHTS_FILE), device=str(map_location))
+        own = policy.state_dict()
+        resized = [
+            (k, tuple(v.shape), tuple(own[k].shape)) for k, v in state.items() if k in own and v.shape != own[k].shape
+        ]
+        if resized:
+            key, saved, built = resized[0]
+            raise GeoPropError(
+                f"{src / WEIGHTS_FILE} does not match {src / CONFIG_FILE}: {len(resized)} weights of another shape, "
+                f"e.g. {key}: {saved} saved, {built} for the config (weights of another run?)"
+            )
         missing, unexpected = policy.load_state_dict(state, strict=False)
         if missing or unexpected:
             raise GeoPropError(
