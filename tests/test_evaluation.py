@@ -285,6 +285,8 @@ def test_evaluate_refuses_a_drift_that_is_not_a_drift_setting(policies: dict[str
         evaluate_policy(policies["geoprop"], "tabletop", TASK, 1, drift=DriftPoint("translation", "x", 1.0))
     with pytest.raises(GeoPropError, match="camera_move= must be a DriftSetting"):
         evaluate_policy(policies["geoprop"], "tabletop", TASK, 1, camera_move={"translation_m": 0.01})
+    with pytest.raises(GeoPropError, match=r"robot='so101' \(so101\) is not the robot the policy reads"):
+        evaluate_policy(policies["geoprop"], "tabletop", TASK, 1, robot="so101")
 
 
 # ---------------------------------------------------------------- success counting and staggered resets

@@ -256,7 +256,17 @@ def evaluate_policy(
     policy, source, task = _checked_policy(policy, env_kind, task, n_episodes, n_envs, max_steps, device)
     cameras = _resolve_cameras(policy, camera, drift)
     seeds = [int(seed) + i for i in range(n_episodes)]
-    robot = robot or _robot_name(policy)
+    trained_for = _robot_name(policy)
+    if robot is not None and env_kind == "tabletop" and getattr(policy.encoder, "robot", None) is not None:
+        from ..kinematics.spec import load_spec
+
+        wanted, own = load_spec(robot), policy.encoder.robot
+        if list(wanted.joint_names or []) != list(own.joint_names) and wanted.name != own.name:
+            raise GeoPropError(
+                f"robot={robot!r} ({wanted.name}) is not the robot the policy reads joint states of ({own.name}, "
+                f"joints {own.joint_names}); leave robot out to use the policy's"
+            )
+    robot = robot or trained_for
     moves = _camera_moves(policy, env_kind, seeds, camera_move, move_step, cameras)
     tracking = _tracking(policy, env_kind, robot, online_calibration, keypoints)
     n_envs = min(n_envs, n_episodes)
