@@ -680,3 +680,12 @@ def test_ctrl_c_stops_after_the_step_with_a_checkpoint_that_resume_continues(dat
     more = [*argv, "--resume", "true", "--stop_after_steps", str(stopped + 2)]
     resumed = subprocess.run(more, capture_output=True, text=True, env=env, timeout=120)
     assert resumed.returncode == 0 and f"stopped at step {stopped + 2}" in resumed.stdout, resumed.stderr[-2000:]
+
+
+def test_settings_the_data_cannot_honour_are_said(dataset: Path, tmp_path: Path) -> None:
+    """More validation episodes than the dataset spares, and a batch larger than the training
+    windows, warn instead of passing silently."""
+    with pytest.warns(UserWarning, match=r"val_episodes=5 but .* has 3 episode\(s\): holding out 2"):
+        build_policy(train_config(dataset, tmp_path / "a", val_episodes=5))
+    with pytest.warns(UserWarning, match="is more than the .* training windows: every batch repeats windows"):
+        train(train_config(dataset, tmp_path / "b", steps=1, batch_size=300, val_episodes=1))

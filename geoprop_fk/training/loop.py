@@ -26,6 +26,7 @@ import signal
 import sys
 import threading
 import time
+import warnings
 from collections.abc import Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass, replace
@@ -149,6 +150,12 @@ def build_policy(cfg: TrainConfig) -> tuple[DiffusionPolicy, DemoWindowDataset, 
     _check_joint_order(policy, store)
     n = store.n_episodes
     n_val = min(cfg.val_episodes, n - 1)
+    if n_val < cfg.val_episodes:
+        warnings.warn(
+            f"val_episodes={cfg.val_episodes} but {store.path} has {n} episode(s): holding out {n_val} for the "
+            "validation loss" + (" (none: no validation loss)" if n_val == 0 else ""),
+            stacklevel=3,
+        )
     train_eps, val_eps = list(range(n - n_val)), list(range(n - n_val, n))
     size = tuple(store.attrs.get("image_size", camera.size))
     crop = pcfg.crop_size
@@ -513,6 +520,19 @@ def train(cfg: TrainConfig) -> TrainResult:
     out = cfg.out_dir
     run = _start_run(cfg, world, rank)
     train_ds, val_ds, total, step = run.train_ds, run.val_ds, run.total, run.step
+    if main and cfg.batch_size * world > len(train_ds):
+        warnings.warn(
+            f"batch_size {cfg.batch_size} x {world} process(es) is more than the {len(train_ds)} training windows: "
+            "every batch repeats windows",
+            stacklevel=2,
+        )
+    if main and cfg.progress:
+        val_note = f"{len(val_ds)} validation windows" if val_ds is not None else "no validation episodes"
+        print(
+            f"train: {len(train_ds)} training windows, {val_note}; {total} steps of batch {cfg.batch_size} "
+            f"({total / run.steps_per_epoch:.1f} epochs)" + (f", resuming at step {step}" if step else ""),
+            flush=True,
+        )
     scheduler, ema = run.parts["scheduler"], run.parts["ema"]
     ema.to(accelerator.device)
     model, optimizer = accelerator.prepare(run.policy, run.parts["optimizer"])
