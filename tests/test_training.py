@@ -689,3 +689,15 @@ def test_settings_the_data_cannot_honour_are_said(dataset: Path, tmp_path: Path)
         build_policy(train_config(dataset, tmp_path / "a", val_episodes=5))
     with pytest.warns(UserWarning, match="is more than the .* training windows: every batch repeats windows"):
         train(train_config(dataset, tmp_path / "b", steps=1, batch_size=300, val_episodes=1))
+
+
+def test_train_help_describes_every_option() -> None:
+    """draccus takes a field's help from its comment; a docstring line "name: ..." in the class
+    matched as the field's definition and hid it, so --dataset, --out, --seed ... had none."""
+    from draccus.argparsing import ArgumentParser
+
+    from geoprop_fk.training.config import TrainConfig
+
+    actions = ArgumentParser(config_class=TrainConfig).parser._actions
+    bare = [a.option_strings[0] for a in actions if a.option_strings and not (a.help or "").strip()]
+    assert not bare, bare

@@ -32,42 +32,42 @@ class PolicyConfig:
     """Diffusion Policy around any encoder of :data:`geoprop_fk.nn.ENCODERS`.
 
     Attributes:
-        encoder: ``geoprop`` (Full), ``geoprop_base`` / ``geoprop_mot`` / ``geoprop_film``
+        ``encoder``: ``geoprop`` (Full), ``geoprop_base`` / ``geoprop_mot`` / ``geoprop_film``
             (ablations), ``no_proprio``, ``vanilla``, ``vanilla_raw``, ``heatmap``, ``rc_pe``.
-        state_mode: ``joint`` (joint states through FK; joint-target actions, the tabletop) or
+        ``state_mode``: ``joint`` (joint states through FK; joint-target actions, the tabletop) or
             ``cartesian`` (EE position + orientation + gripper from the observation; EE-delta
             actions, MetaWorld).
-        robot: robot spec name or path for ``joint`` mode (None: the dataset's robot; unused in
+        ``robot``: robot spec name or path for ``joint`` mode (None: the dataset's robot; unused in
             ``cartesian`` mode).
-        ee_position_key: the observation key of the EE position in ``cartesian`` mode (``ee_pos``;
+        ``ee_position_key``: the observation key of the EE position in ``cartesian`` mode (``ee_pos``;
             MetaWorld also records ``tcp_pos``, the point between the fingers): what is
             projected and what the state MLPs read as [x, y, z].
-        camera: name of the dataset/env camera the policy sees (with ``cameras``: the first).
-        cameras: several dataset/env cameras the policy sees, in token order (e.g.
+        ``camera``: name of the dataset/env camera the policy sees (with ``cameras``: the first).
+        ``cameras``: several dataset/env cameras the policy sees, in token order (e.g.
             ``("front", "wrist")``; a camera mounted on a link follows FK); None: ``camera`` alone.
-        separate_backbones: with several cameras, one backbone per camera instead of a shared one
+        ``separate_backbones``: with several cameras, one backbone per camera instead of a shared one
             (LeRobot's ``use_separate_rgb_encoder_per_camera``).
-        image_size: (W, H) the images are resized to before cropping (None: as recorded).
-        crop_size: (W, H) of the random crop in training / centre crop at inference (DP's
+        ``image_size``: (W, H) the images are resized to before cropping (None: as recorded).
+        ``crop_size``: (W, H) of the random crop in training / centre crop at inference (DP's
             augmentation; None: no crop). Each crop shifts its camera's principal point.
         backbone, backbone_width, backbone_norm, d_model: the encoder's backbone and token width.
-        spatial_softmax_keypoints: the global token pools the last backbone level into this many
+        ``spatial_softmax_keypoints``: the global token pools the last backbone level into this many
             spatial-softmax keypoints, as Diffusion Policy's ResNet does (it keeps *where* things
             are, e.g. the button); None: the mean over positions.
-        global_pool_level: the backbone level the global token pools (-1: the last, as Diffusion
+        ``global_pool_level``: the backbone level the global token pools (-1: the last, as Diffusion
             Policy; 0: a ResNet's stride-4 level, 14x14 cells for 56 px crops where the last is
             2x2).
-        sampling_stride: stride of the backbone level the EE is sampled from (None: 16, the
+        ``sampling_stride``: stride of the backbone level the EE is sampled from (None: 16, the
             paper's 14 x 14 cells at 224 px; 8 or 4 keep that density on a small crop).
         history, lookahead_steps, history_stride: GeoProp's look-ahead fit.
-        state_hidden: the Vanilla state MLP's hidden width (parameter-matched control).
-        obs_horizon: To; action_horizon: Ta (the predicted chunk); n_action_steps: actions executed
+        ``state_hidden``: the Vanilla state MLP's hidden width (parameter-matched control).
+        ``obs_horizon``: To; action_horizon: Ta (the predicted chunk); n_action_steps: actions executed
             per prediction.
         down_dims, kernel_size, diffusion_step_embed_dim, cond_predict_scale: the 1D UNet.
         num_train_timesteps, num_inference_steps, beta_schedule, prediction_type: DDPM training,
             DDIM sampling.
-        action_dim: set from the dataset.
-        relative_actions: predict joint targets as offsets from the newest observed joint state
+        ``action_dim``: set from the dataset.
+        ``relative_actions``: predict joint targets as offsets from the newest observed joint state
             q_t (normalised as offsets; :meth:`DiffusionPolicy.predict_action` adds q_t back).
             A demonstration moves the joints by at most a few hundredths of a radian per step, a
             few percent of their range, so absolute targets leave almost nothing of the motion in
@@ -84,10 +84,8 @@ class PolicyConfig:
     cameras: tuple[str, ...] | None = None  # several cameras in token order (None: camera alone)
     separate_backbones: bool = False  # several cameras: one backbone per camera (else shared)
     image_size: tuple[int, int] | None = None  # (W, H) to resize the images to before cropping (None: as recorded)
-    crop_size: tuple[int, int] | None = (
-        84,
-        84,
-    )  # (W, H) random crop in training, centre crop at inference (None: no crop)
+    # (W, H) random crop in training, centre crop at inference (None: no crop)
+    crop_size: tuple[int, int] | None = (84, 84)
     backbone: str = "resnet18"  # resnet18 | resnet34 | a timm ViT name
     backbone_width: int = 16  # ResNet stem width: 64 = standard, 16 = 16-32-64-128
     backbone_norm: str = "group"  # batch | group (GroupNorm, DP's obs_encoder_group_norm)

@@ -23,30 +23,30 @@ class TrainConfig:
     """A training run.
 
     Attributes:
-        dataset: a zarr store written by ``geoprop-fk collect`` or a local LeRobotDataset folder.
-        cameras: {camera name: camera file} for a LeRobotDataset recorded without geoprop-fk's
+        ``dataset``: a zarr store written by ``geoprop-fk collect`` or a local LeRobotDataset folder.
+        ``cameras``: {camera name: camera file} for a LeRobotDataset recorded without geoprop-fk's
             metadata (a real one); with ``policy.robot`` it tells the loop what the images are.
-        out: output folder (checkpoints/, policy/, metrics.jsonl, loss.png, train_config.yaml).
-        policy: the :class:`PolicyConfig` (``action_dim``, ``state_mode`` and ``robot`` are
+        ``out``: output folder (checkpoints/, policy/, metrics.jsonl, loss.png, train_config.yaml).
+        ``policy``: the :class:`PolicyConfig` (``action_dim``, ``state_mode`` and ``robot`` are
             checked against / filled from the dataset).
-        epochs: passes over the training windows; ``steps`` (> 0) overrides it.
-        batch_size: per process.
+        ``epochs``: passes over the training windows; ``steps`` (> 0) overrides it.
+        ``batch_size``: per process.
         lr, betas, weight_decay, warmup_ratio: AdamW with cosine decay after a linear warm-up.
         ema_power, ema_max_decay: EMA warm-up schedule (DP: 0.75, 0.9999); the saved policy
             holds the EMA weights.
-        val_episodes: episodes held out for the validation loss (the last ones; 0 = none).
+        ``val_episodes``: episodes held out for the validation loss (the last ones; 0 = none).
         val_every, log_every, checkpoint_every: in optimiser steps.
-        precision: ``fp32`` (the default: on the 2-core CPU bf16 autocast was not faster at the
+        ``precision``: ``fp32`` (the default: on the 2-core CPU bf16 autocast was not faster at the
             CPU setting, 0.87-1.00x of fp32 speed, see BENCHMARKS.md) or ``bf16`` (autocast; FK and projection
             stay in full precision).
-        channels_last: memory format of the images and backbone.
-        num_workers: DataLoader workers (0 = load in the training process).
-        seed: seeds the weights, the data order, the crops and the noise.
-        resume: continue from ``out/checkpoints/last.pt`` (the same schedule).
-        stop_after_steps: stop (with a checkpoint) once this many steps are done in total,
+        ``channels_last``: memory format of the images and backbone.
+        ``num_workers``: DataLoader workers (0 = load in the training process).
+        ``seed``: seeds the weights, the data order, the crops and the noise.
+        ``resume``: continue from ``out/checkpoints/last.pt`` (the same schedule).
+        ``stop_after_steps``: stop (with a checkpoint) once this many steps are done in total,
             without changing the schedule - a run cut into pieces that ``resume`` continues.
-        progress: show a progress bar.
-        extrinsic_drift_cm_deg: train-time extrinsic augmentation ``(translation_cm, rotation_deg)``:
+        ``progress``: show a progress bar.
+        ``extrinsic_drift_cm_deg``: train-time extrinsic augmentation ``(translation_cm, rotation_deg)``:
             every training sample's EE is projected with its own randomly drifted camera (translation
             of norm uniform in [0, translation_cm] in a random direction, rotation of angle uniform in
             [0, rotation_deg] about a random axis, in the camera frame); the images are unchanged,
@@ -55,9 +55,8 @@ class TrainConfig:
     """
 
     dataset: str = "outputs/pick_place.zarr"  # zarr store written by geoprop-fk collect, or a local LeRobotDataset
-    cameras: dict[str, str] = field(
-        default_factory=dict
-    )  # camera name -> camera file, for a LeRobotDataset without geoprop-fk metadata
+    # camera name -> camera file, for a LeRobotDataset without geoprop-fk metadata
+    cameras: dict[str, str] = field(default_factory=dict)
     out: str = "outputs/train"  # output folder: checkpoints/, policy/, metrics.jsonl, loss.png
     policy: PolicyConfig = field(
         default_factory=PolicyConfig
