@@ -103,9 +103,14 @@ def test_interrupted_collection_leaves_no_dataset(
 
     monkeypatch.setattr(collect_module, "record_episode", flaky)
     out = tmp_path / "interrupted.zarr"
+    calls["n"] = 1  # interrupted in the first demo: nothing to keep, nothing written
     with pytest.raises(KeyboardInterrupt):
         collect_demos("tabletop", "press_button", 3, out, image_size=(16, 16), progress=False)
     assert not out.exists() and list(tmp_path.iterdir()) == []
+    calls["n"] = 0  # in the second: the first is kept (tests/test_sim.py runs the command)
+    with pytest.warns(UserWarning, match="interrupted: keeping the 1 of 3 demos"):
+        report = collect_demos("tabletop", "press_button", 3, out, image_size=(16, 16), progress=False)
+    assert report.interrupted and EpisodeStore(out).n_episodes == 1
     # An existing dataset survives an interrupted re-collection into the same path.
     before = EpisodeStore(demo_path).episode_ends.tolist()
     calls["n"] = 0

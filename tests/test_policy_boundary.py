@@ -26,6 +26,7 @@ PLUGIN_IMPORTS_FROM_CORE = {
     "geoprop_fk.data.lerobot_format": {"METADATA_FILE"},
     "geoprop_fk.data.lerobot_names": {"StateNameMap"},
     "geoprop_fk.exceptions": {"GeoPropError"},
+    "geoprop_fk.kinematics": {"available_specs", "load_spec"},  # the spec names its errors list
     "geoprop_fk.nn": {"ENCODERS", "build_encoder"},
     "geoprop_fk.nn.encoder_base": {"StateVisionEncoder"},
     "geoprop_fk.policy": {

@@ -251,7 +251,7 @@ def collect_demos(
             bar.set_postfix(failed=failed)
     except KeyboardInterrupt:  # keep the demos already recorded; the one in progress is dropped
         interrupted = True
-        if len(writer.episodes) == n_before:
+        if len(writer.episodes) == n_before or overwrite:  # a dataset being replaced stays as it was
             raise
     finally:
         bar.close()

@@ -105,7 +105,7 @@ class GeopropDiffusionModel(DiffusionModel):
                 f"(state_names in Python), in the order of the state vector{_spec_names_hint(config.robot)}"
             )
         if config.robot is None and self.encoder.uses_state:
-            from geoprop_fk.kinematics.spec import available_specs
+            from geoprop_fk.kinematics import available_specs
 
             raise ValueError(
                 f"encoder {config.encoder!r} needs a robot spec: give --policy.robot=<name or YAML path> (robot in "
@@ -373,7 +373,7 @@ def _spec_names_hint(robot: str | None) -> str:
     if robot is None:
         return ""
     try:
-        from geoprop_fk.kinematics.spec import load_spec
+        from geoprop_fk.kinematics import load_spec
 
         spec = load_spec(robot)
     except Exception:  # the spec's own error comes later, where it is built
