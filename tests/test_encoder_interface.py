@@ -245,9 +245,9 @@ def test_state_inputs_that_would_give_garbage_are_refused_or_flagged(camera: Cam
     K[1] = 0.0
     with pytest.raises(GeoPropError, match=r"intrinsics\[1\] = .* is not a camera matrix"):
         enc(imgs, q, intrinsics=K)
-    degrees = q * 57.3
+    degrees = q * 57.3  # the first joint states an encoder is given are checked against the limits
     with pytest.warns(UserWarning, match="outside the joint limits of panda .* degrees instead of radians"):
-        enc(imgs, degrees)
+        GeoPropAdapter(robot, camera).eval()(imgs, degrees)
 
 
 def test_an_adapter_is_built_from_any_robot_reference(camera: Camera, robot: RobotModel, tmp_path: Path) -> None:

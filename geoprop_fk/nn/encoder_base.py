@@ -560,7 +560,9 @@ class StateVisionEncoder(nn.Module):
         return q
 
     def _warn_outside_limits(self, q: torch.Tensor) -> None:
-        """Warn once when valid joint states ``q`` lie outside the joint limits (degrees for radians?)."""
+        """Warn when the first joint states an encoder is given lie outside the joint limits
+        (degrees for radians?): checked once, so no later step pays for it (a training dataset's
+        states are checked when it is opened)."""
         assert self.robot is not None
         if "joint limits" in self._warned:
             return
@@ -568,6 +570,7 @@ class StateVisionEncoder(nn.Module):
             self.robot.check_limits(q.detach(), what="q")
         except JointInputError as err:
             self._warn_once("joint limits", f"{err} (the FK is computed all the same)", depth=3)
+        self._warned.add("joint limits")  # once: with or without a warning
 
     def _gripper(self, gripper: Any) -> torch.Tensor | None:
         """A gripper opening override (B, Th, A), checked: finite, and in [0, 1] with a warning otherwise."""
