@@ -62,6 +62,7 @@ def test_bad_options_give_one_line_before_any_work(tmp_path: Path, capsys: pytes
     intr = tmp_path / "intr.json"
     intr.write_text("{}")
     board = ["--board", "9x6", "--square", "0.025"]
+    handeye = ["--images", str(images), "--joints", str(joints), "--intrinsics", str(intr)]
     cases = [
         (
             [
@@ -117,19 +118,7 @@ def test_bad_options_give_one_line_before_any_work(tmp_path: Path, capsys: pytes
             "--intrinsics .*file not found",
         ),
         (
-            [
-                "handeye",
-                "--images",
-                str(images),
-                "--joints",
-                str(joints),
-                "--intrinsics",
-                str(intr),
-                "--board",
-                "9x6",
-                "--out",
-                str(tmp_path / "c.json"),
-            ],
+            ["handeye", *handeye, "--board", "9x6", "--out", str(tmp_path / "c.json")],
             "needs the square size",
         ),
         (
@@ -177,19 +166,7 @@ def test_bad_options_give_one_line_before_any_work(tmp_path: Path, capsys: pytes
             "--png corners: give a .png file path",
         ),
         (
-            [
-                "handeye",
-                "--eye-in-hand",
-                "--images",
-                str(images),
-                "--joints",
-                str(joints),
-                "--intrinsics",
-                str(intr),
-                *board,
-                "--out",
-                str(tmp_path / "c.yaml"),
-            ],
+            ["handeye", "--eye-in-hand", *handeye, *board, "--out", str(tmp_path / "c.yaml")],
             "only JSON camera files carry a mount",
         ),
         (["render", "--out", str(tmp_path / "r"), "--views", "0"], "--views must be at least 1"),
