@@ -537,7 +537,7 @@ class StateVisionEncoder(nn.Module):
 
     def _joint_states(self, q: Any, B: int) -> torch.Tensor:
         """q (B, Th, J) or (B, J), a tensor, array or list -> (B, Th, J) in the robot's dtype
-        (converted once with a warning); warns once when values lie far outside the joint limits."""
+        (another float dtype converted, with a warning once)."""
         assert self.robot is not None
         if not isinstance(q, torch.Tensor):
             try:
@@ -612,12 +612,17 @@ class StateVisionEncoder(nn.Module):
         K = torch.as_tensor(intrinsics)
         if K.shape == (3, 3):
             K = K.expand(B, 3, 3)
-        if K.shape != (B, 3, 3) or not bool(torch.isfinite(K).all()):
+        if K.shape != (B, 3, 3):
             raise CameraError(f"intrinsics must be finite per-sample K of shape (B={B}, 3, 3), got {tuple(K.shape)}")
         Kd = K.detach()
+        finite = torch.isfinite(Kd).flatten(1).all(1)
         zeros = Kd[:, 1, 0].abs() + Kd[:, 2, :2].abs().sum(-1)
-        bad = (Kd[:, 0, 0] <= 0) | (Kd[:, 1, 1] <= 0) | (zeros > 0) | (Kd[:, 2, 2] != 1)
-        if bool(bad.any()):
+        bad = ~finite | (Kd[:, 0, 0] <= 0) | (Kd[:, 1, 1] <= 0) | (zeros > 0) | (Kd[:, 2, 2] != 1)
+        if bool(bad.any()):  # one host sync per call: every training step passes its crops' K
+            if not bool(finite.all()):
+                raise CameraError(
+                    f"intrinsics must be finite per-sample K of shape (B={B}, 3, 3), got {tuple(K.shape)}"
+                )
             b = int(bad.nonzero()[0])
             raise CameraError(
                 f"intrinsics[{b}] = {Kd[b].tolist()} is not a camera matrix: expected [[fx, s, cx], [0, fy, cy], "
