@@ -27,6 +27,10 @@ RESNETS = ("resnet18", "resnet34")
 VIT_DEFAULT_LAYERS = (2, 5, 8, 11)
 
 
+#: Classification heads of checkpoints, which the backbone does not need.
+HEAD_PREFIXES = ("fc.", "head.")
+
+
 def _load_weights(module: nn.Module, weights_path: str | Path | None, name: str) -> None:
     if weights_path is None:
         return
@@ -48,22 +52,18 @@ def _load_weights(module: nn.Module, weights_path: str | Path | None, name: str)
     if not isinstance(state, dict):
         raise GeoPropError(f"backbone {name}: {path} holds a {type(state).__name__}, not a state dict")
     own = module.state_dict()
-    mismatched = [
-        (k, tuple(v.shape), tuple(own[k].shape))
-        for k, v in state.items()
-        if k in own and isinstance(v, torch.Tensor) and v.shape != own[k].shape and not k.startswith(("fc.", "head."))
-    ]
+    resized = {k for k, v in state.items() if k in own and isinstance(v, torch.Tensor) and v.shape != own[k].shape}
+    mismatched = sorted(k for k in resized if not k.startswith(HEAD_PREFIXES))
     if mismatched:
-        key, theirs, ours = mismatched[0]
+        key = mismatched[0]
         raise GeoPropError(
             f"backbone {name}: {path} does not fit this backbone ({len(mismatched)} weights of another shape, e.g. "
-            f"{key}: {theirs} in the file, {ours} here); a standard torchvision ResNet checkpoint needs backbone_width=64"
+            f"{key}: {tuple(state[key].shape)} in the file, {tuple(own[key].shape)} here); a standard torchvision "
+            "ResNet checkpoint needs backbone_width=64"
         )
-    state = {
-        k: v for k, v in state.items() if not (k in own and k.startswith(("fc.", "head.")) and v.shape != own[k].shape)
-    }
+    state = {k: v for k, v in state.items() if k not in resized}  # a head of another class count
     missing, unexpected = module.load_state_dict(state, strict=False)
-    relevant_missing = [k for k in missing if not k.startswith(("fc.", "head."))]
+    relevant_missing = [k for k in missing if not k.startswith(HEAD_PREFIXES)]
     if relevant_missing:
         raise GeoPropError(
             f"backbone {name}: {path} lacks {len(relevant_missing)} weights, e.g. {relevant_missing[:3]}"
