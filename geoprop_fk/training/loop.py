@@ -421,8 +421,9 @@ def _stop_on_interrupt(enabled: bool) -> Iterator[list[bool]]:
 
 
 def _batches_until_interrupted(batches: Iterator[Any], interrupted: list[bool]) -> Iterator[Any]:
-    """``batches`` until they end, or until the data loader's workers, which a Ctrl-C also
-    reaches, stop after the interrupt flag is set (the step that batch was for never started)."""
+    """``batches`` until they end, or until the data loader's workers stop after the interrupt
+    flag is set (forked workers ignore the Ctrl-C, spawned ones exit on it; the step that batch
+    was for never started)."""
     while True:
         try:
             batch = next(batches)
@@ -564,13 +565,7 @@ def train(cfg: TrainConfig) -> TrainResult:
             loader = torch.utils.data.DataLoader(
                 train_ds, batch_sampler=batches, num_workers=cfg.num_workers, pin_memory=pin
             )
-            try:
-                batch_iter = iter(loader)
-            except RuntimeError:
-                if not interrupted[0]:
-                    raise
-                break
-            for batch in _batches_until_interrupted(batch_iter, interrupted):
+            for batch in _batches_until_interrupted(iter(loader), interrupted):
                 batch = extrinsic_drift_batch(
                     unwrapped, batch, cfg.extrinsic_drift_cm_deg, drift_rng(cfg.seed, rank, step)
                 )
@@ -596,12 +591,10 @@ def train(cfg: TrainConfig) -> TrainResult:
                     metrics.log(row)
                 if step % cfg.checkpoint_every == 0 and step < stop_at:
                     checkpoint()
-                if interrupted[0]:
-                    stop_at = step  # the checkpoint after the loop is this step's
-                if step >= stop_at:
+                if step >= stop_at or interrupted[0]:  # the checkpoint after the loop is this step's
                     break
-            if interrupted[0]:  # also when the loader's workers stopped before the next batch
-                stop_at = step
+            if interrupted[0]:
+                break
     bar.close()
     checkpoint()
     seconds = time.perf_counter() - t0
