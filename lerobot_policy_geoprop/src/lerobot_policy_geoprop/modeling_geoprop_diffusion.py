@@ -400,12 +400,13 @@ def _fill_names(config: GeopropDiffusionConfig, meta: Any) -> None:
 def camera_file_of(config: GeopropDiffusionConfig) -> dict[str, str]:
     """{camera: calibration file} the config gives: ``camera_files``, and ``camera_file`` for the
     first camera when ``camera_files`` does not name it (with one camera or several)."""
-    files = dict(config.camera_files or {})
-    if not isinstance(config.camera_files or {}, dict) or not all(isinstance(v, str) for v in files.values()):
+    given = config.camera_files or {}
+    if not isinstance(given, Mapping) or not all(isinstance(v, (str, Path)) for v in given.values()):
         raise ValueError(
             f"camera_files must map camera names to calibration files ({{front: front.json, wrist: wrist.json}}), "
             f"got {config.camera_files!r}"
         )
+    files = {str(name): str(path) for name, path in given.items()}
     if config.camera_file is not None:
         if not isinstance(config.camera_file, (str, Path)):
             raise ValueError(f"camera_file must be the path of one camera file, got {config.camera_file!r}")
